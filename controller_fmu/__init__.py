@@ -1,0 +1,1 @@
+"""GA-embedding walking controller (library and FMU)."""

@@ -1,0 +1,1 @@
+"""Co-simulation master for the plant and controller FMUs."""
