@@ -1,14 +1,18 @@
-"""Fixed-step integration of the n-link over one communication step with the torque held.
+"""Integration of the n-link over one communication step with the torque held.
 
 The plant FMU and the library's own sample-and-hold simulations both call :func:`step`, so
 the FMU and the in-process loop advance the state with the same arithmetic.
 
-Method: the classical 4th-order Runge--Kutta scheme on ``x = (q, qd)`` with
-``ceil(h / max_substep)`` equal substeps.  Its error is measured in ``tests/test_integrate.py``
-against ``solve_ivp(DOP853, rtol=1e-13, atol=1e-14)``: with the default
-``max_substep = 2.5e-4 s`` a 10 ms step of the default 4-link with constant torque agrees
-to about 1e-12 rad, far inside the 1e-9 rad requirement, and energy drifts by < 1e-10
-(relative) over 2 s without torque.
+Method: the Dormand--Prince 5(4) embedded Runge--Kutta pair (local extrapolation: the 5th
+order solution is propagated) with error control on ``x = (q, qd)``.  Every call starts
+afresh from the substep ``min(h, max_substep)`` and carries nothing over to the next call,
+so a step depends only on its inputs (which keeps FMU state save/restore exact).  The local
+error of each accepted substep satisfies ``rms(err / (tol + tol * |x|)) <= 1``.
+
+Measured in ``tests/test_integrate.py`` and ``tests/test_mechanics.py`` (default ``tol = 1e-10``):
+a 10 ms step with constant torque agrees with ``solve_ivp(DOP853, rtol=1e-13)`` to ~1e-12 rad,
+and the energy of a falling 2-, 4- or 7-link without torque drifts by < 1e-8 (relative)
+over 2 s at h = 1 ms, including the 7-link whipping to ~120 rad/s.
 """
 from __future__ import annotations
 
@@ -18,28 +22,55 @@ import numpy as np
 
 from .mechanics import LinkChain
 
-__all__ = ["DEFAULT_MAX_SUBSTEP", "IntegrationError", "step", "substeps_for"]
+__all__ = ["DEFAULT_MAX_SUBSTEP", "DEFAULT_TOL", "IntegrationError", "step"]
 
 #: default largest internal step [s]
-DEFAULT_MAX_SUBSTEP = 2.5e-4
+DEFAULT_MAX_SUBSTEP = 1e-3
+#: default relative and absolute local error tolerance of a substep [-]
+DEFAULT_TOL = 1e-10
+#: smallest substep before the step is declared failed [s]
+MIN_SUBSTEP = 1e-12
+#: most substeps in one call before the step is declared failed
+MAX_SUBSTEPS = 100_000
+
+# Dormand--Prince 5(4) tableau
+_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (44 / 45, -56 / 15, 32 / 9),
+    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+    (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+)
+_E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
 
 
 class IntegrationError(ArithmeticError):
-    """The state became non-finite during a step."""
+    """The integration of a step failed (non-finite state or step size collapse)."""
 
 
-def substeps_for(h: float, max_substep: float = DEFAULT_MAX_SUBSTEP) -> int:
-    """Number of equal RK4 substeps used for a step of length h."""
-    if not (h > 0 and math.isfinite(h)):
-        raise ValueError(f"step size h must be finite and > 0, got {h!r} s")
-    if not (max_substep > 0 and math.isfinite(max_substep)):
-        raise ValueError(f"max_substep must be finite and > 0, got {max_substep!r} s")
-    return max(1, int(math.ceil(h / max_substep - 1e-9)))
+def _check_positive(name, value):
+    if not (isinstance(value, (int, float, np.floating)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
 
 
-def step(chain: LinkChain, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, h: float,
-         max_substep: float = DEFAULT_MAX_SUBSTEP):
+def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MAX_SUBSTEP,
+         tol: float = DEFAULT_TOL):
     """Advance ``(q, qd)`` by ``h`` seconds with the torques ``tau`` (joints 2..n) held.
+
+    Parameters
+    ----------
+    chain : LinkChain
+    q, qd : array_like, shape (n,)
+    tau : array_like, shape (n-1,)
+        Torques [N m] on joints 2..n, constant over the step.
+    h : float
+        Step length [s], > 0.
+    max_substep : float, optional
+        Largest internal step [s] (default 1e-3).
+    tol : float, optional
+        Relative and absolute local error tolerance of every substep (default 1e-10).
 
     Returns
     -------
@@ -48,33 +79,64 @@ def step(chain: LinkChain, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, h: fl
 
     Raises
     ------
+    ValueError
+        For a non-positive or non-finite ``h``, ``max_substep`` or ``tol``.
     IntegrationError
-        If the state becomes non-finite.
+        If the state becomes non-finite or the substep collapses.
     """
-    nsub = substeps_for(h, max_substep)
-    dt = h / nsub
+    _check_positive("step size h", h)
+    _check_positive("max_substep", max_substep)
+    _check_positive("tol", tol)
     n = chain.n
     u = np.zeros(n)
     u[1:] = tau
     M = chain._mass_matrix
     b = chain._bias
     solve = np.linalg.solve
-    q = np.array(q, dtype=float)
-    qd = np.array(qd, dtype=float)
-    half = 0.5 * dt
-    for _ in range(nsub):
-        a1 = solve(M(q), u - b(q, qd))
-        q2 = q + half * qd
-        v2 = qd + half * a1
-        a2 = solve(M(q2), u - b(q2, v2))
-        q3 = q + half * v2
-        v3 = qd + half * a2
-        a3 = solve(M(q3), u - b(q3, v3))
-        q4 = q + dt * v3
-        v4 = qd + dt * a3
-        a4 = solve(M(q4), u - b(q4, v4))
-        q = q + (dt / 6.0) * (qd + 2.0 * v2 + 2.0 * v3 + v4)
-        qd = qd + (dt / 6.0) * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+
+    def f(x):
+        qq = x[:n]
+        vv = x[n:]
+        out = np.empty(2 * n)
+        out[:n] = vv
+        out[n:] = solve(M(qq), u - b(qq, vv))
+        return out
+
+    x = np.concatenate([np.asarray(q, dtype=float), np.asarray(qd, dtype=float)])
+    if not np.all(np.isfinite(x)):
+        raise IntegrationError("the state is not finite at the start of the step")
+    t = 0.0
+    dt = min(h, max_substep)
+    k1 = f(x)
+    count = 0
+    while t < h:
+        count += 1
+        if count > MAX_SUBSTEPS:
+            raise IntegrationError(f"more than {MAX_SUBSTEPS} substeps in one step")
+        last = t + dt >= h * (1 - 1e-12)
+        if last:
+            dt = h - t
+        ks = [k1]
+        for i in range(1, 7):
+            a = _A[i]
+            xi = x + dt * sum(a[j] * ks[j] for j in range(i) if a[j] != 0.0)
+            ks.append(f(xi))
+        x_new = xi  # row 7 of the tableau is the 5th order solution (FSAL)
+        err = dt * sum(e * k for e, k in zip(_E, ks) if e != 0.0)
+        scale = tol + tol * np.maximum(np.abs(x), np.abs(x_new))
+        enorm = math.sqrt(float(np.mean((err / scale) ** 2)))
+        if not math.isfinite(enorm):
+            enorm = math.inf
+        if enorm <= 1.0:
+            t = h if last else t + dt
+            x = x_new
+            k1 = ks[6]
+            factor = 5.0 if enorm == 0.0 else min(5.0, 0.9 * enorm ** -0.2)
+            dt = min(max_substep, dt * factor) if not last else dt
+        else:
+            dt = dt * max(0.2, 0.9 * enorm ** -0.2) if math.isfinite(enorm) else dt * 0.2
+            if dt < MIN_SUBSTEP:
+                raise IntegrationError(f"substep fell below {MIN_SUBSTEP} s (state diverging?)")
+    if not np.all(np.isfinite(x)):
         raise IntegrationError("the state became non-finite during the step")
-    return q, qd
+    return x[:n].copy(), x[n:].copy()

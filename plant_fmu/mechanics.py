@@ -227,7 +227,8 @@ class LinkChain:
         M[self._idx, self._idx] += self.J
         # T^T M T: reverse cumulative sums over rows then columns
         X = np.cumsum(M[::-1], axis=0)[::-1]
-        return np.cumsum(X[:, ::-1], axis=1)[:, ::-1]
+        D = np.cumsum(X[:, ::-1], axis=1)[:, ::-1]
+        return 0.5 * (D + D.T)  # exactly symmetric (the cumulative sums round differently)
 
     def _coriolis_matrix(self, q, qd):
         th = np.cumsum(q)
