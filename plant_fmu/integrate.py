@@ -44,6 +44,8 @@ _A = (
     (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
 )
 _E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
+_A_ROWS = [np.array(row) for row in _A]
+_E_ROW = np.array(_E)
 
 
 class IntegrationError(ArithmeticError):
@@ -88,55 +90,50 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
     _check_positive("max_substep", max_substep)
     _check_positive("tol", tol)
     n = chain.n
-    u = np.zeros(n)
-    u[1:] = tau
-    M = chain._mass_matrix
-    b = chain._bias
-    solve = np.linalg.solve
-
-    def f(x):
-        qq = x[:n]
-        vv = x[n:]
-        out = np.empty(2 * n)
-        out[:n] = vv
-        out[n:] = solve(M(qq), u - b(qq, vv))
-        return out
-
+    f = chain._state_derivative
+    u = [0.0] + [float(v) for v in tau]
     x = np.concatenate([np.asarray(q, dtype=float), np.asarray(qd, dtype=float)])
     if not np.all(np.isfinite(x)):
         raise IntegrationError("the state is not finite at the start of the step")
+    if not all(math.isfinite(v) for v in u):
+        raise IntegrationError("the torque is not finite")
+    K = np.empty((7, 2 * n))
     t = 0.0
     dt = min(h, max_substep)
-    k1 = f(x)
-    count = 0
-    while t < h:
-        count += 1
-        if count > MAX_SUBSTEPS:
-            raise IntegrationError(f"more than {MAX_SUBSTEPS} substeps in one step")
-        last = t + dt >= h * (1 - 1e-12)
-        if last:
-            dt = h - t
-        ks = [k1]
-        for i in range(1, 7):
-            a = _A[i]
-            xi = x + dt * sum(a[j] * ks[j] for j in range(i) if a[j] != 0.0)
-            ks.append(f(xi))
-        x_new = xi  # row 7 of the tableau is the 5th order solution (FSAL)
-        err = dt * sum(e * k for e, k in zip(_E, ks) if e != 0.0)
-        scale = tol + tol * np.maximum(np.abs(x), np.abs(x_new))
-        enorm = math.sqrt(float(np.mean((err / scale) ** 2)))
-        if not math.isfinite(enorm):
-            enorm = math.inf
-        if enorm <= 1.0:
-            t = h if last else t + dt
-            x = x_new
-            k1 = ks[6]
-            factor = 5.0 if enorm == 0.0 else min(5.0, 0.9 * enorm ** -0.2)
-            dt = min(max_substep, dt * factor) if not last else dt
-        else:
-            dt = dt * max(0.2, 0.9 * enorm ** -0.2) if math.isfinite(enorm) else dt * 0.2
-            if dt < MIN_SUBSTEP:
-                raise IntegrationError(f"substep fell below {MIN_SUBSTEP} s (state diverging?)")
+    try:
+        K[0] = f(x.tolist(), u)
+        count = 0
+        while t < h:
+            count += 1
+            if count > MAX_SUBSTEPS:
+                raise IntegrationError(f"more than {MAX_SUBSTEPS} substeps in one step")
+            last = t + dt >= h * (1 - 1e-12)
+            if last:
+                dt = h - t
+            for i in range(1, 7):
+                xi = x + dt * (_A_ROWS[i] @ K[:i])
+                K[i] = f(xi.tolist(), u)
+            # row 7 of the tableau is the 5th order solution (FSAL): x_new = xi
+            err = dt * (_E_ROW @ K)
+            scale = tol + tol * np.maximum(np.abs(x), np.abs(xi))
+            enorm = math.sqrt(float(np.mean((err / scale) ** 2)))
+            if not math.isfinite(enorm):
+                enorm = math.inf
+            if enorm <= 1.0:
+                t = h if last else t + dt
+                x = xi
+                K[0] = K[6]
+                if not last:
+                    factor = 5.0 if enorm == 0.0 else min(5.0, 0.9 * enorm ** -0.2)
+                    dt = min(max_substep, dt * factor)
+            else:
+                dt = dt * max(0.2, 0.9 * enorm ** -0.2) if math.isfinite(enorm) else dt * 0.2
+                if dt < MIN_SUBSTEP:
+                    raise IntegrationError(f"substep fell below {MIN_SUBSTEP} s (state diverging?)")
+    except (OverflowError, ValueError, ArithmeticError) as exc:
+        if isinstance(exc, IntegrationError):
+            raise
+        raise IntegrationError(f"the integration failed: {exc}") from exc
     if not np.all(np.isfinite(x)):
         raise IntegrationError("the state became non-finite during the step")
     return x[:n].copy(), x[n:].copy()

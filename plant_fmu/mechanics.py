@@ -189,6 +189,15 @@ class LinkChain:
         T = np.tril(np.ones((n, n)))
         self._d = _Derived(P=P, s=s, T=T)
         self._idx = np.arange(n)
+        self._xdot = None
+
+    @property
+    def _state_derivative(self):
+        """Generated ``f(x, u) -> [qd..., qdd...]`` on plain lists (see :mod:`plant_fmu._codegen`)."""
+        if self._xdot is None:
+            from ._codegen import make_state_derivative
+            self._xdot = make_state_derivative(self._d.P.tolist(), self._d.s.tolist(), self.J.tolist(), self.g)
+        return self._xdot
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod

@@ -1,0 +1,107 @@
+"""Generated straight-line code for the n-link's state derivative (the plant's hot path).
+
+:func:`make_state_derivative` writes, once per chain, the Python source of a function
+``f(x, u) -> list`` returning ``(qd, qdd)`` for the state ``x = (q, qd)`` (a list of 2n floats)
+and the generalized forces ``u`` (a list of n floats, ``u[0] = 0``), then compiles it.  The
+parameters are baked in as literals and the common subexpressions are shared by construction:
+
+* only n sines and cosines are evaluated; ``cos(theta_a - theta_b)`` and ``sin(theta_a - theta_b)``
+  come from the angle-difference identities;
+* the equations are solved in absolute angles, ``M(theta) thdd = T^{-T} u - c(theta, thd) - dV/dtheta``
+  (``T^{-T} u`` is ``u_a - u_{a+1}``), with an unrolled Cholesky factorization of the symmetric
+  positive definite ``M``, and ``qdd = T^{-1} thdd`` is a difference.
+
+The result equals ``LinkChain._forward_dynamics`` to rounding (checked in tests/test_codegen.py).
+Cost is O(n^3 / 6) flops for the factorization and O(n^2) for the rest, with no allocation
+other than the returned list.
+"""
+from __future__ import annotations
+
+import math
+
+__all__ = ["make_state_derivative", "state_derivative_source"]
+
+
+def _lit(v: float) -> str:
+    return repr(float(v))
+
+
+def state_derivative_source(P, s, J, g, name: str = "f") -> str:
+    """Python source of the state-derivative function for the given constant parameters."""
+    n = len(s)
+    L = []
+    w = L.append
+    w(f"def {name}(x, u):")
+    for a in range(n):
+        w(f"    q{a} = x[{a}]")
+    for a in range(n):
+        w(f"    v{a} = x[{n + a}]")
+    # absolute angles and rates
+    w("    t0 = q0")
+    w("    w0 = v0")
+    for a in range(1, n):
+        w(f"    t{a} = t{a - 1} + q{a}")
+        w(f"    w{a} = w{a - 1} + v{a}")
+    for a in range(n):
+        w(f"    s{a} = sin(t{a})")
+        w(f"    c{a} = cos(t{a})")
+        w(f"    ww{a} = w{a} * w{a}")
+    # M entries (lower triangle incl. diagonal) and sin differences
+    for a in range(n):
+        w(f"    M{a}_{a} = {_lit(P[a][a] + J[a])}")
+        for b in range(a):
+            w(f"    M{a}_{b} = {_lit(P[a][b])} * (c{a} * c{b} + s{a} * s{b})")
+            w(f"    S{a}_{b} = {_lit(P[a][b])} * (s{a} * c{b} - c{a} * s{b})")
+    # right-hand side r_a = (u_a - u_{a+1}) - sum_b P_ab sin(th_a - th_b) w_b^2 + g s_a sin(th_a)
+    for a in range(n):
+        terms = [f"u[{a}]"]
+        if a + 1 < n:
+            terms.append(f"- u[{a + 1}]")
+        for b in range(n):
+            if b == a:
+                continue
+            if b < a:
+                terms.append(f"- S{a}_{b} * ww{b}")
+            else:  # sin(th_a - th_b) = -sin(th_b - th_a)
+                terms.append(f"+ S{b}_{a} * ww{b}")
+        gs = g * s[a]
+        if gs != 0.0:
+            terms.append(f"+ {_lit(gs)} * s{a}")
+        w(f"    r{a} = " + " ".join(terms))
+    # unrolled Cholesky M = L L^T, keep reciprocal diagonal
+    for i in range(n):
+        for j in range(i + 1):
+            acc = f"M{i}_{j}"
+            for k in range(j):
+                acc += f" - L{i}_{k} * L{j}_{k}"
+            if i == j:
+                w(f"    d{i} = {acc}")
+                w(f"    if d{i} <= 0.0: raise ArithmeticError('mass matrix not positive definite')")
+                w(f"    iL{i} = 1.0 / sqrt(d{i})")
+            else:
+                w(f"    L{i}_{j} = ({acc}) * iL{j}")
+    # forward substitution L y = r
+    for i in range(n):
+        acc = f"r{i}"
+        for k in range(i):
+            acc += f" - L{i}_{k} * y{k}"
+        w(f"    y{i} = ({acc}) * iL{i}")
+    # back substitution L^T a = y
+    for i in reversed(range(n)):
+        acc = f"y{i}"
+        for k in range(i + 1, n):
+            acc += f" - L{k}_{i} * a{k}"
+        w(f"    a{i} = ({acc}) * iL{i}")
+    out = [f"v{a}" for a in range(n)] + ["a0"] + [f"a{a} - a{a - 1}" for a in range(1, n)]
+    w("    return [" + ", ".join(out) + "]")
+    return "\n".join(L) + "\n"
+
+
+def make_state_derivative(P, s, J, g):
+    """Compile the generated state derivative ``f(x, u) -> [qd..., qdd...]``."""
+    src = state_derivative_source(P, s, J, g)
+    namespace = {"sin": math.sin, "cos": math.cos, "sqrt": math.sqrt}
+    exec(compile(src, f"<generated n-link state derivative, n={len(s)}>", "exec"), namespace)
+    fn = namespace["f"]
+    fn.__doc__ = "Generated state derivative (see plant_fmu._codegen)."
+    return fn
