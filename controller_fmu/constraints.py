@@ -1,0 +1,207 @@
+"""Virtual constraints q_j = phi_j(q_ga) of the GA embedding (issue 3, item 1).
+
+A constraint is anything that gives, at a scalar GA angle ``h``, the value and the first two
+derivatives ``(phi(h), phi'(h), phi''(h))``.  Two shapes are accepted (see :func:`as_constraint`):
+
+* a callable ``c(h) -> (phi, dphi, ddphi)``;
+* an object with methods ``value(h)``, ``d1(h)``, ``d2(h)``.
+
+The built-in family is the paper's (63),
+
+    phi(h) = 16 b (h - h0)^2 (h - hT)^2 / (hT - h0)^4 + k0,
+
+with ``phi(h0) = phi(hT) = k0`` and ``phi((h0 + hT)/2) = k0 + b`` (:class:`Poly63`).  Its end angles
+``h0, hT`` are normally those of the step; an unbound ``Poly63(k0, b)`` is bound to the step by
+:func:`bind_constraints` (done by the controller).  ERRATA item 9: the quartic grows fast outside
+``[h0, hT]``; the library never evaluates it far outside the step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Callable, Mapping, Optional, Protocol, Tuple, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "ConstraintError",
+    "Constraint",
+    "Poly63",
+    "FunctionConstraint",
+    "as_constraint",
+    "bind_constraints",
+    "ConstraintSet",
+]
+
+
+class ConstraintError(ValueError):
+    """A virtual constraint is invalid (wrong type, unbound, non-finite, wrong joints)."""
+
+
+@runtime_checkable
+class Constraint(Protocol):
+    """Protocol of a normalized virtual constraint: ``c(h) -> (phi, dphi, ddphi)``."""
+
+    def __call__(self, h: float) -> Tuple[float, float, float]:  # pragma: no cover - protocol
+        ...
+
+
+@dataclass(frozen=True)
+class Poly63:
+    """The paper's constraint polynomial (63).
+
+    Parameters
+    ----------
+    k0 : float
+        Value of the constraint joint at both ends of the step [rad].
+    b : float
+        Excursion at mid-step [rad]: ``phi((h0 + hT)/2) = k0 + b``.
+    h0, hT : float, optional
+        GA-joint angles at the start and the end of the step [rad].  If omitted, the
+        controller binds them to the step (:meth:`bind`).
+    """
+
+    k0: float
+    b: float
+    h0: Optional[float] = None
+    hT: Optional[float] = None
+
+    def __post_init__(self):
+        for name in ("k0", "b"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v)):
+                raise ConstraintError(f"Poly63.{name} must be a finite number, got {v!r}")
+        if (self.h0 is None) != (self.hT is None):
+            raise ConstraintError("Poly63: give both h0 and hT or neither")
+        if self.h0 is not None:
+            if not (math.isfinite(self.h0) and math.isfinite(self.hT)):
+                raise ConstraintError(f"Poly63: h0, hT must be finite, got {self.h0!r}, {self.hT!r}")
+            if self.h0 == self.hT:
+                raise ConstraintError(f"Poly63: h0 and hT must differ, both are {self.h0!r}")
+
+    @property
+    def bound(self) -> bool:
+        """True once ``h0`` and ``hT`` are set."""
+        return self.h0 is not None
+
+    def bind(self, h0: float, hT: float) -> "Poly63":
+        """Copy with the end angles set (an already bound constraint is returned unchanged)."""
+        if self.bound:
+            return self
+        return replace(self, h0=float(h0), hT=float(hT))
+
+    def _coef(self):
+        if not self.bound:
+            raise ConstraintError("Poly63 is not bound to a step: call bind(h0, hT) first")
+        return 16.0 * self.b / (self.hT - self.h0) ** 4
+
+    def __call__(self, h):
+        c = self._coef()
+        u = h - self.h0
+        v = h - self.hT
+        return (c * u * u * v * v + self.k0,
+                2.0 * c * u * v * (u + v),
+                2.0 * c * (u * u + 4.0 * u * v + v * v))
+
+    def value(self, h):
+        return self(h)[0]
+
+    def d1(self, h):
+        return self(h)[1]
+
+    def d2(self, h):
+        return self(h)[2]
+
+
+class FunctionConstraint:
+    """A constraint from three callables ``f, df, ddf`` (value, first and second derivative)."""
+
+    def __init__(self, f: Callable[[float], float], df: Callable[[float], float],
+                 ddf: Callable[[float], float]):
+        for name, fn in (("f", f), ("df", df), ("ddf", ddf)):
+            if not callable(fn):
+                raise ConstraintError(f"FunctionConstraint: {name} must be callable, got {fn!r}")
+        self.f, self.df, self.ddf = f, df, ddf
+
+    def __call__(self, h):
+        return self.f(h), self.df(h), self.ddf(h)
+
+
+class _MethodConstraint:
+    def __init__(self, obj):
+        self.obj = obj
+
+    def __call__(self, h):
+        return self.obj.value(h), self.obj.d1(h), self.obj.d2(h)
+
+
+def as_constraint(obj, name: str = "constraint") -> Constraint:
+    """Normalize ``obj`` to a callable ``c(h) -> (phi, dphi, ddphi)``.
+
+    Accepts a :class:`Poly63` (must be bound), an object with ``value/d1/d2`` methods, or a
+    callable returning a 3-tuple.  :class:`ConstraintSet` probes the result at the start of
+    the step, where it must return three finite numbers.
+    """
+    if isinstance(obj, Poly63):
+        if not obj.bound:
+            raise ConstraintError(f"{name}: Poly63 is not bound to a step (h0, hT unset)")
+        return obj
+    if all(callable(getattr(obj, m, None)) for m in ("value", "d1", "d2")):
+        return _MethodConstraint(obj)
+    if callable(obj):
+        return obj
+    raise ConstraintError(
+        f"{name}: expected a callable h -> (phi, dphi, ddphi) or an object with value/d1/d2, "
+        f"got {type(obj).__name__}")
+
+
+def bind_constraints(constraints: Mapping[int, object], h0: float, hT: float) -> dict:
+    """Bind every unbound :class:`Poly63` (or any object with a ``bind(h0, hT)`` method and a
+    false ``bound`` attribute) to the step's GA-joint end angles."""
+    out = {}
+    for j, c in constraints.items():
+        if hasattr(c, "bind") and not getattr(c, "bound", True):
+            c = c.bind(h0, hT)
+        out[j] = c
+    return out
+
+
+class ConstraintSet:
+    """The constraints of all constraint joints, evaluated together.
+
+    Parameters
+    ----------
+    joints : sequence of int
+        Chain joint numbers (1-based, increasing) of the constraint joints.
+    constraints : sequence
+        One constraint per joint (any accepted shape, see :func:`as_constraint`).
+    probe : float
+        A GA angle (the start of the step) at which every constraint must return three finite
+        numbers; otherwise :class:`ConstraintError` names the joint.
+    """
+
+    def __init__(self, joints, constraints, probe: float):
+        self.joints = tuple(int(j) for j in joints)
+        self.funcs = tuple(as_constraint(c, f"constraint of joint {j}")
+                           for j, c in zip(self.joints, constraints))
+        self.size = len(self.funcs)
+        self._out = np.empty((3, self.size))
+        for j, fn in zip(self.joints, self.funcs):
+            try:
+                vals = fn(float(probe))
+                vals = tuple(float(v) for v in vals)
+            except Exception as exc:  # noqa: BLE001 - report any failure of user code
+                raise ConstraintError(
+                    f"constraint of joint {j} failed at q_ga = {probe}: {exc!r}; it must return "
+                    f"(phi, dphi, ddphi)") from exc
+            if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+                raise ConstraintError(
+                    f"constraint of joint {j} must return three finite numbers (phi, dphi, ddphi) "
+                    f"at q_ga = {probe}, got {vals!r}")
+
+    def __call__(self, h: float):
+        """``(phi, dphi, ddphi)``, each of shape ``(n_constraints,)`` (fresh arrays)."""
+        out = np.empty((3, self.size))
+        for k, fn in enumerate(self.funcs):
+            out[:, k] = fn(h)
+        return out[0], out[1], out[2]

@@ -1,0 +1,185 @@
+"""The generalized Acrobot (GA) embedded in the n-link (Theorem 2; issue 3, item 3).
+
+Two independent constructions, both evaluated on the constraint manifold
+``q = q(qbar) = (qbar1, qbar2 at the GA joint, phi_j(qbar2) at the constraint joints)``,
+``qd = Jphi qbar_dot`` with ``Jphi = dq/dqbar`` (n x 2):
+
+* the paper's (41)-(43), (48) (:meth:`GeneralizedAcrobot.paper_matrices`), with the
+  blocks ``a = (1, ga)``, ``r`` of (39)-(40):
+
+      Dbar = Da + [0, Dar phi'],   Cbar = Ca + [0, Car phi'] + [0, Dar phi'' qbar2_dot],
+      Gbar = Ga
+
+  (the bracket adds to the second column).  Its second row belongs to the equation whose input
+  is ``taubar_2 = tau_ga`` (44); the matrix is not symmetric in general (ERRATA item 7).
+* the reduced Lagrangian of Remark 2, (52) (:meth:`GeneralizedAcrobot.lagrangian_matrices`):
+
+      D_L = Jphi^T D Jphi,   C_L = Christoffel matrix of D_L,   G_L = Jphi^T G = dV_L/dqbar.
+
+  Its second row is the equation with input ``tau_ga + sum_j phi_j' tau_j``.
+
+The two agree in the first row (``dbar11 = d11``, ``dbar12 = d_{1,ga} + sum_j d_{1j} phi_j'``,
+the first rows of C and G), which is all that the partial linearization (53)-(62) uses, and
+differ in the second row.  Never mix the two second rows.
+
+:class:`ManifoldFunctions` is the fast path for the first row and the gravity term
+``Gbar1(qbar) = G_1(q(qbar)) = M g x_com`` with its gradient and Hessian, in closed form from
+the absolute angles ``theta_a = qbar1 + psi_a(qbar2)``:
+
+    d11 = 1^T M 1,   d12 = 1^T M psi',   M_ab = P_ab cos(psi_a - psi_b) + delta_ab J_a,
+    Gbar1 = -g sum_a s_a sin(qbar1 + psi_a)
+
+(``P``, ``s`` as in :mod:`plant_fmu.mechanics`), with ``psi'``, ``psi''`` the cumulative sums of
+``dq/dqbar2`` and ``d2q/dqbar2^2``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .coordinates import GACoordinates
+
+__all__ = ["GeneralizedAcrobot", "ManifoldFunctions"]
+
+
+class ManifoldFunctions:
+    """Fast first-row GA quantities on the constraint manifold (no validation).
+
+    Parameters
+    ----------
+    coords : GACoordinates
+    """
+
+    def __init__(self, coords: GACoordinates):
+        self.coords = coords
+        ch = coords.chain
+        self.P = ch._d.P
+        self.s = ch._d.s
+        self.Jd = ch.J
+        self.grav = ch.g
+        self.n = ch.n
+        self.g_idx = coords.g
+        self.r_idx = coords.r
+        self.cset = coords.cset
+
+    def _psi(self, h):
+        p, dp, ddp = self.cset(h)
+        n = self.n
+        q = np.zeros(n)
+        dq = np.zeros(n)
+        ddq = np.zeros(n)
+        q[self.g_idx] = h
+        dq[self.g_idx] = 1.0
+        q[self.r_idx] = p
+        dq[self.r_idx] = dp
+        ddq[self.r_idx] = ddp
+        return np.cumsum(q), np.cumsum(dq), np.cumsum(ddq)
+
+    def inertia_row(self, h):
+        """``(d11, d12, d11', d12')`` at ``qbar2 = h`` (primes: d/dqbar2)."""
+        psi, dpsi, ddpsi = self._psi(h)
+        diff = psi[:, None] - psi[None, :]
+        Pc = self.P * np.cos(diff)
+        M = Pc.copy()
+        M[np.diag_indices(self.n)] += self.Jd
+        dM = -self.P * np.sin(diff) * (dpsi[:, None] - dpsi[None, :])
+        colM = M.sum(axis=0)
+        coldM = dM.sum(axis=0)
+        d11 = colM.sum()
+        d12 = colM @ dpsi
+        d11p = coldM.sum()
+        d12p = coldM @ dpsi + colM @ ddpsi
+        return d11, d12, d11p, d12p
+
+    def d11_d12(self, h):
+        """``(d11, d12)`` at ``qbar2 = h``."""
+        psi, dpsi, _ = self._psi(h)
+        M = self.P * np.cos(psi[:, None] - psi[None, :])
+        M[np.diag_indices(self.n)] += self.Jd
+        colM = M.sum(axis=0)
+        return colM.sum(), colM @ dpsi
+
+    def gravity1(self, q1, h, hessian=False):
+        """``Gbar1`` and its gradient (2,) w.r.t. ``(qbar1, qbar2)``; with ``hessian=True`` also
+        the Hessian (2, 2)."""
+        psi, dpsi, ddpsi = self._psi(h)
+        th = q1 + psi
+        gs = self.grav * self.s
+        S = gs * np.sin(th)
+        Cc = gs * np.cos(th)
+        G1 = -S.sum()
+        grad = np.array([-Cc.sum(), -Cc @ dpsi])
+        if not hessian:
+            return G1, grad
+        H = np.empty((2, 2))
+        H[0, 0] = S.sum()
+        H[0, 1] = H[1, 0] = S @ dpsi
+        H[1, 1] = S @ (dpsi * dpsi) - Cc @ ddpsi
+        return G1, grad, H
+
+
+class GeneralizedAcrobot:
+    """The GA of Theorem 2 for given coordinates (validated, allocation-heavy reference
+    implementation; the controller's hot path uses :class:`ManifoldFunctions`).
+
+    Parameters
+    ----------
+    coords : GACoordinates
+    """
+
+    def __init__(self, coords: GACoordinates):
+        self.coords = coords
+        self.chain = coords.chain
+        self.a = np.array([0, coords.g])
+        self.r = coords.r
+        self.fast = ManifoldFunctions(coords)
+
+    def _manifold_state(self, qbar, qbar_dot):
+        qbar = np.asarray(qbar, dtype=float).reshape(2)
+        qbar_dot = np.asarray(qbar_dot, dtype=float).reshape(2)
+        q, qd = self.coords.embed(qbar[0], qbar[1], qbar_dot[0], qbar_dot[1])
+        return qbar, qbar_dot, q, qd
+
+    def paper_matrices(self, qbar, qbar_dot):
+        """``(Dbar, Cbar, Gbar)`` of (41)-(43), (48) at ``qbar = (qbar1, qbar2)``,
+        ``qbar_dot`` (2,), on the manifold.  Shapes (2, 2), (2, 2), (2,)."""
+        qbar, qbar_dot, q, qd = self._manifold_state(qbar, qbar_dot)
+        _, dp, ddp = self.coords.phi(qbar[1])
+        D = self.chain.mass_matrix(q)
+        C = self.chain.coriolis_matrix(q, qd)
+        G = self.chain.gravity(q)
+        a, r = self.a, self.r
+        Dbar = D[np.ix_(a, a)].copy()
+        Cbar = C[np.ix_(a, a)].copy()
+        Dar = D[np.ix_(a, r)]
+        Car = C[np.ix_(a, r)]
+        Dbar[:, 1] += Dar @ dp
+        Cbar[:, 1] += Car @ dp + Dar @ ddp * qbar_dot[1]
+        return Dbar, Cbar, G[a].copy()
+
+    def lagrangian_matrices(self, qbar, qbar_dot):
+        """``(D_L, C_L, G_L)`` of the reduced Lagrangian (52): ``D_L = Jphi^T D Jphi``,
+        ``C_L`` its Christoffel matrix, ``G_L = Jphi^T G``.  Shapes (2, 2), (2, 2), (2,)."""
+        qbar, qbar_dot, q, qd = self._manifold_state(qbar, qbar_dot)
+        Jp, dJ = self.coords.constraint_jacobian(qbar[1])
+        D = self.chain.mass_matrix(q)
+        dD = self.chain.mass_matrix_gradient(q)        # dD[k] = dD/dq_k
+        G = self.chain.gravity(q)
+        DL = Jp.T @ D @ Jp
+        dD_dh = np.tensordot(Jp[:, 1], dD, axes=1)     # dD/dqbar2 along the manifold
+        dDL = [np.zeros((2, 2)), dJ.T @ D @ Jp + Jp.T @ dD_dh @ Jp + Jp.T @ D @ dJ]
+        CL = np.zeros((2, 2))
+        for k in range(2):
+            for j in range(2):
+                CL[k, j] = 0.5 * sum((dDL[i][k, j] + dDL[j][k, i] - dDL[k][i, j]) * qbar_dot[i]
+                                     for i in range(2))
+        return DL, CL, Jp.T @ G
+
+    def lagrangian_potential(self, qbar):
+        """``V_L(qbar) = V(q(qbar))`` [J]."""
+        q, _ = self.coords.embed(qbar[0], qbar[1])
+        return self.chain.potential_energy(q)
+
+    def paper_acceleration(self, qbar, qbar_dot, taubar2):
+        """``qbar_ddot`` of the GA (23) with the paper's matrices and input ``(0, taubar2)``."""
+        Dbar, Cbar, Gbar = self.paper_matrices(qbar, qbar_dot)
+        return np.linalg.solve(Dbar, np.array([0.0, taubar2]) - Cbar @ np.asarray(qbar_dot) - Gbar)
