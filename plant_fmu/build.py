@@ -1,0 +1,150 @@
+"""Build the n-link plant FMU (``python -m plant_fmu build --links N --output FILE.fmu``).
+
+:func:`build_plant_fmu` is the programmatic entry point used by the orchestrator and tests.
+The interface (documented variable by variable in README_fmi.md) is given by
+:func:`plant_variable_meta`; the model description is completed by :mod:`plant_fmu.fmubuild`.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .fmubuild import FmuBuildError, build_fmu
+from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL
+from .mechanics import LinkChain, ParameterError, ShapeError, default_parameters
+from .simulate import PlantModel, default_start
+
+__all__ = ["build_plant_fmu", "plant_start_values", "plant_variable_meta", "SLAVE_SOURCE",
+           "FmuBuildError"]
+
+#: the pythonfmu slave module bundled into the FMU
+SLAVE_SOURCE = Path(__file__).with_name("fmu_slave.py")
+
+_OVERRIDABLE = ("m", "l", "lc", "J", "g", "q_start", "qd_start", "max_substep", "tol")
+
+
+def plant_start_values(n: int, **overrides) -> dict:
+    """Start values of the plant FMU's parameters for n links.
+
+    Defaults: :func:`plant_fmu.mechanics.default_parameters` (m, l, lc, J, g),
+    :func:`plant_fmu.simulate.default_start` (q_start, qd_start) and
+    the integrator defaults ``max_substep = plant_fmu.integrate.DEFAULT_MAX_SUBSTEP`` (1e-3 s) and
+    ``tol = DEFAULT_TOL`` (1e-10).  ``overrides`` replace any of ``m, l, lc, J, q_start,
+    qd_start`` (sequences of n floats), ``g``, ``max_substep``, ``tol`` (floats).  The result is
+    validated (the error names the parameter, e.g. ``m[2]``).
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise ParameterError(f"number of links must be an integer >= 2, got {n!r}")
+    n = int(n)
+    unknown = sorted(set(overrides) - set(_OVERRIDABLE))
+    if unknown:
+        raise ParameterError(f"unknown plant parameters {unknown}; known: {list(_OVERRIDABLE)}")
+    start = default_parameters(n)
+    q0, qd0 = default_start(n)
+    start.update(q_start=q0.tolist(), qd_start=qd0.tolist(), max_substep=DEFAULT_MAX_SUBSTEP,
+                 tol=DEFAULT_TOL)
+    for key, value in overrides.items():
+        if key in ("g", "max_substep", "tol"):
+            start[key] = float(value)
+        else:
+            arr = np.array(value, dtype=float).reshape(-1)
+            if arr.size != n:
+                raise ShapeError(f"{key} must have {n} entries (one per link), got {arr.size}")
+            start[key] = arr.tolist()
+    PlantModel.from_parameters(start["m"], start["l"], start["lc"], start["J"], start["g"],
+                               start["q_start"], start["qd_start"], start["max_substep"], start["tol"])
+    return start
+
+
+def plant_variable_meta(n: int) -> dict:
+    """``{name: (unit, description)}`` of every plant FMU variable for n links."""
+    meta = {}
+    for i in range(2, n + 1):
+        meta[f"tau[{i}]"] = ("N.m", f"torque at joint {i} (on link {i} from link {i - 1}, "
+                                    f"CCW positive), held over the communication step")
+    for i in range(1, n + 1):
+        what = ("absolute angle of link 1 from the upward vertical (unactuated pivot), CCW"
+                if i == 1 else f"angle of link {i} relative to link {i - 1}, CCW")
+        meta[f"q[{i}]"] = ("rad", what)
+        meta[f"qd[{i}]"] = ("rad/s", f"time derivative of q[{i}]")
+        meta[f"x[{i}]"] = ("m", f"horizontal position of the distal end of link {i} (x right)")
+        meta[f"y[{i}]"] = ("m", f"vertical position of the distal end of link {i} (y up)")
+    meta["energy"] = ("J", "total mechanical energy (kinetic + potential, V = 0 at the pivot "
+                           "height)")
+    for i in range(1, n + 1):
+        meta[f"m[{i}]"] = ("kg", f"mass of link {i} (> 0)")
+        meta[f"l[{i}]"] = ("m", f"length of link {i} (> 0)")
+        meta[f"lc[{i}]"] = ("m", f"distance of the centre of mass of link {i} from its proximal "
+                                 f"joint (>= 0)")
+        meta[f"J[{i}]"] = ("kg.m2", f"inertia of link {i} about its centre of mass (>= 0)")
+    meta["g"] = ("m/s2", "gravitational acceleration (>= 0), acting along -y")
+    for i in range(1, n + 1):
+        meta[f"q_start[{i}]"] = ("rad", f"initial value of q[{i}]")
+        meta[f"qd_start[{i}]"] = ("rad/s", f"initial value of qd[{i}]")
+    meta["max_substep"] = ("s", "largest internal substep of the adaptive Dormand-Prince 5(4) "
+                                "integration of one communication step (> 0)")
+    meta["tol"] = ("1", "relative and absolute local error tolerance of every internal substep "
+                        "(> 0)")
+    return meta
+
+
+def _initial_dependencies(n: int) -> dict:
+    deps = {}
+    for i in range(1, n + 1):
+        deps[f"q[{i}]"] = [f"q_start[{i}]"]
+        deps[f"qd[{i}]"] = [f"qd_start[{i}]"]
+        geo = [f"q_start[{k}]" for k in range(1, i + 1)] + [f"l[{k}]" for k in range(1, i + 1)]
+        deps[f"x[{i}]"] = geo
+        deps[f"y[{i}]"] = geo
+    deps["energy"] = ([f"{p}[{k}]" for p in ("m", "lc", "J", "q_start", "qd_start")
+                       for k in range(1, n + 1)]
+                      + [f"l[{k}]" for k in range(1, n)] + ["g"])
+    return deps
+
+
+def build_plant_fmu(n: int, output, **param_overrides) -> Path:
+    """Build the n-link plant FMU and return its path.
+
+    Parameters
+    ----------
+    n : int
+        Number of links (>= 2).
+    output : str or Path
+        Destination ``.fmu`` file (parent directories are created).
+    **param_overrides
+        New start values of parameters: ``m, l, lc, J, q_start, qd_start`` (n floats each),
+        ``g``, ``max_substep``, ``tol``.  See :func:`plant_start_values`.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ParameterError, ShapeError
+        Invalid n or parameter (named).
+    FmuBuildError
+        The FMU cannot be written or fails validation.
+
+    Examples
+    --------
+    >>> build_plant_fmu(4, "build/plant4.fmu", q_start=[0.3, -0.1, 2.64, 0.1])  # doctest: +SKIP
+    """
+    start = plant_start_values(n, **param_overrides)
+    n = int(n)
+    meta = plant_variable_meta(n)
+    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy")]
+    return build_fmu(
+        SLAVE_SOURCE, "PlantSlave", output,
+        bundled_packages=("plant_fmu",),
+        config={"kind": "plant", "n": n, "start": start},
+        meta=meta,
+        output_dependencies={o: [] for o in outputs},
+        initial_unknown_dependencies=_initial_dependencies(n),
+        model_name=f"ga_walker_plant_{n}link",
+        description=(f"Planar {n}-link chain pinned at the origin, torques tau[2..{n}] at "
+                     f"joints 2..{n} held over each step, adaptive Dormand-Prince 5(4) (ga-walker)"),
+        default_experiment={"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3},
+    )

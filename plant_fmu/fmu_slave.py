@@ -1,0 +1,162 @@
+"""pythonfmu slave of the n-link plant FMU (thin wrapper; built by :mod:`plant_fmu.build`).
+
+The wrapper registers the FMI variables, reads its build configuration (n, defaults) from
+``resources/fmu_config.json`` and makes one library call per communication step
+(:meth:`plant_fmu.simulate.PlantModel.advance`).  It is bundled under a unique module name
+by :mod:`plant_fmu.fmubuild`, so its imports of ``plant_fmu`` resolve to the FMU's own copy.
+"""
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
+
+from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, read_config
+from plant_fmu.mechanics import ParameterError, ShapeError
+from plant_fmu.simulate import PlantModel, PlantStepError
+
+_VECTOR_PARAMETERS = ("m", "l", "lc", "J", "q_start", "qd_start")
+
+
+class PlantSlave(Fmi2Slave):
+    author = "ga-walker"
+    description = "Planar n-link chain pinned at the origin (torques at joints 2..n)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        cfg = read_config(kwargs["resources"])
+        self.build_id = cfg["build_id"]
+        self.n = n = int(cfg["n"])
+        start = cfg["start"]
+        self._par = {k: np.array(start[k], dtype=float) for k in _VECTOR_PARAMETERS}
+        self._scalar = {k: float(start[k]) for k in ("g", "max_substep", "tol")}
+        self._tau = np.zeros(n - 1)
+        self._model = None
+        self._initialized = False
+        self._start_time = 0.0
+        self._master = MasterLog(self.instance_name, kwargs.get("logger"))
+
+        for i in range(2, n + 1):
+            self.register_variable(Real(
+                f"tau[{i}]", causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
+                getter=lambda i=i: self._tau[i - 2], setter=lambda v, i=i: self._set_tau(i, v)))
+        for name in ("q", "qd", "x", "y"):
+            for i in range(1, n + 1):
+                self.register_variable(Real(
+                    f"{name}[{i}]", causality=Fmi2Causality.output,
+                    variability=Fmi2Variability.continuous,
+                    getter=lambda name=name, i=i: getattr(self._current(), name)[i - 1]))
+        self.register_variable(Real("energy", causality=Fmi2Causality.output,
+                                    variability=Fmi2Variability.continuous,
+                                    getter=lambda: self._current().energy))
+        for name in ("m", "l", "lc", "J"):
+            self._register_vector_parameter(name)
+        self.register_variable(Real("g", causality=Fmi2Causality.parameter,
+                                    variability=Fmi2Variability.fixed,
+                                    getter=lambda: self._scalar["g"],
+                                    setter=lambda v: self._set_scalar("g", v)))
+        self._register_vector_parameter("q_start")
+        self._register_vector_parameter("qd_start")
+        for name in ("max_substep", "tol"):
+            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
+                                        variability=Fmi2Variability.fixed,
+                                        getter=lambda name=name: self._scalar[name],
+                                        setter=lambda v, name=name: self._set_scalar(name, v)))
+        self.log(f"plant FMU n = {n}, build {self.build_id}, code {__file__}", Fmi2Status.ok)
+
+    # ------------------------------------------------------------------ registration helpers
+    def _register_vector_parameter(self, name):
+        for i in range(1, self.n + 1):
+            self.register_variable(Real(
+                f"{name}[{i}]", causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.fixed,
+                getter=lambda i=i: self._par[name][i - 1],
+                setter=lambda v, i=i: self._set_par(name, i, v)))
+
+    def _refuse_after_init(self, what):
+        if self._initialized:
+            msg = f"parameter {what} is fixed: it cannot be set after initialization"
+            self._error(msg)
+            raise ValueError(msg)
+
+    def _set_par(self, name, i, v):
+        self._refuse_after_init(f"{name}[{i}]")
+        self._par[name][i - 1] = v
+        self._model = None
+
+    def _set_scalar(self, name, v):
+        self._refuse_after_init(name)
+        self._scalar[name] = float(v)
+        self._model = None
+
+    def _set_tau(self, i, v):
+        self._tau[i - 2] = v
+
+    def _error(self, msg):
+        """Error messages reach the master even with logging off (see fmu_runtime)."""
+        if not self._master.send(STATUS_ERROR, "logStatusError", msg):
+            self._master.stderr(STATUS_ERROR, msg)
+
+    def _build_model(self):
+        p, s = self._par, self._scalar
+        return PlantModel.from_parameters(p["m"], p["l"], p["lc"], p["J"], s["g"], p["q_start"],
+                                          p["qd_start"], s["max_substep"], s["tol"],
+                                          self._start_time)
+
+    def _current(self):
+        if self._model is None:
+            try:
+                self._model = self._build_model()
+            except (ParameterError, ShapeError):
+                return _NanOutputs(self.n)  # invalid parameters: refused at exitInitialization
+        return self._model
+
+    # ------------------------------------------------------------------ FMI calls
+    def setup_experiment(self, start_time, *args, **kwargs):
+        self._start_time = float(start_time)
+        self._model = None
+
+    def exit_initialization_mode(self):
+        try:
+            self._model = self._build_model()
+        except (ParameterError, ShapeError) as exc:
+            msg = f"invalid parameter at initialization: {exc}"
+            self._error(msg)
+            raise ValueError(msg) from None
+        self._initialized = True
+
+    def do_step(self, current_time, step_size):
+        if not self._initialized:
+            self._error(f"doStep at t = {current_time!r} s before initialization")
+            return False
+        try:
+            self._model.advance(current_time, step_size, self._tau)
+        except PlantStepError as exc:
+            self._error(str(exc))
+            return False
+        return True
+
+    # ------------------------------------------------------------------ FMU state
+    def _get_fmu_state(self):
+        return {
+            "model": None if self._model is None else self._model.get_state(),
+            "tau": self._tau.tolist(),
+            "par": {k: v.tolist() for k, v in self._par.items()},
+            "scalar": dict(self._scalar),
+            "initialized": self._initialized,
+            "start_time": self._start_time,
+        }
+
+    def _set_fmu_state(self, state):
+        self._tau = np.array(state["tau"], dtype=float)
+        self._par = {k: np.array(v, dtype=float) for k, v in state["par"].items()}
+        self._scalar = dict(state["scalar"])
+        self._initialized = bool(state["initialized"])
+        self._start_time = float(state["start_time"])
+        self._model = None if state["model"] is None else PlantModel.from_state(state["model"])
+
+
+class _NanOutputs:
+    """Outputs shown while the parameters are invalid (before initialization fails)."""
+
+    def __init__(self, n):
+        self.q = self.qd = self.x = self.y = np.full(n, np.nan)
+        self.energy = float("nan")

@@ -1,0 +1,420 @@
+"""Generic, reusable FMI 2.0 co-simulation FMU builder on top of pythonfmu's binary.
+
+Why not ``pythonfmu build``
+---------------------------
+pythonfmu (0.7.0) writes neither units nor ``InitialUnknowns`` into the model description and
+bundles the slave's packages under their own names.  Its binary runs the slave **inside the
+importing process's interpreter**: ``fmi2Instantiate`` inserts ``<fmu>/resources`` at
+``sys.path[0]``, imports the module named in ``resources/slavemodule.txt`` with
+``PyImport_ImportModule`` and takes the class from the first line of ``resources/<module>.py``
+that matches ``^class (\\w+)\\(\\s*Fmi2Slave\\s*\\)\\s*:``.  All FMUs (and the host program) so
+share one ``sys.modules``: two FMUs whose slave module or bundled packages have the same names
+silently run whichever copy was imported first.
+
+This builder therefore
+
+1. bundles every package of ``bundled_packages`` (plus pythonfmu itself) under a unique name
+   ``_gaw_<hash>_<package>``, where ``<hash>`` is a SHA-256 over the slave source, every
+   bundled file and the build configuration; it rewrites every Python *name token* equal to a
+   bundled package name (``import plant_fmu.x``, ``from plant_fmu import y``, ``plant_fmu.x.f``)
+   to the unique name (names inside strings are not rewritten: do not import bundled packages
+   by string);
+2. writes the slave module as ``resources/_gaw_<hash>_<stem>.py`` (rewritten the same way);
+3. writes ``config`` (any JSON-able dict) to ``resources/fmu_config.json``; the slave reads it
+   from the ``resources`` keyword argument pythonfmu passes to its constructor;
+4. instantiates the slave once at build time (from the bundled copy) to get pythonfmu's model
+   description, then completes it: ``UnitDefinitions`` and a ``unit`` on every Real, a
+   ``description`` on every variable, ``ModelStructure/Outputs`` with ``dependencies`` and
+   ``ModelStructure/InitialUnknowns`` with ``dependencies``, the co-simulation capability flags;
+5. zips the FMU with pythonfmu's prebuilt binaries (linux64, win64) and validates it with
+   ``fmpy.validation.validate_fmu`` (a non-empty list of problems raises :class:`FmuBuildError`).
+
+Same code + same config give the same module names (so two instances of one FMU share
+modules, harmlessly); any change of code or config gives new names, so FMUs built from
+different versions or with different N each run their own code in one process.
+
+Public API
+----------
+``build_fmu(slave_source, class_name, output, *, bundled_packages=(), config=None, meta,
+output_dependencies, initial_unknown_dependencies, model_name=None, description=None,
+model_options=None, default_experiment=None, extra_units=None, validate=True) -> Path``
+
+``slave_source``
+    Path of the slave module (a ``.py`` file defining ``class <class_name>(Fmi2Slave):``
+    literally so, with ``from pythonfmu import Fmi2Slave``).  It must import bundled packages
+    absolutely (``from plant_fmu.simulate import PlantModel``).
+``class_name``
+    Name of the slave class.
+``output``
+    Destination ``.fmu`` path (parent directories are created; an unwritable location raises
+    :class:`FmuBuildError`).
+``bundled_packages``
+    Importable package names to bundle, e.g. ``("plant_fmu",)`` or
+    ``("controller_fmu", "plant_fmu")``; located with ``importlib.util.find_spec`` and copied
+    (``*.py`` files only, ``__pycache__`` and ``tests`` skipped).
+``config``
+    JSON-able dict written to ``resources/fmu_config.json`` (read it with :func:`plant_fmu.fmu_runtime.read_config`).
+``meta``
+    ``{variable name: (unit or None, description)}`` for **every** registered variable; a missing
+    variable, an empty description or an unknown unit raises :class:`FmuBuildError`.  Known units:
+    see :data:`UNITS` (``rad``, ``rad/s``, ``rad/s2``, ``m``, ``m/s``, ``kg``, ``kg.m2``,
+    ``m/s2``, ``N.m``, ``J``, ``s``, ``1``); add more with ``extra_units={"N": {"kg": 1, "m": 1,
+    "s": -2}}``.
+``output_dependencies``
+    ``{output name: [names of inputs it depends on directly]}`` for every output (an empty list
+    writes ``dependencies=""``: no direct feed-through).  A callable ``name -> list`` is accepted.
+``initial_unknown_dependencies``
+    ``{output name: [names of inputs/parameters its initial value depends on]}`` for every
+    output (all outputs are ``initial="calculated"`` and hence InitialUnknowns).  Callable OK.
+``model_name``
+    ``modelName`` (default: the class name); ``modelIdentifier`` is always the class name
+    (it names the binary; it must be a C identifier).
+``model_options``
+    Overrides of the ``CoSimulation`` flags; defaults: ``canGetAndSetFMUstate=true``,
+    ``canSerializeFMUstate=true``, ``canHandleVariableCommunicationStepSize=true``,
+    ``canBeInstantiatedOnlyOncePerProcess=false``, ``needsExecutionTool=true`` (it needs Python).
+``default_experiment``
+    e.g. ``{"startTime": 0, "stopTime": 1, "stepSize": 1e-3}``.
+
+It returns the output path.  :func:`build_id_of` returns the ``_gaw_<hash>_`` prefix of a built
+FMU (from ``slavemodule.txt``).
+
+Runtime requirements of the FMU: a CPython 3 with numpy (the binary does not link libpython;
+it resolves the Python C API from the host process, so only a Python host -- fmpy, or a
+program that embeds/preloads libpython -- can load it).
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib
+import importlib.util
+import io
+import json
+import re
+import sys
+import tempfile
+import tokenize
+import zipfile
+from pathlib import Path
+from typing import Callable, Mapping, Sequence, Union
+from xml.dom.minidom import parseString
+from xml.etree.ElementTree import Element, SubElement, tostring
+
+from .fmu_runtime import CONFIG_FILE, read_config
+
+__all__ = [
+    "BUILDER_VERSION",
+    "UNITS",
+    "FmuBuildError",
+    "build_fmu",
+    "build_id_of",
+    "read_config",
+    "rewrite_imports",
+    "CONFIG_FILE",
+]
+
+#: bump when the builder's output format changes (enters the build hash)
+BUILDER_VERSION = "1"
+#: prefix of every bundled module name
+PREFIX_STEM = "_gaw_"
+
+#: known units: name -> SI base-unit exponents (FMI 2.0 BaseUnit attributes)
+UNITS: dict = {
+    "1": {},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
+    "m": {"m": 1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "kg": {"kg": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "J": {"kg": 1, "m": 2, "s": -2},
+    "s": {"s": 1},
+    "1/s": {"s": -1},
+    "1/s2": {"s": -2},
+}
+
+_DEFAULT_OPTIONS = {
+    "needsExecutionTool": True,
+    "canHandleVariableCommunicationStepSize": True,
+    "canInterpolateInputs": False,
+    "canBeInstantiatedOnlyOncePerProcess": False,
+    "canGetAndSetFMUstate": True,
+    "canSerializeFMUstate": True,
+}
+
+Deps = Union[Mapping[str, Sequence[str]], Callable[[str], Sequence[str]]]
+
+
+class FmuBuildError(RuntimeError):
+    """The FMU could not be built; the message says what and where."""
+
+
+def rewrite_imports(source: str, renames: Mapping[str, str]) -> str:
+    """Replace every NAME token of ``source`` found in ``renames`` by its new name.
+
+    Only code tokens are touched (strings and comments are left alone), so ``import a.b``,
+    ``from a import c`` and ``a.b.f()`` are all renamed consistently.
+    """
+    lines = source.splitlines(keepends=True)
+    edits = []  # (row, col_start, col_end, new)
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.NAME and tok.string in renames:
+            (r0, c0), (r1, c1) = tok.start, tok.end
+            edits.append((r0, c0, c1, renames[tok.string]))
+    for row, c0, c1, new in sorted(edits, reverse=True):
+        line = lines[row - 1]
+        lines[row - 1] = line[:c0] + new + line[c1:]
+    return "".join(lines)
+
+
+def _package_files(name: str):
+    spec = importlib.util.find_spec(name)
+    if spec is None or not spec.submodule_search_locations:
+        raise FmuBuildError(f"bundled package {name!r} is not an importable package")
+    root = Path(list(spec.submodule_search_locations)[0])
+    files = []
+    for f in sorted(root.rglob("*.py")):
+        rel = f.relative_to(root)
+        if "__pycache__" in rel.parts or (rel.parts and rel.parts[0] == "tests"):
+            continue
+        files.append((rel, f.read_text(encoding="utf-8")))
+    return files
+
+
+def _build_hash(slave_text: str, packages: dict, config) -> str:
+    h = hashlib.sha256()
+    h.update(f"builder {BUILDER_VERSION}\n".encode())
+    h.update(slave_text.encode("utf-8"))
+    for name in sorted(packages):
+        for rel, text in packages[name]:
+            h.update(f"\n--{name}/{rel.as_posix()}\n".encode())
+            h.update(text.encode("utf-8"))
+    h.update(json.dumps(config, sort_keys=True).encode("utf-8"))
+    return h.hexdigest()[:12]
+
+
+def _deps(spec: Deps, name: str, what: str):
+    if callable(spec):
+        return list(spec(name))
+    if name not in spec:
+        raise FmuBuildError(f"{what} has no entry for output {name!r}")
+    return list(spec[name])
+
+
+def _complete_model_description(root: Element, meta, output_dependencies, initial_deps,
+                                options, default_experiment, description, model_name,
+                                units_table) -> None:
+    root.set("variableNamingConvention", "structured")
+    if model_name:
+        root.set("modelName", model_name)
+    if description:
+        root.set("description", description)
+    cs = root.find("CoSimulation")
+    for k, v in options.items():
+        cs.set(k, str(v).lower())
+
+    variables = root.find("ModelVariables")
+    svs = list(variables)
+    names = [sv.get("name") for sv in svs]
+    index = {n: i + 1 for i, n in enumerate(names)}
+    missing = [n for n in names if n not in meta]
+    if missing:
+        raise FmuBuildError(f"meta has no (unit, description) for variables {missing}")
+    extra = sorted(set(meta) - set(names))
+    if extra:
+        raise FmuBuildError(f"meta names variables the slave does not register: {extra}")
+
+    used_units = []
+    for sv in svs:
+        name = sv.get("name")
+        unit, desc = meta[name]
+        if not desc:
+            raise FmuBuildError(f"variable {name!r} needs a non-empty description")
+        sv.set("description", desc)
+        typ = sv[0]
+        if typ.tag == "Real" and unit is not None:
+            if unit not in units_table:
+                raise FmuBuildError(f"unit {unit!r} of variable {name!r} is unknown; "
+                                    f"known: {sorted(units_table)} (pass extra_units)")
+            typ.set("unit", unit)
+            if unit not in used_units:
+                used_units.append(unit)
+        elif typ.tag != "Real" and unit is not None:
+            raise FmuBuildError(f"variable {name!r} is a {typ.tag}: only Reals carry units")
+
+    # FMI 2.0 element order: UnitDefinitions, TypeDefinitions, LogCategories,
+    # DefaultExperiment, VendorAnnotations, ModelVariables, ModelStructure
+    if used_units:
+        ud = Element("UnitDefinitions")
+        for u in used_units:
+            ue = SubElement(ud, "Unit", name=u)
+            SubElement(ue, "BaseUnit", {k: str(v) for k, v in units_table[u].items()})
+        pos = list(root).index(cs) + 1
+        root.insert(pos, ud)
+    if default_experiment:
+        old = root.find("DefaultExperiment")
+        if old is not None:
+            root.remove(old)
+        de = Element("DefaultExperiment", {k: repr(float(v)) for k, v in default_experiment.items()})
+        root.insert(list(root).index(variables), de)
+
+    outputs = [sv.get("name") for sv in svs if sv.get("causality") == "output"]
+    known_initial = {sv.get("name") for sv in svs
+                     if sv.get("causality") in ("input", "parameter")}
+    inputs = {sv.get("name") for sv in svs if sv.get("causality") == "input"}
+
+    structure = root.find("ModelStructure")
+    for child in list(structure):
+        structure.remove(child)
+    if outputs:
+        out_el = SubElement(structure, "Outputs")
+        for o in outputs:
+            deps = _deps(output_dependencies, o, "output_dependencies")
+            bad = [d for d in deps if d not in inputs]
+            if bad:
+                raise FmuBuildError(f"output {o!r}: direct dependencies must be inputs, got {bad}")
+            SubElement(out_el, "Unknown", index=str(index[o]),
+                       dependencies=" ".join(str(index[d]) for d in sorted(deps, key=index.get)))
+        init_el = SubElement(structure, "InitialUnknowns")
+        for o in outputs:
+            deps = _deps(initial_deps, o, "initial_unknown_dependencies")
+            bad = [d for d in deps if d not in known_initial]
+            if bad:
+                raise FmuBuildError(f"output {o!r}: initial dependencies must be inputs or "
+                                    f"parameters, got {bad}")
+            SubElement(init_el, "Unknown", index=str(index[o]),
+                       dependencies=" ".join(str(index[d]) for d in sorted(set(deps), key=index.get)))
+    for sv in svs:
+        if sv.get("causality") == "output" and sv.get("initial") is None:
+            sv.set("initial", "calculated")
+
+
+def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequence[str] = (),
+              config: dict | None = None, meta: Mapping[str, tuple], output_dependencies: Deps,
+              initial_unknown_dependencies: Deps, model_name: str | None = None,
+              description: str | None = None, model_options: Mapping[str, bool] | None = None,
+              default_experiment: Mapping[str, float] | None = None,
+              extra_units: Mapping[str, Mapping[str, int]] | None = None,
+              validate: bool = True) -> Path:
+    """Build an isolated, fully described FMI 2.0 CS FMU (see the module docstring).
+
+    Returns
+    -------
+    Path
+        The written FMU.
+
+    Raises
+    ------
+    FmuBuildError
+        Bad arguments, incomplete ``meta``/dependencies, unwritable output, or validation
+        problems (listed in the message).
+    """
+    import pythonfmu  # build-time only
+    from pythonfmu.osutil import get_platform  # noqa: F401  (ensures a pythonfmu with binaries)
+
+    slave_source = Path(slave_source)
+    if not slave_source.is_file() or slave_source.suffix != ".py":
+        raise FmuBuildError(f"slave_source must be an existing .py file, got {slave_source}")
+    if not re.fullmatch(r"[A-Za-z_]\w*", class_name or ""):
+        raise FmuBuildError(f"class_name must be a Python/C identifier, got {class_name!r}")
+    output = Path(output)
+    if output.suffix != ".fmu":
+        raise FmuBuildError(f"output must be a .fmu file path, got {output}")
+    slave_text = slave_source.read_text(encoding="utf-8")
+    pattern = re.compile(r"^class (\w+)\(\s*Fmi2Slave\s*\)\s*:", re.M)
+    found = pattern.findall(slave_text)
+    if not found or found[0] != class_name:
+        raise FmuBuildError(
+            f"pythonfmu's binary takes the first line matching 'class X(Fmi2Slave):' in "
+            f"{slave_source.name}; found {found}, need {class_name!r} first")
+
+    config = {} if config is None else dict(config)
+    packages = {name: _package_files(name) for name in bundled_packages}
+    pfmu_root = Path(pythonfmu.__file__).parent
+    packages_all = dict(packages)
+    packages_all["pythonfmu"] = [(f.relative_to(pfmu_root), f.read_text(encoding="utf-8"))
+                                 for f in sorted(pfmu_root.glob("*.py"))]
+    digest = _build_hash(slave_text, packages_all, config)
+    prefix = f"{PREFIX_STEM}{digest}_"
+    renames = {name: prefix + name for name in packages_all}
+    module_name = prefix + slave_source.stem
+    config = dict(config, build_id=prefix, slave_module=module_name)
+
+    units_table = dict(UNITS)
+    units_table.update({k: dict(v) for k, v in (extra_units or {}).items()})
+    options = dict(_DEFAULT_OPTIONS)
+    options.update(model_options or {})
+    bad_opts = sorted(set(options) - set(_DEFAULT_OPTIONS))
+    if bad_opts:
+        raise FmuBuildError(f"unknown model_options {bad_opts}; known {sorted(_DEFAULT_OPTIONS)}")
+
+    with tempfile.TemporaryDirectory(prefix="gaw_fmubuild_") as tmp:
+        res = Path(tmp)
+        for name, files in packages_all.items():
+            for rel, text in files:
+                dest = res / renames[name] / rel
+                dest.parent.mkdir(parents=True, exist_ok=True)
+                dest.write_text(rewrite_imports(text, renames), encoding="utf-8")
+        (res / f"{module_name}.py").write_text(rewrite_imports(slave_text, renames),
+                                               encoding="utf-8")
+        (res / CONFIG_FILE).write_text(json.dumps(config, indent=1, sort_keys=True),
+                                       encoding="utf-8")
+        (res / "slavemodule.txt").write_text(module_name, encoding="utf-8")
+
+        # instantiate once from the bundled copy to get pythonfmu's XML
+        sys.path.insert(0, str(res))
+        try:
+            importlib.invalidate_caches()
+            mod = importlib.import_module(module_name)
+            cls = getattr(mod, class_name)
+            instance = cls(instance_name="build", resources=str(res))
+            root = instance.to_xml({k: v for k, v in options.items()})
+        except FmuBuildError:
+            raise
+        except Exception as exc:
+            raise FmuBuildError(f"instantiating {class_name} at build time failed: "
+                                f"{type(exc).__name__}: {exc}") from exc
+        finally:
+            sys.path.remove(str(res))
+            for key in [k for k in sys.modules if k.startswith(prefix)]:
+                del sys.modules[key]
+        model_identifier = root.find("CoSimulation").get("modelIdentifier")
+        _complete_model_description(root, meta, output_dependencies,
+                                    initial_unknown_dependencies, options, default_experiment,
+                                    description, model_name, units_table)
+        xml = parseString(tostring(root, "UTF-8")).toprettyxml(encoding="UTF-8")
+
+        try:
+            output.parent.mkdir(parents=True, exist_ok=True)
+            tmp_out = output.with_name(output.name + ".part")
+            with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as zf:
+                zf.writestr("modelDescription.xml", xml)
+                for f in sorted(res.rglob("*")):
+                    if f.is_file() and "__pycache__" not in f.parts:
+                        zf.write(f, arcname=(Path("resources") / f.relative_to(res)).as_posix())
+                bins = pfmu_root / "resources" / "binaries"
+                for f in sorted(bins.rglob("*")):
+                    if f.suffix in (".so", ".dll", ".dylib"):
+                        rel = f.relative_to(bins)
+                        zf.write(f, arcname=(Path("binaries") / rel.parent /
+                                             f"{model_identifier}{f.suffix}").as_posix())
+            tmp_out.replace(output)
+        except OSError as exc:
+            raise FmuBuildError(f"cannot write the FMU to {output}: {exc.strerror or exc}") from exc
+
+    if validate:
+        from fmpy.validation import validate_fmu
+        problems = validate_fmu(str(output))
+        if problems:
+            raise FmuBuildError(f"{output} fails fmpy validation: {problems}")
+    return output
+
+
+def build_id_of(fmu_path) -> str:
+    """The ``_gaw_<hash>_`` prefix of the bundled modules of a built FMU."""
+    with zipfile.ZipFile(fmu_path) as zf:
+        cfg = json.loads(zf.read(f"resources/{CONFIG_FILE}").decode("utf-8"))
+    return cfg["build_id"]

@@ -1,0 +1,237 @@
+"""The plant as a stepped model (used by the plant FMU) and an in-process sample-and-hold loop.
+
+:class:`PlantModel` holds everything the plant FMU needs between communication points -- the
+chain, the time, ``q``, ``qd`` and the outputs derived from them -- checks its inputs, and
+advances by exactly one call of :func:`plant_fmu.integrate.step` per communication step.
+The FMU wrapper (:mod:`plant_fmu.fmu_slave`) only registers variables and calls
+:meth:`PlantModel.advance`; :func:`simulate_plant` runs the same arithmetic in-process, so the
+FMU and the library loop agree bit for bit.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable, Sequence, Union
+
+import numpy as np
+
+from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, IntegrationError, step
+from .mechanics import LinkChain, ParameterError, default_parameters
+
+__all__ = ["PlantModel", "PlantStepError", "default_start", "simulate_plant"]
+
+
+class PlantStepError(ArithmeticError):
+    """A communication step was refused (non-finite input or state); the state is unchanged."""
+
+
+def default_start(n: int):
+    """Default initial state ``(q_start, qd_start)`` of the plant FMU for n links.
+
+    * n = 4: the start of the default walking scenario, ``q = (0.3, -0.1, pi - 0.5, 0.1)``
+      (stance shin leaning 0.3 rad, stance knee -0.1, hip pi - 0.5, swing knee +0.1).
+    * n = 2: the compass-gait stance ``q = (0.3, pi - 0.6)`` (both legs 0.3 rad from the
+      vertical, the swing leg hanging down).
+    * other n: the straight chain leaning 0.3 rad, ``q = (0.3, 0, ..., 0)``.
+
+    Velocities are zero.
+    """
+    n = LinkChain.default(n).n  # validates n
+    if n == 4:
+        q = [0.3, -0.1, math.pi - 0.5, 0.1]
+    elif n == 2:
+        q = [0.3, math.pi - 0.6]
+    else:
+        q = [0.3] + [0.0] * (n - 1)
+    return np.array(q, dtype=float), np.zeros(n)
+
+
+def _finite_vector(name: str, value, n: int) -> np.ndarray:
+    arr = np.array(value, dtype=float).reshape(-1)
+    if arr.size != n:
+        raise ParameterError(f"{name} must have {n} entries, got {arr.size}")
+    for i, v in enumerate(arr, start=1):
+        if not math.isfinite(v):
+            raise ParameterError(f"{name}[{i}] = {v} must be finite")
+    return arr
+
+
+def _positive(name, value, unit):
+    try:
+        value = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name} must be a number, got {value!r}") from exc
+    if not (math.isfinite(value) and value > 0):
+        raise ParameterError(f"{name} = {value} {unit} must be finite and > 0")
+    return value
+
+
+class PlantModel:
+    """The n-link plant between communication points.
+
+    Parameters
+    ----------
+    chain : LinkChain
+    q0, qd0 : array_like, shape (n,)
+        Initial state [rad], [rad/s]; must be finite (the message names ``q_start[i]`` /
+        ``qd_start[i]``, the FMU parameters).
+    max_substep : float
+        Largest internal substep of :func:`plant_fmu.integrate.step` [s] (finite, > 0).
+    tol : float
+        Local error tolerance of :func:`plant_fmu.integrate.step` [-] (finite, > 0).
+    t0 : float
+        Initial time [s].
+
+    Attributes
+    ----------
+    time, q, qd, x, y, energy
+        Current time and state and the outputs derived from it (link ends [m], energy [J]).
+    """
+
+    def __init__(self, chain: LinkChain, q0, qd0, max_substep: float = DEFAULT_MAX_SUBSTEP,
+                 t0: float = 0.0, tol: float = DEFAULT_TOL):
+        self.chain = chain
+        n = chain.n
+        q0 = _finite_vector("q_start", q0, n)
+        qd0 = _finite_vector("qd_start", qd0, n)
+        self.max_substep = _positive("max_substep", max_substep, "s")
+        self.tol = _positive("tol", tol, "(relative and absolute)")
+        self.time = float(t0)
+        self._commit(q0, qd0)
+
+    @classmethod
+    def from_parameters(cls, m, l, lc, J, g, q_start, qd_start,
+                        max_substep: float = DEFAULT_MAX_SUBSTEP, tol: float = DEFAULT_TOL,
+                        t0: float = 0.0):
+        """Validate every parameter (errors name it, e.g. ``m[2] = -1.0 kg ...``) and build."""
+        return cls(LinkChain(m, l, lc, J, g), q_start, qd_start, max_substep, t0, tol)
+
+    @property
+    def n(self) -> int:
+        return self.chain.n
+
+    def _commit(self, q, qd):
+        x, y = self.chain.link_ends(q)
+        e = self.chain.energy(q, qd)
+        self.q, self.qd, self.x, self.y, self.energy = q, qd, x, y, e
+
+    def advance(self, t: float, h: float, tau) -> None:
+        """Advance from ``t`` by ``h`` with the torques ``tau`` (joints 2..n) held.
+
+        Raises
+        ------
+        PlantStepError
+            For a non-finite or wrongly sized torque, a bad step size, or a step whose state or
+            outputs are non-finite.  The message names the variable and the time; the state is
+            left unchanged.
+        """
+        n = self.n
+        tau = np.array(tau, dtype=float).reshape(-1)
+        if tau.size != n - 1:
+            raise PlantStepError(f"tau must have {n - 1} entries (joints 2..{n}), got {tau.size}")
+        for i, v in enumerate(tau, start=2):
+            if not math.isfinite(v):
+                raise PlantStepError(f"input tau[{i}] = {v} N.m is not finite at t = {t!r} s; "
+                                     f"step refused, state kept")
+        if not (math.isfinite(h) and h > 0):
+            raise PlantStepError(f"communication step size h = {h!r} s at t = {t!r} s must be "
+                                 f"finite and > 0")
+        try:
+            q, qd = step(self.chain, self.q, self.qd, tau, h, self.max_substep, self.tol)
+        except IntegrationError as exc:
+            bad = self._nonfinite_names(getattr(exc, "q", None), getattr(exc, "qd", None))
+            raise PlantStepError(
+                f"state {bad} became non-finite integrating from t = {t!r} s over h = {h!r} s "
+                f"(tau = {tau.tolist()} N.m; integrator: {exc}); "
+                f"step refused, state kept at t = {t!r} s") from exc
+        x, y = self.chain.link_ends(q)
+        e = self.chain.energy(q, qd)
+        if not math.isfinite(e):
+            raise PlantStepError(f"output energy = {e} J is not finite at t = {t + h!r} s; "
+                                 f"step refused, state kept at t = {t!r} s")
+        self.q, self.qd, self.x, self.y, self.energy = q, qd, x, y, e
+        self.time = t + h
+
+    def _nonfinite_names(self, q, qd) -> str:
+        if q is None or qd is None:
+            return f"(q[1..{self.n}], qd[1..{self.n}])"
+        names = [f"q[{i}]" for i, v in enumerate(np.asarray(q), 1) if not math.isfinite(v)]
+        names += [f"qd[{i}]" for i, v in enumerate(np.asarray(qd), 1) if not math.isfinite(v)]
+        return ", ".join(names) or f"(q, qd)"
+
+    # ------------------------------------------------------------------ state save/restore
+    def get_state(self) -> dict:
+        """A JSON-able snapshot of everything that evolves or was set (exact floats)."""
+        p = self.chain.parameters()
+        return {
+            "time": self.time,
+            "q": [float(v) for v in self.q],
+            "qd": [float(v) for v in self.qd],
+            "max_substep": self.max_substep,
+            "tol": self.tol,
+            "chain": {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray))
+                          else float(v)) for k, v in p.items()},
+        }
+
+    @classmethod
+    def from_state(cls, state: dict) -> "PlantModel":
+        """Rebuild a model from :meth:`get_state` (bitwise the same state and outputs)."""
+        c = state["chain"]
+        model = cls(LinkChain(c["m"], c["l"], c["lc"], c["J"], c["g"]), state["q"], state["qd"],
+                    state["max_substep"], state["time"], state["tol"])
+        return model
+
+
+TauSpec = Union[Sequence[float], np.ndarray, Callable[[float, np.ndarray, np.ndarray], Sequence[float]]]
+
+
+def simulate_plant(chain: LinkChain, q0, qd0, tau: TauSpec, h: float, steps: int,
+                   max_substep: float = DEFAULT_MAX_SUBSTEP, tol: float = DEFAULT_TOL,
+                   t0: float = 0.0) -> dict:
+    """Sample-and-hold simulation of the plant in-process, exactly as the plant FMU steps.
+
+    Parameters
+    ----------
+    chain : LinkChain
+    q0, qd0 : array_like, shape (n,)
+    tau : array_like of n-1 floats, or callable ``tau(t, q, qd)``
+        Torques for joints 2..n, held over each step (a callable is evaluated at the start
+        of every step, as a Gauss--Seidel master would).
+    h : float
+        Communication step [s].
+    steps : int
+        Number of steps.
+
+    Returns
+    -------
+    dict
+        ``t`` (steps+1,), ``q``, ``qd``, ``x``, ``y`` (steps+1, n), ``energy`` (steps+1,),
+        ``tau`` (steps, n-1).
+    """
+    model = PlantModel(chain, q0, qd0, max_substep, t0, tol)
+    n = chain.n
+    out = {k: np.empty((steps + 1, n)) for k in ("q", "qd", "x", "y")}
+    out["t"] = np.empty(steps + 1)
+    out["energy"] = np.empty(steps + 1)
+    out["tau"] = np.empty((steps, n - 1))
+
+    def record(k):
+        out["t"][k] = model.time
+        out["q"][k], out["qd"][k], out["x"][k], out["y"][k] = model.q, model.qd, model.x, model.y
+        out["energy"][k] = model.energy
+
+    record(0)
+    t = t0
+    for k in range(steps):
+        u = tau(t, model.q.copy(), model.qd.copy()) if callable(tau) else tau
+        out["tau"][k] = u
+        model.advance(t, h, u)
+        t = t0 + (k + 1) * h
+        model.time = t
+        record(k + 1)
+    return out
+
+
+def default_plant(n: int) -> PlantModel:
+    """The plant FMU's default model for n links (default parameters and start)."""
+    q0, qd0 = default_start(n)
+    return PlantModel(LinkChain(**default_parameters(n)), q0, qd0)
