@@ -24,7 +24,8 @@ This builder therefore
    from the ``resources`` keyword argument pythonfmu passes to its constructor;
 4. instantiates the slave once at build time (from the bundled copy) to get pythonfmu's model
    description, then completes it: ``UnitDefinitions`` and a ``unit`` on every Real, a
-   ``description`` on every variable, ``ModelStructure/Outputs`` with ``dependencies`` and
+   ``description`` on every variable, exact (``repr``) Real start values (pythonfmu writes 16
+   digits, which do not round-trip every double), ``ModelStructure/Outputs`` with ``dependencies`` and
    ``ModelStructure/InitialUnknowns`` with ``dependencies``, the co-simulation capability flags;
 5. zips the FMU with pythonfmu's prebuilt binaries (linux64, win64) and validates it with
    ``fmpy.validation.validate_fmu`` (a non-empty list of problems raises :class:`FmuBuildError`).
@@ -372,6 +373,10 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
             cls = getattr(mod, class_name)
             instance = cls(instance_name="build", resources=str(res))
             root = instance.to_xml({k: v for k, v in options.items()})
+            # pythonfmu writes Real starts with 16 significant digits, which does not
+            # round-trip every double: keep the exact values (repr) instead
+            starts = {v.name: v.start for v in instance.vars.values()
+                      if type(v).__name__ == "Real" and getattr(v, "start", None) is not None}
         except FmuBuildError:
             raise
         except Exception as exc:
@@ -382,6 +387,9 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
             for key in [k for k in sys.modules if k.startswith(prefix)]:
                 del sys.modules[key]
         model_identifier = root.find("CoSimulation").get("modelIdentifier")
+        for sv in root.find("ModelVariables"):
+            if sv[0].tag == "Real" and sv.get("name") in starts:
+                sv[0].set("start", repr(float(starts[sv.get("name")])))
         _complete_model_description(root, meta, output_dependencies,
                                     initial_unknown_dependencies, options, default_experiment,
                                     description, model_name, units_table)

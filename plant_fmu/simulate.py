@@ -140,8 +140,8 @@ class PlantModel:
         except IntegrationError as exc:
             bad = self._nonfinite_names(getattr(exc, "q", None), getattr(exc, "qd", None))
             raise PlantStepError(
-                f"state {bad} became non-finite integrating from t = {t!r} s over h = {h!r} s "
-                f"(tau = {tau.tolist()} N.m; integrator: {exc}); "
+                f"state {bad} diverged or became non-finite integrating from t = {t!r} s over "
+                f"h = {h!r} s (tau = {tau.tolist()} N.m; integrator: {exc}); "
                 f"step refused, state kept at t = {t!r} s") from exc
         x, y = self.chain.link_ends(q)
         e = self.chain.energy(q, qd)
