@@ -1,0 +1,324 @@
+"""The pseudo-passive reference step (55) (issue 3, item 5).
+
+With ``w_r = 0`` (ERRATA item 5):
+
+    xi4_r = (xi3(T) - xi3(0)) / T                       (constant)
+    xi3_r(t) = xi3(0) + xi4_r t                         (linear: x_com moves at constant speed)
+    xi2_r(t) = xi2(0) + xi3(0) t + xi4_r t^2 / 2
+    xi1_r' = xi2_r / dbar11(qbar2)
+
+and the one free number ``xi2(0)`` (the initial angular momentum) is found so that
+``xi1_r(T) = xi1(q1(T), q_ga(T))``.  Instead of inverting ``(xi1, xi3) -> qbar`` pointwise,
+``(qbar1, qbar2)`` itself is integrated,
+
+    J(qbar) qbar_dot = (xi2_r(t) / dbar11(qbar2), xi4_r),
+
+with ``solve_ivp`` (DOP853, rtol 1e-12), so that continuity selects the right pre-image
+(ERRATA item 9).  ``xi2(0)`` is bracketed by a scan (an estimate from a constant-``dbar11``
+model, then geometrically growing steps towards the root) and refined by ``scipy.optimize.brentq``.
+If no sign change is found, :class:`NoBracketError` says so and what to change.
+
+:class:`ChebTable` holds Chebyshev fits on ``[0, T]`` of many columns at once, for fast run-time
+evaluation and exact differentiation of the series.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import chebyshev as C
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from .linearization import PartialLinearization
+
+__all__ = ["DesignError", "NoBracketError", "StepSpec", "ChebTable", "Reference",
+           "design_reference"]
+
+
+class DesignError(ValueError):
+    """The controller design is infeasible; the message names the condition, value and time."""
+
+
+class NoBracketError(DesignError):
+    """No initial angular momentum xi2(0) makes the pseudo-passive step end where it must."""
+
+
+@dataclass(frozen=True)
+class StepSpec:
+    """One step: duration and the end angles of the pivot and the GA joint.
+
+    Parameters
+    ----------
+    T : float
+        Step duration [s] (> 0).
+    q1_0, q1_T : float
+        Pivot angle q1 at the start and at the end [rad].
+    qga_0, qga_T : float
+        GA-joint angle at the start and at the end [rad] (must differ).
+    """
+
+    T: float
+    q1_0: float
+    q1_T: float
+    qga_0: float
+    qga_T: float
+
+    def __post_init__(self):
+        for name in ("T", "q1_0", "q1_T", "qga_0", "qga_T"):
+            v = getattr(self, name)
+            try:
+                ok = math.isfinite(float(v))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise DesignError(f"StepSpec.{name} must be a finite number, got {v!r}")
+        if self.T <= 0:
+            raise DesignError(f"StepSpec.T = {self.T} s must be > 0")
+        if self.qga_0 == self.qga_T:
+            raise DesignError(f"StepSpec: qga_0 and qga_T must differ (both {self.qga_0} rad)")
+
+
+class ChebTable:
+    """Chebyshev fits of several columns on ``[0, T]``.
+
+    Parameters
+    ----------
+    T : float
+    coef : ndarray, shape (degree + 1, ncols)
+    """
+
+    def __init__(self, T: float, coef: np.ndarray):
+        self.T = float(T)
+        self.coef = np.ascontiguousarray(coef)
+        self.k = np.arange(self.coef.shape[0], dtype=float)
+
+    @staticmethod
+    def nodes(T: float, count: int) -> np.ndarray:
+        """Chebyshev points of the first kind mapped to ``[0, T]`` (increasing)."""
+        x = -np.cos(np.pi * (np.arange(count) + 0.5) / count)
+        return 0.5 * T * (x + 1.0)
+
+    @classmethod
+    def fit(cls, T: float, t_nodes: np.ndarray, values: np.ndarray, degree: int) -> "ChebTable":
+        """Least-squares fit of ``values (len(t_nodes), ncols)`` sampled at ``t_nodes``."""
+        x = 2.0 * np.asarray(t_nodes) / T - 1.0
+        return cls(T, C.chebfit(x, np.asarray(values), degree))
+
+    def derivative(self, m: int = 1) -> "ChebTable":
+        """Table of the m-th time derivatives (the differentiated series)."""
+        return ChebTable(self.T, C.chebder(self.coef, m, scl=2.0 / self.T))
+
+    def __call__(self, t: float) -> np.ndarray:
+        """All columns at scalar ``t`` (clamped to ``[0, T]``), shape (ncols,)."""
+        x = 2.0 * t / self.T - 1.0
+        x = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+        return np.cos(self.k * math.acos(x)) @ self.coef
+
+    def many(self, t) -> np.ndarray:
+        """All columns at the times ``t`` (array), shape (len(t), ncols)."""
+        x = np.clip(2.0 * np.asarray(t, dtype=float) / self.T - 1.0, -1.0, 1.0)
+        return C.chebval(x, self.coef).T if self.coef.ndim == 2 else C.chebval(x, self.coef)
+
+
+class Reference:
+    """A designed pseudo-passive step (built by :func:`design_reference`).
+
+    Attributes
+    ----------
+    step : StepSpec
+    xi2_0, xi3_0, xi4 : float
+        Initial angular momentum, initial xi3 and the constant xi4 of the step.
+    xi1_0, xi1_T : float
+        xi1 at the start (0 by the lower limit of F plus q1(0)) and the target at T.
+    sol : OdeSolution
+        Dense solution of ``y = (qbar1, qbar2, xi1)`` on ``[0, T]``.
+    end_error : float
+        ``max(|qbar1(T) - q1(T)|, |qbar2(T) - q_ga(T)|)`` [rad].
+    evaluations : int
+        Number of trajectory integrations used by the design.
+    """
+
+    def __init__(self, lin, step, xi2_0, xi3_0, xi4, xi1_0, xi1_T, sol, evaluations):
+        self.lin = lin
+        self.step = step
+        self.T = step.T
+        self.xi2_0, self.xi3_0, self.xi4 = xi2_0, xi3_0, xi4
+        self.xi1_0, self.xi1_T = xi1_0, xi1_T
+        self.sol = sol
+        self.evaluations = evaluations
+        y = sol(self.T)
+        self.end_error = max(abs(y[0] - step.q1_T), abs(y[1] - step.qga_T))
+
+    def xi2(self, t):
+        return self.xi2_0 + self.xi3_0 * t + 0.5 * self.xi4 * t * t
+
+    def xi3(self, t):
+        return self.xi3_0 + self.xi4 * t
+
+    def qbar(self, t):
+        """``(qbar1, qbar2, qbar1_dot, qbar2_dot)`` of the reference at ``t`` (dense output)."""
+        y = self.sol(t)
+        d = _rhs(t, y, self.lin, self.xi2_0, self.xi3_0, self.xi4)
+        return y[0], y[1], d[0], d[1]
+
+    def xi(self, t):
+        """``xi_r(t)`` (4,): xi1 from the integrated state, xi2..xi4 analytic."""
+        return np.array([self.sol(t)[2], self.xi2(t), self.xi3(t), self.xi4])
+
+
+def _rhs(t, y, lin, xi2_0, xi3_0, xi4):
+    d11, d12, _, grad = lin.fast.first_row(y[0], y[1])
+    f = d12 / d11
+    det = -grad[1] + f * grad[0]
+    x1d = (xi2_0 + xi3_0 * t + 0.5 * xi4 * t * t) / d11
+    return np.array([(-grad[1] * x1d - f * xi4) / det, (grad[0] * x1d + xi4) / det, x1d])
+
+
+def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e-12,
+                     scan_rtol: float = 1e-9, max_scan: int = 40) -> Reference:
+    """Design the pseudo-passive step (55).
+
+    Parameters
+    ----------
+    lin : PartialLinearization
+        The GA's linearizing transformation (its F has lower limit ``step.qga_0``).
+    step : StepSpec
+    rtol : float
+        Relative tolerance of the final integrations (absolute tolerance ``rtol`` as well).
+    scan_rtol : float
+        Tolerance of the integrations used while scanning for a bracket.
+    max_scan : int
+        Largest number of scan integrations.
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    NoBracketError
+        If no sign change of the end condition is found.
+    DesignError
+        If the refined trajectory misses the end angles by more than 1e-8 rad.
+    """
+    T = step.T
+    fast = lin.fast
+    h_lo, h_hi = lin.domain
+    xi3_0 = -fast.gravity1(step.q1_0, step.qga_0)[0]
+    xi3_T = -fast.gravity1(step.q1_T, step.qga_T)[0]
+    xi4 = (xi3_T - xi3_0) / T
+    xi1_0 = step.q1_0 + lin.F(step.qga_0)
+    xi1_T = step.q1_T + lin.F(step.qga_T)
+    y0 = np.array([step.q1_0, step.qga_0, xi1_0])
+    count = [0]
+
+    def det_event(t, y, *a):
+        d11, d12, _, grad = fast.first_row(y[0], y[1])
+        return -grad[1] + d12 / d11 * grad[0]
+    det_event.terminal = True
+
+    def dom_event(t, y, *a):
+        return (y[1] - h_lo) * (h_hi - y[1])
+    dom_event.terminal = True
+
+    def run(p, tol, dense=False):
+        count[0] += 1
+        return solve_ivp(_rhs, (0.0, T), y0, method="DOP853", rtol=tol, atol=tol,
+                         args=(lin, p, xi3_0, xi4), events=(det_event, dom_event),
+                         dense_output=dense)
+
+    def resid(p, tol):
+        s = run(p, tol)
+        if s.status != 0 or s.t[-1] < T:
+            return math.nan
+        return s.y[2, -1] - xi1_T
+
+    # estimate with dbar11 frozen at its mean: xi1(T) - xi1(0) ~ (p T + xi3_0 T^2/2 + xi4 T^3/6)/d11
+    d11m = np.mean([fast.d11_d12(h)[0] for h in np.linspace(step.qga_0, step.qga_T, 5)])
+    p0 = ((xi1_T - xi1_0) * d11m - xi3_0 * T * T / 2 - xi4 * T ** 3 / 6) / T
+    scale = max(abs(p0), d11m * abs(step.q1_T - step.q1_0) / T, 1e-3)
+    r0 = resid(p0, scan_rtol)
+    tried = [(p0, r0)]
+    bracket = None
+    delta = 0.05 * scale
+    direction = 1.0
+    pa, ra = p0, r0
+    if math.isfinite(r0):
+        r1 = resid(p0 + delta, scan_rtol)
+        tried.append((p0 + delta, r1))
+        if math.isfinite(r1):
+            if r0 * r1 <= 0:
+                bracket = (p0, p0 + delta)
+            else:
+                slope = (r1 - r0) / delta
+                direction = -math.copysign(1.0, r0 * slope) if slope != 0 else 1.0
+    step_len = delta
+    k = 0
+    while bracket is None and count[0] < max_scan:
+        k += 1
+        if math.isfinite(ra):
+            pb = pa + direction * step_len
+            rb = resid(pb, scan_rtol)
+            tried.append((pb, rb))
+            if math.isfinite(rb) and ra * rb <= 0:
+                bracket = (min(pa, pb), max(pa, pb))
+                break
+            if math.isfinite(rb) and abs(rb) > abs(ra) and k > 2:
+                direction = -direction     # moving away from the root: turn round
+            if math.isfinite(rb):
+                pa, ra = pb, rb
+            step_len *= 1.6
+        else:
+            # the estimate itself fails (singular or leaves the domain): search both sides
+            for sgn in (1.0, -1.0):
+                pb = p0 + sgn * step_len
+                rb = resid(pb, scan_rtol)
+                tried.append((pb, rb))
+                if math.isfinite(rb):
+                    pa, ra = pb, rb
+                    break
+            step_len *= 1.6
+    if bracket is None:
+        fin = [(p, r) for p, r in tried if math.isfinite(r)]
+        info = (f"end-condition residuals xi1(T) - target ranged over "
+                f"[{min(r for _, r in fin):.3g}, {max(r for _, r in fin):.3g}]" if fin else
+                "every trial trajectory became singular (det d(xi1,xi3)/dqbar = 0) or left the "
+                "domain of the constraints")
+        raise NoBracketError(
+            f"no initial angular momentum xi2(0) brackets the end condition xi1(T) = "
+            f"{xi1_T:.6g} of the pseudo-passive step (tried xi2(0) in "
+            f"[{min(p for p, _ in tried):.4g}, {max(p for p, _ in tried):.4g}] kg m2/s; {info}). "
+            f"Change the step: its duration T, the end angles q1(0), q1(T), q_ga(0), q_ga(T), "
+            f"or the constraint excursions b")
+    a, b = bracket
+    # refine at the scan tolerance, then polish by secant steps at the final tolerance
+    # (the residual is smooth in xi2(0); brentq at the final tolerance is the fallback)
+    p = brentq(lambda v: resid(v, scan_rtol), a, b, xtol=1e-11 * scale, rtol=1e-14, maxiter=100)
+    dp = 1e-7 * scale
+    pa, pb = p, p + dp
+    fa, fb = resid(pa, rtol), resid(pb, rtol)
+    sol = None
+    if math.isfinite(fa) and math.isfinite(fb) and fb != fa:
+        p = pb - fb * (pb - pa) / (fb - fa)
+        sol = run(p, rtol, dense=True)
+        if sol.status != 0 or abs(sol.y[2, -1] - xi1_T) > 1e-11:
+            sol = None
+    if sol is None:
+        fa, fb = resid(a, rtol), resid(b, rtol)
+        if not (math.isfinite(fa) and math.isfinite(fb)) or fa * fb > 0:
+            raise NoBracketError(f"the bracket [{a:.6g}, {b:.6g}] of xi2(0) was lost at tight "
+                                 f"tolerance; change T or the end angles")
+        p = brentq(lambda v: resid(v, rtol), a, b, xtol=1e-15 * max(1.0, abs(a)), rtol=1e-15,
+                   maxiter=100)
+        sol = run(p, rtol, dense=True)
+    if sol.status != 0:
+        raise DesignError(f"the reference integration failed for xi2(0) = {p}: {sol.message}")
+    ref = Reference(lin, step, p, xi3_0, xi4, xi1_0, xi1_T, sol.sol, count[0])
+    if not ref.end_error <= 1e-8:
+        raise DesignError(
+            f"reference end condition: the step ends {ref.end_error:.3g} rad away from "
+            f"(q1(T), q_ga(T)) = ({step.q1_T}, {step.qga_T}) (limit 1e-8 rad); another pre-image "
+            f"of (xi1, xi3) was reached: change T or the end angles")
+    return ref
