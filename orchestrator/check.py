@@ -1,0 +1,451 @@
+"""Check a configuration against the FMUs' model descriptions, before anything runs.
+
+:func:`resolve_system` turns a :class:`~orchestrator.config.SystemConfig` into a
+:class:`ResolvedSystem`: every FMU read (``fmpy.read_model_description``),
+every name resolved to a value reference, the connections expanded and typed,
+the initialization sequence's variables found, the evaluation order fixed.
+All problems are collected and raised together as one
+:class:`~orchestrator.config.ConfigError`; warnings (an input left unconnected)
+are returned in :attr:`ResolvedSystem.warnings`.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import math
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .builtin import BuildError, builtin_fmu
+from .config import ConfigError, ComponentSpec, SystemConfig, _suggest, expand_endpoint, split_endpoint
+
+__all__ = ["ResolvedComponent", "ResolvedConnection", "ResolvedSystem", "resolve_system", "read_fmu"]
+
+_PY_TYPES = {"Real": (float, int), "Integer": (int,), "Enumeration": (int,), "Boolean": (bool,), "String": (str,)}
+
+
+@dataclass
+class ResolvedComponent:
+    """A component with its FMU read: model description, variables by name, name map."""
+
+    spec: ComponentSpec
+    path: Path
+    model_description: object
+    variables: dict
+    n_links: int | None = None
+    feedthrough: bool = True
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    def find(self, name: str):
+        """The ModelVariable for ``name`` (the FMU's own name, else a mapped canonical name), or None."""
+        if name in self.variables:
+            return self.variables[name]
+        actual = self.spec.name_map.to_actual(name)
+        return self.variables.get(actual)
+
+    def canonical(self, actual: str) -> str:
+        """Canonical name of the FMU variable ``actual`` (itself when unmapped)."""
+        c = self.spec.name_map.to_canonical(actual)
+        return c if c is not None else actual
+
+
+@dataclass
+class ResolvedConnection:
+    source: str
+    source_var: object
+    target: str
+    target_var: object
+
+    def __str__(self):
+        return f"{self.source}.{self.source_var.name} -> {self.target}.{self.target_var.name}"
+
+
+@dataclass
+class ResolvedSystem:
+    """Everything the master needs, checked."""
+
+    config: SystemConfig
+    components: dict[str, ResolvedComponent]
+    connections: list[ResolvedConnection]
+    order: list[str]
+    parameters: dict[str, list]            # component -> [(ModelVariable, value)]
+    reference_vars: list | None = None     # [(q_ref[i] var, qd_ref[i] var)] on the reference component
+    start_vars: list | None = None         # [(q_start[i] var, qd_start[i] var)] on the plant
+    n_links: int | None = None
+    guards: list = field(default_factory=list)   # [(GuardSpec, component, ModelVariable)]
+    record: list = field(default_factory=list)   # [(column, component, ModelVariable)]
+    warnings: list = field(default_factory=list)
+
+
+def read_fmu(path: Path, where: str):
+    """Read an FMU's model description; raise ConfigError saying what is wrong with the file."""
+    import fmpy
+    from fmpy import read_model_description
+
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{where}: FMU file {str(path)!r} does not exist")
+    if path.is_dir():
+        raise ConfigError(f"{where}: {str(path)!r} is a folder, not an FMU file")
+    if path.stat().st_size == 0:
+        raise ConfigError(f"{where}: {str(path)!r} is empty, not an FMU")
+    if not zipfile.is_zipfile(path):
+        raise ConfigError(f"{where}: {str(path)!r} is not an FMU (not a zip archive)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+            names = zf.namelist()
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise ConfigError(f"{where}: {str(path)!r} is not a readable FMU (truncated or corrupt archive: {e})") from None
+    if bad is not None:
+        raise ConfigError(f"{where}: {str(path)!r} is corrupt (bad member {bad!r})")
+    if "modelDescription.xml" not in names:
+        raise ConfigError(f"{where}: {str(path)!r} is not an FMU (no modelDescription.xml in the archive)")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as e:  # fmpy raises plain exceptions for bad XML
+        raise ConfigError(f"{where}: {str(path)!r} has an unreadable modelDescription.xml: {e}") from None
+    if md.fmiVersion != "2.0":
+        raise ConfigError(f"{where}: {str(path)!r} is an FMI {md.fmiVersion} FMU; this orchestrator runs FMI 2.0 "
+                          "co-simulation FMUs")
+    if md.coSimulation is None:
+        raise ConfigError(f"{where}: {str(path)!r} has no co-simulation interface (model exchange only); "
+                          "the orchestrator needs a co-simulation FMU")
+    try:
+        platforms = fmpy.supported_platforms(str(path))
+    except Exception:  # pragma: no cover
+        platforms = []
+    if fmpy.platform not in platforms:
+        raise ConfigError(f"{where}: {str(path)!r} has no binary for this platform ({fmpy.platform}); it has "
+                          f"{', '.join(platforms) or 'none'}")
+    return md
+
+
+def _component_path(spec: ComponentSpec) -> Path:
+    if spec.builtin is not None:
+        try:
+            return builtin_fmu(spec.builtin, spec.links)
+        except BuildError as e:
+            raise ConfigError(f"[components.{spec.name}]: {e}") from None
+    return Path(spec.fmu)
+
+
+def _count_links(comp: ResolvedComponent, causality: str) -> int:
+    n = 0
+    while True:
+        v = comp.find(f"q[{n + 1}]")
+        if v is None or v.causality != causality:
+            return n
+        n += 1
+
+
+def _has_feedthrough(md) -> bool:
+    inputs = [v for v in md.modelVariables if v.causality == "input"]
+    if not inputs:
+        return False
+    for unknown in md.outputs:
+        if unknown.dependencies is None:  # not declared: may depend on everything
+            return True
+        if any(d.causality == "input" for d in unknown.dependencies):
+            return True
+    return False
+
+
+def _unknown(comp: ResolvedComponent, name: str, where: str) -> str:
+    mapped = comp.spec.name_map.to_actual(name)
+    via = f" (mapped to {mapped!r} by [components.{comp.name}.names])" if mapped != name else ""
+    return (f"{where}: unknown variable {comp.name}.{name}{via}{_suggest(mapped, comp.variables)}"
+            f"{'' if _suggest(mapped, comp.variables) else ' (no similar name in ' + comp.path.name + ')'}")
+
+
+def _check_value(var, value, where: str) -> str | None:
+    kinds = _PY_TYPES.get(var.type, ())
+    if isinstance(value, bool) and var.type != "Boolean":
+        return f"{where}: type mismatch: {var.name} is {var.type}, got the boolean {value!r}"
+    if not isinstance(value, kinds):
+        return f"{where}: type mismatch: {var.name} is {var.type}, got {type(value).__name__} {value!r}"
+    if var.type == "Real" and not math.isfinite(float(value)):
+        return f"{where}: {var.name} = {value!r} is not finite"
+    return None
+
+
+def _topological_order(config: SystemConfig, comps: dict, conns: list, problems: list) -> list[str]:
+    if config.simulation.order is not None:
+        return list(config.simulation.order)
+    names = list(comps)
+    deps = {n: set() for n in names}  # n must come after deps[n]
+    for c in conns:
+        if comps[c.target].feedthrough and c.source != c.target:
+            deps[c.target].add(c.source)
+    order: list[str] = []
+    remaining = list(names)
+    while remaining:
+        ready = [n for n in remaining if deps[n] <= set(order)]
+        if not ready:
+            problems.append("algebraic loop: the components " + ", ".join(remaining) + " feed each other through "
+                            "direct feedthrough; set simulation.order explicitly to break it")
+            return order + remaining
+        order.append(ready[0])
+        remaining.remove(ready[0])
+    return order
+
+
+def resolve_system(config: SystemConfig) -> ResolvedSystem:
+    """Read every FMU and check the configuration against the model descriptions.
+
+    Raises
+    ------
+    ConfigError
+        Listing every problem: missing or non-FMU file, no co-simulation, unknown
+        variable (with the closest names), causality or type mismatch, plant and
+        controller with a different number of links, missing initialization
+        variables, a doubly driven input, an algebraic loop.
+    """
+    problems: list[str] = []
+    warnings: list[str] = []
+    comps: dict[str, ResolvedComponent] = {}
+    for name, spec in config.components.items():
+        where = f"[components.{name}]"
+        try:
+            path = _component_path(spec)
+            md = read_fmu(path, where)
+        except ConfigError as e:
+            problems.extend(e.problems)
+            continue
+        variables = {v.name: v for v in md.modelVariables}
+        comps[name] = ResolvedComponent(spec=spec, path=path, model_description=md, variables=variables,
+                                        feedthrough=_has_feedthrough(md))
+    if problems:
+        raise ConfigError(problems)
+
+    # Number of links of the plant (outputs q[i]) and of the controller (inputs q[i]).
+    for comp in comps.values():
+        if comp.spec.role == "plant":
+            comp.n_links = _count_links(comp, "output")
+        elif comp.spec.role == "controller":
+            comp.n_links = _count_links(comp, "input")
+    plant = next((c for c in comps.values() if c.spec.role == "plant"), None)
+    ctrl = next((c for c in comps.values() if c.spec.role == "controller"), None)
+    n_links = None
+    if plant is not None and ctrl is not None and plant.n_links and ctrl.n_links and plant.n_links != ctrl.n_links:
+        problems.append(f"plant and controller have a different number of links: {plant.name} has N = "
+                        f"{plant.n_links} (outputs q[1]..q[{plant.n_links}]), {ctrl.name} has N = {ctrl.n_links} "
+                        f"(inputs q[1]..q[{ctrl.n_links}])")
+    for c in (plant, ctrl):
+        if c is not None and c.spec.links is not None and c.n_links and c.n_links != c.spec.links:
+            problems.append(f"[components.{c.name}]: links = {c.spec.links} but the FMU has N = {c.n_links}")
+    if plant is not None and plant.n_links:
+        n_links = plant.n_links
+    elif ctrl is not None and ctrl.n_links:
+        n_links = ctrl.n_links
+
+    # Connections.
+    conns: list[ResolvedConnection] = []
+    if config.connections is None:
+        if plant is None or ctrl is None:
+            problems.append("no [[connections]] given and no plant/controller pair for the standard wiring: "
+                            "add [[connections]] tables with from = \"a.y\", to = \"b.u\"")
+            pairs = []
+        else:
+            n = n_links or 0
+            pairs = [(f"{plant.name}.q[{i}]", f"{ctrl.name}.q[{i}]") for i in range(1, n + 1)]
+            pairs += [(f"{plant.name}.qd[{i}]", f"{ctrl.name}.qd[{i}]") for i in range(1, n + 1)]
+            pairs += [(f"{ctrl.name}.tau[{i}]", f"{plant.name}.tau[{i}]") for i in range(2, n + 1)]
+    else:
+        pairs = []
+        for i, cs in enumerate(config.connections):
+            where = f"connections[{i}]"
+            try:
+                src, dst = expand_endpoint(cs.source, where), expand_endpoint(cs.target, where)
+            except ConfigError as e:
+                problems.extend(e.problems)
+                continue
+            if len(src) != len(dst):
+                problems.append(f"{where}: {cs.source!r} expands to {len(src)} variables but {cs.target!r} "
+                                f"to {len(dst)}")
+                continue
+            pairs += [(f"{a}.{b}", f"{c}.{d}") for (a, b), (c, d) in zip(src, dst)]
+    driven: dict[tuple, str] = {}
+    for src, dst in pairs:
+        where = f"connection {src} -> {dst}"
+        ends = []
+        for endpoint, causality in ((src, "output"), (dst, "input")):
+            comp_name, var_name = split_endpoint(endpoint, where)
+            if comp_name not in comps:
+                problems.append(f"{where}: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
+                ends.append(None)
+                continue
+            comp = comps[comp_name]
+            var = comp.find(var_name)
+            if var is None:
+                problems.append(_unknown(comp, var_name, where))
+                ends.append(None)
+                continue
+            if var.causality != causality:
+                problems.append(f"{where}: causality mismatch: {comp_name}.{var.name} is {var.causality}, "
+                                f"a connection {'starts at an output' if causality == 'output' else 'ends at an input'}")
+                ends.append(None)
+                continue
+            ends.append((comp_name, var))
+        if None in ends:
+            continue
+        (sc, sv), (tc, tv) = ends
+        if sv.type != tv.type:
+            problems.append(f"{where}: type mismatch: {sc}.{sv.name} is {sv.type}, {tc}.{tv.name} is {tv.type}")
+            continue
+        key = (tc, tv.name)
+        if key in driven:
+            problems.append(f"{where}: {tc}.{tv.name} is already driven by {driven[key]}")
+            continue
+        driven[key] = f"{sc}.{sv.name}"
+        conns.append(ResolvedConnection(sc, sv, tc, tv))
+    for comp in comps.values():
+        for v in comp.variables.values():
+            if v.causality == "input" and (comp.name, v.name) not in driven:
+                warnings.append(f"input {comp.name}.{v.name} is not connected: it keeps its start value "
+                                f"{v.start if v.start is not None else '(none)'}")
+
+    # Parameters and start values.
+    params: dict[str, list] = {name: [] for name in comps}
+    for name, comp in comps.items():
+        for key, value in comp.spec.parameters.items():
+            where = f"[components.{name}.parameters]"
+            var = comp.find(key)
+            if var is None:
+                problems.append(_unknown(comp, key, where))
+                continue
+            if var.causality not in ("parameter", "input") or var.variability == "constant":
+                problems.append(f"{where}: causality mismatch: {name}.{var.name} is {var.causality} "
+                                f"({var.variability}); only parameters and inputs can be set")
+                continue
+            msg = _check_value(var, value, where)
+            if msg:
+                problems.append(msg)
+                continue
+            params[name].append((var, value))
+
+    # Initialization sequence.
+    init = config.initialization
+    resolved = ResolvedSystem(config=config, components=comps, connections=conns, order=[], parameters=params,
+                              n_links=n_links, warnings=warnings)
+    plant_c = comps.get(init.plant) if init.plant else None
+    ref_c = comps.get(init.reference) if init.reference else None
+    if ref_c is not None:
+        if plant_c is None:
+            problems.append("initialization.reference needs a plant to start (initialization.plant)")
+        elif not n_links:
+            problems.append(f"initialization: cannot tell the number of links of {plant_c.name} (no outputs "
+                            "q[1], q[2], ...: map them in [components.NAME.names])")
+        else:
+            refs = []
+            for i in range(1, n_links + 1):
+                pair = []
+                for base in ("q_ref", "qd_ref"):
+                    v = ref_c.find(f"{base}[{i}]")
+                    if v is None:
+                        problems.append(_unknown(ref_c, f"{base}[{i}]", "initialization (reference start)")
+                                        + "; map it in [components.%s.names] or set initialization.reference = "
+                                        "\"none\" to start the plant from its own start values" % ref_c.name)
+                    elif v.type != "Real":
+                        problems.append(f"initialization: {ref_c.name}.{v.name} is {v.type}, expected Real")
+                    pair.append(v)
+                refs.append(tuple(pair))
+            resolved.reference_vars = refs
+    if plant_c is not None and (ref_c is not None or init.perturbation):
+        n = n_links or 0
+        starts = []
+        for i in range(1, n + 1):
+            pair = []
+            for base in ("q_start", "qd_start"):
+                v = plant_c.find(f"{base}[{i}]")
+                needed = ref_c is not None or f"{base[:-6]}[{i}]" in init.perturbation
+                if v is None:
+                    if needed:
+                        problems.append(_unknown(plant_c, f"{base}[{i}]", "initialization (plant start)"))
+                elif v.causality != "parameter" or v.type != "Real":
+                    problems.append(f"initialization: causality mismatch: {plant_c.name}.{v.name} is "
+                                    f"{v.causality} {v.type}; the plant's start must be a Real parameter")
+                    v = None
+                pair.append(v)
+            starts.append(tuple(pair))
+        resolved.start_vars = starts
+        for key in init.perturbation:
+            idx = int(key[key.index("[") + 1:-1])
+            if idx < 1 or idx > n:
+                problems.append(f"initialization.perturbation: {key} is out of range: the plant has N = {n} links")
+        if ref_c is not None:
+            for var, _ in params[plant_c.name]:
+                if any(var is v for pair in starts for v in pair):
+                    warnings.append(f"{plant_c.name}.{var.name} set in parameters is overridden by the "
+                                    f"initialization sequence (reference start of {ref_c.name})")
+
+    # Guards.
+    for i, g in enumerate(config.guards):
+        where = f"guards[{i}]"
+        try:
+            comp_name, var_name = split_endpoint(g.variable, where)
+        except ConfigError as e:
+            problems.extend(e.problems)
+            continue
+        if comp_name not in comps:
+            problems.append(f"{where}: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
+            continue
+        var = comps[comp_name].find(var_name)
+        if var is None:
+            problems.append(_unknown(comps[comp_name], var_name, where))
+            continue
+        if var.type != "Real":
+            problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}, a guard needs a Real")
+            continue
+        resolved.guards.append((g, comp_name, var))
+
+    # Recording: outputs by default; column = canonical name, prefixed when ambiguous.
+    picked = []
+    patterns = config.record if config.record is not None else [f"{n}.*" for n in comps]
+    for pat in patterns:
+        try:
+            comp_name, var_pat = split_endpoint(pat, "record")
+        except ConfigError as e:
+            problems.extend(e.problems)
+            continue
+        if comp_name not in comps:
+            problems.append(f"record: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
+            continue
+        comp = comps[comp_name]
+        if any(ch in var_pat for ch in "*?["):
+            direct = comp.find(var_pat) if "[" in var_pat else None
+            if direct is not None:
+                hits = [direct]
+            else:
+                hits = [v for v in comp.variables.values() if fnmatch.fnmatchcase(v.name, var_pat)
+                        or fnmatch.fnmatchcase(comp.canonical(v.name), var_pat)]
+                if var_pat == "*":
+                    hits = [v for v in hits if v.causality == "output"]
+        else:
+            v = comp.find(var_pat)
+            if v is None:
+                problems.append(_unknown(comp, var_pat, "record"))
+                continue
+            hits = [v]
+        for v in hits:
+            if v.type in ("Real", "Integer", "Boolean", "Enumeration") and (comp_name, v) not in \
+                    [(c, x) for c, x in picked]:
+                picked.append((comp_name, v))
+    counts: dict[str, int] = {}
+    for comp_name, v in picked:
+        col = comps[comp_name].canonical(v.name)
+        counts[col] = counts.get(col, 0) + 1
+    for comp_name, v in picked:
+        col = comps[comp_name].canonical(v.name)
+        if counts[col] > 1:
+            col = f"{comp_name}.{col}"
+        resolved.record.append((col, comp_name, v))
+
+    resolved.order = _topological_order(config, comps, conns, problems)
+    if problems:
+        raise ConfigError(problems)
+    return resolved

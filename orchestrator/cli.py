@@ -1,0 +1,259 @@
+"""Command line: ``ga-walker`` / ``python -m orchestrator``.
+
+Commands: ``run``, ``build``, ``validate``, ``plot`` (``--help`` on each).
+Exit codes: 0 success; 1 a run that did not complete (an FMU failure or a
+guard), or a build that failed; 2 bad input (configuration, FMU file, step
+size, stop time, output folder), with nothing written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_RUN_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def _err(msg: str) -> None:
+    print(f"ga-walker: error: {msg}", file=sys.stderr)
+
+
+def _parse_value(text: str):
+    low = text.strip().lower()
+    if low in ("true", "false"):
+        return low == "true"
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="ga-walker",
+        description="Co-simulate the GA-embedding walking controller and the n-link plant FMUs "
+                    "(or FMUs from other tools) with fmpy.",
+        epilog="Exit codes: 0 success, 1 run stopped early or build failed, 2 bad input.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    r = sub.add_parser("run", help="co-simulate a system (default: the 4-link default scenario)",
+                       description="Co-simulate a system configuration (TOML). Without CONFIG, runs the embedded "
+                                   "default: the 4-link step of the default scenario (T = 0.5 s, h = 1 ms, "
+                                   "Gauss-Seidel). Writes results.csv, summary.json, fig3_errors.png, "
+                                   "fig4_stick_figures.png and step.gif into --out.")
+    r.add_argument("config", nargs="?", help="system configuration (.toml); default: the embedded default system")
+    r.add_argument("--out", "-o", default="results", help="output folder (default: ./results)")
+    r.add_argument("--step", type=float, help="communication step size h [s] (overrides the configuration)")
+    r.add_argument("--stop", type=float, help="stop time [s]")
+    r.add_argument("--start", type=float, help="start time [s]")
+    r.add_argument("--ordering", choices=["gauss-seidel", "jacobi"], help="signal exchange ordering")
+    r.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
+                   help="set a parameter or start value, e.g. --set controller.theta=24 (repeatable)")
+    r.add_argument("--no-plots", action="store_true", help="write only results.csv and summary.json")
+    r.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    r.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary table")
+
+    b = sub.add_parser("build", help="build the project's plant and controller FMUs for N links",
+                       description="Build the project's FMUs (in a subprocess) into a folder, then validate them "
+                                   "with fmpy.")
+    b.add_argument("--links", "-n", type=int, default=4, help="number of links N >= 2 (default 4)")
+    b.add_argument("--out", "-o", default="fmus", help="output folder (default: ./fmus)")
+    b.add_argument("--only", choices=["plant", "controller"], help="build only this FMU")
+
+    v = sub.add_parser("validate", help="validate FMUs (fmpy) and check a configuration against them",
+                       description="Check a system configuration against its FMUs' model descriptions and run "
+                                   "fmpy.validation.validate_fmu on each FMU. Exit 2 on any problem.")
+    v.add_argument("config", nargs="?", help="system configuration (.toml); default: the embedded default")
+    v.add_argument("--fmu", action="append", default=[], help="also validate this FMU file (repeatable)")
+
+    pl = sub.add_parser("plot", help="draw the pictures from a results CSV",
+                        description="Draw fig3_errors.png, fig4_stick_figures.png and step.gif from a results "
+                                    "CSV written by `run` (its summary.json, if next to it, gives the link "
+                                    "lengths; otherwise they are measured from x[i], y[i]).")
+    pl.add_argument("csv", help="results CSV")
+    pl.add_argument("--out", "-o", help="output folder (default: the CSV's folder)")
+    pl.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    return p
+
+
+def _progress_bar(quiet: bool):
+    if quiet:
+        return None, None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None, None
+    state = {"bar": None, "last": 0}
+
+    def update(k, total):
+        if state["bar"] is None:
+            # delay: the bar appears only for runs longer than about a second
+            state["bar"] = tqdm(total=total, unit="step", delay=1.0, file=sys.stderr, leave=False,
+                                desc="co-simulating")
+        state["bar"].update(k - state["last"])
+        state["last"] = k
+
+    def close():
+        if state["bar"] is not None:
+            state["bar"].close()
+
+    return update, close
+
+
+def _cmd_run(args) -> int:
+    from .api import check_output_dir, write_outputs
+    from .check import resolve_system
+    from .config import load_config
+    from .master import Master
+    from .results import format_summary, summarize
+
+    for name, val in (("--step", args.step), ("--stop", args.stop), ("--start", args.start)):
+        if val is not None and not math.isfinite(val):
+            _err(f"{name} must be a finite number, got {val}")
+            return EXIT_BAD_INPUT
+    overrides = {}
+    for item in args.set:
+        key, eq, val = item.partition("=")
+        if not eq or "." not in key:
+            _err(f"--set {item!r}: expected COMPONENT.VARIABLE=VALUE")
+            return EXIT_BAD_INPUT
+        overrides[key.strip()] = _parse_value(val)
+    cfg = load_config(args.config)
+    cfg = cfg.with_overrides(step_size=args.step, stop_time=args.stop, start_time=args.start,
+                             ordering=args.ordering, parameters=overrides or None)
+    out = check_output_dir(args.out)
+    system = resolve_system(cfg)
+    for w in system.warnings:
+        print(f"ga-walker: warning: {w}", file=sys.stderr)
+    update, close = _progress_bar(args.quiet)
+    try:
+        result = Master(system).run(progress=update)
+    finally:
+        if close:
+            close()
+    files = write_outputs(result, out, plots=not args.no_plots, gif=not args.no_gif)
+    if not args.quiet:
+        print(format_summary(summarize(result)))
+        for reason in files.get("skipped", []):
+            print(f"ga-walker: note: skipped {reason}", file=sys.stderr)
+        print("wrote: " + ", ".join(str(v) for k, v in files.items() if k != "skipped"))
+    if result.status != 0:
+        print(f"ga-walker: run stopped at t = {result.t_stop:.6g} s: {result.message} "
+              f"(results up to t = {result.time[-1] if len(result.time) else float('nan'):.6g} s written)",
+              file=sys.stderr)
+        return EXIT_RUN_FAILED
+    return EXIT_OK
+
+
+def _cmd_build(args) -> int:
+    from fmpy.validation import validate_fmu
+
+    from .builtin import build_fmu
+    if args.links < 2:
+        _err(f"--links must be >= 2, got {args.links}")
+        return EXIT_BAD_INPUT
+    from .api import check_output_dir
+    out = check_output_dir(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    kinds = [args.only] if args.only else ["plant", "controller"]
+    status = EXIT_OK
+    for kind in kinds:
+        path = build_fmu(kind, args.links, out / f"{kind}_{args.links}links.fmu")
+        problems = validate_fmu(str(path))
+        print(f"built {path}" + ("" if not problems else f" -- fmpy validation: {'; '.join(problems)}"))
+        if problems:
+            status = EXIT_RUN_FAILED
+    return status
+
+
+def _cmd_validate(args) -> int:
+    from fmpy.validation import validate_fmu
+
+    from .check import read_fmu, resolve_system
+    from .config import ConfigError, load_config
+    problems = []
+    for f in args.fmu:
+        try:
+            read_fmu(Path(f), f"--fmu {f}")
+        except ConfigError as e:
+            problems.extend(e.problems)
+            continue
+        problems.extend(f"{f}: {p}" for p in validate_fmu(f))
+    try:
+        system = resolve_system(load_config(args.config))
+    except ConfigError as e:
+        problems.extend(e.problems)
+        system = None
+    if system is not None:
+        for name, comp in system.components.items():
+            probs = validate_fmu(str(comp.path))
+            problems.extend(f"{name} ({comp.path.name}): {p}" for p in probs)
+            print(f"{name}: {comp.path} ({comp.model_description.modelName}, N = {comp.n_links}): "
+                  f"{'valid' if not probs else str(len(probs)) + ' problem(s)'}")
+        for w in system.warnings:
+            print(f"ga-walker: warning: {w}", file=sys.stderr)
+        print(f"configuration {system.config.source}: {len(system.connections)} connections, "
+              f"evaluation order {' -> '.join(system.order)}, {system.config.simulation.ordering}")
+    for p in problems:
+        _err(p)
+    return EXIT_BAD_INPUT if problems else EXIT_OK
+
+
+def _cmd_plot(args) -> int:
+    from .plots import make_plots
+    from .results import read_results
+    csv = Path(args.csv)
+    if not csv.is_file():
+        _err(f"results file {str(csv)!r} does not exist")
+        return EXIT_BAD_INPUT
+    try:
+        result = read_results(csv)
+    except Exception as e:  # read_csv raises plain exceptions on malformed files
+        _err(f"cannot read {str(csv)!r} as a results CSV: {e}")
+        return EXIT_BAD_INPUT
+    out = Path(args.out) if args.out else csv.parent
+    from .api import check_output_dir
+    check_output_dir(out)
+    out.mkdir(parents=True, exist_ok=True)
+    made = make_plots(result, out, gif=not args.no_gif)
+    for reason in made.pop("skipped", []):
+        print(f"ga-walker: note: skipped {reason}", file=sys.stderr)
+    if not made:
+        _err("nothing to plot in this file")
+        return EXIT_BAD_INPUT
+    print("wrote: " + ", ".join(str(v) for v in made.values()))
+    return EXIT_OK
+
+
+def main(argv=None) -> int:
+    """Entry point of ``ga-walker`` and ``python -m orchestrator``; returns the exit code."""
+    from .builtin import BuildError
+    from .config import ConfigError
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    handler = {"run": _cmd_run, "build": _cmd_build, "validate": _cmd_validate, "plot": _cmd_plot}[args.command]
+    try:
+        return handler(args)
+    except ConfigError as e:
+        for p in e.problems:
+            _err(p)
+        return EXIT_BAD_INPUT
+    except BuildError as e:
+        _err(str(e))
+        return EXIT_RUN_FAILED
+    except KeyboardInterrupt:
+        _err("interrupted")
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

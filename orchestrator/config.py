@@ -1,0 +1,593 @@
+"""System configuration of a co-simulation: components, connections, step, initialization.
+
+A configuration is a small TOML file (format 1, documented in
+``docs/orchestrator_readme_section.md``) or the equivalent mapping. Parsing
+checks the file's own consistency (types, keys, step sizes, times); the check
+against the FMUs' model descriptions is done by :mod:`orchestrator.check`.
+
+The configuration never refers to the project's Python packages: a component
+is an FMU file, or ``builtin = "plant" | "controller"`` with ``links = N``,
+meaning the project's own FMU, built in a subprocess and cached
+(:mod:`orchestrator.builtin`).
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+__all__ = [
+    "ConfigError",
+    "ComponentSpec",
+    "ConnectionSpec",
+    "GuardSpec",
+    "InitializationSpec",
+    "SimulationSpec",
+    "SystemConfig",
+    "NameMap",
+    "load_config",
+    "default_config",
+    "builtin_config",
+    "expand_endpoint",
+    "ORDERINGS",
+]
+
+ORDERINGS = ("gauss-seidel", "jacobi")
+BUILTIN_KINDS = ("plant", "controller")
+ROLES = ("plant", "controller", "other")
+
+
+class ConfigError(ValueError):
+    """A configuration (or the FMUs it names) cannot be simulated.
+
+    Parameters
+    ----------
+    problems : str or list of str
+        One message per problem; ``str(error)`` joins them, one per line.
+    """
+
+    def __init__(self, problems):
+        if isinstance(problems, str):
+            problems = [problems]
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+def _suggest(name: str, candidates, n: int = 3) -> str:
+    """`` (did you mean 'a', 'b'?)`` or an empty string."""
+    close = difflib.get_close_matches(name, list(candidates), n=n, cutoff=0.5)
+    if not close:
+        return ""
+    return " (did you mean " + ", ".join(repr(c) for c in close) + "?)"
+
+
+def _check_keys(table: Mapping, allowed, where: str, problems: list) -> None:
+    for key in table:
+        if key not in allowed:
+            problems.append(f"{where}: unknown key {key!r}{_suggest(key, allowed)}; allowed: {', '.join(allowed)}")
+
+
+class NameMap:
+    """Map the orchestrator's canonical names (``q[3]``) to a component's own names.
+
+    Entries of the ``names`` table are either exact (``"q[1]" = "angle_1"``)
+    or patterns with ``{i}`` standing for an integer index on both sides
+    (``"q[{i}]" = "angle_{i}"``). Exact entries win over patterns.
+
+    Parameters
+    ----------
+    names : mapping of str to str
+        Canonical name (or pattern) -> the component's variable name (or pattern).
+    """
+
+    def __init__(self, names: Mapping[str, str] | None = None):
+        self.exact: dict[str, str] = {}
+        self.patterns: list[tuple[re.Pattern, str, re.Pattern, str]] = []
+        for key, value in (names or {}).items():
+            if "{i}" in key:
+                if "{i}" not in value:
+                    raise ConfigError(f"names: pattern {key!r} maps to {value!r}, which lacks '{{i}}'")
+                self.patterns.append((self._regex(key), value, self._regex(value), key))
+            else:
+                self.exact[key] = value
+        self.reverse_exact = {v: k for k, v in self.exact.items()}
+
+    @staticmethod
+    def _regex(pattern: str) -> re.Pattern:
+        parts = pattern.split("{i}")
+        return re.compile("^" + r"(\d+)".join(re.escape(p) for p in parts) + "$")
+
+    def to_actual(self, canonical: str) -> str:
+        """The component's name for ``canonical`` (``canonical`` itself if unmapped)."""
+        if canonical in self.exact:
+            return self.exact[canonical]
+        for regex, value, _, _ in self.patterns:
+            m = regex.match(canonical)
+            if m:
+                return value.replace("{i}", m.group(1))
+        return canonical
+
+    def to_canonical(self, actual: str) -> str | None:
+        """The canonical name of the component's variable ``actual``, or None if unmapped."""
+        if actual in self.reverse_exact:
+            return self.reverse_exact[actual]
+        for _, _, regex, key in self.patterns:
+            m = regex.match(actual)
+            if m:
+                return key.replace("{i}", m.group(1))
+        return None
+
+    def __bool__(self):
+        return bool(self.exact or self.patterns)
+
+
+@dataclass
+class ComponentSpec:
+    """One FMU of the system.
+
+    Attributes
+    ----------
+    name : str
+        Instance name, used in connections (``plant.q[1]``).
+    fmu : Path or None
+        Path of the FMU file (absolute, or relative to the configuration file).
+    builtin : {"plant", "controller"} or None
+        The project's own FMU instead of a file (then ``links`` is required).
+    links : int or None
+        Number of links N of a builtin component.
+    role : {"plant", "controller", "other"}
+        What the initialization sequence and the summary take it for.
+    parameters : dict
+        Start values set after instantiation (parameters, inputs), by name.
+    names : dict
+        Canonical name -> this FMU's name (see :class:`NameMap`).
+    """
+
+    name: str
+    fmu: Path | None = None
+    builtin: str | None = None
+    links: int | None = None
+    role: str = "other"
+    parameters: dict = field(default_factory=dict)
+    names: dict = field(default_factory=dict)
+
+    @property
+    def name_map(self) -> NameMap:
+        return NameMap(self.names)
+
+
+@dataclass
+class ConnectionSpec:
+    """``from`` (an output) drives ``to`` (an input); endpoints ``component.variable``.
+
+    An endpoint may hold one index range, ``q[1..4]`` or ``angle_{1..4}``, which
+    expands to one connection per index (both ends must expand alike).
+    """
+
+    source: str
+    target: str
+
+
+@dataclass
+class GuardSpec:
+    """Stop the run when ``variable`` (``component.name``) leaves [min, max]."""
+
+    variable: str
+    min: float | None = None
+    max: float | None = None
+    description: str = ""
+
+
+@dataclass
+class InitializationSpec:
+    """The initialization sequence.
+
+    Attributes
+    ----------
+    reference : str or None
+        Component initialized first whose ``q_ref[i]``, ``qd_ref[i]`` (canonical
+        names, mapped through its ``names``) at t0 give the plant's start. None:
+        the plant starts from its own ``q_start[i]``, ``qd_start[i]`` values.
+    plant : str or None
+        Component whose ``q_start[i]``, ``qd_start[i]`` are set.
+    perturbation : dict
+        Canonical ``q[i]`` / ``qd[i]`` -> offset added to the plant's start.
+    """
+
+    reference: str | None = None
+    plant: str | None = None
+    perturbation: dict = field(default_factory=dict)
+
+
+@dataclass
+class SimulationSpec:
+    """Communication grid and ordering: t_k = start_time + k * step_size."""
+
+    start_time: float = 0.0
+    stop_time: float = 0.5
+    step_size: float = 1e-3
+    ordering: str = "gauss-seidel"
+    order: list | None = None
+    record_every: int = 1
+
+    @property
+    def n_steps(self) -> int:
+        """Number of communication steps K; the last point is start_time + K*step_size >= stop_time."""
+        ratio = (self.stop_time - self.start_time) / self.step_size
+        return max(1, int(math.ceil(round(ratio, 9))))
+
+
+@dataclass
+class SystemConfig:
+    """A whole system: components (in declaration order), connections, guards, recording."""
+
+    components: dict[str, ComponentSpec]
+    simulation: SimulationSpec = field(default_factory=SimulationSpec)
+    connections: list[ConnectionSpec] | None = None
+    initialization: InitializationSpec = field(default_factory=InitializationSpec)
+    guards: list[GuardSpec] = field(default_factory=list)
+    record: list[str] | None = None
+    base_dir: Path = field(default_factory=Path.cwd)
+    source: str = "<mapping>"
+
+    def with_overrides(self, step_size=None, stop_time=None, start_time=None, ordering=None,
+                       parameters: Mapping[str, Any] | None = None) -> "SystemConfig":
+        """A copy with the given simulation settings replaced, checked like the file's own.
+
+        ``parameters`` maps ``component.variable`` to a value.
+        """
+        new = copy.deepcopy(self)
+        sim = new.simulation
+        if step_size is not None:
+            sim.step_size = step_size
+        if stop_time is not None:
+            sim.stop_time = stop_time
+        if start_time is not None:
+            sim.start_time = start_time
+        if ordering is not None:
+            sim.ordering = ordering
+        problems: list[str] = []
+        for key, value in (parameters or {}).items():
+            comp, _, var = key.partition(".")
+            if comp not in new.components or not var:
+                problems.append(f"parameter override {key!r}: expected component.variable with a component among "
+                                f"{', '.join(new.components)}{_suggest(comp, new.components)}")
+                continue
+            new.components[comp].parameters[var] = value
+        _check_simulation(sim, problems)
+        if problems:
+            raise ConfigError(problems)
+        return new
+
+    def by_role(self, role: str) -> list[str]:
+        return [name for name, c in self.components.items() if c.role == role]
+
+
+def _number(value, where: str, problems: list) -> float | None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        problems.append(f"{where} must be a number, got {value!r}")
+        return None
+    return float(value)
+
+
+def _check_simulation(sim: SimulationSpec, problems: list) -> None:
+    h = sim.step_size
+    if not isinstance(h, (int, float)) or isinstance(h, bool) or not math.isfinite(h) or h <= 0:
+        problems.append(f"simulation.step_size must be a finite number > 0, got {h!r}")
+    for key in ("start_time", "stop_time"):
+        v = getattr(sim, key)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            problems.append(f"simulation.{key} must be a finite number, got {v!r}")
+    if not problems and sim.stop_time <= sim.start_time:
+        problems.append(f"simulation.stop_time ({sim.stop_time!r}) must be after start_time ({sim.start_time!r})")
+    if not problems and (sim.stop_time - sim.start_time) / h > 1e8:
+        problems.append(f"simulation: {(sim.stop_time - sim.start_time) / h:.3g} communication steps is too many "
+                        "(more than 1e8); increase step_size")
+    if sim.ordering not in ORDERINGS:
+        problems.append(f"simulation.ordering must be one of {', '.join(ORDERINGS)}, got {sim.ordering!r}"
+                        f"{_suggest(str(sim.ordering), ORDERINGS)}")
+    if not isinstance(sim.record_every, int) or isinstance(sim.record_every, bool) or sim.record_every < 1:
+        problems.append(f"simulation.record_every must be an integer >= 1, got {sim.record_every!r}")
+
+
+_RANGE = re.compile(r"(\[|\{)(\d+)\.\.(\d+)(\]|\})")
+
+
+def split_endpoint(endpoint: str, where: str) -> tuple[str, str]:
+    """``"plant.q[1]"`` -> ``("plant", "q[1]")``; the component is what precedes the first dot."""
+    comp, dot, var = str(endpoint).partition(".")
+    if not dot or not comp or not var:
+        raise ConfigError(f"{where}: {endpoint!r} is not of the form component.variable")
+    return comp, var
+
+
+def expand_endpoint(endpoint: str, where: str = "connection") -> list[tuple[str, str]]:
+    """Expand one index range: ``plant.q[1..3]`` -> ``[(plant, q[1]), (plant, q[2]), (plant, q[3])]``.
+
+    ``x_{1..2}`` expands to ``x_1``, ``x_2`` (braces dropped).
+    """
+    comp, var = split_endpoint(endpoint, where)
+    m = _RANGE.search(var)
+    if not m:
+        return [(comp, var)]
+    if _RANGE.search(var, m.end()):
+        raise ConfigError(f"{where}: {endpoint!r} has more than one index range")
+    a, b = int(m.group(2)), int(m.group(3))
+    if b < a:
+        raise ConfigError(f"{where}: empty index range {a}..{b} in {endpoint!r}")
+    keep = m.group(1) == "["
+    out = []
+    for i in range(a, b + 1):
+        idx = f"[{i}]" if keep else str(i)
+        out.append((comp, var[:m.start()] + idx + var[m.end():]))
+    return out
+
+
+_TOP_KEYS = ("format", "simulation", "components", "connections", "initialization", "guards", "record")
+_SIM_KEYS = ("start_time", "stop_time", "step_size", "ordering", "order", "record_every")
+_COMP_KEYS = ("fmu", "builtin", "links", "role", "parameters", "names")
+_INIT_KEYS = ("reference", "plant", "perturbation")
+_GUARD_KEYS = ("variable", "min", "max", "description")
+
+
+def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str = "<mapping>") -> SystemConfig:
+    """Build a :class:`SystemConfig` from the parsed TOML mapping (format 1).
+
+    Raises
+    ------
+    ConfigError
+        Listing every problem found (unknown keys with suggestions, wrong types,
+        bad step size or times, unknown component names).
+    """
+    problems: list[str] = []
+    base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: a configuration is a table, got {type(data).__name__}")
+    _check_keys(data, _TOP_KEYS, source, problems)
+    fmt = data.get("format", 1)
+    if fmt != 1:
+        problems.append(f"{source}: format = {fmt!r} is not supported (this orchestrator reads format 1)")
+
+    sim_t = data.get("simulation", {})
+    sim = SimulationSpec()
+    if not isinstance(sim_t, Mapping):
+        problems.append("[simulation] must be a table")
+        sim_t = {}
+    _check_keys(sim_t, _SIM_KEYS, "[simulation]", problems)
+    for key in ("start_time", "stop_time", "step_size"):
+        if key in sim_t:
+            v = _number(sim_t[key], f"simulation.{key}", problems)
+            if v is not None:
+                setattr(sim, key, v)
+    if "ordering" in sim_t:
+        sim.ordering = str(sim_t["ordering"]).lower()
+    if "order" in sim_t:
+        sim.order = list(sim_t["order"])
+    if "record_every" in sim_t:
+        sim.record_every = sim_t["record_every"]
+    _check_simulation(sim, problems)
+
+    comps_t = data.get("components")
+    components: dict[str, ComponentSpec] = {}
+    if not isinstance(comps_t, Mapping) or not comps_t:
+        problems.append(f"{source}: [components] is missing or empty: name at least one FMU "
+                        "([components.plant] with fmu = \"...\" or builtin = \"plant\")")
+        comps_t = {}
+    for name, ct in comps_t.items():
+        where = f"[components.{name}]"
+        if not isinstance(ct, Mapping):
+            problems.append(f"{where} must be a table")
+            continue
+        if "." in name:
+            problems.append(f"{where}: a component name must not contain '.'")
+        _check_keys(ct, _COMP_KEYS, where, problems)
+        spec = ComponentSpec(name=name)
+        has_fmu, has_builtin = "fmu" in ct, "builtin" in ct
+        if has_fmu == has_builtin:
+            problems.append(f"{where}: give exactly one of fmu = \"path.fmu\" or builtin = \"plant\"|\"controller\"")
+        if has_fmu:
+            p = Path(str(ct["fmu"])).expanduser()
+            spec.fmu = p if p.is_absolute() else (base_dir / p)
+        if has_builtin:
+            kind = ct["builtin"]
+            if kind not in BUILTIN_KINDS:
+                problems.append(f"{where}: builtin = {kind!r} is not one of {', '.join(BUILTIN_KINDS)}"
+                                f"{_suggest(str(kind), BUILTIN_KINDS)}")
+            spec.builtin = kind
+            links = ct.get("links")
+            if isinstance(links, bool) or not isinstance(links, int) or links < 2:
+                problems.append(f"{where}: builtin components need links = N, an integer >= 2, got {links!r}")
+            spec.links = links
+        elif "links" in ct:
+            problems.append(f"{where}: links applies to builtin components only (an FMU file has its own N)")
+        role = ct.get("role", spec.builtin if spec.builtin in BUILTIN_KINDS else None)
+        if role is None:
+            role = name if name in ("plant", "controller") else "other"
+        if role not in ROLES:
+            problems.append(f"{where}: role = {role!r} is not one of {', '.join(ROLES)}{_suggest(str(role), ROLES)}")
+        spec.role = role
+        params = ct.get("parameters", {})
+        if not isinstance(params, Mapping):
+            problems.append(f"{where}.parameters must be a table")
+            params = {}
+        for k, v in params.items():
+            if not isinstance(v, (bool, int, float, str)):
+                problems.append(f"{where}.parameters: {k!r} = {v!r} is not a number, boolean or string")
+        spec.parameters = dict(params)
+        names = ct.get("names", {})
+        if not isinstance(names, Mapping) or not all(isinstance(v, str) for v in names.values()):
+            problems.append(f"{where}.names must be a table of strings (canonical name = \"its name\")")
+            names = {}
+        spec.names = dict(names)
+        try:
+            NameMap(spec.names)
+        except ConfigError as e:
+            problems.extend(f"{where}.{p}" for p in e.problems)
+        components[name] = spec
+
+    for role in ("plant", "controller"):
+        having = [n for n, c in components.items() if c.role == role]
+        if len(having) > 1:
+            problems.append(f"{source}: more than one component has role {role!r}: {', '.join(having)}")
+
+    if sim.order is not None:
+        for n in sim.order:
+            if n not in components:
+                problems.append(f"simulation.order: unknown component {n!r}{_suggest(str(n), components)}")
+        if sorted(sim.order) != sorted(components):
+            problems.append(f"simulation.order must list every component once: {', '.join(components)}")
+
+    connections = None
+    if "connections" in data:
+        connections = []
+        conns = data["connections"]
+        if not isinstance(conns, list):
+            problems.append("connections must be an array of tables ([[connections]] with from = ..., to = ...)")
+            conns = []
+        for i, ct in enumerate(conns):
+            where = f"connections[{i}]"
+            if not isinstance(ct, Mapping) or set(ct) != {"from", "to"}:
+                problems.append(f"{where}: needs exactly the keys from and to, got {ct!r}")
+                continue
+            connections.append(ConnectionSpec(str(ct["from"]), str(ct["to"])))
+
+    init_t = data.get("initialization", {})
+    init = InitializationSpec()
+    if not isinstance(init_t, Mapping):
+        problems.append("[initialization] must be a table")
+        init_t = {}
+    _check_keys(init_t, _INIT_KEYS, "[initialization]", problems)
+    plants, ctrls = [n for n, c in components.items() if c.role == "plant"], \
+        [n for n, c in components.items() if c.role == "controller"]
+    init.plant = init_t.get("plant", plants[0] if plants else None) or None
+    init.reference = init_t.get("reference", ctrls[0] if ctrls else None) or None
+    if init.reference in ("none", "None"):
+        init.reference = None
+    for key in ("plant", "reference"):
+        v = getattr(init, key)
+        if v is not None and v not in components:
+            problems.append(f"initialization.{key}: unknown component {v!r}{_suggest(str(v), components)}")
+    pert = init_t.get("perturbation", {})
+    if not isinstance(pert, Mapping):
+        problems.append("initialization.perturbation must be a table of \"q[i]\" = offset")
+        pert = {}
+    for k, v in pert.items():
+        if not re.match(r"^(q|qd)\[\d+\]$", k):
+            problems.append(f"initialization.perturbation: key {k!r} is not q[i] or qd[i]")
+        val = _number(v, f"initialization.perturbation.{k}", problems)
+        if val is not None and not math.isfinite(val):
+            problems.append(f"initialization.perturbation.{k} must be finite, got {v!r}")
+    if pert and init.plant is None:
+        problems.append("initialization.perturbation needs a plant (initialization.plant or a component with role plant)")
+    init.perturbation = {k: float(v) for k, v in pert.items() if isinstance(v, (int, float))}
+
+    guards = []
+    guards_t = data.get("guards", [])
+    if not isinstance(guards_t, list):
+        problems.append("guards must be an array of tables ([[guards]] with variable, min and/or max)")
+        guards_t = []
+    for i, gt in enumerate(guards_t):
+        where = f"guards[{i}]"
+        if not isinstance(gt, Mapping) or "variable" not in gt:
+            problems.append(f"{where}: needs variable = \"component.name\" and min and/or max")
+            continue
+        _check_keys(gt, _GUARD_KEYS, where, problems)
+        g = GuardSpec(variable=str(gt["variable"]), description=str(gt.get("description", "")))
+        for key in ("min", "max"):
+            if key in gt:
+                setattr(g, key, _number(gt[key], f"{where}.{key}", problems))
+        if g.min is None and g.max is None:
+            problems.append(f"{where}: give min and/or max")
+        guards.append(g)
+
+    record = data.get("record")
+    if record is not None:
+        if isinstance(record, Mapping):
+            _check_keys(record, ("variables",), "[record]", problems)
+            record = record.get("variables")
+        if not isinstance(record, list) or not all(isinstance(r, str) for r in record):
+            problems.append("record.variables must be an array of \"component.pattern\" strings")
+            record = None
+
+    if problems:
+        raise ConfigError(problems)
+    return SystemConfig(components=components, simulation=sim, connections=connections,
+                        initialization=init, guards=guards, record=record, base_dir=base_dir, source=source)
+
+
+def default_config() -> SystemConfig:
+    """The embedded default: the 4-link default scenario (``orchestrator/default_system.toml``)."""
+    text = resources.files("orchestrator").joinpath("default_system.toml").read_text(encoding="utf-8")
+    return config_from_mapping(tomllib.loads(text), base_dir=Path.cwd(), source="<embedded default system>")
+
+
+def builtin_config(links: int = 4, stop_time: float = 0.5, step_size: float = 1e-3) -> SystemConfig:
+    """The project's controller driving the project's plant for ``links`` links.
+
+    For ``links == 4`` this is the default scenario; for other N it uses the
+    builtin FMUs' defaults, no perturbation, and a guard on the hip ``y[N//2] >= 0``.
+    """
+    if links == 4:
+        cfg = default_config()
+        return cfg.with_overrides(step_size=step_size, stop_time=stop_time)
+    data = {
+        "simulation": {"stop_time": stop_time, "step_size": step_size},
+        "components": {"controller": {"builtin": "controller", "links": links},
+                       "plant": {"builtin": "plant", "links": links}},
+        "guards": [{"variable": f"plant.y[{max(1, links // 2)}]", "min": 0.0, "description": "hip above the ground"}],
+    }
+    return config_from_mapping(data, source=f"<builtin {links}-link system>")
+
+
+def load_config(source=None) -> SystemConfig:
+    """Read a configuration.
+
+    Parameters
+    ----------
+    source : None, str, Path, mapping or SystemConfig
+        None: the embedded default system. A path: a TOML file (``.toml``; relative
+        FMU paths in it are relative to the file's folder). A mapping: the
+        parsed TOML content. A SystemConfig is returned unchanged.
+
+    Raises
+    ------
+    ConfigError
+        When the file is missing, unreadable, not TOML, or inconsistent.
+    """
+    if source is None:
+        return default_config()
+    if isinstance(source, SystemConfig):
+        return source
+    if isinstance(source, Mapping):
+        return config_from_mapping(source)
+    path = Path(source)
+    if not path.exists():
+        raise ConfigError(f"configuration file {str(path)!r} does not exist")
+    if path.is_dir():
+        raise ConfigError(f"configuration {str(path)!r} is a folder, not a file")
+    if path.suffix.lower() == ".ssp":
+        from .ssp import config_from_ssp  # noqa: WPS433 - optional format
+        return config_from_ssp(path)
+    if path.suffix.lower() == ".fmu":
+        raise ConfigError(f"{str(path)!r} is an FMU, not a system configuration: write a .toml that names it "
+                          "(see `ga-walker run --help`)")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"cannot read configuration {str(path)!r}: {e}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"configuration {str(path)!r} is not valid TOML: {e}") from None
+    return config_from_mapping(data, base_dir=path.resolve().parent, source=str(path))

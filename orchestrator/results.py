@@ -1,0 +1,196 @@
+"""Simulation results: the result object, the CSV file, the summary metrics.
+
+The CSV follows the FMI cross-check format that ``fmpy.util.read_csv`` reads:
+a header of quoted names (``"time","q[1]",...``) and one line per recorded
+communication point, every value printed with 17 significant digits (so a
+float64 survives the round trip exactly).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["SimulationResult", "write_csv", "read_results", "summarize", "format_summary", "STATUS_TEXT"]
+
+STATUS_TEXT = {0: "completed", 1: "stopped by a guard", -1: "failed"}
+
+
+@dataclass
+class SimulationResult:
+    """Outcome of a co-simulation, in the manner of ``scipy.integrate.solve_ivp``.
+
+    Attributes
+    ----------
+    time : ndarray, shape (K,)
+        Recorded communication points t_k = t0 + k*h (up to the last good one).
+    values : dict of str to ndarray, shape (K,)
+        Recorded variables by column name (the canonical name such as ``q[1]``,
+        or ``component.name`` when two components share it).
+    status : int
+        0: reached the stop time; 1: a guard stopped the run; -1: a failure
+        (an FMU returned error or discard, or an output was not finite).
+    message : str
+        Human-readable reason, with the time.
+    t_stop : float or None
+        Time of the guard event or failure (None on success).
+    columns : dict of str to str
+        Column name -> ``component.variable`` (the FMU's own name).
+    info : dict
+        Step size, ordering, number of links, link lengths (from the plant's
+        ``l[i]`` parameters), warnings, wall time, real-time factor.
+    """
+
+    time: np.ndarray
+    values: dict
+    status: int = 0
+    message: str = ""
+    t_stop: float | None = None
+    columns: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        """True when the run reached the stop time."""
+        return self.status == 0
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name == "time":
+            return self.time
+        return self.values[name]
+
+    def __contains__(self, name: str) -> bool:
+        return name == "time" or name in self.values
+
+    @property
+    def names(self) -> list:
+        return list(self.values)
+
+    def to_structured(self) -> np.ndarray:
+        """A structured array (``time`` then every column), the layout of ``fmpy.simulate_fmu``."""
+        dtype = [("time", np.float64)] + [(n, np.float64) for n in self.values]
+        out = np.empty(len(self.time), dtype=dtype)
+        out["time"] = self.time
+        for n, v in self.values.items():
+            out[n] = v
+        return out
+
+    def summary(self) -> dict:
+        """The summary metrics (see :func:`summarize`)."""
+        return summarize(self)
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v)) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+
+
+def write_csv(result: SimulationResult, path) -> Path:
+    """Write ``time`` and every recorded column to ``path`` (readable by ``fmpy.util.read_csv``)."""
+    path = Path(path)
+    names = list(result.values)
+    cols = [np.asarray(result.time, dtype=float)] + [np.asarray(result.values[n], dtype=float) for n in names]
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        f.write(",".join(f'"{n}"' for n in ["time"] + names) + "\n")
+        for row in zip(*cols):
+            f.write(",".join(_fmt(v) for v in row) + "\n")
+    return path
+
+
+def read_results(csv_path) -> SimulationResult:
+    """Read a results CSV (with ``fmpy.util.read_csv``) and its ``summary.json`` if next to it."""
+    from fmpy.util import read_csv
+
+    csv_path = Path(csv_path)
+    data = read_csv(str(csv_path))
+    names = [n for n in data.dtype.names if n != "time"]
+    res = SimulationResult(time=np.asarray(data["time"], dtype=float),
+                           values={n: np.asarray(data[n], dtype=float) for n in names})
+    meta = csv_path.with_name("summary.json")
+    if meta.is_file():
+        try:
+            m = json.loads(meta.read_text(encoding="utf-8"))
+            res.info = m.get("info", {})
+            res.status = m.get("status", 0)
+            res.message = m.get("message", "")
+            res.columns = m.get("columns", {})
+        except (ValueError, OSError):
+            pass
+    return res
+
+
+def _links(result: SimulationResult) -> int:
+    n = 0
+    while f"q[{n + 1}]" in result.values:
+        n += 1
+    return n
+
+
+def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
+    """Summary metrics of a run; a metric is None when its variables were not recorded.
+
+    Returns
+    -------
+    dict
+        ``final_e`` (e[1..4] at the last point), ``V_ratio`` (V at the end over V at
+        t0), ``max_abs_q_err_final`` and ``max_abs_q_err_run`` (max over joints of
+        \\|q - q_ref\\| at the end, and over the whole run), ``q_err_final`` (per joint),
+        ``min_foot_height`` (lowest y[N] on (t0 + 0.05 T, t0 + 0.95 T), T the
+        planned duration), ``t_final``, ``wall_time``, ``real_time_factor``
+        (simulated time / wall time), ``status``, ``message``.
+    """
+    t = result.time
+    v = result.values
+    out: dict = {"status": result.status, "message": result.message,
+                 "t_final": float(t[-1]) if len(t) else None}
+    es = [f"e[{i}]" for i in range(1, 5)]
+    out["final_e"] = [float(v[e][-1]) for e in es] if len(t) and all(e in v for e in es) else None
+    out["V_ratio"] = (float(v["V"][-1] / v["V"][0]) if len(t) and "V" in v and v["V"][0] != 0 else None)
+    n = _links(result)
+    if n and len(t) and all(f"q_ref[{i}]" in v for i in range(1, n + 1)):
+        err = np.array([v[f"q[{i}]"] - v[f"q_ref[{i}]"] for i in range(1, n + 1)])
+        out["q_err_final"] = [float(x) for x in err[:, -1]]
+        out["max_abs_q_err_final"] = float(np.max(np.abs(err[:, -1])))
+        out["max_abs_q_err_run"] = float(np.max(np.abs(err)))
+    else:
+        out["q_err_final"] = out["max_abs_q_err_final"] = out["max_abs_q_err_run"] = None
+    foot = f"y[{n}]" if n else None
+    t0 = result.info.get("start_time", float(t[0]) if len(t) else 0.0)
+    t1 = result.info.get("stop_time", float(t[-1]) if len(t) else 0.0)
+    span = t1 - t0
+    if foot and foot in v and len(t):
+        mask = (t > t0 + foot_window[0] * span) & (t < t0 + foot_window[1] * span)
+        out["min_foot_height"] = float(np.min(v[foot][mask])) if mask.any() else None
+    else:
+        out["min_foot_height"] = None
+    out["wall_time"] = result.info.get("wall_time")
+    out["real_time_factor"] = result.info.get("real_time_factor")
+    return out
+
+
+def _num(x, fmt="{:.3e}") -> str:
+    return "n/a" if x is None else fmt.format(x)
+
+
+def format_summary(summary: dict) -> str:
+    """A plain-text table of the summary metrics."""
+    rows = [("status", f"{STATUS_TEXT.get(summary['status'], summary['status'])}: {summary['message']}"),
+            ("final time [s]", _num(summary["t_final"], "{:.6g}"))]
+    fe = summary.get("final_e")
+    for i in range(4):
+        rows.append((f"final e[{i + 1}]", _num(fe[i] if fe else None, "{:+.3e}")))
+    rows.append(("V(end) / V(0)", _num(summary.get("V_ratio"))))
+    qe = summary.get("q_err_final")
+    if qe:
+        rows.append(("q - q_ref at end [rad]", " ".join(f"{x:+.2e}" for x in qe)))
+    rows.append(("max |q - q_ref| at end [rad]", _num(summary.get("max_abs_q_err_final"))))
+    rows.append(("max |q - q_ref| over run [rad]", _num(summary.get("max_abs_q_err_run"))))
+    rows.append(("lowest swing foot (0.05T..0.95T) [m]", _num(summary.get("min_foot_height"), "{:+.4f}")))
+    rows.append(("wall time [s]", _num(summary.get("wall_time"), "{:.2f}")))
+    rows.append(("real-time factor (sim/wall)", _num(summary.get("real_time_factor"), "{:.3g}")))
+    width = max(len(r[0]) for r in rows)
+    line = "-" * (width + 3 + max(len(r[1]) for r in rows))
+    return "\n".join([line] + [f"{k:<{width}} | {val}" for k, val in rows] + [line])
