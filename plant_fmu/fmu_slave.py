@@ -111,6 +111,9 @@ class PlantSlave(Fmi2Slave):
 
     # ------------------------------------------------------------------ FMI calls
     def setup_experiment(self, start_time, *args, **kwargs):
+        if self._initialized:  # FMI allows it only before initialization: ignore
+            self._error("fmi2SetupExperiment after initialization is ignored")
+            return
         self._start_time = float(start_time)
         self._model = None
 
