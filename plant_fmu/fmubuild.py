@@ -30,7 +30,8 @@ This builder therefore
 5. zips the FMU with pythonfmu's prebuilt binaries (linux64, win64) and validates it with
    ``fmpy.validation.validate_fmu`` (a non-empty list of problems raises :class:`FmuBuildError`).
 
-Same code + same config give the same module names (so two instances of one FMU share
+The ``guid`` is derived from the same hash and the description data, so rebuilding unchanged
+code gives the same guid.  Same code + same config give the same module names (so two instances of one FMU share
 modules, harmlessly); any change of code or config gives new names, so FMUs built from
 different versions or with different N each run their own code in one process.
 
@@ -95,6 +96,7 @@ import re
 import sys
 import tempfile
 import tokenize
+import uuid
 import zipfile
 from pathlib import Path
 from typing import Callable, Mapping, Sequence, Union
@@ -387,6 +389,13 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
             for key in [k for k in sys.modules if k.startswith(prefix)]:
                 del sys.modules[key]
         model_identifier = root.find("CoSimulation").get("modelIdentifier")
+        # a guid that identifies the model description: derived from the code and config
+        # hash and the description data (pythonfmu's default is a fresh uuid1 per build)
+        desc_data = json.dumps([digest, sorted((k, list(v)) for k, v in meta.items()),
+                                {k: str(v) for k, v in sorted(options.items())},
+                                model_name, description, default_experiment],
+                               sort_keys=True, default=str)
+        root.set("guid", "{%s}" % uuid.UUID(hashlib.sha256(desc_data.encode()).hexdigest()[:32]))
         for sv in root.find("ModelVariables"):
             if sv[0].tag == "Real" and sv.get("name") in starts:
                 sv[0].set("start", repr(float(starts[sv.get("name")])))

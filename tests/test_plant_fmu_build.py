@@ -143,6 +143,9 @@ def test_build_hash_depends_on_code_and_config(tmp_path):
     b = _build_gain(tmp_path / "b")
     c = _build_gain(tmp_path / "c", config={"k": 4.0})
     assert build_id_of(a) == build_id_of(b) != build_id_of(c)
+    from fmpy import read_model_description
+    guids = [read_model_description(str(p)).guid for p in (a, b, c)]
+    assert guids[0] == guids[1] != guids[2]
 
 
 def test_fmus_from_different_code_versions_run_their_own_code(tmp_path):
