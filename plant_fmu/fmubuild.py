@@ -78,8 +78,27 @@ model_options=None, default_experiment=None, extra_units=None, validate=True) ->
 ``default_experiment``
     e.g. ``{"startTime": 0, "stopTime": 1, "stepSize": 1e-3}``.
 
+``validate``
+    Run ``fmpy.validation.validate_fmu`` on the result (default True).
+
 It returns the output path.  :func:`build_id_of` returns the ``_gaw_<hash>_`` prefix of a built
-FMU (from ``slavemodule.txt``).
+FMU (from its ``fmu_config.json``, where the builder adds the keys ``build_id`` and
+``slave_module`` to ``config``).
+
+Slave-side contract (see :mod:`plant_fmu.fmu_slave` for a complete example)
+---------------------------------------------------------------------------
+* ``class Name(Fmi2Slave):`` literally, as the first such line of the module; register
+  variables with explicit ``getter``/``setter`` (names like ``q[1]`` are not attributes).
+* Read the build configuration in ``__init__`` with
+  ``plant_fmu.fmu_runtime.read_config(kwargs["resources"])`` (also at build time).
+* Create ``plant_fmu.fmu_runtime.MasterLog(self.instance_name, kwargs.get("logger"))`` and send
+  error messages with ``.send(STATUS_ERROR, "logStatusError", msg)`` (falls back to ``.stderr``):
+  pythonfmu drops queued ``self.log`` messages while the master's logging is off.
+* ``do_step`` returning False gives ``fmi2Discard``; any exception raised in a slave method
+  gives ``fmi2Fatal`` (pythonfmu 0.7.0's binary cannot return ``fmi2Error``).
+* Override ``_get_fmu_state`` (return a fresh JSON-able snapshot of the whole internal state)
+  and ``_set_fmu_state``; pythonfmu's default only re-sets registered variables.
+  ``fmi2Reset`` re-runs ``__init__`` (a fresh instance), so keep no state at module level.
 
 Runtime requirements of the FMU: a CPython 3 with numpy (the binary does not link libpython;
 it resolves the Python C API from the host process, so only a Python host -- fmpy, or a
