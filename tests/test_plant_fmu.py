@@ -377,7 +377,6 @@ def test_get_set_fmu_state_reproduces_bitwise(fmus, tmp_path):
         t_saved = a.t
         s = a.fmu.getFMUstate()
         ser = a.fmu.serializeFMUstate(s)
-        first = [a.outputs()] + [None] * 0
         first = run(a, 60, profile=lambda k, n: tau_profile(k + 40, n))
         a.fmu.setFMUstate(s); a.t = t_saved
         second = run(a, 60, profile=lambda k, n: tau_profile(k + 40, n))
@@ -385,10 +384,14 @@ def test_get_set_fmu_state_reproduces_bitwise(fmus, tmp_path):
         a.fmu.setFMUstate(s2); a.t = t_saved
         third = run(a, 60, profile=lambda k, n: tau_profile(k + 40, n))
         a.fmu.freeFMUstate(s); a.fmu.freeFMUstate(s2)
-        done([first, second, third])
+        b = Inst({str(fmus[4])!r}, "b")          # a fresh instance takes the serialized state
+        s3 = b.fmu.deSerializeFMUstate(ser)
+        b.fmu.setFMUstate(s3); b.t = t_saved
+        fourth = run(b, 60, profile=lambda k, n: tau_profile(k + 40, n))
+        done([first, second, third, fourth])
     """, tmp_path)
-    first, second, third = res
-    assert first == second == third
+    first, second, third, fourth = res
+    assert first == second == third == fourth
     assert first[0] != first[-1]
 
 
