@@ -164,7 +164,8 @@ class GAController:
     hold_kp, hold_kd : float, optional
         PD gains of the posture hold after the step (default ``kp``, ``kd``).
     nodes, degree : int
-        Chebyshev sampling of the reference on ``[0, T]`` (default 96 nodes, degree 60).
+        Chebyshev sampling of the reference on ``[0, T]`` (default 192 nodes, degree 128; the run-time
+        table's fit error is reported by :meth:`report`).
     check_rel_tol : float
         Design checks: a condition fails if it changes sign or its smallest magnitude on
         ``[0, T]`` is below ``check_rel_tol`` times its largest (default 1e-3).
@@ -183,8 +184,8 @@ class GAController:
     def __init__(self, chain: LinkChain, ga_joint: int, constraints: Mapping[int, object],
                  step: StepSpec, poles=(-1.0, -1.0, -1.0, -1.0),
                  theta: Union[float, str] = 20.0, kp: float = 1600.0, kd: float = 80.0,
-                 hold_kp: float = None, hold_kd: float = None, nodes: int = 96,
-                 degree: int = 60, check_rel_tol: float = 1e-3, domain_margin: float = None):
+                 hold_kp: float = None, hold_kd: float = None, nodes: int = 192,
+                 degree: int = 128, check_rel_tol: float = 1e-3, domain_margin: float = None):
         t_start = time.perf_counter()
         if not isinstance(chain, LinkChain):
             raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")

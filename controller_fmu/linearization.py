@@ -33,7 +33,7 @@ from numpy.polynomial import chebyshev as C
 
 from .ga import GeneralizedAcrobot
 
-__all__ = ["InverseMapError", "PartialLinearization"]
+__all__ = ["InverseMapError", "PartialLinearization", "cheb_coefficients"]
 
 
 class InverseMapError(ArithmeticError):
@@ -41,6 +41,16 @@ class InverseMapError(ArithmeticError):
 
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
+
+
+def cheb_coefficients(x: np.ndarray, values: np.ndarray, degree: int) -> np.ndarray:
+    """Chebyshev coefficients (degree + 1, ...) from samples at the first-kind Chebyshev points
+    ``x`` (any order) of ``[-1, 1]``: ``c_k = (2/K) sum_j f_j T_k(x_j)``, ``c_0`` halved."""
+    K = x.size
+    Tk = np.cos(np.arange(degree + 1)[:, None] * np.arccos(np.clip(x, -1.0, 1.0))[None, :])
+    c = (2.0 / K) * (Tk @ values)
+    c[0] *= 0.5
+    return c
 
 
 class PartialLinearization:
@@ -70,7 +80,7 @@ class PartialLinearization:
         nodes = np.cos(np.pi * (np.arange(degree + 1) + 0.5) / (degree + 1))
         hs = 0.5 * (h_lo + h_hi) + 0.5 * (h_hi - h_lo) * nodes
         vals = np.array([self.ratio(h) for h in hs])
-        coef = C.chebfit(nodes, vals, degree)
+        coef = cheb_coefficients(nodes, vals, degree)
         self._ratio_cheb = C.Chebyshev(coef, domain=[h_lo, h_hi])
         anti = self._ratio_cheb.integ(lbnd=self.h0)
         self._F = anti

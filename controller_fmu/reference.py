@@ -31,7 +31,7 @@ from numpy.polynomial import chebyshev as C
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from .linearization import PartialLinearization
+from .linearization import PartialLinearization, cheb_coefficients
 
 __all__ = ["DesignError", "NoBracketError", "StepSpec", "ChebTable", "Reference",
            "design_reference"]
@@ -102,9 +102,13 @@ class ChebTable:
 
     @classmethod
     def fit(cls, T: float, t_nodes: np.ndarray, values: np.ndarray, degree: int) -> "ChebTable":
-        """Least-squares fit of ``values (len(t_nodes), ncols)`` sampled at ``t_nodes``."""
-        x = 2.0 * np.asarray(t_nodes) / T - 1.0
-        return cls(T, C.chebfit(x, np.asarray(values), degree))
+        """Fit of ``values (len(t_nodes), ncols)`` sampled at the Chebyshev points
+        :meth:`nodes` ``(T, len(t_nodes))``: the interpolant's coefficients by the discrete
+        orthogonality of the Chebyshev polynomials (a cosine transform, no linear solve),
+        truncated to ``degree`` (which is then also the discrete least-squares fit)."""
+        coef = cheb_coefficients(2.0 * np.asarray(t_nodes, dtype=float) / T - 1.0,
+                                 np.asarray(values, dtype=float), degree)
+        return cls(T, coef)
 
     def derivative(self, m: int = 1) -> "ChebTable":
         """Table of the m-th time derivatives (the differentiated series)."""
@@ -239,47 +243,45 @@ def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e
     d11m = np.mean([fast.d11_d12(h)[0] for h in np.linspace(step.qga_0, step.qga_T, 5)])
     p0 = ((xi1_T - xi1_0) * d11m - xi3_0 * T * T / 2 - xi4 * T ** 3 / 6) / T
     scale = max(abs(p0), d11m * abs(step.q1_T - step.q1_0) / T, 1e-3)
-    r0 = resid(p0, scan_rtol)
-    tried = [(p0, r0)]
-    bracket = None
+    samples = {}
+
+    def sample(p):
+        r = resid(p, scan_rtol)
+        samples[p] = r
+        return r
+
+    def find_bracket():
+        pts = sorted((p, r) for p, r in samples.items() if math.isfinite(r))
+        best = None
+        for (pa, ra), (pb, rb) in zip(pts[:-1], pts[1:]):
+            if ra * rb <= 0:
+                d = min(abs(pa - p0), abs(pb - p0))
+                if best is None or d < best[0]:
+                    best = (d, (pa, pb))
+        return None if best is None else best[1]
+
+    # 1) secant guess from the estimate (usually brackets within four integrations)
     delta = 0.05 * scale
-    direction = 1.0
-    pa, ra = p0, r0
-    if math.isfinite(r0):
-        r1 = resid(p0 + delta, scan_rtol)
-        tried.append((p0 + delta, r1))
-        if math.isfinite(r1):
-            if r0 * r1 <= 0:
-                bracket = (p0, p0 + delta)
-            else:
-                slope = (r1 - r0) / delta
-                direction = -math.copysign(1.0, r0 * slope) if slope != 0 else 1.0
-    step_len = delta
+    r0 = sample(p0)
+    r1 = sample(p0 + delta)
+    bracket = find_bracket()
+    if bracket is None and math.isfinite(r0) and math.isfinite(r1) and r1 != r0:
+        ps = p0 - r0 * delta / (r1 - r0)
+        if abs(ps - p0) < 20 * scale:
+            sample(ps - 0.01 * scale)
+            sample(ps + 0.01 * scale)
+            bracket = find_bracket()
+    # 2) symmetric scan with geometrically growing offsets (up to 20 x the momentum scale)
     k = 0
     while bracket is None and count[0] < max_scan:
+        off = delta * 1.6 ** k
+        if off > 20 * scale:
+            break
+        sample(p0 + off)
+        sample(p0 - off)
+        bracket = find_bracket()
         k += 1
-        if math.isfinite(ra):
-            pb = pa + direction * step_len
-            rb = resid(pb, scan_rtol)
-            tried.append((pb, rb))
-            if math.isfinite(rb) and ra * rb <= 0:
-                bracket = (min(pa, pb), max(pa, pb))
-                break
-            if math.isfinite(rb) and abs(rb) > abs(ra) and k > 2:
-                direction = -direction     # moving away from the root: turn round
-            if math.isfinite(rb):
-                pa, ra = pb, rb
-            step_len *= 1.6
-        else:
-            # the estimate itself fails (singular or leaves the domain): search both sides
-            for sgn in (1.0, -1.0):
-                pb = p0 + sgn * step_len
-                rb = resid(pb, scan_rtol)
-                tried.append((pb, rb))
-                if math.isfinite(rb):
-                    pa, ra = pb, rb
-                    break
-            step_len *= 1.6
+    tried = list(samples.items())
     if bracket is None:
         fin = [(p, r) for p, r in tried if math.isfinite(r)]
         info = (f"end-condition residuals xi1(T) - target ranged over "

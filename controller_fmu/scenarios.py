@@ -1,0 +1,125 @@
+"""Scenarios as data: the default 4-link step (the paper's Example 2) and steps for n = 2, 3, 5.
+
+Every scenario uses the plant's default chain (:meth:`plant_fmu.mechanics.LinkChain.default`),
+all four poles of ``A_hat`` at -1 and ``kp = 1600``, ``kd = 80``, and starts the plant from the
+reference's initial state plus a perturbation of the angles (velocities unperturbed).
+
+* ``n = 4`` (default, issue 3): knee walker; GA joint 3 (hip); stance knee (joint 2)
+  ``Poly63(k0=-0.1, b=0.1)``, swing knee (joint 4) ``Poly63(k0=+0.1, b=0.2)``;
+  ``T = 0.5 s``, ``q1: 0.3 -> -0.2``, hip ``pi - 0.5 -> pi + 0.5``; ``theta = 20``; perturbation
+  ``dq1 = +0.005, dq_hip = -0.005, dq_knees = +0.005`` rad.
+* ``n = 2``: the Acrobot / compass gait (1 m legs, 6 kg); no constraints, GA joint 2;
+  ``T = 0.5 s``, ``q1: 0.25 -> -0.25``, ``q2: pi - 0.5 -> pi + 0.5`` (a symmetric step);
+  ``theta = 20``; perturbation ``dq1 = +0.005, dq2 = -0.005``.
+* ``n = 3``: stance leg, swing thigh, swing shin (uniform 0.5 m, 3 kg rods); GA joint 2
+  (hip); swing knee (joint 3) ``Poly63(k0=0.1, b=0.2)``; the step of the 4-link
+  (``T = 0.5``, ``q1: 0.3 -> -0.2``, hip ``pi - 0.5 -> pi + 0.5``); ``theta = 20``; perturbation as
+  the 4-link's.  (With the hip as GA joint of a stance-knee 3-link -- stance shin, stance thigh,
+  swing leg -- det J nearly vanishes mid-step and no pseudo-passive step exists: the light
+  swing leg hardly moves the centre of mass.)  The swing leg is longer than the stance leg, so
+  this is a tracking test, not a walking gait: the swing foot goes below the ground.
+* ``n = 5``: stance shin, stance thigh, swing thigh, swing shin, swing foot (uniform 0.5 m, 3 kg
+  rods); GA joint 3 (hip); stance knee (2) ``Poly63(-0.1, 0.1)``, swing knee (4)
+  ``Poly63(0.1, 0.2)``, swing ankle (5) ``Poly63(0.0, 0.1)``; the 4-link's step; ``theta = 20``;
+  perturbation as the 4-link's (every constraint joint +0.005).
+
+The measured figures of every scenario are in ``tests/test_ctrl_scenarios.py``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Dict
+
+from plant_fmu.mechanics import LinkChain
+
+from .constraints import Poly63
+from .controller import GAController
+from .reference import StepSpec
+
+__all__ = ["Scenario", "default_scenario", "scenario", "SCENARIO_LINKS"]
+
+#: link counts with a predefined scenario
+SCENARIO_LINKS = (2, 3, 4, 5)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete controller design and initial perturbation.
+
+    Attributes
+    ----------
+    name : str
+    n : int
+    ga_joint : int
+    constraints : dict joint -> Poly63 (unbound: the controller binds them to the step)
+    step : StepSpec
+    poles : tuple
+    theta : float
+    kp, kd : float
+    dq1, dq_ga, dq_constraints : float
+        Initial perturbation [rad] of the pivot, the GA joint and every constraint joint.
+    """
+
+    name: str
+    n: int
+    ga_joint: int
+    constraints: Dict[int, Poly63]
+    step: StepSpec
+    poles: tuple = (-1.0, -1.0, -1.0, -1.0)
+    theta: float = 20.0
+    kp: float = 1600.0
+    kd: float = 80.0
+    dq1: float = 0.005
+    dq_ga: float = -0.005
+    dq_constraints: float = 0.005
+    chain_parameters: dict = field(default=None)
+
+    def chain(self) -> LinkChain:
+        """The scenario's chain (the plant's default chain unless parameters are given)."""
+        if self.chain_parameters is not None:
+            return LinkChain(**self.chain_parameters)
+        return LinkChain.default(self.n)
+
+    def with_(self, **changes) -> "Scenario":
+        """A copy with some fields changed (e.g. ``theta=24``)."""
+        return replace(self, **changes)
+
+    def controller(self, chain: LinkChain = None, **overrides) -> GAController:
+        """Design the controller (``overrides`` are passed to :class:`GAController`)."""
+        kw = dict(poles=self.poles, theta=self.theta, kp=self.kp, kd=self.kd)
+        kw.update(overrides)
+        return GAController(chain if chain is not None else self.chain(), self.ga_joint,
+                            dict(self.constraints), self.step, **kw)
+
+    def initial_state(self, ctrl: GAController, scale: float = 1.0):
+        """``(q0, qd0)``: the reference at t = 0 plus ``scale`` times the perturbation."""
+        from .closed_loop import perturbed_initial_state
+        return perturbed_initial_state(ctrl, dq1=self.dq1, dq_ga=self.dq_ga,
+                                       dq_constraints=self.dq_constraints, scale=scale)
+
+
+_STEP4 = StepSpec(T=0.5, q1_0=0.3, q1_T=-0.2, qga_0=math.pi - 0.5, qga_T=math.pi + 0.5)
+
+
+def default_scenario() -> Scenario:
+    """The default scenario of issue 3 (the paper's Example 2 on the default 4-link)."""
+    return scenario(4)
+
+
+def scenario(n: int) -> Scenario:
+    """The predefined scenario for ``n`` links (2, 3, 4 or 5); see the module docstring."""
+    if n == 4:
+        return Scenario("default 4-link knee walker", 4, 3,
+                        {2: Poly63(k0=-0.1, b=0.1), 4: Poly63(k0=0.1, b=0.2)}, _STEP4)
+    if n == 2:
+        return Scenario("Acrobot (compass gait)", 2, 2, {},
+                        StepSpec(T=0.5, q1_0=0.25, q1_T=-0.25, qga_0=math.pi - 0.5,
+                                 qga_T=math.pi + 0.5), dq_constraints=0.0)
+    if n == 3:
+        return Scenario("3-link, swing knee", 3, 2, {3: Poly63(k0=0.1, b=0.2)}, _STEP4)
+    if n == 5:
+        return Scenario("5-link, knees and swing ankle", 5, 3,
+                        {2: Poly63(k0=-0.1, b=0.1), 4: Poly63(k0=0.1, b=0.2),
+                         5: Poly63(k0=0.0, b=0.1)}, _STEP4)
+    raise ValueError(f"no predefined scenario for n = {n}; available: {SCENARIO_LINKS}")
