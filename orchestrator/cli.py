@@ -236,7 +236,10 @@ def main(argv=None) -> int:
     from .builtin import BuildError
     from .config import ConfigError
     parser = _parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse: --help (0) or a usage error (2)
+        return int(e.code or 0)
     if args.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT

@@ -71,25 +71,27 @@ class FMUFailure(RuntimeError):
         self.t = t
 
 
-class _Slave:
-    """One FMU instance with its own log buffer and per-type read/write lists."""
+#: instance name -> message buffer. fmpy's variadic-formatting logger proxy keeps a single
+#: process-wide target, so every instance shares one callback that dispatches by instance name.
+_LOG_SINKS: dict = {}
+_CALLBACKS = None
 
-    def __init__(self, comp, workdir: Path):
-        import fmpy
-        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
-            fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+
+def _shared_callbacks():
+    global _CALLBACKS
+    if _CALLBACKS is None:
+        from ctypes import byref
         from fmpy.fmi1 import calloc, free
-
-        self.comp = comp
-        self.name = comp.name
-        md = comp.model_description
-        self.md = md
-        unzip = fmpy.extract(str(comp.path), unzipdir=str(workdir / comp.name))
-        self.messages: deque = deque(maxlen=200)
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
+            fmi2CallbackFreeMemoryTYPE
 
         def _log(env, instance, status, category, message):  # noqa: ARG001
             label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
-            self.messages.append(f"[{label}] {message.decode('utf-8', 'replace')}")
+            name = instance.decode("utf-8", "replace") if instance else ""
+            sink = _LOG_SINKS.get(name)
+            text = f"[{label}] {message.decode('utf-8', 'replace') if message else ''}"
+            if sink is not None:
+                sink.append(text)
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(_log)
@@ -97,12 +99,28 @@ class _Slave:
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         try:
             from fmpy.logging import addLoggerProxy
-            from ctypes import byref
             addLoggerProxy(byref(cb))
         except Exception:  # pragma: no cover - formatting proxy unavailable
             pass
-        self._callbacks = cb
-        self._log_fn = _log
+        _CALLBACKS = (cb, _log)
+    return _CALLBACKS[0]
+
+
+class _Slave:
+    """One FMU instance with its own log buffer and per-type read/write lists."""
+
+    def __init__(self, comp, workdir: Path):
+        import fmpy
+        from fmpy.fmi2 import FMU2Slave
+
+        self.comp = comp
+        self.name = comp.name
+        md = comp.model_description
+        self.md = md
+        unzip = fmpy.extract(str(comp.path), unzipdir=str(workdir / comp.name))
+        self.messages: deque = deque(maxlen=200)
+        self._callbacks = _shared_callbacks()
+        _LOG_SINKS[comp.name] = self.messages
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=comp.name)
         self.instantiated = False
@@ -155,7 +173,6 @@ class _Slave:
             vals = self.call("reading outputs", t, self.fmu.getReal, self.reads["Real"])
             for j, x in enumerate(vals):
                 if not math.isfinite(x):
-                    self.healthy = True  # the FMU itself did not fail
                     raise FMUFailure(f"non-finite output {self.name}.{self.read_names['Real'][j]} = {x} "
                                      f"at t = {t:.6g} s", t)
             self.values["Real"] = vals
@@ -177,6 +194,8 @@ class _Slave:
             except Exception:
                 pass
             self.instantiated = False
+        if _LOG_SINKS.get(self.name) is self.messages:
+            del _LOG_SINKS[self.name]
 
 
 class Master:
