@@ -1,0 +1,194 @@
+"""Build the controller FMU (``python -m controller_fmu build --links N --output FILE.fmu``).
+
+:func:`build_controller_fmu` is the programmatic entry point.  The interface (documented in
+README_fmi.md, section "Controller FMU") is given by :func:`controller_variable_meta`; the
+model description is completed by :mod:`plant_fmu.fmubuild`.  The FMU bundles
+``controller_fmu`` and ``plant_fmu`` (the controller uses ``plant_fmu.mechanics``).
+
+The default design is run once at build time: it checks that the (possibly overridden)
+defaults are feasible, and gives the start values of the inputs, ``q(0) = q_ref(0)``,
+``qd(0) = qd_ref(0)``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from plant_fmu.fmubuild import FmuBuildError, build_fmu
+from plant_fmu.mechanics import ParameterError
+
+from .runtime import default_parameters, design_controller, parameter_kinds
+
+__all__ = ["build_controller_fmu", "controller_start_values", "controller_variable_meta",
+           "SLAVE_SOURCE", "FmuBuildError"]
+
+#: the pythonfmu slave module bundled into the FMU
+SLAVE_SOURCE = Path(__file__).with_name("fmu_slave.py")
+
+EXTRA_UNITS = {"kg.m2/s": {"kg": 1, "m": 2, "s": -1}, "N.m/s": {"kg": 1, "m": 2, "s": -3}}
+
+_XI_UNITS = ("rad", "kg.m2/s", "N.m", "N.m/s")
+_XI_WHAT = ("xi1 = q1 + F(q_ga) of (53) (a pivot angle)",
+            "xi2 = dbar11 q1' + dbar12 q_ga' of (53) (angular momentum about the pivot)",
+            "xi3 = -Gbar1 of (53) (minus the gravity torque about the pivot)",
+            "xi4 = time derivative of xi3 along the GA")
+
+
+def controller_start_values(n: int, **overrides) -> dict:
+    """Flat parameter start values (FMU names) of the n-link controller FMU.
+
+    Defaults: :func:`controller_fmu.runtime.default_parameters` (the scenario of
+    :func:`controller_fmu.scenarios.scenario`).  ``overrides`` are either FMU names given as a
+    dict (``**{"m[2]": 4.5}``) or grouped keywords: ``m, l, lc, J`` (n floats), ``k0, b``
+    (n - 1 floats, joints 2..n), ``pole`` (4 floats), or scalars ``g, ga_joint, T, q1_start,
+    q1_end, qga_start, qga_end, theta, theta_from_proof, kp, kd, hold_kp, hold_kd``.
+
+    Raises
+    ------
+    ParameterError
+        No default design for ``n``, an unknown parameter or a wrong number of entries.
+    """
+    p = default_parameters(n)
+    n = int(n)
+    kinds = parameter_kinds(n)
+    groups = {"m": range(1, n + 1), "l": range(1, n + 1), "lc": range(1, n + 1),
+              "J": range(1, n + 1), "k0": range(2, n + 1), "b": range(2, n + 1),
+              "pole": range(1, 5)}
+    for key, value in overrides.items():
+        if key in kinds:
+            p[key] = value
+        elif key in groups:
+            idx = groups[key]
+            arr = np.array(value, dtype=float).reshape(-1)
+            if arr.size != len(idx):
+                raise ParameterError(f"{key} must have {len(idx)} entries ({key}[{idx[0]}].."
+                                     f"{key}[{idx[-1]}]), got {arr.size}")
+            for i, v in zip(idx, arr):
+                p[f"{key}[{i}]"] = float(v)
+        else:
+            raise ParameterError(f"unknown controller parameter {key!r}; known: "
+                                 f"{sorted(set(groups) | {k for k in kinds if '[' not in k})} "
+                                 f"or an FMU name such as 'm[2]'")
+    for key, kind in kinds.items():
+        if kind == "Real":
+            p[key] = float(p[key])
+        elif kind == "Integer":
+            if isinstance(p[key], bool) or float(p[key]) != int(p[key]):
+                raise ParameterError(f"parameter {key} must be an integer, got {p[key]!r}")
+            p[key] = int(p[key])
+        else:
+            p[key] = bool(p[key])
+    return p
+
+
+def controller_variable_meta(n: int) -> dict:
+    """``{name: (unit, description)}`` of every controller FMU variable for n links."""
+    meta = {}
+    for i in range(1, n + 1):
+        what = ("measured absolute angle of link 1 from the upward vertical (pivot), CCW"
+                if i == 1 else f"measured angle of link {i} relative to link {i - 1}, CCW")
+        meta[f"q[{i}]"] = ("rad", what)
+    for i in range(1, n + 1):
+        meta[f"qd[{i}]"] = ("rad/s", f"measured time derivative of q[{i}]")
+    for i in range(2, n + 1):
+        meta[f"tau[{i}]"] = ("N.m", f"torque command for joint {i} at the current time for the "
+                                    f"current inputs (direct feed-through)")
+    for k in range(1, 5):
+        meta[f"e[{k}]"] = (_XI_UNITS[k - 1], f"tracking error xi[{k}] - xi_r[{k}](t)")
+    for k in range(1, 5):
+        meta[f"xi[{k}]"] = (_XI_UNITS[k - 1], f"{_XI_WHAT[k - 1]} at the measured state")
+    meta["V"] = ("1", "Lyapunov function V = e_hat' S e_hat of Theorem 3 (scaled error; "
+                      "dimensionless by convention)")
+    for i in range(1, n + 1):
+        meta[f"q_ref[{i}]"] = ("rad", f"reference q[{i}] of the designed step at the current "
+                                      f"time (frozen at T after the step)")
+    for i in range(1, n + 1):
+        meta[f"qd_ref[{i}]"] = ("rad/s", f"reference qd[{i}] at the current time (frozen at T)")
+    for i in range(1, n + 1):
+        meta[f"m[{i}]"] = ("kg", f"controller model: mass of link {i} (> 0)")
+    for i in range(1, n + 1):
+        meta[f"l[{i}]"] = ("m", f"controller model: length of link {i} (> 0)")
+    for i in range(1, n + 1):
+        meta[f"lc[{i}]"] = ("m", f"controller model: distance of the centre of mass of link {i} "
+                                 f"from its proximal joint (>= 0)")
+    for i in range(1, n + 1):
+        meta[f"J[{i}]"] = ("kg.m2", f"controller model: inertia of link {i} about its centre of "
+                                    f"mass (>= 0)")
+    meta["g"] = ("m/s2", "controller model: gravitational acceleration (>= 0)")
+    meta["ga_joint"] = (None, f"chain joint (2..{n}) used as the GA joint (the paper's q2); "
+                              f"every other actuated joint follows a virtual constraint")
+    meta["T"] = ("s", "step duration (> 0); after T the controller holds the end posture")
+    meta["q1_start"] = ("rad", "pivot angle q[1] at the start of the step")
+    meta["q1_end"] = ("rad", "pivot angle q[1] at the end of the step")
+    meta["qga_start"] = ("rad", "GA-joint angle at the start of the step")
+    meta["qga_end"] = ("rad", "GA-joint angle at the end of the step (differs from qga_start)")
+    for j in range(2, n + 1):
+        meta[f"k0[{j}]"] = ("rad", f"virtual constraint (63) of joint {j}: value at both ends of "
+                                   f"the step (ignored for the GA joint)")
+    for j in range(2, n + 1):
+        meta[f"b[{j}]"] = ("rad", f"virtual constraint (63) of joint {j}: excursion at mid-step "
+                                  f"(ignored for the GA joint)")
+    for k in range(1, 5):
+        meta[f"pole[{k}]"] = ("1/s", f"pole {k} of A_hat (real, < 0) for K_hat (Theorem 3)")
+    meta["theta"] = ("1", "gain scale theta of Theorem 3 (>= 1), K = (K1 th^4, K2 th^3, K3 th^2, "
+                          "K4 th); ignored when theta_from_proof")
+    meta["theta_from_proof"] = (None, "use 1.01 x the proof's theta bound instead of theta "
+                                      "(certified, very stiff)")
+    meta["kp"] = ("1/s2", "PD gain kp of the constraint coordinates (> 0)")
+    meta["kd"] = ("1/s", "PD gain kd of the constraint coordinates (> 0)")
+    meta["hold_kp"] = ("1/s2", "PD gain of the posture hold after the step (> 0)")
+    meta["hold_kd"] = ("1/s", "damping gain of the posture hold after the step (> 0)")
+    return meta
+
+
+def build_controller_fmu(n: int, output, **overrides) -> Path:
+    """Build the n-link controller FMU and return its path.
+
+    Parameters
+    ----------
+    n : int
+        Number of links (2, 3, 4 or 5: the links with a default design).
+    output : str or Path
+        Destination ``.fmu`` file (parent directories are created).
+    **overrides
+        New parameter start values (see :func:`controller_start_values`).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ParameterError
+        Invalid n (no default design) or parameter (named).
+    DesignError
+        The design of the given start values is infeasible (the message names the cause).
+    FmuBuildError
+        The FMU cannot be written or fails validation.
+    """
+    params = controller_start_values(n, **overrides)
+    n = int(n)
+    ctrl = design_controller(params, n)
+    q0, qd0 = ctrl.reference(0.0)
+    meta = controller_variable_meta(n)
+    inputs = [f"q[{i}]" for i in range(1, n + 1)] + [f"qd[{i}]" for i in range(1, n + 1)]
+    refs = [f"{w}[{i}]" for w in ("q_ref", "qd_ref") for i in range(1, n + 1)]
+    outputs = ([f"tau[{i}]" for i in range(2, n + 1)] + [f"{w}[{k}]" for w in ("e", "xi")
+                                                          for k in range(1, 5)] + ["V"] + refs)
+    pars = list(parameter_kinds(n))
+    return build_fmu(
+        SLAVE_SOURCE, "ControllerSlave", output,
+        bundled_packages=("controller_fmu", "plant_fmu"),
+        config={"kind": "controller", "n": n, "parameters": params,
+                "input_start": {"q": [float(v) for v in q0], "qd": [float(v) for v in qd0]}},
+        meta=meta,
+        output_dependencies={o: ([] if o in refs else inputs) for o in outputs},
+        initial_unknown_dependencies={o: (pars if o in refs else inputs + pars) for o in outputs},
+        model_name=f"ga_walker_controller_{n}link",
+        description=(f"GA-embedding walking controller for a planar {n}-link chain: "
+                     f"pseudo-passive step designed at initialization, Theorem 1/3 feedback, "
+                     f"direct feed-through q, qd -> tau (ga-walker)"),
+        default_experiment={"startTime": 0.0, "stopTime": float(params["T"]), "stepSize": 1e-3},
+        extra_units=EXTRA_UNITS,
+    )

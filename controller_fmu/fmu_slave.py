@@ -1,0 +1,171 @@
+"""pythonfmu slave of the GA-embedding controller FMU (thin wrapper; built by
+:mod:`controller_fmu.build`).
+
+The wrapper registers the FMI variables, reads its build configuration (n, parameter defaults,
+input start values) from ``resources/fmu_config.json`` and calls
+:class:`controller_fmu.runtime.ControllerCore`: the design once at exitInitializationMode, one
+lazy evaluation per get after the inputs or the time changed, one ``advance`` per doStep.
+Bundled under a unique module name by :mod:`plant_fmu.fmubuild` (with ``controller_fmu`` and
+``plant_fmu``), so its imports resolve to the FMU's own copies.
+"""
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+from controller_fmu.runtime import (ControllerCore, ControllerStepError, DesignCache,
+                                    DesignError, InputError, ParameterError, parameter_kinds)
+from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, read_config
+
+_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
+_NAN = float("nan")
+
+
+class ControllerSlave(Fmi2Slave):
+    author = "ga-walker"
+    description = "GA-embedding walking controller (Theorem 1 law, pseudo-passive step)"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        cfg = read_config(kwargs["resources"])
+        self.build_id = cfg["build_id"]
+        self.n = n = int(cfg["n"])
+        self._params = dict(cfg["parameters"])
+        self._q = [float(v) for v in cfg["input_start"]["q"]]
+        self._qd = [float(v) for v in cfg["input_start"]["qd"]]
+        self._cache = DesignCache()
+        self._core = None
+        self._failed = False
+        self._initialized = False
+        self._start_time = 0.0
+        self._master = MasterLog(self.instance_name, kwargs.get("logger"))
+
+        for name in ("q", "qd"):
+            for i in range(1, n + 1):
+                self.register_variable(Real(
+                    f"{name}[{i}]", causality=Fmi2Causality.input,
+                    variability=Fmi2Variability.continuous,
+                    getter=lambda name=name, i=i: self._input(name, i),
+                    setter=lambda v, name=name, i=i: self._set_input(name, i, v)))
+        for i in range(2, n + 1):
+            self._register_output(f"tau[{i}]", lambda i=i: self._out("tau", i - 2))
+        for what in ("e", "xi"):
+            for k in range(1, 5):
+                self._register_output(f"{what}[{k}]", lambda what=what, k=k: self._out(what, k - 1))
+        self._register_output("V", lambda: self._out("V", None))
+        for what in (0, 1):
+            for i in range(1, n + 1):
+                self._register_output(f"{('q_ref', 'qd_ref')[what]}[{i}]",
+                                      lambda what=what, i=i: self._ref(what, i - 1))
+        for name, kind in parameter_kinds(n).items():
+            self.register_variable(_TYPES[kind](
+                name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                getter=lambda name=name: self._params[name],
+                setter=lambda v, name=name: self._set_param(name, v)))
+        self.log(f"controller FMU n = {n}, build {self.build_id}, code {__file__}", Fmi2Status.ok)
+
+    # ------------------------------------------------------------------ helpers
+    def _register_output(self, name, getter):
+        self.register_variable(Real(name, causality=Fmi2Causality.output,
+                                    variability=Fmi2Variability.continuous, getter=getter))
+
+    def _error(self, msg):
+        """Error messages reach the master even with logging off (see plant_fmu.fmu_runtime)."""
+        if not self._master.send(STATUS_ERROR, "logStatusError", msg):
+            self._master.stderr(STATUS_ERROR, msg)
+
+    def _input(self, name, i):
+        if self._core is not None:
+            return float((self._core.q, self._core.qd)[name == "qd"][i - 1])
+        return (self._q, self._qd)[name == "qd"][i - 1]
+
+    def _set_input(self, name, i, v):
+        (self._q, self._qd)[name == "qd"][i - 1] = float(v)
+        if self._core is not None:
+            self._core.set_input(name, i, float(v))
+
+    def _set_param(self, name, v):
+        if self._initialized:
+            msg = f"parameter {name} is fixed: it cannot be set after initialization"
+            self._error(msg)
+            raise ValueError(msg)
+        self._params[name] = v
+        self._core = None
+        self._failed = False
+
+    def _make_core(self):
+        return ControllerCore(self._params, self.n, self._start_time, self._q, self._qd,
+                              self._cache)
+
+    def _current(self):
+        """The core; before initialization it is designed on demand (None if infeasible)."""
+        if self._core is None and not self._failed:
+            try:
+                self._core = self._make_core()
+            except (ParameterError, DesignError):
+                self._failed = True  # refused with a message at exitInitializationMode
+        return self._core
+
+    def _out(self, what, k):
+        core = self._current()
+        if core is None:
+            return _NAN
+        try:
+            out = core.outputs()
+        except (InputError, ControllerStepError) as exc:
+            self._error(str(exc))
+            raise
+        v = getattr(out, what)
+        return v if k is None else v[k]
+
+    def _ref(self, what, i):
+        core = self._current()
+        return _NAN if core is None else core.reference()[what][i]
+
+    # ------------------------------------------------------------------ FMI calls
+    def setup_experiment(self, start_time, *args, **kwargs):
+        if self._initialized:
+            self._error("fmi2SetupExperiment after initialization is ignored")
+            return
+        self._start_time = float(start_time)
+        self._core = None
+        self._failed = False
+
+    def exit_initialization_mode(self):
+        try:
+            self._core = self._make_core()
+        except ParameterError as exc:
+            msg = f"invalid parameter at initialization: {exc}"
+            self._error(msg)
+            raise ValueError(msg) from None
+        except DesignError as exc:
+            msg = f"infeasible controller design at initialization: {exc}"
+            self._error(msg)
+            raise ValueError(msg) from None
+        self._initialized = True
+
+    def do_step(self, current_time, step_size):
+        if not self._initialized:
+            self._error(f"doStep at t = {current_time!r} s before initialization")
+            return False
+        try:
+            self._core.advance(current_time, step_size)
+        except (InputError, ControllerStepError) as exc:
+            self._error(f"{exc}; step refused, time kept")
+            return False
+        return True
+
+    # ------------------------------------------------------------------ FMU state
+    def _get_fmu_state(self):
+        return {"core": None if self._core is None else self._core.get_state(),
+                "params": dict(self._params), "q": list(self._q), "qd": list(self._qd),
+                "initialized": self._initialized, "start_time": self._start_time,
+                "failed": self._failed}
+
+    def _set_fmu_state(self, state):
+        self._params = dict(state["params"])
+        self._q = [float(v) for v in state["q"]]
+        self._qd = [float(v) for v in state["qd"]]
+        self._initialized = bool(state["initialized"])
+        self._start_time = float(state["start_time"])
+        self._failed = bool(state["failed"])
+        self._core = (None if state["core"] is None
+                      else ControllerCore.from_state(state["core"], self._cache))

@@ -1,0 +1,384 @@
+"""Library-side core of the controller FMU (the pythonfmu wrapper makes one call per get/step).
+
+The controller FMU (:mod:`controller_fmu.fmu_slave`, built by :mod:`controller_fmu.build`) keeps
+its parameters as a flat dict keyed by the FMU variable names (``"m[2]"``, ``"ga_joint"``,
+``"k0[4]"``, ...).  This module turns that dict into a :class:`~controller_fmu.GAController`
+(:func:`design_controller`, once, at ``fmi2ExitInitializationMode``) and holds what changes
+between communication points in :class:`ControllerCore`: the time, the inputs ``q``, ``qd``
+and a cache of the outputs.
+
+Timing (FMI 2.0 direct feed-through)
+------------------------------------
+The controller's own time is ``t = time - t0`` (``t0`` the experiment's start time: the step
+starts when the simulation starts).  Outputs are evaluated lazily: the first get after an
+input or the time changed evaluates :meth:`GAController.evaluate` at the current time for the
+current inputs; later gets return the cached values.  :meth:`ControllerCore.advance` (doStep)
+only moves the time to ``t_k + h``.  ``q_ref``, ``qd_ref`` depend on the time only
+(:meth:`ControllerCore.reference`), so they can be read with no valid inputs.
+
+State
+-----
+:meth:`ControllerCore.get_state` is a JSON-able snapshot (parameters, ``t0``, time, inputs);
+:meth:`ControllerCore.from_state` rebuilds it.  The designed controller is immutable after
+construction, so it is shared through a :class:`DesignCache` keyed by the parameters (a
+fresh process redesigns it: the design is deterministic, so the rebuilt controller is the same
+bit for bit).
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections import OrderedDict
+from typing import Mapping, Optional
+
+import numpy as np
+
+from plant_fmu.mechanics import LinkChain, ParameterError
+
+from .constraints import Poly63
+from .controller import ControllerOutput, GAController, InputError
+from .reference import DesignError, StepSpec
+from .scenarios import SCENARIO_LINKS, scenario
+
+__all__ = ["ControllerCore", "ControllerStepError", "DesignCache", "DesignError",
+           "InputError", "ParameterError", "default_parameters", "design_controller",
+           "parameter_kinds", "validate_parameters"]
+
+_LINK_VECTORS = ("m", "l", "lc", "J")
+_STEP = ("T", "q1_start", "q1_end", "qga_start", "qga_end")
+_GAINS = ("theta", "kp", "kd", "hold_kp", "hold_kd")
+
+
+class ControllerStepError(ArithmeticError):
+    """The controller cannot produce finite outputs (or advance) for the current inputs/time."""
+
+
+def parameter_kinds(n: int) -> "OrderedDict[str, str]":
+    """``{FMU parameter name: "Real" | "Integer" | "Boolean"}`` in registration order.
+
+    ``m[i], l[i], lc[i], J[i]`` (i = 1..n), ``g``, ``ga_joint``, ``T``, ``q1_start``,
+    ``q1_end``, ``qga_start``, ``qga_end``, ``k0[j], b[j]`` (j = 2..n), ``pole[1..4]``,
+    ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``.
+    """
+    kinds = OrderedDict()
+    for name in _LINK_VECTORS:
+        for i in range(1, n + 1):
+            kinds[f"{name}[{i}]"] = "Real"
+    kinds["g"] = "Real"
+    kinds["ga_joint"] = "Integer"
+    for name in _STEP:
+        kinds[name] = "Real"
+    for name in ("k0", "b"):
+        for j in range(2, n + 1):
+            kinds[f"{name}[{j}]"] = "Real"
+    for k in range(1, 5):
+        kinds[f"pole[{k}]"] = "Real"
+    kinds["theta"] = "Real"
+    kinds["theta_from_proof"] = "Boolean"
+    for name in ("kp", "kd", "hold_kp", "hold_kd"):
+        kinds[name] = "Real"
+    return kinds
+
+
+def default_parameters(n: int) -> dict:
+    """Default parameter values of the n-link controller FMU: the scenario of
+    :func:`controller_fmu.scenarios.scenario` (``n = 4``: the default scenario).
+
+    The chain is the scenario's (the plant's default chain), ``hold_kp = kp``,
+    ``hold_kd = kd``, ``theta_from_proof = False``.  The GA joint's own ``k0``, ``b`` entries
+    are unused and default to 0.
+
+    Raises
+    ------
+    ParameterError
+        No predefined scenario for ``n`` (available: 2, 3, 4, 5).
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
+        raise ParameterError(f"number of links must be an integer >= 2, got {n!r}")
+    n = int(n)
+    if n not in SCENARIO_LINKS:
+        raise ParameterError(
+            f"no default controller design for N = {n}: defaults exist for N in "
+            f"{list(SCENARIO_LINKS)} (controller_fmu.scenarios); choose one of those")
+    sc = scenario(n)
+    chain = sc.chain().parameters()
+    p = {}
+    for name in _LINK_VECTORS:
+        for i, v in enumerate(chain[name], 1):
+            p[f"{name}[{i}]"] = float(v)
+    p["g"] = float(chain["g"])
+    p["ga_joint"] = int(sc.ga_joint)
+    st = sc.step
+    p.update(T=float(st.T), q1_start=float(st.q1_0), q1_end=float(st.q1_T),
+             qga_start=float(st.qga_0), qga_end=float(st.qga_T))
+    for j in range(2, n + 1):
+        c = sc.constraints.get(j)
+        p[f"k0[{j}]"] = float(c.k0) if c is not None else 0.0
+    for j in range(2, n + 1):
+        c = sc.constraints.get(j)
+        p[f"b[{j}]"] = float(c.b) if c is not None else 0.0
+    for k, v in enumerate(sc.poles, 1):
+        p[f"pole[{k}]"] = float(v)
+    p["theta"] = float(sc.theta)
+    p["theta_from_proof"] = False
+    p.update(kp=float(sc.kp), kd=float(sc.kd), hold_kp=float(sc.kp), hold_kd=float(sc.kd))
+    assert list(p) == list(parameter_kinds(n))
+    return p
+
+
+def _real(p, name, unit, positive=False, nonzero=False):
+    v = p[name]
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise ParameterError(f"parameter {name} must be a number, got {v!r}") from None
+    if not math.isfinite(v):
+        raise ParameterError(f"parameter {name} = {v} {unit} must be finite")
+    if positive and not v > 0:
+        raise ParameterError(f"parameter {name} = {v} {unit} must be > 0")
+    return v
+
+
+def validate_parameters(params: Mapping, n: int) -> dict:
+    """Check a flat parameter dict of the n-link controller; return a normalized copy.
+
+    Raises
+    ------
+    ParameterError
+        A missing, unknown or invalid parameter; the message names it (``m[2] = -1.0 kg ...``,
+        ``ga_joint = 7 must be ...``).
+    """
+    kinds = parameter_kinds(n)
+    missing = [k for k in kinds if k not in params]
+    if missing:
+        raise ParameterError(f"controller parameters missing: {missing}")
+    unknown = sorted(set(params) - set(kinds))
+    if unknown:
+        raise ParameterError(f"unknown controller parameters {unknown}")
+    p = {}
+    for name, kind in kinds.items():
+        v = params[name]
+        if kind == "Integer":
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) and not (
+                    isinstance(v, float) and v.is_integer()):
+                raise ParameterError(f"parameter {name} must be an integer, got {v!r}")
+            p[name] = int(v)
+        elif kind == "Boolean":
+            p[name] = bool(v)
+        else:
+            p[name] = v
+    ga = p["ga_joint"]
+    if not 2 <= ga <= n:
+        raise ParameterError(f"parameter ga_joint = {ga} must be an actuated chain joint in "
+                             f"2..{n} (the paper's 'q2'; the default is the hip)")
+    for name in _LINK_VECTORS:
+        for i in range(1, n + 1):
+            p[f"{name}[{i}]"] = _real(p, f"{name}[{i}]", "")
+    LinkChain(*[[p[f"{name}[{i}]"] for i in range(1, n + 1)] for name in _LINK_VECTORS],
+              _real(p, "g", "m/s2"))           # names m[i], ... and g
+    p["g"] = float(p["g"])
+    p["T"] = _real(p, "T", "s", positive=True)
+    for name in _STEP[1:]:
+        p[name] = _real(p, name, "rad")
+    if p["qga_start"] == p["qga_end"]:
+        raise ParameterError(f"parameters qga_start and qga_end must differ (both "
+                             f"{p['qga_start']} rad): the GA joint must move during the step")
+    for j in range(2, n + 1):
+        for name in ("k0", "b"):
+            p[f"{name}[{j}]"] = _real(p, f"{name}[{j}]", "rad")
+    for k in range(1, 5):
+        v = _real(p, f"pole[{k}]", "1/s")
+        if not v < 0:
+            raise ParameterError(f"parameter pole[{k}] = {v} 1/s must be < 0 (a stable real pole "
+                                 f"of A_hat)")
+        p[f"pole[{k}]"] = v
+    p["theta"] = _real(p, "theta", "")
+    if not p["theta_from_proof"] and p["theta"] < 1.0:
+        raise ParameterError(f"parameter theta = {p['theta']} must be >= 1 (Theorem 3)")
+    for name, unit in (("kp", "1/s2"), ("kd", "1/s"), ("hold_kp", "1/s2"), ("hold_kd", "1/s")):
+        p[name] = _real(p, name, unit, positive=True)
+    return p
+
+
+def design_controller(params: Mapping, n: int) -> GAController:
+    """Design the :class:`GAController` described by a flat parameter dict (see
+    :func:`parameter_kinds`); the GA joint's ``k0``, ``b`` entries are ignored.
+
+    Raises
+    ------
+    ParameterError
+        Invalid parameter (named).
+    DesignError
+        Infeasible design (no bracket of the end condition, a violated condition); the message
+        names the cause.
+    """
+    p = validate_parameters(params, n)
+    chain = LinkChain(*[[p[f"{name}[{i}]"] for i in range(1, n + 1)] for name in _LINK_VECTORS],
+                      p["g"])
+    ga = p["ga_joint"]
+    cons = {j: Poly63(k0=p[f"k0[{j}]"], b=p[f"b[{j}]"]) for j in range(2, n + 1) if j != ga}
+    step = StepSpec(T=p["T"], q1_0=p["q1_start"], q1_T=p["q1_end"], qga_0=p["qga_start"],
+                    qga_T=p["qga_end"])
+    poles = tuple(p[f"pole[{k}]"] for k in range(1, 5))
+    theta = "bound" if p["theta_from_proof"] else p["theta"]
+    try:
+        return GAController(chain, ga, cons, step, poles=poles, theta=theta, kp=p["kp"],
+                            kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"])
+    except DesignError:
+        raise
+    except ParameterError:
+        raise
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        # anything else the design trips over is an infeasible design for these parameters
+        raise DesignError(f"{type(exc).__name__}: {exc}") from exc
+
+
+def params_key(params: Mapping) -> str:
+    """A canonical string of a parameter dict (exact floats), used as the cache key."""
+    return json.dumps({k: params[k] for k in sorted(params)}, sort_keys=True)
+
+
+class DesignCache:
+    """A small per-instance cache ``parameters -> GAController`` (designs are immutable).
+
+    Parameters
+    ----------
+    size : int
+        Designs kept (least recently used dropped first).
+    """
+
+    def __init__(self, size: int = 4):
+        self.size = int(size)
+        self._d: "OrderedDict[str, GAController]" = OrderedDict()
+
+    def get(self, params: Mapping, n: int) -> GAController:
+        key = params_key(params)
+        if key in self._d:
+            self._d.move_to_end(key)
+            return self._d[key]
+        ctrl = design_controller(params, n)
+        self._d[key] = ctrl
+        while len(self._d) > self.size:
+            self._d.popitem(last=False)
+        return ctrl
+
+
+def _check_inputs(q, qd, t):
+    for name, arr in (("q", q), ("qd", qd)):
+        for i, v in enumerate(arr, 1):
+            if not math.isfinite(v):
+                raise InputError(f"input {name}[{i}] = {v} is not finite at t = {t!r} s")
+
+
+class ControllerCore:
+    """The controller FMU between communication points.
+
+    Parameters
+    ----------
+    params : mapping
+        Flat parameter dict (FMU names, see :func:`parameter_kinds`).
+    n : int
+    t0 : float
+        Experiment start time [s] (the step starts here).
+    q, qd : array_like (n,), optional
+        Initial inputs (default: the reference at ``t0``).
+    cache : DesignCache, optional
+        Where to get the design from (a new one if omitted).
+
+    Raises
+    ------
+    ParameterError, DesignError
+        From :func:`design_controller`.
+    """
+
+    def __init__(self, params: Mapping, n: int, t0: float = 0.0, q=None, qd=None,
+                 cache: Optional[DesignCache] = None):
+        self.n = int(n)
+        self.params = dict(params)
+        self.cache = cache if cache is not None else DesignCache()
+        self.controller = self.cache.get(self.params, self.n)
+        self.t0 = float(t0)
+        self.time = self.t0
+        r = self.controller.reference(0.0)
+        self.q = np.array(r[0] if q is None else q, dtype=float)
+        self.qd = np.array(r[1] if qd is None else qd, dtype=float)
+        self._out: Optional[ControllerOutput] = None
+        self._ref = None
+
+    # ------------------------------------------------------------------ inputs and time
+    def set_input(self, name: str, i: int, value: float) -> None:
+        """Set ``q[i]`` or ``qd[i]`` (1-based); invalidates the cached outputs."""
+        arr = self.q if name == "q" else self.qd
+        arr[i - 1] = value
+        self._out = None
+
+    def local_time(self) -> float:
+        """The controller's time ``t = time - t0`` [s]."""
+        return self.time - self.t0
+
+    def advance(self, t: float, h: float) -> None:
+        """doStep(t, h): move the controller's time to ``t + h`` (the inputs stay).
+
+        Raises
+        ------
+        ControllerStepError
+            Non-finite or non-positive ``h``, non-finite ``t`` or a ``t`` before the start.
+        InputError
+            A non-finite input (named, with the time); the time is kept.
+        """
+        if not (math.isfinite(h) and h > 0):
+            raise ControllerStepError(f"communication step size h = {h!r} s at t = {t!r} s must "
+                                      f"be finite and > 0")
+        if not math.isfinite(t) or t < self.t0 - 1e-9:
+            raise ControllerStepError(f"doStep at t = {t!r} s: the time must be finite and not "
+                                      f"before the start time {self.t0!r} s")
+        _check_inputs(self.q, self.qd, t)
+        self.time = t + h
+        self._out = None
+        self._ref = None
+
+    # ------------------------------------------------------------------ outputs
+    def outputs(self) -> ControllerOutput:
+        """The outputs at the current time for the current inputs (cached until either changes).
+
+        Raises
+        ------
+        InputError
+            A non-finite input: ``input qd[3] = nan is not finite at t = 0.123 s``.
+        ControllerStepError
+            The law gives a non-finite output (e.g. for a huge input).
+        """
+        if self._out is None:
+            _check_inputs(self.q, self.qd, self.time)
+            t = self.local_time()
+            out = self.controller.evaluate(t, self.q, self.qd)
+            bad = [f"tau[{i}]" for i, v in enumerate(out.tau, 2) if not math.isfinite(v)]
+            bad += [f"{k}[{i}]" for k in ("e", "xi") for i, v in
+                    enumerate(getattr(out, k), 1) if not math.isfinite(v)]
+            if not math.isfinite(out.V):
+                bad.append("V")
+            if bad:
+                raise ControllerStepError(
+                    f"outputs {', '.join(bad)} are not finite at t = {self.time!r} s for the "
+                    f"inputs q = {self.q.tolist()}, qd = {self.qd.tolist()}")
+            self._out = out
+        return self._out
+
+    def reference(self):
+        """``(q_ref, qd_ref)`` at the current time (independent of the inputs)."""
+        if self._ref is None:
+            self._ref = self.controller.reference(self.local_time())
+        return self._ref
+
+    # ------------------------------------------------------------------ state
+    def get_state(self) -> dict:
+        """JSON-able snapshot: parameters, ``n``, ``t0``, time and inputs (exact floats)."""
+        return {"params": dict(self.params), "n": self.n, "t0": self.t0, "time": self.time,
+                "q": [float(v) for v in self.q], "qd": [float(v) for v in self.qd]}
+
+    @classmethod
+    def from_state(cls, state: Mapping, cache: Optional[DesignCache] = None) -> "ControllerCore":
+        """Rebuild from :meth:`get_state` (the design from ``cache`` or redesigned)."""
+        core = cls(state["params"], state["n"], state["t0"], state["q"], state["qd"], cache)
+        core.time = float(state["time"])
+        return core
