@@ -1,6 +1,6 @@
 """Command line: ``ga-walker`` / ``python -m orchestrator``.
 
-Commands: ``run``, ``build``, ``validate``, ``plot`` (``--help`` on each).
+Commands: ``run``, ``build``, ``validate``, ``plot``, ``export-ssp`` (``--help`` on each).
 Exit codes: 0 success; 1 a run that did not complete (an FMU failure or a
 guard), or a build that failed; 2 bad input (configuration, FMU file, step
 size, stop time, output folder), with nothing written.
@@ -71,6 +71,17 @@ def _parser() -> argparse.ArgumentParser:
                                    "fmpy.validation.validate_fmu on each FMU. Exit 2 on any problem.")
     v.add_argument("config", nargs="?", help="system configuration (.toml); default: the embedded default")
     v.add_argument("--fmu", action="append", default=[], help="also validate this FMU file (repeatable)")
+
+    e = sub.add_parser("export-ssp", help="write the system as an SSP archive (libcosim loads it)",
+                       description="Write the system as an .ssp archive: SystemStructure.ssd (components, "
+                                   "parameter values including the plant start computed by the initialization "
+                                   "sequence, connections, the fixed step as an OSP annotation) and the FMUs. "
+                                   "libcosim runs it; `ga-walker run FILE.ssp` runs it like the original.")
+    e.add_argument("config", nargs="?", help="system configuration (.toml or .ssp); default: the embedded default")
+    e.add_argument("--output", "-o", required=True, help="destination .ssp file")
+    e.add_argument("--step", type=float, help="communication step size h [s]")
+    e.add_argument("--stop", type=float, help="stop time [s]")
+    e.add_argument("--ordering", choices=["gauss-seidel", "jacobi"], help="signal exchange ordering")
 
     pl = sub.add_parser("plot", help="draw the pictures from a results CSV",
                         description="Draw fig3_errors.png, fig4_stick_figures.png and step.gif from a results "
@@ -205,6 +216,18 @@ def _cmd_validate(args) -> int:
     return EXIT_BAD_INPUT if problems else EXIT_OK
 
 
+def _cmd_export_ssp(args) -> int:
+    from .config import load_config
+    from .ssp import export_ssp
+    for name, val in (("--step", args.step), ("--stop", args.stop)):
+        if val is not None and not math.isfinite(val):
+            _err(f"{name} must be a finite number, got {val}")
+            return EXIT_BAD_INPUT
+    cfg = load_config(args.config).with_overrides(step_size=args.step, stop_time=args.stop, ordering=args.ordering)
+    print(f"wrote {export_ssp(cfg, args.output)}")
+    return EXIT_OK
+
+
 def _cmd_plot(args) -> int:
     from .plots import make_plots
     from .results import read_results
@@ -243,7 +266,8 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT
-    handler = {"run": _cmd_run, "build": _cmd_build, "validate": _cmd_validate, "plot": _cmd_plot}[args.command]
+    handler = {"run": _cmd_run, "build": _cmd_build, "validate": _cmd_validate, "plot": _cmd_plot,
+               "export-ssp": _cmd_export_ssp}[args.command]
     try:
         return handler(args)
     except ConfigError as e:

@@ -235,7 +235,8 @@ class Master:
         workdir = Path(tempfile.mkdtemp(prefix="ga-walker-run-"))
         slaves: dict[str, _Slave] = {}
         times: list[float] = []
-        rows: list[list[float]] = []
+        table = None
+        n_rec = 0
         status, message, t_stop = 0, "", None
         info = {"start_time": t0, "stop_time": sim.stop_time, "step_size": h, "n_steps": K,
                 "ordering": sim.ordering, "order": list(sys_.order), "n_links": sys_.n_links,
@@ -292,6 +293,9 @@ class Master:
                     set_inputs(name, False, False, t)
 
             every = sim.record_every
+            n_cols = len(rec_plan)
+            table = np.empty((K // every + 2, n_cols), dtype=float)  # preallocated: no growth per step
+            n_rec = 0
             for k in range(K + 1):
                 t = t0 + k * h
                 try:
@@ -311,7 +315,8 @@ class Master:
                         break
                 if fired is not None or k % every == 0 or k == K:
                     times.append(t)
-                    rows.append(row)
+                    table[n_rec] = row
+                    n_rec += 1
                 if fired is not None:
                     g, s, var, x = fired
                     bound = f">= {g.min:g}" if (g.min is not None and x < g.min) else f"<= {g.max:g}"
@@ -335,12 +340,15 @@ class Master:
                 message = f"reached the stop time t = {t0 + K * h:.6g} s ({K} steps of h = {h:g} s)"
         except FMUFailure as e:  # during initialization
             status, message, t_stop = -1, f"initialization failed: {e}", e.t
+        except KeyboardInterrupt:
+            t_stop = times[-1] if times else sim.start_time
+            status, message = -1, f"interrupted by the user after t = {t_stop:.6g} s"
         finally:
             for s in slaves.values():
                 s.free()
             shutil.rmtree(workdir, ignore_errors=True)
         wall = _time.perf_counter() - wall0
-        arr = np.array(rows, dtype=float).reshape(len(rows), len(sys_.record))
+        arr = table[:n_rec] if table is not None else np.empty((0, len(sys_.record)))
         values = {col: arr[:, j].copy() for j, (col, _, _) in enumerate(sys_.record)}
         info["wall_time"] = wall
         simulated = (times[-1] - t0) if times else 0.0

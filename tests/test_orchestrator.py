@@ -626,3 +626,79 @@ def test_build_command(tmp_path):
     md = read_model_description(str(tmp_path / "fmus" / "plant_3links.fmu"))
     assert {"q[3]", "tau[3]", "y[3]"} <= {v.name for v in md.modelVariables}
     assert run_cli("build", "--links", "1", "--out", tmp_path / "x").returncode == 2
+
+
+# ----------------------------------------------------------------------------- SSP export / import, libcosim
+
+LIBCOSIM_RUN = textwrap.dedent("""
+    import json, sys
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimLogging import log_output_level, CosimLogLevel
+    log_output_level(CosimLogLevel.ERROR)
+    ssp, K, names = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
+    ex = CosimExecution.from_ssp_file(ssp)
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+    vr = {v.name.decode(): v.reference for v in ex.slave_variables(idx["plant"])}
+    rows = []
+    for k in range(K):
+        ex.step(1)
+        rows.append(obs.last_real_values(idx["plant"], [vr[n] for n in names]))
+    json.dump(rows, sys.stdout)
+""")
+
+
+@needs_gcc
+def test_export_ssp_runs_in_libcosim_like_our_jacobi_mode(tmp_path, fmus):
+    """libcosim's fixed-step algorithm on the exported .ssp equals our Jacobi run (and `run x.ssp` our run)."""
+    try:
+        import libcosimpy  # noqa: F401
+    except ImportError:
+        pytest.skip("libcosimpy not installed")
+    cfg = write_config(tmp_path / "sys.toml", f"""
+[simulation]
+stop_time = 0.25
+step_size = 1e-3
+ordering = "jacobi"
+[components.controller]
+fmu = "{fmus['standin4']}"
+role = "controller"
+[components.controller.parameters]
+kp = 150.0
+[components.plant]
+fmu = "{fmus['plant4']}"
+role = "plant"
+{PLANT_NAMES}
+[initialization.perturbation]
+"q[2]" = 0.02
+"q[3]" = -0.01
+""")
+    ssp = tmp_path / "sys.ssp"
+    proc = run_cli("export-ssp", cfg, "--output", ssp)
+    assert proc.returncode == 0, proc.stderr
+    from fmpy.ssp.ssd import read_ssd
+    assert {e.name for e in read_ssd(str(ssp), validate=True).system.elements} == {"plant", "controller"}
+    for src, out in ((cfg, "o_toml"), (ssp, "o_ssp")):
+        proc = run_cli("run", src, "--out", tmp_path / out, "--no-plots", "-q")
+        assert proc.returncode == 0, proc.stderr
+    ours = (tmp_path / "o_toml" / "results.csv").read_bytes()
+    assert ours == (tmp_path / "o_ssp" / "results.csv").read_bytes()
+    names = [f"angle_{i}" for i in range(1, 5)]
+    proc = subprocess.run([PY, "-c", LIBCOSIM_RUN, str(ssp), "250", json.dumps(names)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    cosim = np.array(json.loads(proc.stdout))
+    r = read_csv(tmp_path / "o_toml" / "results.csv")
+    q = np.array([r[f"q[{i}]"] for i in range(1, 5)]).T
+    assert q[0, 1] == -0.1 + 0.02  # the initialization sequence's start, exported as a parameter value
+    np.testing.assert_allclose(q[1:], cosim, rtol=0, atol=1e-12)
+    # and libcosim is not Gauss-Seidel: the orderings differ by far more than that
+    proc = run_cli("run", cfg, "--out", tmp_path / "o_gs", "--no-plots", "-q", "--ordering", "gauss-seidel")
+    g = read_csv(tmp_path / "o_gs" / "results.csv")
+    assert np.max(np.abs(np.array([g[f"q[{i}]"] for i in range(1, 5)]).T[1:] - cosim)) > 1e-6
+
+
+def test_export_ssp_rejects_bad_destination(tmp_path, capsys):
+    _expect_error(capsys, ["export-ssp", "--output", tmp_path / "x.zip"], "must end in .ssp")
