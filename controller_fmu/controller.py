@@ -434,9 +434,7 @@ class GAController:
             mu3, Nv = v[2 * n + 1], v[2 * n + 2]
         h, hd = q[g], qd[g]
         q1, q1d = q[0], qd[0]
-        p, dp, ddp = co.cset(h)
-        d11m, d12m = fast.d11_d12(h)
-        G1, grad, H = fast.gravity1(q1, h, hessian=True)
+        p, dp, ddp, d11m, d12m, G1, grad, H = fast.all_terms(q1, h)
         xi = np.array([q1 + self.lin.F(h), d11m * q1d + d12m * hd, -G1,
                        -(grad[0] * q1d + grad[1] * hd)])
         e = xi - xi_r

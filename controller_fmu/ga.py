@@ -60,19 +60,18 @@ class ManifoldFunctions:
         self.g_idx = coords.g
         self.r_idx = coords.r
         self.cset = coords.cset
+        self._gs = self.grav * self.s
 
     def _psi(self, h):
         p, dp, ddp = self.cset(h)
-        n = self.n
-        q = np.zeros(n)
-        dq = np.zeros(n)
-        ddq = np.zeros(n)
-        q[self.g_idx] = h
-        dq[self.g_idx] = 1.0
-        q[self.r_idx] = p
-        dq[self.r_idx] = dp
-        ddq[self.r_idx] = ddp
-        return np.cumsum(q), np.cumsum(dq), np.cumsum(ddq)
+        z = np.zeros((3, self.n))
+        z[0, self.g_idx] = h
+        z[1, self.g_idx] = 1.0
+        z[0, self.r_idx] = p
+        z[1, self.r_idx] = dp
+        z[2, self.r_idx] = ddp
+        np.cumsum(z, axis=1, out=z)
+        return z[0], z[1], z[2]
 
     def inertia_row(self, h):
         """``(d11, d12, d11', d12')`` at ``qbar2 = h`` (primes: d/dqbar2)."""
@@ -89,6 +88,37 @@ class ManifoldFunctions:
         d11p = coldM.sum()
         d12p = coldM @ dpsi + colM @ ddpsi
         return d11, d12, d11p, d12p
+
+    def first_row(self, q1, h):
+        """``(d11, d12, Gbar1, grad Gbar1 (2,))`` at ``qbar = (q1, h)`` in one pass."""
+        psi, dpsi, _ = self._psi(h)
+        colM = np.cos(psi[:, None] - psi[None, :]).__imul__(self.P).sum(axis=0) + self.Jd
+        th = q1 + psi
+        Cc = self._gs * np.cos(th)
+        return (colM.sum(), colM @ dpsi, -(self._gs @ np.sin(th)),
+                np.array([-Cc.sum(), -Cc @ dpsi]))
+
+    def all_terms(self, q1, h):
+        """Everything the control law needs at ``qbar = (q1, h)`` with one constraint evaluation:
+        ``(phi, dphi, ddphi, d11, d12, Gbar1, grad (2,), Hess (2, 2))``."""
+        p, dp, ddp = self.cset(h)
+        z = np.zeros((3, self.n))
+        z[0, self.g_idx] = h
+        z[1, self.g_idx] = 1.0
+        z[0, self.r_idx] = p
+        z[1, self.r_idx] = dp
+        z[2, self.r_idx] = ddp
+        np.cumsum(z, axis=1, out=z)
+        psi, dpsi, ddpsi = z
+        colM = np.cos(psi[:, None] - psi[None, :]).__imul__(self.P).sum(axis=0) + self.Jd
+        th = q1 + psi
+        S = self._gs * np.sin(th)
+        Cc = self._gs * np.cos(th)
+        sS = S.sum()
+        Sd = S @ dpsi
+        Cd = Cc @ dpsi
+        H = np.array([[sS, Sd], [Sd, S @ (dpsi * dpsi) - Cc @ ddpsi]])
+        return (p, dp, ddp, colM.sum(), colM @ dpsi, -sS, np.array([-Cc.sum(), -Cd]), H)
 
     def d11_d12(self, h):
         """``(d11, d12)`` at ``qbar2 = h``."""

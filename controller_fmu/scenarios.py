@@ -24,6 +24,14 @@ reference's initial state plus a perturbation of the angles (velocities unpertur
   perturbation as the 4-link's (every constraint joint +0.005).
 
 The measured figures of every scenario are in ``tests/test_ctrl_scenarios.py``.
+
+For other n, :func:`generic_scenario` extends the 5-link pattern (every joint after the swing
+knee ``Poly63(0.0, 0.1)``); it is feasible for n = 6, 7 (sample-and-hold 1 ms: V(T)/V(0) =
+1.5e-2 and 8.4e-3, max |q - q_ref| = 4.5e-3 and 1.0e-2 rad) and refused for n = 8 (N changes
+sign): use it as a starting point, not as a validated design.
+
+Flat parameters (for an FMU): :func:`flat_parameters` lists a scenario as scalars and
+per-joint arrays, :func:`controller_from_parameters` builds the controller from them.
 """
 from __future__ import annotations
 
@@ -37,7 +45,8 @@ from .constraints import Poly63
 from .controller import GAController
 from .reference import StepSpec
 
-__all__ = ["Scenario", "default_scenario", "scenario", "SCENARIO_LINKS"]
+__all__ = ["Scenario", "default_scenario", "scenario", "generic_scenario", "SCENARIO_LINKS",
+           "flat_parameters", "controller_from_parameters"]
 
 #: link counts with a predefined scenario
 SCENARIO_LINKS = (2, 3, 4, 5)
@@ -119,7 +128,58 @@ def scenario(n: int) -> Scenario:
     if n == 3:
         return Scenario("3-link, swing knee", 3, 2, {3: Poly63(k0=0.1, b=0.2)}, _STEP4)
     if n == 5:
-        return Scenario("5-link, knees and swing ankle", 5, 3,
-                        {2: Poly63(k0=-0.1, b=0.1), 4: Poly63(k0=0.1, b=0.2),
-                         5: Poly63(k0=0.0, b=0.1)}, _STEP4)
-    raise ValueError(f"no predefined scenario for n = {n}; available: {SCENARIO_LINKS}")
+        return generic_scenario(5)
+    raise ValueError(f"no predefined scenario for n = {n}; available: {SCENARIO_LINKS} "
+                     f"(generic_scenario(n) extends the pattern to n >= 5, unvalidated)")
+
+
+def generic_scenario(n: int) -> Scenario:
+    """The 5-link pattern for any ``n >= 5``: GA joint 3, stance knee ``Poly63(-0.1, 0.1)``,
+    swing knee (4) ``Poly63(0.1, 0.2)``, every further joint ``Poly63(0.0, 0.1)``, the 4-link's
+    step.  Validated for n = 5 only (see the module docstring)."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 5:
+        raise ValueError(f"generic_scenario needs an integer n >= 5, got {n!r}")
+    cons = {2: Poly63(k0=-0.1, b=0.1), 4: Poly63(k0=0.1, b=0.2)}
+    for j in range(5, n + 1):
+        cons[j] = Poly63(k0=0.0, b=0.1)
+    name = "5-link, knees and swing ankle" if n == 5 else f"{n}-link (generic pattern)"
+    return Scenario(name, n, 3, cons, _STEP4)
+
+
+def flat_parameters(sc: Scenario) -> dict:
+    """The scenario as flat parameters: per-link ``m, l, lc, J`` (lists of n), ``g``,
+    ``ga_joint``, ``T, q1_0, q1_T, qga_0, qga_T``, per-joint ``k0, b`` (lists of n indexed by
+    joint - 1; entries of joint 1 and of the GA joint are unused and 0), ``poles`` (4),
+    ``theta, kp, kd``."""
+    ch = sc.chain().parameters()
+    k0 = [0.0] * sc.n
+    b = [0.0] * sc.n
+    for j, c in sc.constraints.items():
+        k0[j - 1] = float(c.k0)
+        b[j - 1] = float(c.b)
+    st = sc.step
+    return dict(m=ch["m"], l=ch["l"], lc=ch["lc"], J=ch["J"], g=ch["g"], ga_joint=sc.ga_joint,
+                T=st.T, q1_0=st.q1_0, q1_T=st.q1_T, qga_0=st.qga_0, qga_T=st.qga_T,
+                k0=k0, b=b, poles=list(sc.poles), theta=sc.theta, kp=sc.kp, kd=sc.kd)
+
+
+def controller_from_parameters(m, l, lc, J, g, ga_joint, T, q1_0, q1_T, qga_0, qga_T, k0, b,
+                               poles, theta, kp, kd, **controller_options) -> GAController:
+    """Build a :class:`GAController` from flat parameters (see :func:`flat_parameters`).
+
+    Every actuated joint other than the GA joint gets ``Poly63(k0[j-1], b[j-1])`` bound to the
+    step.  Raises :class:`ValueError` subclasses naming the bad parameter (``ParameterError``
+    for the chain, ``DesignError`` for the step, ...).
+    """
+    chain = LinkChain(m, l, lc, J, g)
+    n = chain.n
+    if isinstance(ga_joint, float) and ga_joint.is_integer():
+        ga_joint = int(ga_joint)
+    for name, arr in (("k0", k0), ("b", b)):
+        if len(arr) != n:
+            raise ValueError(f"{name} must have one entry per joint ({n}), got {len(arr)}")
+    cons = {j: Poly63(k0=float(k0[j - 1]), b=float(b[j - 1]))
+            for j in range(2, n + 1) if j != ga_joint}
+    step = StepSpec(T=T, q1_0=q1_0, q1_T=q1_T, qga_0=qga_0, qga_T=qga_T)
+    return GAController(chain, ga_joint, cons, step, poles=tuple(poles), theta=theta, kp=kp,
+                        kd=kd, **controller_options)

@@ -180,3 +180,11 @@ def test_custom_constraint_protocols_accepted():
     base = sc.controller()
     assert c1.ref.xi2_0 == pytest.approx(base.ref.xi2_0, abs=1e-9)
     assert c2.ref.xi2_0 == pytest.approx(base.ref.xi2_0, abs=1e-9)
+
+
+def test_library_does_not_import_pythonfmu():
+    import subprocess
+    import sys
+    code = ("import sys, controller_fmu; from controller_fmu import scenarios, closed_loop; "
+            "assert 'pythonfmu' not in sys.modules, 'pythonfmu imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)

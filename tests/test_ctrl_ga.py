@@ -121,3 +121,18 @@ def test_gravity1_is_m_g_xcom_and_fast_derivatives():
         a, b = f.inertia_row(qb[1] + e), f.inertia_row(qb[1] - e)
         assert (a[0] - b[0]) / (2 * e) == pytest.approx(d11p, abs=1e-7)
         assert (a[1] - b[1]) / (2 * e) == pytest.approx(d12p, abs=1e-7)
+
+
+def test_all_terms_matches_the_separate_functions():
+    model, rng = _ga(5, 3)
+    f = model.fast
+    for _ in range(5):
+        qb, _ = _random_ga_state(rng)
+        p, dp, ddp, d11, d12, G1, grad, H = f.all_terms(qb[0], qb[1])
+        np.testing.assert_allclose(np.concatenate([p, dp, ddp]),
+                                   np.concatenate(model.coords.phi(qb[1])), atol=1e-15)
+        assert (d11, d12) == pytest.approx(f.d11_d12(qb[1]), abs=1e-13)
+        G1b, gradb, Hb = f.gravity1(qb[0], qb[1], hessian=True)
+        assert G1 == pytest.approx(G1b, abs=1e-12)
+        np.testing.assert_allclose(grad, gradb, atol=1e-12)
+        np.testing.assert_allclose(H, Hb, atol=1e-12)

@@ -78,3 +78,16 @@ def test_other_n_continuous():
     for n in (2, 3, 5):
         ratio, err, _ = _run(scenario(n), 20.0, 1.0, None)
         assert ratio <= 1e-2 and err <= 0.03, n
+
+
+def test_flat_parameters_round_trip():
+    from controller_fmu.scenarios import controller_from_parameters, flat_parameters
+    sc = default_scenario()
+    p = flat_parameters(sc)
+    assert p["k0"] == [0.0, -0.1, 0.0, 0.1] and p["b"] == [0.0, 0.1, 0.0, 0.2]
+    c = controller_from_parameters(**p)
+    assert c.ref.xi2_0 == pytest.approx(sc.controller().ref.xi2_0, abs=1e-12)
+    with pytest.raises(ValueError, match="k0"):
+        controller_from_parameters(**{**p, "k0": [0.0, 0.1]})
+    with pytest.raises(ValueError, match="m\\[2\\]"):
+        controller_from_parameters(**{**p, "m": [2.0, -4.0, 4.0, 2.0]})
