@@ -179,6 +179,27 @@ class GAController:
         Infeasible step (no bracket, a violated condition); the message names the cause.
     ValueError
         Invalid parameters (subclasses name the parameter).
+
+    Attributes
+    ----------
+    n, T, ga_joint : int, float, int
+    chain : LinkChain
+        The internal model.
+    coords : GACoordinates
+        The coordinate change (25)/(37) (``coords.to_bar``, ``coords.tau_from_bar``, ...).
+    gam : GeneralizedAcrobot
+        The GA of Theorem 2.
+    lin : PartialLinearization
+        The map (53) (``lin.xi``, ``lin.inverse``, ``lin.F``).
+    ref : Reference
+        The pseudo-passive step (``ref.xi2_0``, ``ref.sol`` dense solution).
+    gains : TrackingGains
+        ``khat``, ``S``, ``K``, ``theta``.
+    theta, theta_bound, M1 : float
+        Gain scale in use, the proof's bound and ``max |mutilde1|``.
+    kp, kd, hold_kp, hold_kd : float
+    design_time : float
+        Wall time of the design [s].
     """
 
     def __init__(self, chain: LinkChain, ga_joint: int, constraints: Mapping[int, object],
@@ -277,13 +298,19 @@ class GAController:
         tf = np.linspace(0.05 * T, 0.95 * T, 181)
         Sf = state_tab.many(tf)
         self._foot = float(min(chain.link_ends(Sf[i, :n])[1][-1] for i in range(tf.size)))
-        # fit error: run-time table vs the dense reference between the nodes
+        # fit error: run-time table and mu fits vs direct evaluation between the nodes
         tm = 0.5 * (tn[1:] + tn[:-1])
         fit_err = 0.0
         for t in tm[::4]:
             y = ref.sol(t)
-            fit_err = max(fit_err, abs(self._table(t)[0] - y[0]), abs(self._table(t)[g] - y[1]),
-                          abs(self._table(t)[2 * n] - y[2]))
+            v = self._table(t)
+            fit_err = max(fit_err, abs(v[0] - y[0]), abs(v[g] - y[1]), abs(v[2 * n] - y[2]),
+                          float(np.max(np.abs(mu_tab(t) - mu_along(lin, y[0], y[1], ref.xi2(t))))))
+        if not fit_err <= 1e-7:
+            raise DesignError(f"design check failed: the Chebyshev fit of the reference on [0, T] "
+                              f"is off by {fit_err:.3g} (limit 1e-7) between its nodes; the "
+                              f"reference is not smooth enough for degree {degree}: increase "
+                              f"nodes/degree or change the step")
         dec = []
         for i in range(0, tg.size, 20):
             dec.append(abs(self._decoupling(S[i, :n], S[i, n:2 * n])))
