@@ -171,9 +171,9 @@ def validate_parameters(params: Mapping, n: int) -> dict:
     if not 2 <= ga <= n:
         raise ParameterError(f"parameter ga_joint = {ga} must be an actuated chain joint in "
                              f"2..{n} (the paper's 'q2'; the default is the hip)")
-    for name in _LINK_VECTORS:
+    for name, unit in zip(_LINK_VECTORS, ("kg", "m", "m", "kg.m2")):
         for i in range(1, n + 1):
-            p[f"{name}[{i}]"] = _real(p, f"{name}[{i}]", "")
+            p[f"{name}[{i}]"] = _real(p, f"{name}[{i}]", unit)
     LinkChain(*[[p[f"{name}[{i}]"] for i in range(1, n + 1)] for name in _LINK_VECTORS],
               _real(p, "g", "m/s2"))           # names m[i], ... and g
     p["g"] = float(p["g"])
