@@ -267,9 +267,9 @@ class GAController:
         g = co.g
         detBg = np.array([np.linalg.det(co.B_A(S[i, :n], S[i, n:2 * n])[0]) for i in range(tg.size)])
         detJg = np.array([np.linalg.det(lin.jacobian(S[i, 0], S[i, g])) for i in range(tg.size)])
-        self._check("Theorem 3 denominator N = mu1 mu3 - mu3' + mu2", tg, Ng, check_rel_tol)
         self._check("det B(q_ref) of (35)", tg, detBg, check_rel_tol)
         self._check("det J = det d(xi1, xi3)/d(qbar1, qbar2)", tg, detJg, check_rel_tol)
+        self._check("Theorem 3 denominator N = mu1 mu3 - mu3' + mu2", tg, Ng, check_rel_tol)
         self.M1 = float(max(np.max(np.abs(mutg)), np.max(np.abs(mut))))
 
         # ---- run-time table: q_ref (n), qd_ref (n), xi1_r, mu3, N

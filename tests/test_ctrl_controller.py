@@ -42,6 +42,18 @@ def test_design_refused_when_N_changes_sign():
                                                math.pi + 0.5)).controller()
 
 
+@pytest.mark.parametrize("rel_tol,match", [
+    (0.52, r"det B\(q_ref\) of \(35\) comes close to zero: 0\.9\d* at t = "),
+    (0.45, r"det J = det d\(xi1, xi3\)/d\(qbar1, qbar2\) comes close to zero: -7\.1\d* at t = "),
+    (0.30, r"Theorem 3 denominator N .* comes close to zero: 0\.10\d* at t = "),
+])
+def test_design_checks_end_to_end(rel_tol, match):
+    """On the default step min|x|/max|x| is 0.51 for det B, 0.42 for det J and 0.195 for N;
+    raising check_rel_tol above each ratio makes that check (checked in this order) refuse."""
+    with pytest.raises(DesignError, match=match):
+        default_scenario().controller(check_rel_tol=rel_tol)
+
+
 @pytest.mark.parametrize("values,match", [
     ([1.0, 0.5, -0.1, 1.0], "changes sign"),
     ([1.0, 0.5, 1e-6, 1.0], "comes close to zero: 1e-06 at t = 0.6667"),
