@@ -48,7 +48,7 @@ from .coordinates import GACoordinates
 from .ga import GeneralizedAcrobot
 from .linearization import PartialLinearization
 from .reference import ChebTable, DesignError, StepSpec, design_reference, _rhs
-from .tracking import TrackingGains, design_gains, mu_along
+from .tracking import TrackingGains, design_gains, mu_along, theta_bound
 
 __all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError"]
 
@@ -219,6 +219,12 @@ class GAController:
         if not (isinstance(nodes, int) and isinstance(degree, int) and 8 <= degree < nodes):
             raise ValueError(f"need integers 8 <= degree < nodes, got degree={degree!r}, "
                              f"nodes={nodes!r}")
+        design_gains(poles, 1.0)        # validate the poles before the expensive design
+        if isinstance(theta, str):
+            if theta != "bound":
+                raise ValueError(f"theta must be a number >= 1 or 'bound', got {theta!r}")
+        else:
+            design_gains(poles, theta)  # validates theta
         self.chain = chain
         self.n = n = chain.n
         self.step = step
@@ -267,9 +273,14 @@ class GAController:
         g = co.g
         detBg = np.array([np.linalg.det(co.B_A(S[i, :n], S[i, n:2 * n])[0]) for i in range(tg.size)])
         detJg = np.array([np.linalg.det(lin.jacobian(S[i, 0], S[i, g])) for i in range(tg.size)])
-        self._check("det B(q_ref) of (35)", tg, detBg, check_rel_tol)
-        self._check("det J = det d(xi1, xi3)/d(qbar1, qbar2)", tg, detJg, check_rel_tol)
-        self._check("Theorem 3 denominator N = mu1 mu3 - mu3' + mu2", tg, Ng, check_rel_tol)
+        order = np.argsort(np.concatenate([tg, tn]), kind="stable")
+        t_all = np.concatenate([tg, tn])[order]
+        self._check("det B(q_ref) of (35)", t_all, np.concatenate([detBg, detB])[order],
+                    check_rel_tol)
+        self._check("det J = det d(xi1, xi3)/d(qbar1, qbar2)", t_all,
+                    np.concatenate([detJg, detJ])[order], check_rel_tol)
+        self._check("Theorem 3 denominator N = mu1 mu3 - mu3' + mu2", t_all,
+                    np.concatenate([Ng, Nn])[order], check_rel_tol)
         self.M1 = float(max(np.max(np.abs(mutg)), np.max(np.abs(mut))))
 
         # ---- run-time table: q_ref (n), qd_ref (n), xi1_r, mu3, N
@@ -277,11 +288,8 @@ class GAController:
         self._table = ChebTable.fit(T, tn, run_vals, degree)
 
         # ---- gains
-        from .tracking import theta_bound as _tb
-        self.theta_bound = _tb(poles, self.M1)
+        self.theta_bound = theta_bound(poles, self.M1)
         if isinstance(theta, str):
-            if theta != "bound":
-                raise ValueError(f"theta must be a number >= 1 or 'bound', got {theta!r}")
             theta = max(1.0, 1.01 * self.theta_bound)
         self.gains: TrackingGains = design_gains(poles, theta)
         self.theta = self.gains.theta
@@ -315,8 +323,10 @@ class GAController:
         for i in range(0, tg.size, 20):
             dec.append(abs(self._decoupling(S[i, :n], S[i, n:2 * n])))
         self._design = dict(
-            N_min_abs=float(np.min(np.abs(Ng))), N_sign=float(np.sign(Ng[0])),
-            detB_min_abs=float(np.min(np.abs(detBg))), detJ_min_abs=float(np.min(np.abs(detJg))),
+            N_min_abs=float(min(np.min(np.abs(Ng)), np.min(np.abs(Nn)))),
+            N_sign=float(np.sign(Ng[0])),
+            detB_min_abs=float(min(np.min(np.abs(detBg)), np.min(np.abs(detB)))),
+            detJ_min_abs=float(min(np.min(np.abs(detJg)), np.min(np.abs(detJ)))),
             fit_error=float(fit_err), decoupling_min_abs=float(min(dec)))
         self.design_time = time.perf_counter() - t_start
 
