@@ -13,8 +13,13 @@ from zero on ``[0, T]``),
     et1' = mutilde1 et1 + e2,  mutilde1 = mu1 - (mu1' mu3 + mu1 mu3' - mu3'' + mu2') / N   (61), (62)
 
 (``d/dt (N et1) = e1' - mu3' e2 - mu3 e3`` gives ``et1' = (mu1 - N'/N) et1 + e2``, which is (62)).
-``K_hat`` places the poles of ``A_hat`` (companion form, last row ``K_hat``) via python-control's
-``acker`` (``A_hat = A0 - B K``, so ``K_hat = -K``, ERRATA item 8); ``S`` solves
+``K_hat`` places the poles of ``A_hat`` (companion form, last row ``K_hat``).  For this pair
+(a chain of four integrators) Ackermann's formula reduces to the characteristic polynomial:
+``K_hat = -(a0, a1, a2, a3)`` with ``prod (s - p_i) = s^4 + a3 s^3 + a2 s^2 + a1 s + a0``, exact
+for repeated poles too.  That closed form is the default because importing python-control costs
+seconds (it would be paid by every FMU instantiation); ``method="control"`` uses
+``control.acker`` (``A_hat = A0 - B K``, so ``K_hat = -K``, ERRATA item 8), and the tests check
+that the two agree.  ``S`` solves
 ``S A_hat + A_hat^T S = -I``; the proof's bound is ``theta > M1 (2|s11| + |s12| + |s13| + |s14|)``,
 ``M1 = max |mutilde1|``.  The feedback is ``w = K . (et1, e2, e3, e4)``,
 ``K = (K_hat1 theta^4, K_hat2 theta^3, K_hat3 theta^2, K_hat4 theta)``, and the Lyapunov function
@@ -24,7 +29,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 
@@ -86,13 +90,16 @@ class TrackingGains:
         return float(eh @ self.S @ eh)
 
 
-def design_gains(poles=(-1.0, -1.0, -1.0, -1.0), theta: float = 20.0) -> TrackingGains:
+def design_gains(poles=(-1.0, -1.0, -1.0, -1.0), theta: float = 20.0,
+                 method: str = "poly") -> TrackingGains:
     """``K_hat`` (pole placement), ``S`` (Lyapunov) and ``K`` for ``theta``.
 
     Parameters
     ----------
     poles : sequence of 4 real numbers < 0 (repeated poles allowed)
     theta : float >= 1
+    method : {"poly", "control"}
+        Closed-form characteristic polynomial (default) or ``control.acker``.
 
     Raises
     ------
@@ -104,11 +111,16 @@ def design_gains(poles=(-1.0, -1.0, -1.0, -1.0), theta: float = 20.0) -> Trackin
         raise ValueError(f"poles must be four finite negative real numbers, got {poles!r}")
     if not (np.isfinite(theta) and theta >= 1.0):
         raise ValueError(f"theta must be a finite number >= 1, got {theta!r}")
-    A0 = np.diag(np.ones(3), 1)
-    B = np.zeros((4, 1))
-    B[3, 0] = 1.0
-    Kc = np.asarray(control.acker(A0, B, p)).reshape(-1)
-    khat = -Kc
+    if method == "poly":
+        khat = -np.real(np.poly(p))[1:][::-1]
+    elif method == "control":
+        import control   # slow import, only on request
+        A0 = np.diag(np.ones(3), 1)
+        B = np.zeros((4, 1))
+        B[3, 0] = 1.0
+        khat = -np.asarray(control.acker(A0, B, p), dtype=float).reshape(-1)
+    else:
+        raise ValueError(f"method must be 'poly' or 'control', got {method!r}")
     Ahat = _companion(khat)
     S = solve_continuous_lyapunov(Ahat.T, -np.eye(4))
     S = 0.5 * (S + S.T)

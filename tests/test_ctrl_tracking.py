@@ -29,6 +29,11 @@ def test_gains_pole_placement_and_lyapunov():
         assert np.all(np.linalg.eigvalsh(gg.S) > 0)
         S = gg.S
         assert gg.s_row == pytest.approx(2 * abs(S[0, 0]) + sum(abs(S[0, i]) for i in (1, 2, 3)))
+    # the closed form equals python-control's Ackermann (repeated and distinct poles)
+    for poles in ((-1, -1, -1, -1), (-1, -2, -3, -4), (-0.5, -0.5, -3, -7)):
+        np.testing.assert_allclose(design_gains(poles, 3.0).khat,
+                                   design_gains(poles, 3.0, method="control").khat,
+                                   rtol=1e-9, atol=1e-9)
     with pytest.raises(ValueError, match="poles"):
         design_gains((-1, -1, 0, -1))
     with pytest.raises(ValueError, match="theta"):
