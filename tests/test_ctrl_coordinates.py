@@ -107,3 +107,18 @@ def test_acrobot_has_no_constraints():
     q, qd = np.array([0.2, 3.0]), np.array([0.1, -0.4])
     qb, qbd, tb = co.forward(q, qd, [1.5])
     assert np.array_equal(qb, q) and np.array_equal(qbd, qd) and tb[0] == 1.5
+
+
+def test_errata6_full_blocks_do_not_invert():
+    """ERRATA item 6: (37) needs Spong's reduced Dred, bred; with the full blocks D2, C2 qd + G2
+    the torques are wrong (the pivot row's coupling is lost)."""
+    rng = np.random.default_rng(9)
+    co = _coords(4, 3, rng)
+    q, qd, tau = _state(4, rng)
+    qdd = co.chain.forward_dynamics(q, qd, tau)
+    D = co.chain.mass_matrix(q)
+    b = co.chain.bias(q, qd)
+    wrong = D[1:, 1:] @ qdd[1:] + b[1:]
+    assert np.max(np.abs(wrong - tau)) > 1e-2
+    Dred, bred, _, _ = co.spong(q, qd)
+    np.testing.assert_allclose(Dred @ qdd[1:] + bred, tau, atol=1e-11)
