@@ -1,0 +1,449 @@
+"""Run a system with libcosim (Open Simulation Platform) through libcosimpy.
+
+A second, independent master for our FMUs: libcosim loads the system's ``.ssp``
+(written by :func:`orchestrator.ssp.export_ssp` when a TOML configuration is
+given) and co-simulates it with its fixed-step algorithm; the recorded variables
+come back as an :class:`orchestrator.results.SimulationResult`, the same object
+``orchestrator.simulate`` returns, so results files, summaries and plots work alike.
+
+What libcosim does (libcosim ``fixed_step_algorithm`` and ``slave_simulator``,
+checked against our Jacobi mode to 1e-9 rad in ``tests/test_libcosim.py``)
+    *Initialization*: every FMU gets ``fmi2SetupExperiment`` and
+    ``fmi2EnterInitializationMode``; then, as many times as there are FMUs, every
+    FMU's pending inputs and parameter values are set and its outputs read, and
+    the connections are transferred; then ``fmi2ExitInitializationMode`` for every
+    FMU, outputs read, connections transferred. libcosim knows nothing of our
+    sequence (controller first, plant start = q_ref(t0) + perturbation): the
+    export performs it and writes the resulting ``q_start``, ``qd_start`` into the
+    plant's parameter set, so both masters start from the same state. After
+    initialization the controller's inputs hold q(t0) and the plant's inputs hold
+    tau(t0, q(t0)): the first step is consistent, like our k = 0 exchange.
+
+    *Each step* (Jacobi): every FMU (in parallel worker threads) has its pending
+    inputs set, does ``fmi2DoStep(t_k, h)`` and has its outputs read; then every
+    connection is transferred. The controller's outputs are thus read after its
+    step with the inputs of t_k: tau_k+1 = tau(t_k+1, q(t_k)), one step late --
+    exactly our ``ordering = "jacobi"``. libcosim does not use the ModelStructure
+    to order a direct-feedthrough FMU after its source (no Gauss-Seidel option in
+    the fixed-step algorithm), so its results differ from our default Gauss-Seidel
+    ordering by O(h).
+
+    *Time* is integer nanoseconds: t_k = k * h_ns, passed to the FMU as
+    ``t_k * 1e-9`` and ``h = t_k+1 - t_k`` in doubles (so h varies by a few ulps);
+    ``h`` must be a whole number of nanoseconds.
+
+Stops: an FMU step that fails (discard/error/fatal) stops libcosim's step; a
+non-finite recorded output or a guard of the configuration stops the run here.
+Results keep every point up to the last good one; the message quotes libcosim's
+error and the FMU's logged error.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+import time as _time
+from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, SystemConfig, load_config
+from .results import SimulationResult
+
+__all__ = ["run_libcosim", "libcosim_available", "LibcosimError", "main"]
+
+
+class LibcosimError(RuntimeError):
+    """libcosim could not load or start the system (not a failure during the run)."""
+
+
+def libcosim_available() -> bool:
+    """True when libcosimpy (and its bundled libcosimc) can be imported."""
+    try:
+        from libcosimpy._internal import libcosimc
+        libcosimc()
+    except Exception:
+        return False
+    return True
+
+
+class _LogCapture:
+    """Capture file descriptors 1 and 2 while a block runs (libcosim logs to stdout, FMUs via libcosim).
+
+    The text is kept in :attr:`text` and, with ``echo``, copied to stderr afterwards.
+    """
+
+    def __init__(self, echo: bool = True):
+        self.echo = echo
+        self.text = ""
+
+    def __enter__(self):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        self._file = tempfile.TemporaryFile(mode="w+b")
+        self._saved = (os.dup(1), os.dup(2))
+        os.dup2(self._file.fileno(), 1)
+        os.dup2(self._file.fileno(), 2)
+        return self
+
+    def __exit__(self, *exc):
+        _fflush()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(self._saved[0], 1)
+        os.dup2(self._saved[1], 2)
+        for fd in self._saved:
+            os.close(fd)
+        self._file.seek(0)
+        self.text += self._file.read().decode("utf-8", "replace")
+        self._file.close()
+        if self.echo and self.text:
+            sys.stderr.write(self.text)
+            sys.stderr.flush()
+        return False
+
+    def errors(self, n: int = 3) -> str:
+        lines = [ln.split("]", 2)[-1].strip() if ln.startswith("[") else ln.strip()
+                 for ln in self.text.splitlines() if "[error]" in ln or "[fatal]" in ln]
+        return "; ".join(lines[-n:])
+
+
+def _fflush():
+    try:
+        import ctypes
+        ctypes.CDLL(None).fflush(None)
+    except Exception:  # pragma: no cover
+        pass
+
+
+def _samples(observer_ptr, slave: int, vr: int, count: int, integer: bool = False):
+    """(steps, values) of a time-series observer (libcosimpy 0.0.6 drops the step-0 sample)."""
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy._internal import libcosimc, wrap_function
+
+    ctype = c_int if integer else c_double
+    fn = wrap_function(lib=libcosimc(),
+                       funcname="cosim_observer_slave_get_integer_samples" if integer
+                       else "cosim_observer_slave_get_real_samples",
+                       argtypes=[POINTER(CosimObserver), c_int, c_uint32, c_int64, c_size_t, ctype * count,
+                                 c_int64 * count, c_int64 * count],
+                       restype=c_int64)
+    values, steps, times = (ctype * count)(), (c_int64 * count)(), (c_int64 * count)()
+    got = fn(observer_ptr, slave, vr, 0, count, values, steps, times)
+    if got < 0:
+        return [], []
+    return list(steps[:got]), list(values[:got])
+
+
+def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None, echo_log: bool = True,
+                 log_level: str = "warning", progress=None) -> SimulationResult:
+    """Co-simulate a system with libcosim's fixed-step (Jacobi) algorithm.
+
+    Parameters
+    ----------
+    system : None, path (.ssp or .toml), mapping or SystemConfig
+        An ``.ssp`` runs as it is; anything else is exported to a temporary ``.ssp``
+        first (:func:`orchestrator.ssp.export_ssp`, which performs our
+        initialization sequence). None: the embedded 4-link default scenario.
+    step_size, stop_time : float, optional
+        Overrides (h must be a whole number of nanoseconds).
+    parameters : mapping, optional
+        ``"component.variable" -> value`` start-value overrides (not for an ``.ssp``).
+    echo_log : bool
+        Copy libcosim's log (and the FMUs' messages) to stderr after the run.
+    log_level : {"trace", "debug", "info", "warning", "error", "fatal"}
+        libcosim's log level.
+    progress : callable(k, K), optional
+
+    Returns
+    -------
+    SimulationResult
+        The configuration's recorded variables (by default every output, columns named
+        as by our master) at t_k = t0 + k*h; ``status`` 0 done, 1 guard, -1 failure,
+        with every point up to the last good one.
+
+    Raises
+    ------
+    ConfigError
+        A bad configuration (as ``ga-walker run`` reports it) or a step size that is not
+        a whole number of nanoseconds.
+    LibcosimError
+        libcosimpy missing, or libcosim refusing to load the ``.ssp``.
+    """
+    from .check import resolve_system
+    from .ssp import config_from_ssp, export_ssp
+
+    if not libcosim_available():
+        raise LibcosimError("libcosimpy is not installed (pip install libcosimpy)")
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy._internal import get_last_error_message
+
+    tmpdir = None
+    is_ssp = isinstance(system, (str, Path)) and Path(system).suffix.lower() == ".ssp"
+    if is_ssp:
+        if parameters:
+            raise ConfigError("parameter overrides cannot be applied to an .ssp run by libcosim: export the "
+                              "configuration with them instead")
+        ssp = Path(system)
+        cfg = config_from_ssp(ssp)
+        if step_size is not None or stop_time is not None:
+            cfg = cfg.with_overrides(step_size=step_size, stop_time=stop_time)
+    else:
+        cfg = load_config(system)
+        if any(v is not None for v in (step_size, stop_time, parameters)):
+            cfg = cfg.with_overrides(step_size=step_size, stop_time=stop_time, parameters=parameters)
+        tmpdir = tempfile.TemporaryDirectory(prefix="ga-walker-libcosim-")
+        ssp = export_ssp(cfg, Path(tmpdir.name) / "system.ssp")
+        cfg = config_from_ssp(ssp)
+    try:
+        return _run(cfg, ssp, resolve_system, echo_log, log_level, progress, CosimVariableType, CosimExecution,
+                    CosimLogLevel, log_output_level, CosimObserver, get_last_error_message)
+    finally:
+        if tmpdir is not None:
+            tmpdir.cleanup()
+
+
+def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, progress, CosimVariableType,
+         CosimExecution, CosimLogLevel, log_output_level, CosimObserver, get_last_error_message):
+    sys_ = resolve_system(cfg)
+    sim = cfg.simulation
+    t0, h, K = sim.start_time, sim.step_size, sim.n_steps
+    h_ns = round(h * 1e9)
+    if h_ns < 1 or abs(h_ns - h * 1e9) > 1e-6 * max(1.0, h * 1e9):
+        raise ConfigError(f"libcosim counts time in integer nanoseconds: step_size = {h!r} s is not a whole "
+                          "number of nanoseconds")
+    levels = {"trace": CosimLogLevel.TRACE, "debug": CosimLogLevel.DEBUG, "info": CosimLogLevel.INFO,
+              "warning": CosimLogLevel.WARNING, "error": CosimLogLevel.ERROR, "fatal": CosimLogLevel.FATAL}
+    if log_level not in levels:
+        raise ConfigError(f"log_level must be one of {', '.join(levels)}, got {log_level!r}")
+    log_output_level(levels[log_level])
+
+    info = {"master": "libcosim", "libcosimpy": _version(), "start_time": t0, "stop_time": sim.stop_time,
+            "step_size": h, "n_steps": K, "ordering": "jacobi (libcosim fixed-step algorithm)",
+            "n_links": sys_.n_links, "ssp": str(ssp), "warnings": list(sys_.warnings),
+            "fmus": {n: str(c.path) for n, c in sys_.components.items()}}
+    cap = _LogCapture(echo=False)
+    wall0 = _time.perf_counter()
+    status, message, t_stop = 0, "", None
+    last_good = -1  # last step index whose values are all good
+    with cap:
+        try:
+            ex = CosimExecution.from_ssp_file(str(ssp), step_size=h_ns)
+        except AssertionError:
+            ex = None
+        if ex is None:
+            pass
+        else:
+            idx = {s.name.decode(): s.index for s in ex.slave_infos()}
+            vrs = {name: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for name, i in idx.items()}
+    if ex is None:
+        if echo_log and cap.text:
+            sys.stderr.write(cap.text)
+        raise LibcosimError(f"libcosim could not load {str(ssp)!r}: {get_last_error_message()}"
+                            + (f"; log: {cap.errors()}" if cap.errors() else ""))
+    missing = [n for n in sys_.components if n not in idx]
+    if missing:
+        raise LibcosimError(f"libcosim loaded {str(ssp)!r} without the components {', '.join(missing)}")
+
+    series = CosimObserver.create_time_series(buffer_size=K + 2)
+    last = CosimObserver.create_last_value()
+    ex.add_observer(series)
+    ex.add_observer(last)
+    rec = []  # (column, component, var, integer?)
+    for col, comp, var in sys_.record:
+        if var.type in ("Real", "Integer", "Enumeration"):
+            integer = var.type != "Real"
+            series.start_time_series(idx[comp], var.valueReference,
+                                     CosimVariableType.INTEGER if integer else CosimVariableType.REAL)
+            rec.append((col, comp, var, integer))
+        else:
+            info["warnings"].append(f"{comp}.{var.name} ({var.type}) is not recorded by the libcosim run")
+    # per-step checks: every recorded Real and every guard variable, read in one call per component
+    checks: dict[str, list] = {}
+    for col, comp, var, integer in rec:
+        if not integer:
+            checks.setdefault(comp, []).append(var)
+    for g, comp, var in sys_.guards:
+        if var not in checks.setdefault(comp, []):
+            checks[comp].append(var)
+    guard_pos = []
+    for g, comp, var in sys_.guards:
+        guard_pos.append((g, comp, var, checks[comp].index(var)))
+
+    def check(k: int):
+        """None, or (status, message) for the values at t_k."""
+        t = t0 + k * h
+        values = {}
+        for comp, vars_ in checks.items():
+            vals = last.last_real_values(idx[comp], [v.valueReference for v in vars_])
+            values[comp] = vals
+            for v, x in zip(vars_, vals):
+                if not math.isfinite(x):
+                    return -1, f"non-finite output {comp}.{v.name} = {x} at t = {t:.6g} s"
+        for g, comp, var, j in guard_pos:
+            x = values[comp][j]
+            if (g.min is not None and x < g.min) or (g.max is not None and x > g.max):
+                bound = f">= {g.min:g}" if (g.min is not None and x < g.min) else f"<= {g.max:g}"
+                label = f"{g.description} " if g.description else ""
+                return 1, (f"guard {label}({comp}.{var.name} {bound}) violated at t = {t:.6g} s: "
+                           f"{var.name} = {x:.6g}")
+        return None
+
+    with cap:
+        try:
+            for k in range(1, K + 1):
+                ok = ex.step(1)
+                if not ok:
+                    err = get_last_error_message()
+                    status, t_stop = -1, t0 + (k - 1) * h
+                    message = (f"libcosim step from t = {t_stop:.6g} s failed: {err.strip()}")
+                    break
+                if k == 1:
+                    # the values at t0 (after initialization) are in the series; check them too
+                    first = _first_values(series, rec, idx)
+                    bad = _check_first(first, rec, sys_, t0)
+                    if bad is not None:
+                        status, message = bad
+                        t_stop = t0
+                        last_good = 0 if status == 1 else -1
+                        break
+                    last_good = 0
+                res = check(k)
+                if res is not None:
+                    status, message = res
+                    t_stop = t0 + k * h
+                    last_good = k if status == 1 else k - 1
+                    break
+                last_good = k
+                if progress is not None and (k % 50 == 0 or k == K):
+                    progress(k, K)
+        except KeyboardInterrupt:
+            status, t_stop = -1, t0 + max(last_good, 0) * h
+            message = f"interrupted by the user after t = {t_stop:.6g} s"
+    if status == -1 and cap.errors():
+        message += f"; log: {cap.errors()}"
+    if echo_log and cap.text:
+        sys.stderr.write(cap.text)
+        sys.stderr.flush()
+    if status == 0:
+        message = f"reached the stop time t = {t0 + K * h:.6g} s ({K} steps of h = {h:g} s, libcosim)"
+    wall = _time.perf_counter() - wall0
+
+    n = last_good + 1
+    values = {}
+    for col, comp, var, integer in rec:
+        steps, vals = _samples(series.ptr(), idx[comp], var.valueReference, K + 2, integer)
+        arr = np.full(max(n, 0), np.nan)
+        for s, x in zip(steps, vals):
+            if 0 <= s < n:
+                arr[s] = x
+        values[col] = arr
+    times = t0 + np.arange(max(n, 0)) * h
+    lengths = _link_lengths(last, sys_, idx, vrs)
+    info["parameters"] = {"link_lengths": lengths} if lengths else {}
+    info["wall_time"] = wall
+    info["real_time_factor"] = (times[-1] - t0) / wall if len(times) and wall > 0 else None
+    info["log"] = cap.text[-4000:]
+    columns = {col: f"{comp}.{var.name}" for col, comp, var, _ in rec}
+    del ex
+    return SimulationResult(time=times, values=values, status=status, message=message, t_stop=t_stop,
+                            columns=columns, info=info)
+
+
+def _first_values(series, rec, idx):
+    out = {}
+    for col, comp, var, integer in rec:
+        steps, vals = _samples(series.ptr(), idx[comp], var.valueReference, 2, integer)
+        out[(comp, var.name)] = vals[0] if steps and steps[0] == 0 else float("nan")
+    return out
+
+
+def _check_first(first, rec, sys_, t0):
+    for col, comp, var, integer in rec:
+        x = first[(comp, var.name)]
+        if not integer and not math.isfinite(x):
+            return -1, f"non-finite output {comp}.{var.name} = {x} at t = {t0:.6g} s"
+    for g, comp, var in sys_.guards:
+        x = first.get((comp, var.name))
+        if x is None:
+            continue
+        if (g.min is not None and x < g.min) or (g.max is not None and x > g.max):
+            label = f"{g.description} " if g.description else ""
+            return 1, f"guard {label}({comp}.{var.name}) violated at t = {t0:.6g} s: {var.name} = {x:.6g}"
+    return None
+
+
+def _link_lengths(last, sys_, idx, vrs):
+    plant = sys_.config.initialization.plant
+    if plant is None or not sys_.n_links or plant not in idx:
+        return None
+    comp = sys_.components[plant]
+    refs = []
+    for i in range(1, sys_.n_links + 1):
+        v = comp.find(f"l[{i}]")
+        if v is None or v.type != "Real":
+            return None
+        refs.append(v.valueReference)
+    try:
+        return list(last.last_real_values(idx[plant], refs))
+    except AssertionError:
+        return None
+
+
+def _version() -> str:
+    try:
+        import importlib.metadata
+        return importlib.metadata.version("libcosimpy")
+    except Exception:  # pragma: no cover
+        return "unknown"
+
+
+def main(argv=None) -> int:
+    """``python -m orchestrator.libcosim_run [SYSTEM] [--out DIR] [--step H] [--stop T] [--no-plots]``."""
+    import argparse
+
+    from .api import check_output_dir, write_outputs
+    from .results import format_summary, summarize
+
+    p = argparse.ArgumentParser(prog="python -m orchestrator.libcosim_run",
+                                description="Run a system (.ssp, .toml, or the embedded default) with libcosim's "
+                                            "fixed-step algorithm and write the same result files as `run`.")
+    p.add_argument("system", nargs="?", help=".ssp or .toml (default: the embedded default scenario)")
+    p.add_argument("--out", "-o", default="results-libcosim", help="output folder")
+    p.add_argument("--step", type=float, help="communication step h [s] (whole nanoseconds)")
+    p.add_argument("--stop", type=float, help="stop time [s]")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--quiet", "-q", action="store_true")
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as e:
+        return int(e.code or 0)
+    try:
+        out = check_output_dir(args.out)
+        result = run_libcosim(args.system, step_size=args.step, stop_time=args.stop, echo_log=not args.quiet,
+                              log_level="error" if args.quiet else "warning")
+    except ConfigError as e:
+        for prob in e.problems:
+            print(f"libcosim_run: error: {prob}", file=sys.stderr)
+        return 2
+    except LibcosimError as e:
+        print(f"libcosim_run: error: {e}", file=sys.stderr)
+        return 1
+    files = write_outputs(result, out, plots=not args.no_plots, gif=not args.no_plots)
+    if not args.quiet:
+        print(format_summary(summarize(result)))
+        print("wrote: " + ", ".join(str(v) for k, v in files.items() if k != "skipped"))
+    if result.status != 0:
+        print(f"libcosim_run: run stopped: {result.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
