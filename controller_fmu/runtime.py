@@ -41,12 +41,16 @@ from .reference import DesignError, StepSpec
 from .scenarios import SCENARIO_LINKS, scenario
 
 __all__ = ["ControllerCore", "ControllerStepError", "DesignCache", "DesignError",
-           "InputError", "ParameterError", "default_parameters", "design_controller",
+           "InputError", "ParameterError", "T_SNAP", "default_parameters", "design_controller",
            "parameter_kinds", "validate_parameters"]
 
 _LINK_VECTORS = ("m", "l", "lc", "J")
 _STEP = ("T", "q1_start", "q1_end", "qga_start", "qga_end")
 _GAINS = ("theta", "kp", "kd", "hold_kp", "hold_kd")
+
+
+#: times within this distance [s] of the step duration T are taken as T (see local_time)
+T_SNAP = 1e-9
 
 
 class ControllerStepError(ArithmeticError):
@@ -313,8 +317,16 @@ class ControllerCore:
         self._out = None
 
     def local_time(self) -> float:
-        """The controller's time ``t = time - t0`` [s]."""
-        return self.time - self.t0
+        """The controller's time ``t = time - t0`` [s].
+
+        A time within :data:`T_SNAP` (1e-9 s) of the step duration ``T`` is taken as ``T``
+        exactly: a master that accumulates ``t += h`` reaches ``T`` with a rounding error of a
+        few ulps, and the law switches from the step to the posture hold at ``t > T``.
+        """
+        t = self.time - self.t0
+        if abs(t - self.controller.T) <= T_SNAP:
+            return self.controller.T
+        return t
 
     def advance(self, t: float, h: float) -> None:
         """doStep(t, h): move the controller's time to ``t + h`` (the inputs stay).

@@ -33,6 +33,7 @@ from plant_fmu.mechanics import LinkChain
 # --------------------------------------------------------------------------- subprocess driver
 PRELUDE = textwrap.dedent(r'''
     import json, math, sys
+    nan, inf = float("nan"), float("inf")      # so that repr() of parameters can be pasted
     from fmpy import read_model_description, extract, calloc, free
     from fmpy.fmi1 import FMICallException
     from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
@@ -329,8 +330,9 @@ def test_parameters_set_at_initialization_are_the_design(fmus, tmp_path):
 @pytest.mark.parametrize("n", [4, 2, 3, 5])
 def test_controller_fmu_drives_plant_fmu(n, fmus, tmp_path):
     """Plain fmpy Gauss-Seidel loop at h = 1 ms from q_ref(0) + the default perturbation:
-    the FMU pair equals the library's sample-and-hold loop to 1e-9; for the default scenario
-    (n = 4) the step completes with V(T) <= 1e-2 V(0) and |q - q_ref|(T) <= 0.03 rad."""
+    the FMU pair equals the library's sample-and-hold loop to 1e-9 rad, and the step completes
+    with V(T) <= 1e-2 V(0) and |q - q_ref|(T) <= 0.03 rad (issue 3's limits for the default
+    scenario n = 4; measured for n = 2, 3, 5 too)."""
     h = 1e-3
     sc = scenario(n)
     T = sc.step.T
@@ -362,9 +364,9 @@ def test_controller_fmu_drives_plant_fmu(n, fmus, tmp_path):
           f"q {dev_q:.2e} rad, tau {dev_tau:.2e} N.m, V {dev_V:.2e}")
     assert dev_q <= 1e-9
     assert dev_tau <= 1e-6 * max(1.0, float(np.max(np.abs(lib.tau))))
-    if n == 4:
-        assert V[-1] <= 1e-2 * V[0]
-        assert np.all(err_T <= 0.03)
+    # issue 3's limits for the default scenario; the other scenarios meet them too
+    assert V[-1] <= 1e-2 * V[0]
+    assert np.all(err_T <= 0.03)
 
 
 # --------------------------------------------------------------------------- bad input
@@ -531,23 +533,24 @@ def test_two_loops_of_different_n_in_one_process(fmus, tmp_path):
 def test_fmu_ignores_the_hosts_controller_fmu(fmus, tmp_path):
     """A host that imported (and sabotaged) its own controller_fmu does not change the FMU."""
     dq = default_perturbation(4)
-    body = f"""
+    body = textwrap.dedent(f"""
         c = Inst({str(fmus[4])!r}, "c", logging=True)
         p = start_plant_from_reference(c, {str(fmus[('plant', 4)])!r}, {dq!r})
         out = loop(c, p, 50)
-    """
-    clean = run_driver(body + "done(out)", tmp_path)
-    res = run_driver("""
+    """)
+    clean = run_driver(body + "done(out)\n", tmp_path)
+    sabotage = textwrap.dedent("""
         import controller_fmu.controller, controller_fmu.runtime
         def sabotage(*args, **kwargs):
             raise RuntimeError("host controller_fmu used by the FMU")
         controller_fmu.controller.GAController.evaluate = sabotage
         controller_fmu.controller.GAController._evaluate = sabotage
         controller_fmu.runtime.ControllerCore.outputs = sabotage
-    """ + textwrap.dedent(body) + """
+    """)
+    res = run_driver(sabotage + body + textwrap.dedent("""
         import controller_fmu
         done([out, [m[2] for m in c.msgs], controller_fmu.__file__], allow_host=True)
-    """, tmp_path)
+    """), tmp_path)
     out, msgs, host_file = res
     assert out == clean
     info = [m for m in msgs if m.startswith("controller FMU")]
