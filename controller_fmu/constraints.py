@@ -198,9 +198,22 @@ class ConstraintSet:
                 raise ConstraintError(
                     f"constraint of joint {j} must return three finite numbers (phi, dphi, ddphi) "
                     f"at q_ga = {probe}, got {vals!r}")
+        # all of the paper's family: evaluate them together (vectorized fast path)
+        self._poly = bool(self.funcs) and all(isinstance(f, Poly63) for f in self.funcs)
+        if self._poly:
+            self._c = np.array([f._coef() for f in self.funcs])
+            self._h0 = np.array([f.h0 for f in self.funcs])
+            self._hT = np.array([f.hT for f in self.funcs])
+            self._k0 = np.array([f.k0 for f in self.funcs])
 
     def __call__(self, h: float):
         """``(phi, dphi, ddphi)``, each of shape ``(n_constraints,)`` (fresh arrays)."""
+        if self._poly:
+            u = h - self._h0
+            v = h - self._hT
+            c = self._c
+            return (c * (u * u * v * v) + self._k0, 2.0 * c * (u * v * (u + v)),
+                    2.0 * c * (u * u + 4.0 * u * v + v * v))
         out = np.empty((3, self.size))
         for k, fn in enumerate(self.funcs):
             out[:, k] = fn(h)

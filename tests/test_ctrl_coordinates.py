@@ -122,3 +122,16 @@ def test_errata6_full_blocks_do_not_invert():
     assert np.max(np.abs(wrong - tau)) > 1e-2
     Dred, bred, _, _ = co.spong(q, qd)
     np.testing.assert_allclose(Dred @ qdd[1:] + bred, tau, atol=1e-11)
+
+
+def test_constraint_set_vectorized_path_equals_each_constraint():
+    from controller_fmu.constraints import ConstraintSet
+    cs = [Poly63(-0.1, 0.1, H0, HT), Poly63(0.1, 0.2, H0, HT), Poly63(0.0, -0.3, H0, HT)]
+    s = ConstraintSet([2, 4, 5], cs, H0)
+    assert s._poly
+    mixed = ConstraintSet([2, 4, 5], [cs[0], cs[1], lambda h: cs[2](h)], H0)
+    assert not mixed._poly
+    for h in np.linspace(H0 - 0.1, HT + 0.1, 9):
+        a, b = np.array(s(h)), np.array(mixed(h))
+        np.testing.assert_allclose(a, b, rtol=1e-15, atol=1e-15)
+        np.testing.assert_allclose(a, np.array([c(h) for c in cs]).T, rtol=1e-15, atol=1e-15)
