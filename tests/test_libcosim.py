@@ -1,0 +1,180 @@
+"""libcosim (Open Simulation Platform, via libcosimpy) runs our FMUs like our own master.
+
+libcosim's fixed-step algorithm is Jacobi: every FMU has its inputs set, steps and has its
+outputs read, then all connections are transferred; so the controller's torque reaches the
+plant one step late, tau_k = tau(t_k, q(t_k-1)) -- our ``ordering = "jacobi"``. Its
+initialization propagates the start values through the connections and ends with
+exitInitializationMode, so the first step uses tau(t0, q(t0)), like our k = 0 exchange.
+libcosim does not know our initialization sequence; the exported .ssp carries the plant start
+computed by it (q_ref(t0) + perturbation).
+
+Everything runs in subprocesses (CLI and ``python -m orchestrator.libcosim_run``) that never
+import the project's FMU packages. Tolerance 1e-9 rad (the issue's): the two masters differ
+only in how time is represented -- libcosim counts integer nanoseconds and passes
+h = t_k+1 - t_k computed in doubles (e.g. 0.0010000000000000009 s), we pass h = 1e-3 and
+t_k = k*h -- which moves results by ~1e-14 rad on a well-behaved trajectory.
+
+Finding (measured here): with the default gains (theta = 20, kp = 1600) the Jacobi loop at
+h = 1 ms is unstable -- the one-step delay of tau -- and diverges near t = 0.38 s in *both*
+masters (the plant refuses the step at t = 0.388 s); at h = 0.5 ms it completes the step.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+from orchestrator.builtin import builder_available
+
+PY = sys.executable
+
+pytestmark = [
+    pytest.mark.skipif(not (builder_available("plant") and builder_available("controller")),
+                       reason="the builtin FMU builders do not exist yet"),
+]
+try:  # libcosimpy is a test dependency here; skip cleanly where it is missing
+    import libcosimpy  # noqa: F401
+    HAVE_LIBCOSIM = True
+except ImportError:  # pragma: no cover
+    HAVE_LIBCOSIM = False
+needs_libcosim = pytest.mark.skipif(not HAVE_LIBCOSIM, reason="libcosimpy not installed")
+
+PERT = {1: 0.005, 2: 0.005, 3: -0.005, 4: 0.005}  # the default scenario's perturbation
+
+
+def run(args, timeout=900):
+    proc = subprocess.run([PY, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+    return proc
+
+
+def read_csv(path):
+    from fmpy.util import read_csv as _read
+    return _read(str(path))
+
+
+def q_matrix(r, n=4, base="q"):
+    return np.array([r[f"{base}[{i}]"] for i in range(1, n + 1)]).T
+
+
+@pytest.fixture(scope="module")
+def h1ms(tmp_path_factory):
+    """The default scenario (h = 1 ms): export, our Jacobi run of the .ssp, libcosim's run of it."""
+    d = tmp_path_factory.mktemp("h1ms")
+    ssp = d / "default.ssp"
+    p = run(["-m", "orchestrator", "export-ssp", "--output", ssp])
+    assert p.returncode == 0, p.stderr
+    ours = run(["-m", "orchestrator", "run", "--ordering", "jacobi", "--out", d / "ours", "--no-plots", "-q"])
+    cosim = run(["-m", "orchestrator.libcosim_run", ssp, "--out", d / "cosim", "--no-plots", "-q"])
+    return d, ssp, ours, cosim
+
+
+@needs_libcosim
+def test_default_scenario_h1ms_libcosim_equals_our_jacobi(h1ms):
+    d, ssp, ours, cosim = h1ms
+    # both masters hit the same divergence of the Jacobi loop, at the same step
+    assert ours.returncode == 1 and cosim.returncode == 1, ours.stderr[-2000:] + cosim.stderr[-2000:]
+    for p in (ours, cosim):
+        assert "diverged or became non-finite" in p.stderr and "t = 0.388" in p.stderr, p.stderr[-2000:]
+    a, b = read_csv(d / "ours" / "results.csv"), read_csv(d / "cosim" / "results.csv")
+    assert a.dtype.names == b.dtype.names
+    assert len(a) == len(b) == 389                      # t = 0 .. 0.388 s, the last good point
+    np.testing.assert_allclose(a["time"], b["time"], rtol=0, atol=1e-15)
+    dq = np.max(np.abs(q_matrix(a) - q_matrix(b)), axis=1)
+    tau = np.max(np.abs(np.array([a[f"tau[{i}]"] for i in range(2, 5)])), axis=0)
+    print(f"h = 1 ms: max |q_libcosim - q_ours| = {dq[:-1].max():.3e} rad over t = 0..0.387 s "
+          f"(|tau| up to {tau[:-1].max():.3g} N.m), {dq[-1]:.3e} rad at 0.388 s (after |tau| = {tau[-2]:.3g})")
+    assert dq[0] == 0.0                                 # the same start (exported initialization)
+    assert np.all(dq[:-1] <= 1e-9)
+    # the last point follows a step with |tau| ~ 6e7 N.m (qd ~ 5e4 rad/s): the ulp differences of h
+    # are amplified there; relative to the (blown-up) state they are still tiny
+    assert tau[-2] > 1e7
+    assert dq[-1] <= 1e-6 * np.max(np.abs(q_matrix(a)[-1]))
+
+
+@needs_libcosim
+def test_default_scenario_h05ms_libcosim_equals_our_jacobi_to_the_end(tmp_path):
+    """Config -> .ssp on the fly -> libcosim, against `run --ordering jacobi`, the whole step."""
+    ours = run(["-m", "orchestrator", "run", "--ordering", "jacobi", "--step", "5e-4", "--out",
+                tmp_path / "ours", "--no-plots", "-q"])
+    cosim = run(["-m", "orchestrator.libcosim_run", "--step", "5e-4", "--out", tmp_path / "cosim",
+                 "--no-plots", "-q"])
+    assert ours.returncode == 0, ours.stderr[-3000:]
+    assert cosim.returncode == 0, cosim.stderr[-3000:]
+    a, b = read_csv(tmp_path / "ours" / "results.csv"), read_csv(tmp_path / "cosim" / "results.csv")
+    assert len(a) == len(b) == 1001 and a["time"][-1] == pytest.approx(0.5, abs=1e-15)
+    dq = np.max(np.abs(q_matrix(a) - q_matrix(b)))
+    dqd = np.max(np.abs(q_matrix(a, base="qd") - q_matrix(b, base="qd")))
+    dtau = max(np.max(np.abs(a[f"tau[{i}]"] - b[f"tau[{i}]"])) for i in range(2, 5))
+    print(f"h = 0.5 ms: max |dq| = {dq:.3e} rad, |dqd| = {dqd:.3e} rad/s, |dtau| = {dtau:.3e} N.m")
+    assert dq <= 1e-9
+    # every recorded output agrees, not only q
+    for name in a.dtype.names:
+        np.testing.assert_allclose(a[name], b[name], rtol=1e-9, atol=1e-9, err_msg=name)
+    summary = json.loads((tmp_path / "cosim" / "summary.json").read_text())
+    assert summary["info"]["master"] == "libcosim" and summary["status"] == 0
+
+
+@needs_libcosim
+def test_exported_plant_start_is_the_initialization_sequence(h1ms):
+    """The .ssp's plant parameter set = controller q_ref(0) + perturbation, bit for bit."""
+    d, ssp, ours, cosim = h1ms
+    with zipfile.ZipFile(ssp) as zf:
+        root = ET.fromstring(zf.read("SystemStructure.ssd"))
+    ns = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+          "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
+    plant = [c for c in root.iter(f"{{{ns['ssd']}}}Component") if c.get("name") == "plant"][0]
+    values = {p.get("name"): float(p[0].get("value")) for p in plant.iter(f"{{{ns['ssv']}}}Parameter")}
+    a = read_csv(d / "ours" / "results.csv")
+    b = read_csv(d / "cosim" / "results.csv")
+    for i in range(1, 5):
+        assert values[f"q_start[{i}]"] == a[f"q_ref[{i}]"][0] + PERT[i]
+        assert values[f"qd_start[{i}]"] == a[f"qd_ref[{i}]"][0]
+        assert b[f"q[{i}]"][0] == values[f"q_start[{i}]"]    # libcosim applied the parameter set
+
+
+CONTROLLER_REPLAY = textwrap.dedent("""
+    # fmpy only: replay libcosim's first step on the controller FMU alone
+    import json, sys, fmpy
+    from fmpy.fmi2 import FMU2Slave
+    path, rec = sys.argv[1], json.loads(sys.argv[2])
+    md = fmpy.read_model_description(path)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    f = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path), modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="c")
+    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()
+    names = [f"q[{i}]" for i in range(1, 5)] + [f"qd[{i}]" for i in range(1, 5)]
+    taus = [vr[f"tau[{i}]"] for i in range(2, 5)]
+    f.setReal([vr[n] for n in names], rec["x0"])
+    out = {"tau0": f.getReal(taus)}
+    f.doStep(0.0, rec["h"])
+    out["tau1_jacobi"] = f.getReal(taus)                 # inputs still q(t0)
+    f.setReal([vr[n] for n in names], rec["x1"])
+    out["tau1_gs"] = f.getReal(taus)                     # inputs q(t1): what Gauss-Seidel would use
+    f.terminate(); f.freeInstance()
+    print(json.dumps(out))
+""")
+
+
+@needs_libcosim
+def test_libcosim_ordering_is_jacobi_with_a_consistent_start(h1ms):
+    """libcosim's tau at t0 is tau(t0, q(t0)); at t1 it is tau(t1, q(t0)) (one step late), not tau(t1, q(t1))."""
+    d, ssp, ours, cosim = h1ms
+    b = read_csv(d / "cosim" / "results.csv")
+    with zipfile.ZipFile(ssp) as zf:
+        zf.extract("resources/controller.fmu", d)
+    x = lambda k: [float(b[f"q[{i}]"][k]) for i in range(1, 5)] + [float(b[f"qd[{i}]"][k]) for i in range(1, 5)]
+    p = run(["-c", CONTROLLER_REPLAY, d / "resources" / "controller.fmu",
+             json.dumps({"x0": x(0), "x1": x(1), "h": 1e-3})], timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    tau = lambda k: np.array([b[f"tau[{i}]"][k] for i in range(2, 5)])
+    np.testing.assert_allclose(tau(0), out["tau0"], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(tau(1), out["tau1_jacobi"], rtol=1e-12, atol=1e-9)
+    assert np.max(np.abs(tau(1) - np.array(out["tau1_gs"]))) > 1.0   # N.m: Gauss-Seidel is visibly different
