@@ -1,8 +1,9 @@
 """The scenarios' closed-loop numbers (issue 3, "default scenario"), in-process, no FMI.
 
 Limits from the issue (not targets).  Measured when this test was written (plant = the
-controller's own model, RK4 substeps of 0.25 ms for sample-and-hold, DOP853 rtol 1e-10 for
-the continuous loop):
+controller's own model, plant_fmu.integrate.step with its defaults for sample-and-hold -- the
+same figures with the earlier fixed RK4 and the later adaptive Dormand-Prince step --, DOP853
+rtol 1e-10 for the continuous loop):
 
 ==========================  =============  ===========  ==============
 n = 4 (default)             V(T)/V(0)      max|q-q_ref|  max|tau| [N m]
@@ -18,6 +19,12 @@ Other n (h = 1 ms / 0.25 ms, theta 20 / 24): n = 2: V ratio 5.2e-3 / 1.07e-4, er
 1.3e-3 rad.  For n = 2 and n = 5 the strict regime reaches ~1e-4 and ~2e-4, not 1e-4 (the
 continuous loop gives the same for n = 2, so it is the GA error dynamics, theta = 24 being far
 below the proof's bound, not the sampling); those runs are held to 1e-3 here.
+
+Not claimed (measured, for the record): the sampled default loop is not robust far beyond the
+issue's regime -- at h = 1 ms it diverges from 4x the default perturbation, with a plant whose
+masses are 5 % larger than the model's, and at h = 2 ms (the continuous loop survives 4x and the
+5 % mismatch, the latter with 0.14 rad error at T).  The weak part is t ~ 0.35-0.45 s where
+mutilde1 peaks at +25.6 (> theta = 20) and N falls to 0.13.
 """
 import numpy as np
 import pytest
