@@ -363,7 +363,8 @@ class ControllerCore:
         if self._out is None:
             _check_inputs(self.q, self.qd, self.time)
             t = self.local_time()
-            out = self.controller.evaluate(t, self.q, self.qd)
+            with np.errstate(all="ignore"):      # a non-finite result is reported below
+                out = self.controller.evaluate(t, self.q, self.qd)
             bad = [f"tau[{i}]" for i, v in enumerate(out.tau, 2) if not math.isfinite(v)]
             bad += [f"{k}[{i}]" for k in ("e", "xi") for i, v in
                     enumerate(getattr(out, k), 1) if not math.isfinite(v)]
