@@ -66,6 +66,9 @@ def write_outputs(result: SimulationResult, out, plots: bool = True, gif: bool =
         for f in sorted(tmp.iterdir()):
             os.replace(f, out / f.name)
             files[f.name] = out / f.name
+        for name in RESULT_FILES:  # a previous run's pictures must not pose as this run's
+            if name not in files and (out / name).is_file():
+                (out / name).unlink()
         if skipped:
             files["skipped"] = skipped
         return files

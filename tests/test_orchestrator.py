@@ -702,3 +702,48 @@ role = "plant"
 
 def test_export_ssp_rejects_bad_destination(tmp_path, capsys):
     _expect_error(capsys, ["export-ssp", "--output", tmp_path / "x.zip"], "must end in .ssp")
+
+
+@needs_gcc
+def test_set_overrides_and_progress_callback(tmp_path, fmus):
+    """``--set`` reaches the FMU (the loop follows the recursion with the new gain); the API reports progress."""
+    cfg = foreign_pair_config(tmp_path, fmus, plant_params='"angle_2_init" = 0.2')
+    proc = run_cli("run", cfg, "--out", tmp_path / "o", "--no-plots", "-q", "--set", "controller.gain_p=50",
+                   "--set", "controller.gain_d=2.5")
+    assert proc.returncode == 0, proc.stderr
+    r = read_csv(tmp_path / "o" / "results.csv")
+    np.testing.assert_allclose(r["q[2]"], pd_recursion(0.2, 0.0, 50.0, 2.5, 0.0, 1e-3, 200, False), atol=1e-12)
+    code = textwrap.dedent(f"""
+        import json, sys
+        from orchestrator import simulate
+        calls = []
+        r = simulate({str(cfg)!r}, stop_time=0.12, progress=lambda k, K: calls.append((k, K)))
+        json.dump({{"calls": calls, "n": len(r.time), "status": r.status}}, sys.stdout)
+        """)
+    proc = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["status"] == 0 and out["n"] == 121
+    assert out["calls"][-1] == [120, 120] and out["calls"][0] == [0, 120]
+    assert cli_main(["run", str(cfg), "--set", "nodot=1"]) == 2
+    assert cli_main(["run", str(cfg), "--set", "ghost.x=1", "--out", str(tmp_path / "never")]) == 2
+
+
+def test_validate_rejects_a_bad_fmu_file(tmp_path, capsys):
+    bad = tmp_path / "x.fmu"
+    bad.write_text("nope")
+    code = cli_main(["validate", "--fmu", str(bad), str(tmp_path / "missing.toml")])
+    err = capsys.readouterr().err
+    assert code == 2 and "not an FMU" in err and "does not exist" in err
+
+
+@needs_gcc
+def test_rerun_into_the_same_folder_removes_stale_pictures(tmp_path, fmus):
+    cfg = foreign_pair_config(tmp_path, fmus)
+    assert run_cli("run", cfg, "--out", tmp_path / "o", "-q", "--no-gif").returncode == 0
+    assert (tmp_path / "o" / "fig4_stick_figures.png").is_file()
+    (tmp_path / "o" / "notes.txt").write_text("mine")
+    assert run_cli("run", cfg, "--out", tmp_path / "o", "-q", "--no-plots").returncode == 0
+    assert not (tmp_path / "o" / "fig4_stick_figures.png").exists()
+    assert (tmp_path / "o" / "notes.txt").read_text() == "mine"  # only our own file names are touched
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["notes.txt", "results.csv", "summary.json"]

@@ -59,3 +59,13 @@ def test_default_scenario_tracking_numbers(default_run):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["summary"]["V_ratio"] == pytest.approx(v_ratio)
     assert summary["summary"]["max_abs_q_err_final"] == pytest.approx(np.max(np.abs(q_err)))
+    window = (r["time"] > 0.025) & (r["time"] < 0.475)
+    assert summary["summary"]["min_foot_height"] == pytest.approx(np.min(r["y[4]"][window]))
+    assert summary["summary"]["final_e"] == pytest.approx([r[f"e[{j}]"][-1] for j in range(1, 5)])
+
+
+def test_validate_default_system():
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", "validate"], capture_output=True, text=True,
+                          timeout=1800)
+    assert proc.returncode == 0, proc.stderr
+    assert "evaluation order plant -> controller" in proc.stdout and proc.stdout.count(": valid") == 2
