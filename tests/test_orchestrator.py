@@ -747,3 +747,21 @@ def test_rerun_into_the_same_folder_removes_stale_pictures(tmp_path, fmus):
     assert not (tmp_path / "o" / "fig4_stick_figures.png").exists()
     assert (tmp_path / "o" / "notes.txt").read_text() == "mine"  # only our own file names are touched
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["notes.txt", "results.csv", "summary.json"]
+
+
+@needs_gcc
+def test_record_every_and_record_list(tmp_path, fmus):
+    cfg = foreign_pair_config(tmp_path, fmus, sim="stop_time = 0.105\nrecord_every = 10",
+                              plant_params='"angle_2_init" = 0.2',
+                              extra='[record]\nvariables = ["plant.angle_{1..2}", "controller.u_2"]\n')
+    text = cfg.read_text().replace('variables = ["plant.angle_{1..2}", "controller.u_2"]',
+                                   'variables = ["plant.angle_1", "plant.angle_2", "controller.u_2"]')
+    cfg.write_text(text)
+    proc = run_cli("run", cfg, "--out", tmp_path / "o", "--no-plots", "-q")
+    assert proc.returncode == 0, proc.stderr
+    r = read_csv(tmp_path / "o" / "results.csv")
+    assert r.dtype.names == ("time", "q[1]", "q[2]", "tau[2]")
+    # every 10th point, plus the last one (K = 105)
+    np.testing.assert_array_equal(r["time"], np.array(list(range(0, 105, 10)) + [105]) * 1e-3)
+    full = pd_recursion(0.2, 0.0, 100.0, 20.0, 0.0, 1e-3, 105, False)
+    np.testing.assert_allclose(r["q[2]"], full[list(range(0, 105, 10)) + [105]], atol=1e-12)
