@@ -595,3 +595,46 @@ def test_cli_unwritable_output(tmp_path):
     proc = _cli("build", "--links", "2", "--output", str(blocker / "c.fmu"), cwd=tmp_path)
     assert proc.returncode == 1
     assert "cannot write the FMU" in proc.stderr
+
+
+def test_controller_fmus_from_different_code_versions_run_their_own_code(tmp_path):
+    """A controller FMU built from a modified copy of controller_fmu (torques doubled in the
+    core) next to one built from this checkout, in one process: each runs its own code."""
+    import shutil
+    from pathlib import Path
+    repo = Path(__file__).resolve().parents[1]
+    alt = tmp_path / "alt"
+    shutil.copytree(repo / "controller_fmu", alt / "controller_fmu",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    rt = alt / "controller_fmu" / "runtime.py"
+    text = rt.read_text()
+    marker = "            self._out = out\n"
+    assert text.count(marker) == 1
+    rt.write_text(text.replace(marker, "            out = out._replace(tau=2.0 * out.tau)  "
+                                       "# ALTERED COPY\n" + marker))
+    alt_fmu = tmp_path / "alt4.fmu"
+    proc = subprocess.run(
+        [sys.executable, "-c",
+         "import sys, controller_fmu; from controller_fmu.build import build_controller_fmu; "
+         "assert controller_fmu.__file__.startswith(sys.argv[1]), controller_fmu.__file__; "
+         "build_controller_fmu(4, sys.argv[2])", str(alt), str(alt_fmu)],
+        cwd=alt, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    cur_fmu = build_controller_fmu(4, tmp_path / "cur4.fmu")
+    assert build_id_of(alt_fmu) != build_id_of(cur_fmu)
+    sc = scenario(4)
+    ctrl = sc.controller()
+    q, qd = sc.initial_state(ctrl)
+    res = run_driver(f"""
+        a = Inst({str(alt_fmu)!r}, "alt"); c = Inst({str(cur_fmu)!r}, "cur")
+        ra, rc = [], []
+        for k in range(20):
+            for f, r in ((a, ra), (c, rc)):
+                f.set(dict(zip(f.names("q", "qd"), {(q.tolist() + qd.tolist())!r})))
+                r.append(f.get(f.names("tau")))
+                f.do_step(0.01)
+        done([ra, rc])
+    """, tmp_path)
+    ra, rc = res
+    assert np.array_equal(np.array(ra), 2.0 * np.array(rc))
+    assert rc[0] == ctrl.evaluate(0.0, q, qd).tau.tolist()
