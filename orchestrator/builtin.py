@@ -111,4 +111,18 @@ def builtin_fmu(kind: str, links: int) -> Path:
         os.replace(built, target)
     finally:
         shutil.rmtree(tmpdir, ignore_errors=True)
+    _prune(folder, f"{kind}-{int(links)}links-", keep=KEEP_VERSIONS)
     return target
+
+
+#: cached builds kept per kind and N (older source versions are deleted, newest first kept)
+KEEP_VERSIONS = 4
+
+
+def _prune(folder: Path, prefix: str, keep: int) -> None:
+    entries = sorted(folder.glob(prefix + "*.fmu"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for old in entries[keep:]:
+        try:
+            old.unlink()
+        except OSError:
+            pass
