@@ -638,3 +638,29 @@ def test_controller_fmus_from_different_code_versions_run_their_own_code(tmp_pat
     ra, rc = res
     assert np.array_equal(np.array(ra), 2.0 * np.array(rc))
     assert rc[0] == ctrl.evaluate(0.0, q, qd).tau.tolist()
+
+
+def test_fmu_state_carries_parameters_inputs_and_time(fmus, tmp_path):
+    """A serialized state of an instance with non-default parameters, restored into a fresh
+    default instance, brings the design, the inputs and the time with it."""
+    params = {"theta": 24.0, "m[1]": 2.2, "k0[4]": 0.12}
+    res = run_driver(f"""
+        a = Inst({str(fmus[4])!r}, "a", params={params!r})
+        a.do_step(0.05); a.do_step(0.05)
+        a.set({{"q[1]": 0.29, "qd[2]": 0.4}})
+        want = [ctrl_outputs(a), a.get(a.names("q", "qd", "theta", "m", "k0"))]
+        ser = a.fmu.serializeFMUstate(a.fmu.getFMUstate())
+        b = Inst({str(fmus[4])!r}, "b")
+        before = ctrl_outputs(b)
+        b.fmu.setFMUstate(b.fmu.deSerializeFMUstate(ser))
+        got = [ctrl_outputs(b), b.get(b.names("q", "qd", "theta", "m", "k0"))]
+        a.do_step(0.05); b.fmu.doStep(currentCommunicationPoint=0.1, communicationStepSize=0.05)
+        done([want, got, before, ctrl_outputs(a), ctrl_outputs(b)])
+    """, tmp_path)
+    want, got, before, a_next, b_next = res
+    assert got == want
+    assert before != want[0]
+    assert a_next == b_next and a_next != want[0]
+    # q[1..4], qd[1..4], theta, m[1..4], k0[2..4]
+    assert want[1][0] == 0.29 and want[1][5] == 0.4
+    assert want[1][8] == 24.0 and want[1][9] == 2.2 and want[1][-1] == 0.12
