@@ -48,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
                                    "Gauss-Seidel). Writes results.csv, summary.json, fig3_errors.png, "
                                    "fig4_stick_figures.png and step.gif into --out.")
     r.add_argument("config", nargs="?", help="system configuration (.toml); default: the embedded default system")
+    r.add_argument("--links", "-n", type=int,
+                   help="without CONFIG: the project's controller and plant for N links with their defaults "
+                        "(N = 4: the default scenario)")
     r.add_argument("--out", "-o", default="results", help="output folder (default: ./results)")
     r.add_argument("--step", type=float, help="communication step size h [s] (overrides the configuration)")
     r.add_argument("--stop", type=float, help="stop time [s]")
@@ -135,7 +138,17 @@ def _cmd_run(args) -> int:
             _err(f"--set {item!r}: expected COMPONENT.VARIABLE=VALUE")
             return EXIT_BAD_INPUT
         overrides[key.strip()] = _parse_value(val)
-    cfg = load_config(args.config)
+    if args.links is not None:
+        if args.config is not None:
+            _err("give either CONFIG or --links, not both")
+            return EXIT_BAD_INPUT
+        if args.links < 2:
+            _err(f"--links must be >= 2, got {args.links}")
+            return EXIT_BAD_INPUT
+        from .config import builtin_config
+        cfg = builtin_config(args.links)
+    else:
+        cfg = load_config(args.config)
     cfg = cfg.with_overrides(step_size=args.step, stop_time=args.stop, start_time=args.start,
                              ordering=args.ordering, parameters=overrides or None)
     out = check_output_dir(args.out)

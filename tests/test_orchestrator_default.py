@@ -69,3 +69,14 @@ def test_validate_default_system():
                           timeout=1800)
     assert proc.returncode == 0, proc.stderr
     assert "evaluation order plant -> controller" in proc.stdout and proc.stdout.count(": valid") == 2
+
+
+def test_run_builtin_system_for_other_n(tmp_path):
+    """``run --links 3``: the project's 3-link controller and plant, built, cached and co-simulated."""
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", "run", "--links", "3", "--stop", "0.05",
+                           "--out", str(tmp_path / "o"), "--no-gif"], capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stderr
+    from fmpy.util import read_csv
+    r = read_csv(str(tmp_path / "o" / "results.csv"))
+    assert "q[3]" in r.dtype.names and "q[4]" not in r.dtype.names and len(r) == 51
+    assert (tmp_path / "o" / "fig4_stick_figures.png").stat().st_size > 1000
