@@ -664,3 +664,32 @@ def test_fmu_state_carries_parameters_inputs_and_time(fmus, tmp_path):
     # q[1..4], qd[1..4], theta, m[1..4], k0[2..4]
     assert want[1][0] == 0.29 and want[1][5] == 0.4
     assert want[1][8] == 24.0 and want[1][9] == 2.2 and want[1][-1] == 0.12
+
+
+def test_integer_and_boolean_parameters(fmus, tmp_path):
+    """ga_joint (Integer) and theta_from_proof (Boolean) set through fmpy reach the design:
+    compared with GAController built directly (ga_joint = 2 with joints 3, 4 constrained;
+    theta = the proof's bound)."""
+    from controller_fmu import GAController, Poly63
+    sc = scenario(4)
+    chain = sc.chain()
+    a = GAController(chain, 2, {3: Poly63(math.pi, 0.0), 4: Poly63(0.1, 0.2)}, sc.step)
+    b = sc.controller(theta="bound")
+    q, qd = sc.initial_state(b)
+    res = run_driver(f"""
+        out = []
+        for name, params in (("a", {{"ga_joint": 2, "k0[3]": math.pi, "b[3]": 0.0}}),
+                             ("b", {{"theta_from_proof": True}})):
+            c = Inst({str(fmus[4])!r}, name, params=params)
+            c.set(dict(zip(c.names("q", "qd"), {(q.tolist() + qd.tolist())!r})))
+            out.append([ctrl_outputs(c), c.fmu.getInteger([c.vr["ga_joint"]]),
+                        c.fmu.getBoolean([c.vr["theta_from_proof"]])])
+        done(out)
+    """, tmp_path)
+    (oa, ga_a, pa), (ob, ga_b, pb) = res
+    assert ga_a == [2] and pa == [False] and ga_b == [3] and pb == [True]
+    for got, ctrl in ((oa, a), (ob, b)):
+        o = ctrl.evaluate(0.0, q, qd)
+        assert got == o.tau.tolist() + o.e.tolist() + o.xi.tolist() + [o.V] + \
+            o.q_ref.tolist() + o.qd_ref.tolist()
+    assert b.theta > 300
