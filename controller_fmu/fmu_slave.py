@@ -13,12 +13,13 @@ from pythonfmu.enums import Fmi2Status
 
 from controller_fmu.runtime import (ControllerCore, ControllerStepError, DesignCache,
                                     DesignError, InputError, ParameterError, parameter_kinds)
-from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, read_config
+from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, read_config
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _NAN = float("nan")
 
 
+@guard_fatal  # pythonfmu 0.7.0 releases the slave twice after an exception
 class ControllerSlave(Fmi2Slave):
     author = "ga-walker"
     description = "GA-embedding walking controller (Theorem 1 law, pseudo-passive step)"

@@ -14,6 +14,17 @@ keyword argument of the slave constructor; that object (``Fmi2Logger``) holds
 const fmi2CallbackFunctions* f}``.  The layout is checked at instantiation (the debug flag is
 0/1, the string equals the instance name, the callback pointers are non-null); if the check
 fails (another pythonfmu build) the direct path is disabled and errors go to stderr instead.
+
+Python exceptions and pythonfmu's binary (:func:`guard_fatal`)
+-------------------------------------------------------------
+A Python exception escaping an FMI call makes pythonfmu 0.7.0's binary return ``fmi2Fatal``;
+its handler (``handle_py_exception``) then releases the slave instance, its class and its log
+list (``cleanPyObject``) without forgetting them, and ``fmi2FreeInstance`` (or ``fmi2Reset``)
+releases them a second time: a double ``Py_DECREF`` that corrupts the host interpreter's memory
+and crashes it later, at random (seen as a segfault during garbage collection after a refused
+parameter; found with valgrind).  :func:`guard_fatal` wraps the slave's FMI-facing methods so
+that an escaping exception first takes one extra reference to each of the three objects,
+balancing the binary's extra release: the instance is then freed exactly once.
 """
 from __future__ import annotations
 
@@ -22,7 +33,7 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["CONFIG_FILE", "read_config", "MasterLog", "STATUS_OK", "STATUS_WARNING", "STATUS_DISCARD", "STATUS_ERROR",
+__all__ = ["CONFIG_FILE", "read_config", "MasterLog", "guard_fatal", "STATUS_OK", "STATUS_WARNING", "STATUS_DISCARD", "STATUS_ERROR",
            "STATUS_FATAL"]
 
 STATUS_OK, STATUS_WARNING, STATUS_DISCARD, STATUS_ERROR, STATUS_FATAL = 0, 1, 2, 3, 4
@@ -122,3 +133,50 @@ class MasterLog:
         names = {0: "ok", 1: "warning", 2: "discard", 3: "error", 4: "fatal"}
         print(f"[{self.instance_name}] {names.get(status, status)}: {message}", file=sys.stderr,
               flush=True)
+
+
+#: the ``Fmi2Slave`` methods pythonfmu's binary calls on a slave instance
+_FMI_METHODS = ("setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step",
+                "terminate", "get_real", "get_integer", "get_boolean", "get_string", "set_real",
+                "set_integer", "set_boolean", "set_string", "_get_fmu_state", "_set_fmu_state")
+
+
+def _pin_for_fatal(slave) -> None:
+    """One extra reference to the slave, its class and its log list (released again by the binary)."""
+    try:
+        for obj in (slave, type(slave), getattr(slave, "log_queue", None)):
+            if obj is not None:
+                ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+    except Exception:  # pragma: no cover - never let the guard itself fail
+        pass
+
+
+def _guarded(name, method):
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except BaseException:
+            _pin_for_fatal(self)
+            raise
+    wrapper.__name__ = name
+    wrapper.__qualname__ = getattr(method, "__qualname__", name)
+    wrapper.__doc__ = method.__doc__
+    return wrapper
+
+
+def guard_fatal(cls):
+    """Class decorator for a pythonfmu slave: survive pythonfmu 0.7.0's double release after a fatal error.
+
+    Every FMI-facing method (``exit_initialization_mode``, ``do_step``, ``get_real``, ...) is
+    wrapped: when it raises, one extra reference is taken to the instance, its class and its
+    ``log_queue`` before the exception propagates to the binary (see the module docstring).
+    Apply it as ``@guard_fatal`` directly above ``class X(Fmi2Slave):`` (the binary finds the
+    class by that line; the decorator returns the same class object).
+    """
+    for name in _FMI_METHODS:
+        method = getattr(cls, name, None)
+        if method is not None and not getattr(method, "_gaw_guarded", False):
+            wrapped = _guarded(name, method)
+            wrapped._gaw_guarded = True
+            setattr(cls, name, wrapped)
+    return cls

@@ -9,13 +9,14 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
-from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, read_config
+from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, read_config
 from plant_fmu.mechanics import ParameterError, ShapeError
 from plant_fmu.simulate import PlantModel, PlantStepError
 
 _VECTOR_PARAMETERS = ("m", "l", "lc", "J", "q_start", "qd_start")
 
 
+@guard_fatal  # pythonfmu 0.7.0 releases the slave twice after an exception
 class PlantSlave(Fmi2Slave):
     author = "ga-walker"
     description = "Planar n-link chain pinned at the origin (torques at joints 2..n)"
