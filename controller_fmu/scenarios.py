@@ -26,9 +26,16 @@ reference's initial state plus a perturbation of the angles (velocities unpertur
 The measured figures of every scenario are in ``tests/test_ctrl_scenarios.py``.
 
 For other n, :func:`generic_scenario` extends the 5-link pattern (every joint after the swing
-knee ``Poly63(0.0, 0.1)``); it is feasible for n = 6, 7 (sample-and-hold 1 ms: V(T)/V(0) =
-1.5e-2 and 8.4e-3, max |q - q_ref| = 4.5e-3 and 1.0e-2 rad) and refused for n = 8 (N changes
-sign): use it as a starting point, not as a validated design.
+knee ``Poly63(0.0, 0.1)``) for n = 6, 7 (sample-and-hold 1 ms: V(T)/V(0) = 1.5e-2 and 8.4e-3,
+max |q - q_ref| = 4.5e-3 and 1.0e-2 rad).  That pattern is refused for n >= 8 (N changes sign:
+the long swing tail outweighs the stance leg), so for n >= 8 it is the *segmented compass gait*
+of :func:`segmented_scenario`: GA joint ``n // 2 + 1`` (two legs of about n/2 links each), every
+other joint held straight (``Poly63(0, 0)``), a smaller step (``q1: 0.2 -> -0.2``, GA joint
+``pi - 0.4 -> pi + 0.4``) and softer constraint gains ``kp = 400, kd = 40`` (``kp = 1600`` is
+unstable under 1 ms sample-and-hold for these long chains).  Measured, sample-and-hold at 1 ms
+from the default perturbation: n = 8: V(T)/V(0) = 1.3e-2, max |q - q_ref| = 1.8e-2 rad;
+n = 10: 5.3e-3, 1.8e-2 rad; n = 12: 3.2e-2, 2.1e-2 rad.  These are starting points (used by
+``benchmarks/bench_cosim.py`` for the cost per step), not validated gaits.
 
 Flat parameters (for an FMU): :func:`flat_parameters` lists a scenario as scalars and
 per-joint arrays, :func:`controller_from_parameters` builds the controller from them.
@@ -45,7 +52,8 @@ from .constraints import Poly63
 from .controller import GAController
 from .reference import StepSpec
 
-__all__ = ["Scenario", "default_scenario", "scenario", "generic_scenario", "SCENARIO_LINKS",
+__all__ = ["Scenario", "default_scenario", "scenario", "generic_scenario", "segmented_scenario",
+           "SCENARIO_LINKS",
            "flat_parameters", "controller_from_parameters"]
 
 #: link counts with a predefined scenario
@@ -134,16 +142,36 @@ def scenario(n: int) -> Scenario:
 
 
 def generic_scenario(n: int) -> Scenario:
-    """The 5-link pattern for any ``n >= 5``: GA joint 3, stance knee ``Poly63(-0.1, 0.1)``,
-    swing knee (4) ``Poly63(0.1, 0.2)``, every further joint ``Poly63(0.0, 0.1)``, the 4-link's
-    step.  Validated for n = 5 only (see the module docstring)."""
+    """A scenario for any ``n >= 5``.
+
+    n = 5..7: the 5-link pattern: GA joint 3, stance knee ``Poly63(-0.1, 0.1)``, swing knee (4)
+    ``Poly63(0.1, 0.2)``, every further joint ``Poly63(0.0, 0.1)``, the 4-link's step.
+    n >= 8: :func:`segmented_scenario` (the 5-link pattern is infeasible there).
+    Validated for n = 5 only (see the module docstring for the measured figures)."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 5:
         raise ValueError(f"generic_scenario needs an integer n >= 5, got {n!r}")
+    if n >= 8:
+        return segmented_scenario(n)
     cons = {2: Poly63(k0=-0.1, b=0.1), 4: Poly63(k0=0.1, b=0.2)}
     for j in range(5, n + 1):
         cons[j] = Poly63(k0=0.0, b=0.1)
     name = "5-link, knees and swing ankle" if n == 5 else f"{n}-link (generic pattern)"
     return Scenario(name, n, 3, cons, _STEP4)
+
+
+def segmented_scenario(n: int) -> Scenario:
+    """The segmented compass gait for ``n >= 4`` links (used by :func:`generic_scenario` for
+    n >= 8): the plant's default chain of identical rods, GA joint ``n // 2 + 1`` (stance leg of
+    ``n // 2`` links, swing leg of the rest), every other actuated joint held straight
+    (``Poly63(k0=0, b=0)``), step ``T = 0.5 s``, ``q1: 0.2 -> -0.2``, GA joint
+    ``pi - 0.4 -> pi + 0.4``, ``theta = 20``, ``kp = 400``, ``kd = 40``; the default
+    perturbation (every constraint joint +0.005 rad)."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 4:
+        raise ValueError(f"segmented_scenario needs an integer n >= 4, got {n!r}")
+    ga = n // 2 + 1
+    cons = {j: Poly63(k0=0.0, b=0.0) for j in range(2, n + 1) if j != ga}
+    step = StepSpec(T=0.5, q1_0=0.2, q1_T=-0.2, qga_0=math.pi - 0.4, qga_T=math.pi + 0.4)
+    return Scenario(f"{n}-link segmented compass gait", n, ga, cons, step, kp=400.0, kd=40.0)
 
 
 def flat_parameters(sc: Scenario) -> dict:
