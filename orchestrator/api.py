@@ -52,16 +52,19 @@ def write_outputs(result: SimulationResult, out, plots: bool = True, gif: bool =
     tmp = Path(tempfile.mkdtemp(prefix=".ga-walker-out-", dir=parent))
     try:
         files: dict = {}
-        write_csv(result, tmp / "results.csv")
+        skipped = []
+        if len(result.time):
+            write_csv(result, tmp / "results.csv")
+        else:
+            skipped.append("results.csv: no communication point completed")
         summary = summarize(result)
         meta = {"status": result.status, "message": result.message, "t_stop": result.t_stop,
                 "summary": summary, "columns": result.columns, "info": result.info}
         (tmp / "summary.json").write_text(json.dumps(meta, indent=2, default=str) + "\n", encoding="utf-8")
-        skipped = []
-        if plots:
+        if plots and len(result.time):
             from .plots import make_plots
             made = make_plots(result, tmp, gif=gif)
-            skipped = made.pop("skipped", [])
+            skipped += made.pop("skipped", [])
         out.mkdir(parents=True, exist_ok=True)
         for f in sorted(tmp.iterdir()):
             os.replace(f, out / f.name)

@@ -168,9 +168,9 @@ def _cmd_run(args) -> int:
             print(f"ga-walker: note: skipped {reason}", file=sys.stderr)
         print("wrote: " + ", ".join(str(v) for k, v in files.items() if k != "skipped"))
     if result.status != 0:
-        print(f"ga-walker: run stopped at t = {result.t_stop:.6g} s: {result.message} "
-              f"(results up to t = {result.time[-1] if len(result.time) else float('nan'):.6g} s written)",
-              file=sys.stderr)
+        kept = (f"results up to t = {result.time[-1]:.6g} s written" if len(result.time)
+                else "no communication point completed: no results.csv")
+        print(f"ga-walker: run stopped at t = {result.t_stop:.6g} s: {result.message} ({kept})", file=sys.stderr)
         return EXIT_RUN_FAILED
     return EXIT_OK
 

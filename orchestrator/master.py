@@ -117,12 +117,16 @@ class _Slave:
         self.name = comp.name
         md = comp.model_description
         self.md = md
-        unzip = fmpy.extract(str(comp.path), unzipdir=str(workdir / comp.name))
+        self.fmu = None
         self.messages: deque = deque(maxlen=200)
+        try:
+            unzip = fmpy.extract(str(comp.path), unzipdir=str(workdir / comp.name))
+            self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName=comp.name)
+        except Exception as e:  # a corrupt archive, a binary that does not load
+            raise FMUFailure(f"{comp.name}: cannot load the FMU {comp.path.name}: {e}", 0.0) from None
         self._callbacks = _shared_callbacks()
         _LOG_SINKS[comp.name] = self.messages
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=comp.name)
         self.instantiated = False
         self.healthy = True
         # read lists (Real only are checked for finiteness)
@@ -132,7 +136,6 @@ class _Slave:
         self.read_names: dict[str, list] = {"Real": [], "Integer": [], "Boolean": []}
 
     def add_read(self, var) -> tuple[str, int]:
-        key = var.valueReference, var.type
         t = "Integer" if var.type == "Enumeration" else var.type
         if (var.valueReference, t) in self.read_index:
             return self.read_index[(var.valueReference, t)]
@@ -140,7 +143,6 @@ class _Slave:
         self.read_names[t].append(var.name)
         pos = (t, len(self.reads[t]) - 1)
         self.read_index[(var.valueReference, t)] = pos
-        del key
         return pos
 
     def log_tail(self, n: int = 5) -> str:
@@ -194,6 +196,12 @@ class _Slave:
             except Exception:
                 pass
             self.instantiated = False
+        elif getattr(self, "fmu", None) is not None:
+            try:
+                self.fmu.freeLibrary()  # loaded by the constructor, never instantiated
+            except Exception:
+                pass
+        self.fmu = None
         if _LOG_SINKS.get(self.name) is self.messages:
             del _LOG_SINKS[self.name]
 

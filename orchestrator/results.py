@@ -177,8 +177,13 @@ def _num(x, fmt="{:.3e}") -> str:
 
 def format_summary(summary: dict) -> str:
     """A plain-text table of the summary metrics."""
-    rows = [("status", f"{STATUS_TEXT.get(summary['status'], summary['status'])}: {summary['message']}"),
-            ("final time [s]", _num(summary["t_final"], "{:.6g}"))]
+    import textwrap
+    msg = " ".join(str(summary["message"]).split())
+    lines = textwrap.wrap(f"{STATUS_TEXT.get(summary['status'], summary['status'])}: {msg}", 80) or [""]
+    if len(lines) > 6:
+        lines = lines[:6] + ["..."]
+    rows = [("status", lines[0])] + [("", ln) for ln in lines[1:]]
+    rows.append(("final time [s]", _num(summary["t_final"], "{:.6g}")))
     fe = summary.get("final_e")
     for i in range(4):
         rows.append((f"final e[{i + 1}]", _num(fe[i] if fe else None, "{:+.3e}")))

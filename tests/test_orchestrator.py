@@ -765,3 +765,27 @@ def test_record_every_and_record_list(tmp_path, fmus):
     np.testing.assert_array_equal(r["time"], np.array(list(range(0, 105, 10)) + [105]) * 1e-3)
     full = pd_recursion(0.2, 0.0, 100.0, 20.0, 0.0, 1e-3, 105, False)
     np.testing.assert_allclose(r["q[2]"], full[list(range(0, 105, 10)) + [105]], atol=1e-12)
+
+
+def test_initialization_failure_is_reported_with_the_fmu_message(tmp_path, fmus):
+    """The project's plant refuses m[1] < 0 at initialization: exit 1, the FMU's message, no results.csv."""
+    from orchestrator.builtin import builder_available
+    if not builder_available("plant"):
+        pytest.skip("plant_fmu/build.py not available")
+    cfg = write_config(tmp_path / "s.toml", f"""
+[components.plant]
+builtin = "plant"
+links = 4
+[components.controller]
+fmu = "{fmus['pd4']}"
+role = "controller"
+{CTRL_NAMES}
+[initialization]
+reference = "none"
+""")
+    proc = run_cli("run", cfg, "--out", tmp_path / "o", "--set", "plant.m[1]=-1")
+    assert proc.returncode == 1
+    assert "initialization failed" in proc.stderr and "m[1]" in proc.stderr
+    assert not (tmp_path / "o" / "results.csv").exists()
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["status"] == -1 and "m[1]" in summary["message"]
