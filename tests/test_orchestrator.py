@@ -572,8 +572,16 @@ reference = "none"
 [initialization.perturbation]
 "q[2]" = 0.02
 """)
-    proc = run_cli("run", cfg, "--out", tmp_path / "o", "--no-gif")
-    assert proc.returncode == 0, proc.stderr
+    code = textwrap.dedent(f"""
+        import sys
+        from orchestrator.cli import main
+        code = main(["run", {str(cfg)!r}, "--out", {str(tmp_path / 'o')!r}, "--no-gif"])
+        leaked = [m for m in sys.modules if m.split(".")[0] in ("plant_fmu", "controller_fmu")]
+        print("LEAKED", leaked)
+        sys.exit(code or (3 if leaked else 0))
+        """)
+    proc = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr  # ran, and the host never imported the project
     r = read_csv(tmp_path / "o" / "results.csv")
     assert r["q[2]"][0] == 0.02 and r["q[3]"][0] == 3.0
     # PD pulls the stance knee from 0.02 towards 0; the hip stays near its setpoint 3.0
