@@ -109,9 +109,9 @@ def read_fmu(path: Path, where: str):
         md = read_model_description(str(path), validate=False)
     except Exception as e:  # fmpy raises plain exceptions for bad XML
         raise ConfigError(f"{where}: {str(path)!r} has an unreadable modelDescription.xml: {e}") from None
-    if md.fmiVersion != "2.0":
+    if md.fmiVersion not in ("2.0", "3.0"):
         raise ConfigError(f"{where}: {str(path)!r} is an FMI {md.fmiVersion} FMU; this orchestrator runs FMI 2.0 "
-                          "co-simulation FMUs")
+                          "and 3.0 co-simulation FMUs")
     if md.coSimulation is None:
         raise ConfigError(f"{where}: {str(path)!r} has no co-simulation interface (model exchange only); "
                           "the orchestrator needs a co-simulation FMU")
@@ -122,7 +122,24 @@ def read_fmu(path: Path, where: str):
     if fmpy.platform not in platforms:
         raise ConfigError(f"{where}: {str(path)!r} has no binary for this platform ({fmpy.platform}); it has "
                           f"{', '.join(platforms) or 'none'}")
+    if md.fmiVersion == "3.0":
+        _normalize_fmi3(md)
     return md
+
+
+#: FMI 3.0 scalar types the master exchanges, as their FMI 2.0 names
+_FMI3_TYPES = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
+
+
+def _normalize_fmi3(md) -> None:
+    """Give FMI 3.0 scalars the FMI 2.0 type names (Float64 -> Real, Int32 -> Integer).
+
+    Arrays and other types (Float32, Int8..UInt64, Binary, Clock) keep their FMI 3.0 name
+    and so can be neither connected nor recorded.
+    """
+    for v in md.modelVariables:
+        if v.type in _FMI3_TYPES and not getattr(v, "dimensions", None):
+            v.type = _FMI3_TYPES[v.type]
 
 
 def _component_path(spec: ComponentSpec) -> Path:

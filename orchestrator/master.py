@@ -1,4 +1,5 @@
-"""The co-simulation master: fixed-step FMI 2.0 co-simulation over fmpy's ``FMU2Slave``.
+"""The co-simulation master: fixed-step co-simulation over fmpy's ``FMU2Slave`` (FMI 2.0) and
+``FMU3Slave`` (FMI 3.0, scalar Float64/Int32/Boolean/String variables).
 
 Time grid
     t_k = t0 + k*h for k = 0..K, K = ceil((t_stop - t0)/h); t_k is computed
@@ -106,6 +107,77 @@ def _shared_callbacks():
     return _CALLBACKS[0]
 
 
+class _FMU3Adapter:
+    """fmpy's FMU3Slave behind the FMU2Slave calls the master makes (FMI 3.0 co-simulation).
+
+    ``setupExperiment`` keeps the start time for ``fmi3EnterInitializationMode``; Float64,
+    Int32, Boolean and String values map to getReal/getInteger/...; ``fmi3DoStep`` asking to
+    terminate, or returning early, is a failure of the step.
+    """
+
+    def __init__(self, md, unzip, name, sink):
+        from fmpy.fmi3 import FMU3Slave
+        self.fmu3 = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                              instanceName=name, requireFunctions=False)
+        self._sink = sink
+        self._t0 = 0.0
+        self._stop = None
+
+    def _log(self, env, status, category, message):  # noqa: ARG002
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        self._sink.append(f"[{label}] {message.decode('utf-8', 'replace') if message else ''}")
+
+    def instantiate(self, callbacks=None, loggingOn=False):  # noqa: ARG002
+        self.fmu3.instantiate(loggingOn=loggingOn, logMessage=self._log)
+
+    def setupExperiment(self, tolerance=None, startTime=0.0, stopTime=None):  # noqa: ARG002
+        self._t0, self._stop = startTime, stopTime
+        return 0
+
+    def enterInitializationMode(self):
+        return self.fmu3.enterInitializationMode(startTime=self._t0, stopTime=self._stop)
+
+    def exitInitializationMode(self):
+        return self.fmu3.exitInitializationMode()
+
+    def getReal(self, vr):
+        return self.fmu3.getFloat64(vr)
+
+    def setReal(self, vr, values):
+        return self.fmu3.setFloat64(vr, values)
+
+    def getInteger(self, vr):
+        return self.fmu3.getInt32(vr)
+
+    def setInteger(self, vr, values):
+        return self.fmu3.setInt32(vr, values)
+
+    def getBoolean(self, vr):
+        return self.fmu3.getBoolean(vr)
+
+    def setBoolean(self, vr, values):
+        return self.fmu3.setBoolean(vr, values)
+
+    def setString(self, vr, values):
+        return self.fmu3.setString(vr, values)
+
+    def doStep(self, t, h):
+        _event, terminate, early, last = self.fmu3.doStep(t, h)
+        if terminate:
+            raise RuntimeError(f"fmi3DoStep asked to terminate the simulation (last successful time {last:g} s)")
+        if early:
+            raise RuntimeError(f"fmi3DoStep returned early at t = {last:g} s")
+
+    def terminate(self):
+        return self.fmu3.terminate()
+
+    def freeInstance(self):
+        return self.fmu3.freeInstance()
+
+    def freeLibrary(self):
+        return self.fmu3.freeLibrary()
+
+
 class _Slave:
     """One FMU instance with its own log buffer and per-type read/write lists."""
 
@@ -121,8 +193,11 @@ class _Slave:
         self.messages: deque = deque(maxlen=200)
         try:
             unzip = fmpy.extract(str(comp.path), unzipdir=str(workdir / comp.name))
-            self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName=comp.name)
+            if md.fmiVersion == "3.0":
+                self.fmu = _FMU3Adapter(md, unzip, comp.name, self.messages)
+            else:
+                self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                                     modelIdentifier=md.coSimulation.modelIdentifier, instanceName=comp.name)
         except Exception as e:  # a corrupt archive, a binary that does not load
             raise FMUFailure(f"{comp.name}: cannot load the FMU {comp.path.name}: {e}", 0.0) from None
         self._callbacks = _shared_callbacks()

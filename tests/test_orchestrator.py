@@ -75,6 +75,7 @@ def fmus(tmp_path_factory):
     if HAVE_GCC:
         out["plant4"] = _build(["plant", "--links", "4"], d / "foreign_plant4.fmu")
         out["plant3"] = _build(["plant", "--links", "3"], d / "foreign_plant3.fmu")
+        out["plant4_fmi3"] = _build(["plant", "--links", "4", "--fmi", "3"], d / "foreign_plant4_fmi3.fmu")
     out["pd4"] = _build(["controller", "--links", "4", "--names", "foreign"], d / "foreign_pd4.fmu")
     out["standin4"] = _build(["controller", "--links", "4", "--names", "ours", "--target", "[0.3, -0.1, 2.64, 0.1]"],
                              d / "standin4.fmu")
@@ -797,3 +798,31 @@ reference = "none"
     assert not (tmp_path / "o" / "results.csv").exists()
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert summary["status"] == -1 and "m[1]" in summary["message"]
+
+
+@needs_gcc
+def test_fmi3_plant_runs_like_its_fmi2_twin(tmp_path, fmus):
+    """The same C plant as an FMI 3.0 FMU (through fmpy's FMU3Slave), with the FMI 2.0 controller."""
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(fmus["plant4_fmi3"])) == []
+    results = []
+    for key in ("plant4", "plant4_fmi3"):
+        cfg = write_config(tmp_path / f"{key}.toml", f"""
+[simulation]
+stop_time = 0.1
+[components.controller]
+fmu = "{fmus['standin4']}"
+role = "controller"
+[components.plant]
+fmu = "{fmus[key]}"
+role = "plant"
+{PLANT_NAMES}
+[initialization.perturbation]
+"q[2]" = 0.01
+""")
+        proc = run_cli("run", cfg, "--out", tmp_path / key, "--no-plots", "-q")
+        assert proc.returncode == 0, proc.stderr
+        results.append((tmp_path / key / "results.csv").read_bytes())
+    assert results[0] == results[1]
+    r = read_csv(tmp_path / "plant4_fmi3" / "results.csv")
+    np.testing.assert_allclose(r["q[2]"], pd_recursion(-0.09, 0.0, 100.0, 20.0, -0.1, 1e-3, 100, False), atol=1e-12)

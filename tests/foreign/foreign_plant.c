@@ -13,6 +13,9 @@
  * tip_x_i, tip_y_i: distal end of link i of a planar chain pinned at the
  * origin, link j along (-sin theta_j, cos theta_j), theta_j = angle_1 + ... + angle_j.
  *
+ * Compiled with -DFMI3 it is an FMI 3.0 co-simulation FMU instead (the subset of the API
+ * a fixed-step master uses; the same model and names).
+ *
  * Fault injection for the tests: a torque with |torque_i| > torque_limit makes
  * fmi2DoStep log an error and return fmi2Error; after t > nan_after (if >= 0)
  * the outputs angle_i become NaN.
@@ -22,7 +25,11 @@
 #include <stdlib.h>
 #include <string.h>
 
+#ifdef FMI3
+#include "fmi3Functions.h"
+#else
 #include "fmi2Functions.h"
+#endif
 
 #ifndef NLINKS
 #define NLINKS 4
@@ -46,12 +53,21 @@ typedef struct {
     double angle[N], rate[N], torque[N], length[N], angle0[N], rate0[N];
     double torque_limit, nan_after, time;
     int initialized;
+#ifdef FMI3
+    fmi3LogMessageCallback log3;
+    fmi3InstanceEnvironment env3;
+#else
     fmi2CallbackFunctions cb;
+#endif
     char name[128];
 } Model;
 
-static void logmsg(Model *m, fmi2Status status, const char *category, const char *msg) {
-    if (m->cb.logger) m->cb.logger(m->cb.componentEnvironment, m->name, status, category, "%s", msg);
+static void logmsg(Model *m, int status, const char *category, const char *msg) {
+#ifdef FMI3
+    if (m->log3) m->log3(m->env3, (fmi3Status)status, category, msg);
+#else
+    if (m->cb.logger) m->cb.logger(m->cb.componentEnvironment, m->name, (fmi2Status)status, category, "%s", msg);
+#endif
 }
 
 static void defaults(Model *m) {
@@ -88,18 +104,19 @@ static void tips(const Model *m, double *x, double *y) {
     }
 }
 
-static double *ref(Model *m, fmi2ValueReference vr) {
-    if (vr < (fmi2ValueReference)N) return &m->angle[vr];
-    if (vr < (fmi2ValueReference)(2 * N)) return &m->rate[vr - N];
-    if (vr < (fmi2ValueReference)(3 * N - 1)) return &m->torque[vr - 2 * N + 1];
-    if (vr >= (fmi2ValueReference)(5 * N) && vr < (fmi2ValueReference)(6 * N)) return &m->length[vr - 5 * N];
-    if (vr >= (fmi2ValueReference)(6 * N) && vr < (fmi2ValueReference)(7 * N)) return &m->angle0[vr - 6 * N];
-    if (vr >= (fmi2ValueReference)(7 * N) && vr < (fmi2ValueReference)(8 * N)) return &m->rate0[vr - 7 * N];
+static double *ref(Model *m, unsigned int vr) {
+    if (vr < (unsigned int)N) return &m->angle[vr];
+    if (vr < (unsigned int)(2 * N)) return &m->rate[vr - N];
+    if (vr < (unsigned int)(3 * N - 1)) return &m->torque[vr - 2 * N + 1];
+    if (vr >= (unsigned int)(5 * N) && vr < (unsigned int)(6 * N)) return &m->length[vr - 5 * N];
+    if (vr >= (unsigned int)(6 * N) && vr < (unsigned int)(7 * N)) return &m->angle0[vr - 6 * N];
+    if (vr >= (unsigned int)(7 * N) && vr < (unsigned int)(8 * N)) return &m->rate0[vr - 7 * N];
     if (vr == VR_TORQUE_LIMIT) return &m->torque_limit;
     if (vr == VR_NAN_AFTER) return &m->nan_after;
     return NULL;
 }
 
+#ifndef FMI3
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]) {
@@ -165,7 +182,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         } else {
             double *p = ref(m, r);
             if (!p) {
-                logmsg(m, fmi2Error, "logStatusError", "fmi2GetReal: unknown value reference");
+                logmsg(m, 3, "logStatusError", "fmi2GetReal: unknown value reference");
                 return fmi2Error;
             }
             value[k] = *p;
@@ -182,12 +199,12 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         double *p;
         if (vr[k] < (fmi2ValueReference)(2 * N) || (vr[k] >= (fmi2ValueReference)(3 * N) &&
                                                     vr[k] < (fmi2ValueReference)(5 * N))) {
-            logmsg(m, fmi2Error, "logStatusError", "fmi2SetReal: cannot set an output");
+            logmsg(m, 3, "logStatusError", "fmi2SetReal: cannot set an output");
             return fmi2Error;
         }
         p = ref(m, vr[k]);
         if (!p) {
-            logmsg(m, fmi2Error, "logStatusError", "fmi2SetReal: unknown value reference");
+            logmsg(m, 3, "logStatusError", "fmi2SetReal: unknown value reference");
             return fmi2Error;
         }
         *p = value[k];
@@ -204,7 +221,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet
         if (!(fabs(m->torque[i]) <= m->torque_limit)) {
             snprintf(msg, sizeof msg, "torque_%d = %g exceeds torque_limit = %g at t = %g", i + 1, m->torque[i],
                      m->torque_limit, t);
-            logmsg(m, fmi2Error, "logStatusError", msg);
+            logmsg(m, 3, "logStatusError", msg);
             return fmi2Error;
         }
     }
@@ -277,3 +294,132 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boo
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String *v) {
     (void)c; (void)k; (void)v; return fmi2Discard;
 }
+#endif /* !FMI3 */
+
+#ifdef FMI3
+/* ------------------------------------------------------------------ FMI 3.0 co-simulation */
+#define VR_TIME (8 * N + 2)
+
+const char *fmi3GetVersion(void) { return fmi3Version; }
+fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n, const fmi3String cat[]) {
+    (void)c; (void)on; (void)n; (void)cat;
+    return fmi3OK;
+}
+
+fmi3Instance fmi3InstantiateCoSimulation(fmi3String name, fmi3String token, fmi3String res, fmi3Boolean visible,
+                                         fmi3Boolean logging, fmi3Boolean eventMode, fmi3Boolean early,
+                                         const fmi3ValueReference req[], size_t nreq, fmi3InstanceEnvironment env,
+                                         fmi3LogMessageCallback log, fmi3IntermediateUpdateCallback upd) {
+    Model *m;
+    (void)token; (void)res; (void)visible; (void)logging; (void)eventMode; (void)early; (void)req; (void)nreq;
+    (void)upd;
+    m = (Model *)calloc(1, sizeof(Model));
+    if (!m) return NULL;
+    m->log3 = log;
+    m->env3 = env;
+    strncpy(m->name, name ? name : "foreign_chain3", sizeof(m->name) - 1);
+    defaults(m);
+    start(m);
+    return m;
+}
+
+void fmi3FreeInstance(fmi3Instance c) { free(c); }
+
+fmi3Status fmi3EnterInitializationMode(fmi3Instance c, fmi3Boolean tolDef, fmi3Float64 tol, fmi3Float64 t0,
+                                       fmi3Boolean stopDef, fmi3Float64 stop) {
+    Model *m = (Model *)c;
+    (void)tolDef; (void)tol; (void)stopDef; (void)stop;
+    m->time = t0;
+    start(m);
+    return fmi3OK;
+}
+
+fmi3Status fmi3ExitInitializationMode(fmi3Instance c) {
+    Model *m = (Model *)c;
+    start(m);
+    m->initialized = 1;
+    return fmi3OK;
+}
+
+fmi3Status fmi3EnterStepMode(fmi3Instance c) { (void)c; return fmi3OK; }
+fmi3Status fmi3Terminate(fmi3Instance c) { (void)c; return fmi3OK; }
+fmi3Status fmi3Reset(fmi3Instance c) {
+    Model *m = (Model *)c;
+    defaults(m);
+    start(m);
+    return fmi3OK;
+}
+
+fmi3Status fmi3GetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 value[],
+                          size_t nvalues) {
+    Model *m = (Model *)c;
+    double x[N], y[N];
+    size_t k;
+    (void)nvalues;
+    tips(m, x, y);
+    for (k = 0; k < nvr; k++) {
+        fmi3ValueReference r = vr[k];
+        if (r == VR_TIME) {
+            value[k] = m->time;
+        } else if (r >= (fmi3ValueReference)(3 * N) && r < (fmi3ValueReference)(4 * N)) {
+            value[k] = x[r - 3 * N];
+        } else if (r >= (fmi3ValueReference)(4 * N) && r < (fmi3ValueReference)(5 * N)) {
+            value[k] = y[r - 4 * N];
+        } else {
+            double *p = ref(m, r);
+            if (!p) {
+                logmsg(m, 3, "logStatusError", "fmi3GetFloat64: unknown value reference");
+                return fmi3Error;
+            }
+            value[k] = *p;
+            if (r < (fmi3ValueReference)N && m->nan_after >= 0.0 && m->time > m->nan_after) value[k] = NAN;
+        }
+    }
+    return fmi3OK;
+}
+
+fmi3Status fmi3SetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 value[],
+                          size_t nvalues) {
+    Model *m = (Model *)c;
+    size_t k;
+    (void)nvalues;
+    for (k = 0; k < nvr; k++) {
+        double *p = (vr[k] < (fmi3ValueReference)(2 * N)) ? NULL : ref(m, vr[k]);
+        if (!p) {
+            logmsg(m, 3, "logStatusError", "fmi3SetFloat64: not settable");
+            return fmi3Error;
+        }
+        *p = value[k];
+    }
+    return fmi3OK;
+}
+
+fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean noSetPrior,
+                      fmi3Boolean *eventNeeded, fmi3Boolean *terminate, fmi3Boolean *earlyReturn,
+                      fmi3Float64 *lastTime) {
+    Model *m = (Model *)c;
+    int i;
+    char msg[256];
+    (void)noSetPrior;
+    *eventNeeded = fmi3False;
+    *terminate = fmi3False;
+    *earlyReturn = fmi3False;
+    *lastTime = t;
+    for (i = 1; i < N; i++) {
+        if (!(fabs(m->torque[i]) <= m->torque_limit)) {
+            snprintf(msg, sizeof msg, "torque_%d = %g exceeds torque_limit = %g at t = %g", i + 1, m->torque[i],
+                     m->torque_limit, t);
+            logmsg(m, 3, "logStatusError", msg);
+            return fmi3Error;
+        }
+    }
+    for (i = 0; i < N; i++) {
+        double u = (i == 0) ? 0.0 : m->torque[i];
+        m->angle[i] += h * m->rate[i] + 0.5 * h * h * u;
+        m->rate[i] += h * u;
+    }
+    m->time = t + h;
+    *lastTime = m->time;
+    return fmi3OK;
+}
+#endif /* FMI3 */
