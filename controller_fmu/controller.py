@@ -451,8 +451,125 @@ class GAController:
         q, qd = self._state(q, qd)
         return self._evaluate(t, q, qd)
 
+    def _setup_fast(self):
+        """Per-step constants of :meth:`_evaluate` (plain Python: no numpy per step)."""
+        co = self.coords
+        self._f_mb = self.chain._mass_bias
+        self._f_g = int(co.g)
+        self._f_r = [int(j) for j in co.r]
+        self._f_aperm = [int(j) for j in co.aperm]
+        self._f_K = [float(v) for v in self._K]
+        self._f_S = np.asarray(self._S, dtype=float).tolist()
+        self._f_scale = [float(v) for v in self._scale]
+        self._f_qrefT = self._q_ref_T.tolist()
+
     def _evaluate(self, t, q, qd) -> ControllerOutput:
-        """Fast path of :meth:`evaluate` (no validation)."""
+        """Fast path of :meth:`evaluate` (no validation), on plain floats.
+
+        The same law as :meth:`_evaluate_numpy` (the original vectorized formulation, kept as
+        the reference); equal to it to rounding (``tests/test_fast_paths.py``: <= 1e-12
+        relative).  The GA row of ``B`` is full and the constraint rows are ``(-phi'_j, e_j)``,
+        so ``B X = A`` is solved in closed form (arrow matrix) instead of by LU.
+        """
+        try:
+            mb = self._f_mb
+        except AttributeError:
+            self._setup_fast()
+            mb = self._f_mb
+        n = self.n
+        g = self._f_g
+        ref = self.ref
+        q = q.tolist() if hasattr(q, "tolist") else list(q)
+        qd = qd.tolist() if hasattr(qd, "tolist") else list(qd)
+        hold = t > self.T
+        if hold:
+            q_ref, qd_ref = self._q_ref_T, self._qd_ref_T
+            xr = self._xi_r_T.tolist()
+            mu3, Nv = self._end_mu3, self._end_N
+        else:
+            v = self._table(t)
+            q_ref, qd_ref = v[:n], v[n:2 * n]
+            vl = v[2 * n:].tolist()
+            xr = [vl[0], ref.xi2_0 + ref.xi3_0 * t + 0.5 * ref.xi4 * t * t,
+                  ref.xi3_0 + ref.xi4 * t, ref.xi4]
+            mu3, Nv = vl[1], vl[2]
+        h, hd = q[g], qd[g]
+        q1, q1d = q[0], qd[0]
+        p, dp, ddp, d11m, d12m, G1, (g0, g1), (H00, H01, H11) = self.lin.fast.all_terms_list(q1, h)
+        xi = [q1 + self.lin.F(h), d11m * q1d + d12m * hd, -G1, -(g0 * q1d + g1 * hd)]
+        e = [xi[0] - xr[0], xi[1] - xr[1], xi[2] - xr[2], xi[3] - xr[3]]
+        et = [(e[0] - mu3 * e[1]) / Nv, e[1], e[2], e[3]]
+        sc = self._f_scale
+        eh = [sc[0] * et[0], sc[1] * et[1], sc[2] * et[2], sc[3] * et[3]]
+        S = self._f_S
+        V = 0.0
+        for i in range(4):
+            Si = S[i]
+            V += eh[i] * (Si[0] * eh[0] + Si[1] * eh[1] + Si[2] * eh[2] + Si[3] * eh[3])
+
+        # Spong's reduced model at the measured state (generated D, b)
+        D, b = mb(q, qd)
+        D0 = D[0]
+        d11 = D0[0]
+        b0 = b[0]
+        m = n - 1
+        D12 = D0[1:]
+        Dred = [[D[i + 1][j + 1] - D12[i] * D12[j] / d11 for j in range(m)] for i in range(m)]
+        bred = [b[i + 1] - D12[i] * (b0 / d11) for i in range(m)]
+        if hold:
+            qr = self._f_qrefT
+            hk, hd_ = self.hold_kp, self.hold_kd
+            qdd = [-hk * (q[i + 1] - qr[i + 1]) - hd_ * qd[i + 1] for i in range(m)]
+            tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
+            return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
+                                    qd_ref.copy(), 0.0, "hold")
+        K = self._f_K
+        w = K[0] * et[0] + K[1] * et[1] + K[2] * et[2] + K[3] * et[3]
+        aperm = self._f_aperm
+        rowB = Dred[g - 1]
+        # B X = A with B[0] = Dred[g-1, aperm], B[k] = (-dp[k-1] at col 0, 1 at col k), k >= 1;
+        # A[:, 0] = (-bred[g-1], ddp hd^2 - kp qbar_r - kd qbar_r'), A[:, 1] = (1, 0, ..., 0)
+        kp, kd = self.kp, self.kd
+        r = self._f_r
+        den = rowB[aperm[0]]
+        num = -bred[g - 1]
+        Ak = []
+        for k in range(1, m):
+            bk = rowB[aperm[k]]
+            dpk = dp[k - 1]
+            j = r[k - 1]
+            a_k = ddp[k - 1] * hd * hd - kp * (q[j] - p[k - 1]) - kd * (qd[j] - dpk * hd)
+            Ak.append(a_k)
+            den += bk * dpk
+            num -= bk * a_k
+        x00 = num / den
+        x01 = 1.0 / den
+        qa0 = [0.0] * m
+        qa1 = [0.0] * m
+        qa0[aperm[0]] = x00
+        qa1[aperm[0]] = x01
+        for k in range(1, m):
+            dpk = dp[k - 1]
+            qa0[aperm[k]] = Ak[k - 1] + dpk * x00
+            qa1[aperm[k]] = dpk * x01
+        s0 = b0
+        s1 = 0.0
+        for i in range(m):
+            s0 += D12[i] * qa0[i]
+            s1 += D12[i] * qa1[i]
+        qdd1_0 = -s0 / d11
+        qdd1_1 = -s1 / d11
+        c_0 = -g0 * qdd1_0 - g1 * qa0[g - 1]
+        c_1 = -g0 * qdd1_1 - g1 * qa1[g - 1]
+        c0 = c_0 - (H00 * q1d * q1d + 2.0 * H01 * q1d * hd + H11 * hd * hd)
+        tb2 = (w - c0) / c_1
+        qdd = [qa0[i] + tb2 * qa1[i] for i in range(m)]
+        tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
+        return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
+                                qd_ref.copy(), w, "step")
+
+    def _evaluate_numpy(self, t, q, qd) -> ControllerOutput:
+        """The vectorized formulation of the law (reference for :meth:`_evaluate`)."""
         n = self.n
         co = self.coords
         fast = self.lin.fast

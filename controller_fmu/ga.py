@@ -34,6 +34,8 @@ the absolute angles ``theta_a = qbar1 + psi_a(qbar2)``:
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .coordinates import GACoordinates
@@ -61,6 +63,11 @@ class ManifoldFunctions:
         self.r_idx = coords.r
         self.cset = coords.cset
         self._gs = self.grav * self.s
+        self._g = int(self.g_idx)
+        self._r = [int(j) for j in self.r_idx]
+        self._Pl = self.P.tolist()
+        self._Jl = np.asarray(self.Jd, dtype=float).tolist()
+        self._gsl = self._gs.tolist()
 
     def _psi(self, h):
         p, dp, ddp = self.cset(h)
@@ -119,6 +126,54 @@ class ManifoldFunctions:
         Cd = Cc @ dpsi
         H = np.array([[sS, Sd], [Sd, S @ (dpsi * dpsi) - Cc @ ddpsi]])
         return (p, dp, ddp, colM.sum(), colM @ dpsi, -sS, np.array([-Cc.sum(), -Cd]), H)
+
+    def all_terms_list(self, q1, h):
+        """:meth:`all_terms` on plain floats (the controller's per-step path): the same
+        quantities, ``cos(psi_a - psi_b)`` by the angle-difference identity; equal to
+        :meth:`all_terms` to rounding.  Returns ``(phi, dphi, ddphi)`` as lists and
+        ``d11, d12, Gbar1, (dG1/dqbar1, dG1/dqbar2), (H11, H12, H22)`` as floats."""
+        p, dp, ddp = self.cset(h)
+        p, dp, ddp = p.tolist(), dp.tolist(), ddp.tolist()
+        n = self.n
+        psi = [0.0] * n
+        dpsi = [0.0] * n
+        ddpsi = [0.0] * n
+        psi[self._g] = h
+        dpsi[self._g] = 1.0
+        for k, j in enumerate(self._r):
+            psi[j] = p[k]
+            dpsi[j] = dp[k]
+            ddpsi[j] = ddp[k]
+        a = b = c = 0.0
+        for j in range(n):
+            a += psi[j]
+            b += dpsi[j]
+            c += ddpsi[j]
+            psi[j], dpsi[j], ddpsi[j] = a, b, c
+        sp = [math.sin(v) for v in psi]
+        cp = [math.cos(v) for v in psi]
+        P, J, gs = self._Pl, self._Jl, self._gsl
+        d11 = d12 = 0.0
+        for bb in range(n):
+            sb, cb = sp[bb], cp[bb]
+            col = J[bb]
+            Pb = P[bb]
+            for aa in range(n):
+                col += Pb[aa] * (cp[aa] * cb + sp[aa] * sb)
+            d11 += col
+            d12 += col * dpsi[bb]
+        sS = Sd = Sdd = cS = Cd = Cdd = 0.0
+        for j in range(n):
+            th = q1 + psi[j]
+            Sj = gs[j] * math.sin(th)
+            Cj = gs[j] * math.cos(th)
+            sS += Sj
+            Sd += Sj * dpsi[j]
+            Sdd += Sj * dpsi[j] * dpsi[j]
+            cS += Cj
+            Cd += Cj * dpsi[j]
+            Cdd += Cj * ddpsi[j]
+        return p, dp, ddp, d11, d12, -sS, (-cS, -Cd), (sS, Sd, Sdd - Cdd)
 
     def d11_d12(self, h):
         """``(d11, d12)`` at ``qbar2 = h``."""

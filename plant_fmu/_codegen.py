@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["make_state_derivative", "state_derivative_source"]
+__all__ = ["make_mass_bias", "make_state_derivative", "mass_bias_source", "state_derivative_source"]
 
 
 def _lit(v: float) -> str:
@@ -104,4 +104,73 @@ def make_state_derivative(P, s, J, g):
     exec(compile(src, f"<generated n-link state derivative, n={len(s)}>", "exec"), namespace)
     fn = namespace["f"]
     fn.__doc__ = "Generated state derivative (see plant_fmu._codegen)."
+    return fn
+
+
+def mass_bias_source(P, s, J, g, name: str = "mb") -> str:
+    """Python source of ``mb(q, qd) -> (D, b)``: the mass matrix ``D(q)`` (list of n rows) and
+    the bias ``b = C(q, qd) qd + G(q)`` (list of n) in the relative coordinates ``q``.
+
+    Built in absolute angles like :func:`state_derivative_source` (n sines and cosines, the
+    angle-difference identities) and mapped by ``D = T^T M T``, ``b = T^T c`` (suffix sums).
+    Equals ``LinkChain._mass_matrix`` / ``_bias`` to rounding (tests/test_fast_paths.py).
+    """
+    n = len(s)
+    L = []
+    w = L.append
+    w(f"def {name}(q, qd):")
+    w("    t0 = q[0]")
+    w("    w0 = qd[0]")
+    for a in range(1, n):
+        w(f"    t{a} = t{a - 1} + q[{a}]")
+        w(f"    w{a} = w{a - 1} + qd[{a}]")
+    for a in range(n):
+        w(f"    s{a} = sin(t{a})")
+        w(f"    c{a} = cos(t{a})")
+        w(f"    ww{a} = w{a} * w{a}")
+    for a in range(n):
+        w(f"    M{a}_{a} = {_lit(P[a][a] + J[a])}")
+        for b in range(a):
+            w(f"    M{a}_{b} = {_lit(P[a][b])} * (c{a} * c{b} + s{a} * s{b})")
+            w(f"    M{b}_{a} = M{a}_{b}")
+            w(f"    S{a}_{b} = {_lit(P[a][b])} * (s{a} * c{b} - c{a} * s{b})")
+    # c_a = sum_b P_ab sin(th_a - th_b) thd_b^2 - g s_a sin(th_a)
+    for a in range(n):
+        terms = []
+        for b in range(n):
+            if b < a:
+                terms.append(f"+ S{a}_{b} * ww{b}")
+            elif b > a:
+                terms.append(f"- S{b}_{a} * ww{b}")
+        gs = g * s[a]
+        terms.append(f"- {_lit(gs)} * s{a}" if gs != 0.0 else "+ 0.0")
+        first = terms[0]
+        first = first[2:] if first.startswith("+ ") else "-" + first[2:]
+        w(f"    cb{a} = " + " ".join([first] + terms[1:]))
+    w(f"    b{n - 1} = cb{n - 1}")
+    for i in reversed(range(n - 1)):
+        w(f"    b{i} = b{i + 1} + cb{i}")
+    # R_a_j = sum_{b >= j} M_ab ; D_i_j = sum_{a >= i} R_a_j (j >= i)
+    for a in range(n):
+        w(f"    R{a}_{n - 1} = M{a}_{n - 1}")
+        for j in reversed(range(n - 1)):
+            w(f"    R{a}_{j} = R{a}_{j + 1} + M{a}_{j}")
+    for j in range(n):
+        w(f"    D{n - 1}_{j} = R{n - 1}_{j}")
+        for i in reversed(range(n - 1)):
+            w(f"    D{i}_{j} = D{i + 1}_{j} + R{i}_{j}")
+    rows = []
+    for i in range(n):
+        rows.append("[" + ", ".join(f"D{min(i, j)}_{max(i, j)}" for j in range(n)) + "]")
+    w("    return [" + ", ".join(rows) + "], [" + ", ".join(f"b{i}" for i in range(n)) + "]")
+    return "\n".join(L) + "\n"
+
+
+def make_mass_bias(P, s, J, g):
+    """Compile :func:`mass_bias_source`: ``mb(q, qd) -> (D rows, b)`` on plain sequences."""
+    src = mass_bias_source(P, s, J, g)
+    namespace = {"sin": math.sin, "cos": math.cos}
+    exec(compile(src, f"<generated n-link mass matrix and bias, n={len(s)}>", "exec"), namespace)
+    fn = namespace["mb"]
+    fn.__doc__ = "Generated D(q), C(q, qd) qd + G(q) (see plant_fmu._codegen.mass_bias_source)."
     return fn

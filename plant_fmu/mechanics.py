@@ -190,6 +190,15 @@ class LinkChain:
         self._d = _Derived(P=P, s=s, T=T)
         self._idx = np.arange(n)
         self._xdot = None
+        self._mb = None
+
+    @property
+    def _mass_bias(self):
+        """Generated ``mb(q, qd) -> (D rows, b)`` on plain sequences (see :mod:`plant_fmu._codegen`)."""
+        if self._mb is None:
+            from ._codegen import make_mass_bias
+            self._mb = make_mass_bias(self._d.P.tolist(), self._d.s.tolist(), self.J.tolist(), self.g)
+        return self._mb
 
     @property
     def _state_derivative(self):

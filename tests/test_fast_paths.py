@@ -1,0 +1,68 @@
+"""The per-step fast paths agree with the vectorized formulations they replace.
+
+The plain-float paths (generated ``D(q)``, ``b(q, qd)``; the manifold terms; the controller law
+with the closed-form arrow solve) round differently from the numpy versions.  Tolerances:
+model terms 1e-13 relative (a few ulps of sums of ~n^2 terms); controller outputs 1e-11
+relative to max(1, |value|): the law multiplies the error by gains up to K4 theta ~ 1.6e5
+(theta = 20), so ulp-level differences in xi become ~1e-12 in tau.
+"""
+import numpy as np
+import pytest
+
+from controller_fmu.scenarios import generic_scenario, scenario
+from plant_fmu.mechanics import LinkChain
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 7, 10])
+def test_generated_mass_bias_equals_mechanics(n):
+    ch = LinkChain.default(n)
+    rng = np.random.default_rng(n)
+    for _ in range(30):
+        q, qd = rng.normal(size=n) * 2, rng.normal(size=n) * 3
+        D, b = ch._mass_bias(q.tolist(), qd.tolist())
+        D0, b0 = ch._mass_matrix(q), ch._bias(q, qd)
+        assert np.allclose(D, D0, rtol=0, atol=1e-13 * np.abs(D0).max())
+        assert np.allclose(b, b0, rtol=0, atol=1e-13 * max(1.0, np.abs(b0).max()))
+        assert np.array_equal(np.array(D), np.array(D).T)
+
+
+@pytest.fixture(scope="module", params=[2, 3, 4, 5, 8])
+def ctrl(request):
+    n = request.param
+    sc = scenario(n) if n <= 5 else generic_scenario(n)
+    return sc.controller()
+
+
+def test_manifold_terms_list_equal_vectorized(ctrl):
+    fast = ctrl.lin.fast
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        q1, h = rng.uniform(-0.4, 0.4), rng.uniform(np.pi - 0.6, np.pi + 0.6)
+        a = fast.all_terms(q1, h)
+        b = fast.all_terms_list(q1, h)
+        for x, y in zip(a[:3], b[:3]):
+            assert np.array_equal(x, y)
+        got = [b[3], b[4], b[5], *b[6], b[7][0], b[7][1], b[7][2]]
+        want = [a[3], a[4], a[5], *a[6], a[7][0, 0], a[7][0, 1], a[7][1, 1]]
+        assert a[7][0, 1] == a[7][1, 0]
+        scale = max(1.0, np.abs(want).max())
+        assert np.allclose(got, want, rtol=0, atol=1e-13 * scale)
+
+
+def test_controller_fast_law_equals_vectorized(ctrl):
+    rng = np.random.default_rng(2)
+    n = ctrl.n
+    phases = set()
+    for _ in range(60):
+        t = rng.uniform(0.0, 1.2 * ctrl.T)
+        q0, qd0 = ctrl.reference(t)
+        q = q0 + rng.normal(size=n) * 0.05
+        qd = qd0 + rng.normal(size=n) * 0.2
+        a, b = ctrl._evaluate(t, q, qd), ctrl._evaluate_numpy(t, q, qd)
+        assert a.phase == b.phase
+        phases.add(a.phase)
+        for f in ("tau", "e", "xi", "V", "q_ref", "qd_ref", "w"):
+            x, y = np.atleast_1d(getattr(a, f)), np.atleast_1d(getattr(b, f))
+            assert x.shape == y.shape
+            assert np.allclose(x, y, rtol=0, atol=1e-11 * max(1.0, np.abs(y).max())), f
+    assert phases == {"step", "hold"}
