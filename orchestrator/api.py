@@ -15,7 +15,8 @@ from .results import SimulationResult, summarize, write_csv
 
 __all__ = ["simulate", "check_output_dir", "write_outputs", "RESULT_FILES"]
 
-RESULT_FILES = ("results.csv", "summary.json", "fig3_errors.png", "fig4_stick_figures.png", "step.gif")
+RESULT_FILES = ("results.csv", "summary.json", "timing.json", "fig3_errors.png", "fig4_stick_figures.png",
+                "step.gif")
 
 
 def check_output_dir(out) -> Path:
@@ -39,7 +40,7 @@ def check_output_dir(out) -> Path:
 
 
 def write_outputs(result: SimulationResult, out, plots: bool = True, gif: bool = True) -> dict:
-    """Write results.csv, summary.json and the pictures into ``out``.
+    """Write results.csv, summary.json, timing.json and the pictures into ``out``.
 
     Everything is written to a temporary folder next to ``out`` first and then
     moved in, so an interrupted write leaves no half-written file in ``out``.
@@ -58,9 +59,14 @@ def write_outputs(result: SimulationResult, out, plots: bool = True, gif: bool =
         else:
             skipped.append("results.csv: no communication point completed")
         summary = summarize(result)
+        timing_keys = ("wall_time", "real_time_factor")
+        timing = {k: summary.pop(k, None) for k in timing_keys}
+        info = {k: v for k, v in result.info.items() if k not in timing_keys and k != "files"}
         meta = {"status": result.status, "message": result.message, "t_stop": result.t_stop,
-                "summary": summary, "columns": result.columns, "info": result.info}
+                "summary": summary, "columns": result.columns, "info": info}
+        # summary.json is deterministic (reruns give identical files); wall-clock numbers go to timing.json
         (tmp / "summary.json").write_text(json.dumps(meta, indent=2, default=str) + "\n", encoding="utf-8")
+        (tmp / "timing.json").write_text(json.dumps(timing, indent=2) + "\n", encoding="utf-8")
         if plots and len(result.time):
             from .plots import make_plots
             made = make_plots(result, tmp, gif=gif)

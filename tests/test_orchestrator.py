@@ -409,8 +409,12 @@ def test_orderings_match_the_closed_form_recursion(tmp_path, fmus, ordering):
 def test_reruns_are_identical(tmp_path, fmus):
     cfg = foreign_pair_config(tmp_path, fmus, plant_params='"angle_2_init" = 0.2')
     for d in ("a", "b"):
-        assert run_cli("run", cfg, "--out", tmp_path / d, "--no-plots", "-q").returncode == 0
-    assert (tmp_path / "a" / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
+        assert run_cli("run", cfg, "--out", tmp_path / d, "-q").returncode == 0
+    names = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert names == ["fig4_stick_figures.png", "results.csv", "step.gif", "summary.json", "timing.json"]
+    for name in names:
+        if name != "timing.json":  # wall time only
+            assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 
 @needs_gcc
@@ -755,7 +759,8 @@ def test_rerun_into_the_same_folder_removes_stale_pictures(tmp_path, fmus):
     assert run_cli("run", cfg, "--out", tmp_path / "o", "-q", "--no-plots").returncode == 0
     assert not (tmp_path / "o" / "fig4_stick_figures.png").exists()
     assert (tmp_path / "o" / "notes.txt").read_text() == "mine"  # only our own file names are touched
-    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["notes.txt", "results.csv", "summary.json"]
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["notes.txt", "results.csv", "summary.json",
+                                                                  "timing.json"]
 
 
 @needs_gcc
