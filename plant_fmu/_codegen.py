@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["make_mass_bias", "make_state_derivative", "mass_bias_source", "state_derivative_source"]
+__all__ = ["make_mass_bias", "make_outputs", "make_state_derivative", "mass_bias_source", "outputs_source",
+           "state_derivative_source"]
 
 
 def _lit(v: float) -> str:
@@ -174,3 +175,45 @@ def make_mass_bias(P, s, J, g):
     fn = namespace["mb"]
     fn.__doc__ = "Generated D(q), C(q, qd) qd + G(q) (see plant_fmu._codegen.mass_bias_source)."
     return fn
+
+
+def outputs_source(P, s, J, g, l, name: str = "kin") -> str:
+    """Python source of ``kin(q, qd) -> (x, y, E)``: the distal end of every link (lists of n)
+    and the mechanical energy ``E = 0.5 thd^T M thd + g sum_a s_a cos(theta_a)`` (absolute
+    angles; equals ``0.5 qd^T D qd + V`` to rounding)."""
+    n = len(s)
+    L = []
+    w = L.append
+    w(f"def {name}(q, qd):")
+    w("    t0 = q[0]")
+    w("    w0 = qd[0]")
+    for a in range(1, n):
+        w(f"    t{a} = t{a - 1} + q[{a}]")
+        w(f"    w{a} = w{a - 1} + qd[{a}]")
+    for a in range(n):
+        w(f"    s{a} = sin(t{a})")
+        w(f"    c{a} = cos(t{a})")
+    w(f"    x0 = {_lit(-l[0])} * s0")
+    w(f"    y0 = {_lit(l[0])} * c0")
+    for a in range(1, n):
+        w(f"    x{a} = x{a - 1} + {_lit(-l[a])} * s{a}")
+        w(f"    y{a} = y{a - 1} + {_lit(l[a])} * c{a}")
+    terms = []
+    for a in range(n):
+        terms.append(f"{_lit(0.5 * (P[a][a] + J[a]))} * w{a} * w{a}")
+        for b in range(a):
+            terms.append(f"{_lit(P[a][b])} * (c{a} * c{b} + s{a} * s{b}) * w{a} * w{b}")
+    w("    kin = " + " + ".join(terms))
+    pot = " + ".join(f"{_lit(g * s[a])} * c{a}" for a in range(n))
+    w(f"    pot = {pot}")
+    w("    return [" + ", ".join(f"x{a}" for a in range(n)) + "], ["
+      + ", ".join(f"y{a}" for a in range(n)) + "], kin + pot")
+    return "\n".join(L) + "\n"
+
+
+def make_outputs(P, s, J, g, l):
+    """Compile :func:`outputs_source`: ``kin(q, qd) -> (x, y, E)`` on plain sequences."""
+    src = outputs_source(P, s, J, g, l)
+    namespace = {"sin": math.sin, "cos": math.cos}
+    exec(compile(src, f"<generated n-link link ends and energy, n={len(s)}>", "exec"), namespace)
+    return namespace["kin"]

@@ -191,6 +191,7 @@ class LinkChain:
         self._idx = np.arange(n)
         self._xdot = None
         self._mb = None
+        self._kin = None
 
     @property
     def _mass_bias(self):
@@ -199,6 +200,17 @@ class LinkChain:
             from ._codegen import make_mass_bias
             self._mb = make_mass_bias(self._d.P.tolist(), self._d.s.tolist(), self.J.tolist(), self.g)
         return self._mb
+
+    @property
+    def _outputs(self):
+        """Generated ``kin(q, qd) -> (x, y, E)`` on plain sequences: link ends and energy
+        (see :func:`plant_fmu._codegen.outputs_source`); :meth:`link_ends` and :meth:`energy`
+        use it, so the plant's outputs equal them exactly."""
+        if self._kin is None:
+            from ._codegen import make_outputs
+            self._kin = make_outputs(self._d.P.tolist(), self._d.s.tolist(), self.J.tolist(), self.g,
+                                     self.l.tolist())
+        return self._kin
 
     @property
     def _state_derivative(self):
@@ -329,7 +341,8 @@ class LinkChain:
 
     def energy(self, q, qd) -> float:
         """Total mechanical energy K + V [J]."""
-        return self.kinetic_energy(q, qd) + self.potential_energy(q)
+        q, qd = self._vec("q", q), self._vec("qd", qd)
+        return self._outputs(q.tolist(), qd.tolist())[2]
 
     def _energy(self, q, qd):
         return 0.5 * qd @ self._mass_matrix(q) @ qd + self.g * self._d.s @ np.cos(np.cumsum(q))
@@ -340,8 +353,9 @@ class LinkChain:
 
         ``x[-1], y[-1]`` is the end of link n (the swing foot of the knee walker).
         """
-        th = np.cumsum(self._vec("q", q))
-        return np.cumsum(-self.l * np.sin(th)), np.cumsum(self.l * np.cos(th))
+        ql = self._vec("q", q).tolist()
+        x, y, _ = self._outputs(ql, ql)
+        return np.array(x), np.array(y)
 
     def joint_positions(self, q) -> np.ndarray:
         """Positions of the pivot, every joint and the distal end of link n, shape (n+1, 2) [m]."""

@@ -110,9 +110,8 @@ class PlantModel:
         return self.chain.n
 
     def _commit(self, q, qd):
-        x, y = self.chain.link_ends(q)
-        e = self.chain.energy(q, qd)
-        self.q, self.qd, self.x, self.y, self.energy = q, qd, x, y, e
+        x, y, e = self.chain._outputs(q.tolist(), qd.tolist())   # = link_ends, energy
+        self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
 
     def advance(self, t: float, h: float, tau) -> None:
         """Advance from ``t`` by ``h`` with the torques ``tau`` (joints 2..n) held.
@@ -143,12 +142,11 @@ class PlantModel:
                 f"state {bad} diverged or became non-finite integrating from t = {t!r} s over "
                 f"h = {h!r} s (tau = {tau.tolist()} N.m; integrator: {exc}); "
                 f"step refused, state kept at t = {t!r} s") from exc
-        x, y = self.chain.link_ends(q)
-        e = self.chain.energy(q, qd)
+        x, y, e = self.chain._outputs(q.tolist(), qd.tolist())   # = link_ends, energy
         if not math.isfinite(e):
             raise PlantStepError(f"output energy = {e} J is not finite at t = {t + h!r} s; "
                                  f"step refused, state kept at t = {t!r} s")
-        self.q, self.qd, self.x, self.y, self.energy = q, qd, x, y, e
+        self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
         self.time = t + h
 
     def _nonfinite_names(self, q, qd) -> str:

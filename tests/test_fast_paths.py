@@ -66,3 +66,18 @@ def test_controller_fast_law_equals_vectorized(ctrl):
             assert x.shape == y.shape
             assert np.allclose(x, y, rtol=0, atol=1e-11 * max(1.0, np.abs(y).max())), f
     assert phases == {"step", "hold"}
+
+
+@pytest.mark.parametrize("n", [2, 4, 7, 10])
+def test_generated_link_ends_and_energy_equal_numpy_formulas(n):
+    ch = LinkChain.default(n)
+    rng = np.random.default_rng(10 + n)
+    for _ in range(30):
+        q, qd = rng.normal(size=n) * 2, rng.normal(size=n) * 3
+        th = np.cumsum(q)
+        x, y = ch.link_ends(q)
+        assert np.allclose(x, np.cumsum(-ch.l * np.sin(th)), rtol=0, atol=1e-14 * ch.l.sum())
+        assert np.allclose(y, np.cumsum(ch.l * np.cos(th)), rtol=0, atol=1e-14 * ch.l.sum())
+        e_ref = ch.kinetic_energy(q, qd) + ch.potential_energy(q)
+        scale = ch.kinetic_energy(q, qd) + abs(ch.potential_energy(q)) + 1.0
+        assert abs(ch.energy(q, qd) - e_ref) <= 1e-13 * scale
