@@ -11,8 +11,8 @@ are returned in :attr:`ResolvedSystem.warnings`.
 
 from __future__ import annotations
 
-import fnmatch
 import math
+import re
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -423,35 +423,37 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     # Recording: outputs by default; column = canonical name, prefixed when ambiguous.
     picked = []
     patterns = config.record if config.record is not None else [f"{n}.*" for n in comps]
+    seen: set = set()
     for pat in patterns:
         try:
-            comp_name, var_pat = split_endpoint(pat, "record")
+            expanded = expand_endpoint(pat, "record")
         except ConfigError as e:
             problems.extend(e.problems)
             continue
-        if comp_name not in comps:
-            problems.append(f"record: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
-            continue
-        comp = comps[comp_name]
-        if any(ch in var_pat for ch in "*?["):
-            direct = comp.find(var_pat) if "[" in var_pat else None
-            if direct is not None:
-                hits = [direct]
-            else:
-                hits = [v for v in comp.variables.values() if fnmatch.fnmatchcase(v.name, var_pat)
-                        or fnmatch.fnmatchcase(comp.canonical(v.name), var_pat)]
+        for comp_name, var_pat in expanded:
+            if comp_name not in comps:
+                problems.append(f"record: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
+                break
+            comp = comps[comp_name]
+            if "*" in var_pat or "?" in var_pat:
+                # only * and ? are wildcards: brackets are part of names such as q[1]
+                rx = re.compile("^" + re.escape(var_pat).replace(r"\*", ".*").replace(r"\?", ".") + "$")
+                hits = [v for v in comp.variables.values() if rx.match(v.name) or rx.match(comp.canonical(v.name))]
                 if var_pat == "*":
                     hits = [v for v in hits if v.causality == "output"]
-        else:
-            v = comp.find(var_pat)
-            if v is None:
-                problems.append(_unknown(comp, var_pat, "record"))
-                continue
-            hits = [v]
-        for v in hits:
-            if v.type in ("Real", "Integer", "Boolean", "Enumeration") and (comp_name, v) not in \
-                    [(c, x) for c, x in picked]:
-                picked.append((comp_name, v))
+                if not hits:
+                    problems.append(f"record: {comp_name}.{var_pat} matches no variable")
+            else:
+                v = comp.find(var_pat)
+                if v is None:
+                    problems.append(_unknown(comp, var_pat, "record"))
+                    continue
+                hits = [v]
+            for v in hits:
+                key = (comp_name, v.name)
+                if v.type in ("Real", "Integer", "Boolean", "Enumeration") and key not in seen:
+                    seen.add(key)
+                    picked.append((comp_name, v))
     counts: dict[str, int] = {}
     for comp_name, v in picked:
         col = comps[comp_name].canonical(v.name)

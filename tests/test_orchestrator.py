@@ -831,3 +831,16 @@ role = "plant"
     assert results[0] == results[1]
     r = read_csv(tmp_path / "plant4_fmi3" / "results.csv")
     np.testing.assert_allclose(r["q[2]"], pd_recursion(-0.09, 0.0, 100.0, 20.0, -0.1, 1e-3, 100, False), atol=1e-12)
+
+
+@needs_gcc
+def test_record_patterns(tmp_path, fmus, capsys):
+    """``*`` and ``?`` are wildcards (on the FMU's or the canonical name); brackets are literal; ranges expand."""
+    cfg = foreign_pair_config(tmp_path, fmus, extra='[record]\nvariables = ["plant.q[*]", "plant.tip_y_{2..3}", '
+                                                    '"controller.u_?"]\n')
+    proc = run_cli("run", cfg, "--out", tmp_path / "o", "--no-plots", "-q", "--stop", "0.01")
+    assert proc.returncode == 0, proc.stderr
+    names = read_csv(tmp_path / "o" / "results.csv").dtype.names
+    assert names == ("time", "q[1]", "q[2]", "q[3]", "q[4]", "y[2]", "y[3]", "tau[2]", "tau[3]", "tau[4]")
+    cfg = foreign_pair_config(tmp_path, fmus, extra='[record]\nvariables = ["plant.nothing*"]\n')
+    _expect_error(capsys, ["validate", cfg], "plant.nothing* matches no variable")
