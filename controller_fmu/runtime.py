@@ -268,6 +268,8 @@ class DesignCache:
 
 
 def _check_inputs(q, qd, t):
+    if all(map(math.isfinite, q.tolist())) and all(map(math.isfinite, qd.tolist())):
+        return                                  # the common case, without a Python loop
     for name, arr in (("q", q), ("qd", qd)):
         for i, v in enumerate(arr, 1):
             if not math.isfinite(v):
@@ -380,7 +382,10 @@ class ControllerCore:
     def reference(self):
         """``(q_ref, qd_ref)`` at the current time (independent of the inputs)."""
         if self._ref is None:
-            self._ref = self.controller.reference(self.local_time())
+            if self._out is not None:           # the same table row, already evaluated
+                self._ref = (self._out.q_ref.copy(), self._out.qd_ref.copy())
+            else:
+                self._ref = self.controller.reference(self.local_time())
         return self._ref
 
     # ------------------------------------------------------------------ state
