@@ -248,7 +248,7 @@ class _Slave:
         """Read every listed output; raise FMUFailure on a non-finite Real."""
         if self.reads["Real"]:
             vals = self.call("reading outputs", t, self.fmu.getReal, self.reads["Real"])
-            for j, x in enumerate(vals):
+            for j, x in ([] if all(map(math.isfinite, vals)) else enumerate(vals)):
                 if not math.isfinite(x):
                     raise FMUFailure(f"non-finite output {self.name}.{self.read_names['Real'][j]} = {x} "
                                      f"at t = {t:.6g} s", t)
@@ -343,7 +343,9 @@ class Master:
             self._initialize(slaves, t0)
             info["parameters"] = self._read_parameters(slaves)
 
-            def set_inputs(target: str, only_before: bool, only_after: bool, t: float):
+            plans: dict = {}  # (target, only_before, only_after) -> [(type, vrs, sources)], built once
+
+            def plan_of(target: str, only_before: bool, only_after: bool):
                 groups: dict[str, tuple[list, list]] = {}
                 for src, (typ, idx), dst, var in by_target[target]:
                     earlier = rank[src.name] < rank[target]
@@ -352,9 +354,17 @@ class Master:
                     vt = "Integer" if var.type == "Enumeration" else var.type
                     g = groups.setdefault(vt, ([], []))
                     g[0].append(var.valueReference)
-                    g[1].append(src.values[typ][idx])
+                    g[1].append((src.values, typ, idx))
+                return [(vt, vrs, srcs) for vt, (vrs, srcs) in groups.items()]
+
+            def set_inputs(target: str, only_before: bool, only_after: bool, t: float):
+                key = (target, only_before, only_after)
+                plan = plans.get(key)
+                if plan is None:
+                    plan = plans[key] = plan_of(target, only_before, only_after)
                 dst = slaves[target]
-                for vt, (vrs, vals) in groups.items():
+                for vt, vrs, srcs in plan:
+                    vals = [values[typ][idx] for values, typ, idx in srcs]
                     if vt == "Real":
                         dst.call("setting inputs", t, dst.fmu.setReal, vrs, vals)
                     elif vt == "Integer":
