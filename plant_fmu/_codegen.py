@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["make_mass_bias", "make_outputs", "make_state_derivative", "mass_bias_source", "outputs_source",
-           "state_derivative_source"]
+__all__ = ["dp5_substep_source", "make_dp5_substep", "make_mass_bias", "make_outputs", "make_state_derivative",
+           "mass_bias_source", "outputs_source", "state_derivative_source"]
 
 
 def _lit(v: float) -> str:
@@ -217,3 +217,72 @@ def make_outputs(P, s, J, g, l):
     namespace = {"sin": math.sin, "cos": math.cos}
     exec(compile(src, f"<generated n-link link ends and energy, n={len(s)}>", "exec"), namespace)
     return namespace["kin"]
+
+
+def dp5_substep_source(P, s, J, g, A, E, name: str = "dp5") -> str:
+    """Python source of one Dormand--Prince 5(4) substep with the state derivative inlined.
+
+    ``dp5(x, k1, u, dt, tol) -> (x_new, k7, acc)`` for ``x``, ``k1 = f(x, u)`` lists of 2n
+    floats: the six stages of the tableau ``A`` (rows 1..6; row 6 is the 5th-order solution),
+    the FSAL derivative ``k7 = f(x_new, u)`` and ``acc = sum_j (err_j / (tol + tol *
+    max(|x_j|, |x_new_j|)))^2`` with ``err = dt * (E . k)``.  The expressions are those of the
+    list-based loop in :func:`plant_fmu.integrate.step` (same operations in the same order,
+    zero tableau entries skipped), so the results are identical; the gain is no function call,
+    list or zip per stage.
+    """
+    import re
+
+    n = len(s)
+    m = 2 * n
+    body = state_derivative_source(P, s, J, g).splitlines()
+    assert body[0].startswith("def ") and body[-1].lstrip().startswith("return [")
+    ret = body[-1].strip()[len("return ["):-1]
+    outs = [e.strip() for e in ret.split(",")]
+    assert len(outs) == m
+    core = [re.sub(r"\bu\[(\d+)\]", r"_u\1", re.sub(r"\bx\[(\d+)\]", r"_z\1", ln)) for ln in body[1:-1]]
+    L = []
+    w = L.append
+    w(f"def {name}(_x, _k1, _u, dt, tol):")
+    w("    " + ", ".join(f"_x{j}" for j in range(m)) + (", = _x" if m == 1 else " = _x"))
+    w("    " + ", ".join(f"_k1_{j}" for j in range(m)) + " = _k1")
+    w("    " + ", ".join(f"_u{a}" for a in range(n)) + (", = _u" if n == 1 else " = _u"))
+    for i in range(1, 7):          # stages 2..7 use tableau rows 1..6
+        row = A[i]
+        for j in range(m):
+            terms = [f"{_lit(c)} * _k{k + 1}_{j}" for k, c in enumerate(row) if c != 0.0]
+            w(f"    _z{j} = _x{j} + dt * ({' + '.join(terms)})")
+        if i == 6:
+            for j in range(m):
+                w(f"    _y{j} = _z{j}")
+        L.extend(core)
+        for j, e in enumerate(outs):
+            w(f"    _k{i + 1}_{j} = {e}")
+    w("    acc = 0.0")
+    for j in range(m):
+        terms = [f"{_lit(c)} * _k{k + 1}_{j}" for k, c in enumerate(E) if c != 0.0]
+        w(f"    err = dt * ({' + '.join(terms)})")
+        w(f"    ax = abs(_x{j})")
+        w(f"    ay = abs(_y{j})")
+        w("    r = err / (tol + tol * (ax if ax > ay else ay))")
+        w("    acc += r * r")
+    w("    return [" + ", ".join(f"_y{j}" for j in range(m)) + "], ["
+      + ", ".join(f"_k7_{j}" for j in range(m)) + "], acc")
+    return "\n".join(L) + "\n"
+
+
+_DP5_CACHE: dict = {}
+
+
+def make_dp5_substep(P, s, J, g, A, E):
+    """Compile :func:`dp5_substep_source` (cached by the parameters)."""
+    key = (tuple(map(tuple, P)), tuple(s), tuple(J), g, A, E)
+    fn = _DP5_CACHE.get(key)
+    if fn is None:
+        src = dp5_substep_source(P, s, J, g, A, E)
+        namespace = {"sin": math.sin, "cos": math.cos, "sqrt": math.sqrt}
+        exec(compile(src, f"<generated n-link DP5(4) substep, n={len(s)}>", "exec"), namespace)
+        fn = namespace["dp5"]
+        if len(_DP5_CACHE) > 64:
+            _DP5_CACHE.clear()
+        _DP5_CACHE[key] = fn
+    return fn

@@ -99,17 +99,12 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
         raise IntegrationError("the state is not finite at the start of the step")
     if not all(math.isfinite(v) for v in u):
         raise IntegrationError("the torque is not finite")
-    # Plain-list arithmetic (no numpy per stage: the vectors have 2n <= ~20 entries, where
-    # numpy's per-call overhead dominates).  Zero tableau entries are skipped (adding 0*k is
-    # exact for finite k).
-    a21 = _A[1][0]
-    a31, a32 = _A[2]
-    a41, a42, a43 = _A[3]
-    a51, a52, a53, a54 = _A[4]
-    a61, a62, a63, a64, a65 = _A[5]
-    b1, _, b3, b4, b5, b6 = _A[6]
-    e1, _, e3, e4, e5, e6, e7 = _E
+    # Plain-float arithmetic (no numpy per stage: the vectors have 2n <= ~20 entries, where
+    # numpy's per-call overhead dominates), generated per chain with the state derivative
+    # inlined (plant_fmu._codegen.dp5_substep_source).  Zero tableau entries are skipped
+    # (adding 0*k is exact for finite k).
     inv_m = 1.0 / (2 * n)
+    sub = chain._dp5_substep
     t = 0.0
     dt = min(h, max_substep)
     try:
@@ -122,24 +117,8 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
             last = t + dt >= h * (1 - 1e-12)
             if last:
                 dt = h - t
-            k2 = f([xj + dt * (a21 * p1) for xj, p1 in zip(x, k1)], u)
-            k3 = f([xj + dt * (a31 * p1 + a32 * p2) for xj, p1, p2 in zip(x, k1, k2)], u)
-            k4 = f([xj + dt * (a41 * p1 + a42 * p2 + a43 * p3)
-                    for xj, p1, p2, p3 in zip(x, k1, k2, k3)], u)
-            k5 = f([xj + dt * (a51 * p1 + a52 * p2 + a53 * p3 + a54 * p4)
-                    for xj, p1, p2, p3, p4 in zip(x, k1, k2, k3, k4)], u)
-            k6 = f([xj + dt * (a61 * p1 + a62 * p2 + a63 * p3 + a64 * p4 + a65 * p5)
-                    for xj, p1, p2, p3, p4, p5 in zip(x, k1, k2, k3, k4, k5)], u)
-            # row 7 of the tableau is the 5th order solution (FSAL): x_new = xi
-            xi = [xj + dt * (b1 * p1 + b3 * p3 + b4 * p4 + b5 * p5 + b6 * p6)
-                  for xj, p1, p3, p4, p5, p6 in zip(x, k1, k3, k4, k5, k6)]
-            k7 = f(xi, u)
-            acc = 0.0
-            for xj, yj, p1, p3, p4, p5, p6, p7 in zip(x, xi, k1, k3, k4, k5, k6, k7):
-                err = dt * (e1 * p1 + e3 * p3 + e4 * p4 + e5 * p5 + e6 * p6 + e7 * p7)
-                ax, ay = abs(xj), abs(yj)
-                r = err / (tol + tol * (ax if ax > ay else ay))
-                acc += r * r
+            # the six stages, the FSAL derivative and the error norm in one generated call
+            xi, k7, acc = sub(x, k1, u, dt, tol)
             enorm = math.sqrt(acc * inv_m)
             if not math.isfinite(enorm):
                 enorm = math.inf
