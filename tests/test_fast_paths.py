@@ -81,3 +81,49 @@ def test_generated_link_ends_and_energy_equal_numpy_formulas(n):
         e_ref = ch.kinetic_energy(q, qd) + ch.potential_energy(q)
         scale = ch.kinetic_energy(q, qd) + abs(ch.potential_energy(q)) + 1.0
         assert abs(ch.energy(q, qd) - e_ref) <= 1e-13 * scale
+
+
+def _dp5_numpy(chain, q, qd, tau, h, max_substep=1e-3, tol=1e-10):
+    """The original vectorized DP5(4) loop of plant_fmu.integrate (reference)."""
+    from plant_fmu.integrate import _A, _E
+    A = [np.array(r) for r in _A]
+    Erow = np.array(_E)
+    n = chain.n
+    f = chain._state_derivative
+    u = [0.0] + [float(v) for v in tau]
+    x = np.concatenate([q, qd])
+    K = np.empty((7, 2 * n))
+    t, dt = 0.0, min(h, max_substep)
+    K[0] = f(x.tolist(), u)
+    while t < h:
+        last = t + dt >= h * (1 - 1e-12)
+        if last:
+            dt = h - t
+        for i in range(1, 7):
+            xi = x + dt * (A[i] @ K[:i])
+            K[i] = f(xi.tolist(), u)
+        err = dt * (Erow @ K)
+        enorm = float(np.sqrt(np.mean((err / (tol + tol * np.maximum(np.abs(x), np.abs(xi)))) ** 2)))
+        if enorm <= 1.0:
+            t = h if last else t + dt
+            x = xi
+            K[0] = K[6]
+            if not last:
+                dt = min(max_substep, dt * (5.0 if enorm == 0.0 else min(5.0, 0.9 * enorm ** -0.2)))
+        else:
+            dt = dt * max(0.2, 0.9 * enorm ** -0.2)
+    return x[:n], x[n:]
+
+
+@pytest.mark.parametrize("n", [2, 4, 7])
+def test_generated_dp5_step_equals_vectorized_loop(n):
+    """Same substeps and same state to rounding (1e-13 of the state's size) as the numpy loop."""
+    from plant_fmu.integrate import step
+    ch = LinkChain.default(n)
+    rng = np.random.default_rng(20 + n)
+    for k in range(20):
+        q, qd, tau = rng.normal(size=n), rng.normal(size=n) * 3, rng.normal(size=n - 1) * 20
+        h = (1e-3, 1e-2, 5e-2)[k % 3]
+        a = np.concatenate(step(ch, q, qd, tau, h, max_substep=h))
+        b = np.concatenate(_dp5_numpy(ch, q, qd, tau, h, max_substep=h))
+        assert np.allclose(a, b, rtol=0, atol=1e-13 * max(1.0, np.abs(b).max()))
