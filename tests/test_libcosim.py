@@ -21,6 +21,7 @@ masters (the plant refuses the step at t = 0.388 s); at h = 0.5 ms it completes 
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -178,3 +179,62 @@ def test_libcosim_ordering_is_jacobi_with_a_consistent_start(h1ms):
     np.testing.assert_allclose(tau(0), out["tau0"], rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(tau(1), out["tau1_jacobi"], rtol=1e-12, atol=1e-9)
     assert np.max(np.abs(tau(1) - np.array(out["tau1_gs"]))) > 1.0   # N.m: Gauss-Seidel is visibly different
+
+
+# ----------------------------------------------------------------------------- a native (C) host
+
+NATIVE_DRIVER = textwrap.dedent("""
+    import json, os, subprocess, sys, sysconfig
+    import fmpy
+    host, cpath, ppath, steps = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4]
+    mc, mp = fmpy.read_model_description(cpath), fmpy.read_model_description(ppath)
+    vc = {v.name: v.valueReference for v in mc.modelVariables}
+    vp = {v.name: v.valueReference for v in mp.modelVariables}
+    Q = [f"q[{i}]" for i in range(1, 5)] + [f"qd[{i}]" for i in range(1, 5)]
+    REF = [n.replace("[", "_ref[", 1) for n in Q]
+    START = [n.replace("[", "_start[", 1) for n in Q]
+    TAU = [f"tau[{i}]" for i in range(2, 5)]
+    vrs = [vc[n] for n in Q + TAU + REF] + [vp[n] for n in Q + TAU + START]
+    args = [host, str(fmpy.extract(cpath)), mc.coSimulation.modelIdentifier, mc.guid,
+            str(fmpy.extract(ppath)), mp.coSimulation.modelIdentifier, mp.guid, steps] + [str(v) for v in vrs]
+    libpython = os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
+    site = [p for p in sys.path if p.endswith("site-packages")]
+    env = dict(os.environ, PYTHONHOME=sys.base_prefix, PYTHONPATH=os.pathsep.join(site), HOST_QUICK_EXIT="1")
+    out = {}
+    for name, extra in (("bare", {}), ("preloaded", {"LD_PRELOAD": libpython})):
+        p = subprocess.run(args, capture_output=True, text=True, env=dict(env, **extra), timeout=600)
+        out[name] = {"code": p.returncode, "stdout": p.stdout, "stderr": p.stderr[-2000:]}
+    print(json.dumps(out))
+""")
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc not found")
+def test_native_c_host_runs_both_fmus_with_libpython_preloaded(tmp_path, h1ms):
+    """A C master (tests/native/host.c: dlopen, fmi2* calls, Gauss-Seidel at 1 ms) runs the default
+    scenario's first 0.3 s: without libpython it cannot even load the binary; with
+    LD_PRELOAD=libpython3.x.so, PYTHONHOME and PYTHONPATH (numpy, scipy) it gives exactly our numbers."""
+    import sysconfig
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        pytest.skip("this Python has no shared libpython to preload")
+    from fmpy.util import read_csv as _read
+    import fmpy
+    host = tmp_path / "host"
+    inc = Path(fmpy.__file__).parent / "c-code"
+    p = subprocess.run(["gcc", "-O1", "-Wall", f"-I{inc}", str(Path(__file__).parent / "native" / "host.c"),
+                        "-o", str(host), "-ldl"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    d, ssp, _, _ = h1ms
+    with zipfile.ZipFile(ssp) as zf:
+        zf.extractall(d / "x")
+    p = run(["-c", NATIVE_DRIVER, host, d / "x" / "resources" / "controller.fmu", d / "x" / "resources" / "plant.fmu",
+             "300"], timeout=900)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    assert out["bare"]["code"] != 0 and "undefined symbol: _Py" in out["bare"]["stderr"]
+    assert out["preloaded"]["code"] == 0, out["preloaded"]["stderr"]
+    x = np.array([float(v) for v in out["preloaded"]["stdout"].split()])
+    ours = run(["-m", "orchestrator", "run", "--stop", "0.3", "--out", tmp_path / "o", "--no-plots", "-q"])
+    assert ours.returncode == 0, ours.stderr
+    r = _read(str(tmp_path / "o" / "results.csv"))
+    ref = np.array([r[f"q[{i}]"][-1] for i in range(1, 5)] + [r[f"qd[{i}]"][-1] for i in range(1, 5)])
+    np.testing.assert_array_equal(x, ref)     # the same code on the same floats: bit for bit
