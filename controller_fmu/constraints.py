@@ -205,6 +205,8 @@ class ConstraintSet:
             self._h0 = np.array([f.h0 for f in self.funcs])
             self._hT = np.array([f.hT for f in self.funcs])
             self._k0 = np.array([f.k0 for f in self.funcs])
+            self._plist = list(zip(self._c.tolist(), self._h0.tolist(), self._hT.tolist(),
+                                   self._k0.tolist()))
 
     def __call__(self, h: float):
         """``(phi, dphi, ddphi)``, each of shape ``(n_constraints,)`` (fresh arrays)."""
@@ -218,3 +220,18 @@ class ConstraintSet:
         for k, fn in enumerate(self.funcs):
             out[:, k] = fn(h)
         return out[0], out[1], out[2]
+
+    def lists(self, h: float):
+        """:meth:`__call__` as three lists of floats (the per-step path: for the paper's family
+        the same operations on plain floats, so the values are identical)."""
+        if self._poly:
+            p, dp, ddp = [], [], []
+            for c, h0, hT, k0 in self._plist:
+                u = h - h0
+                v = h - hT
+                p.append(c * (u * u * v * v) + k0)
+                dp.append(2.0 * c * (u * v * (u + v)))
+                ddp.append(2.0 * c * (u * u + 4.0 * u * v + v * v))
+            return p, dp, ddp
+        a, b, c = self(h)
+        return a.tolist(), b.tolist(), c.tolist()

@@ -132,8 +132,7 @@ class ManifoldFunctions:
         quantities, ``cos(psi_a - psi_b)`` by the angle-difference identity; equal to
         :meth:`all_terms` to rounding.  Returns ``(phi, dphi, ddphi)`` as lists and
         ``d11, d12, Gbar1, (dG1/dqbar1, dG1/dqbar2), (H11, H12, H22)`` as floats."""
-        p, dp, ddp = self.cset(h)
-        p, dp, ddp = p.tolist(), dp.tolist(), ddp.tolist()
+        p, dp, ddp = self.cset.lists(h)
         n = self.n
         psi = [0.0] * n
         dpsi = [0.0] * n

@@ -127,3 +127,10 @@ def test_generated_dp5_step_equals_vectorized_loop(n):
         a = np.concatenate(step(ch, q, qd, tau, h, max_substep=h))
         b = np.concatenate(_dp5_numpy(ch, q, qd, tau, h, max_substep=h))
         assert np.allclose(a, b, rtol=0, atol=1e-13 * max(1.0, np.abs(b).max()))
+
+
+def test_constraint_lists_identical_to_vectorized(ctrl):
+    cs = ctrl.coords.cset
+    for h in np.linspace(np.pi - 0.8, np.pi + 0.8, 41):
+        for x, y in zip(cs(h), cs.lists(h)):
+            assert np.array_equal(x, np.array(y, dtype=float).reshape(np.shape(x)))
