@@ -31,9 +31,12 @@ PRELUDE = textwrap.dedent(r'''
     from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
                            fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
 
+    INSTANCES = []   # freed by done(), as a correct master does before it exits
+
     class Inst:
         """One FMU instance with a logger callback that records every message."""
         def __init__(self, path, name, logging=False, params=None, start=True):
+            INSTANCES.append(self)
             self.md = read_model_description(path)
             self.dir = extract(path)
             self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
@@ -99,6 +102,12 @@ PRELUDE = textwrap.dedent(r'''
             host = [m for m in sys.modules if m.split(".")[0] in
                     ("plant_fmu", "controller_fmu", "orchestrator")]
             assert not host, f"the driver imported project packages: {host}"
+        for inst in INSTANCES:
+            for call in (inst.fmu.terminate, inst.fmu.freeInstance):
+                try:
+                    call()
+                except Exception:
+                    pass
         print("RESULT " + json.dumps(result))
 ''')
 
