@@ -288,6 +288,51 @@ def _value(pe) -> object:
     return None
 
 
+def _ssd_parameters(root, ns) -> dict:
+    """{component: {variable: value}} from the SSD's inline parameter sets."""
+    out: dict = {}
+    system = root.find("ssd:System", ns)
+    if system is None:
+        return out
+    for ce in system.findall("ssd:Elements/ssd:Component", ns):
+        params = out.setdefault(ce.get("name"), {})
+        for pe in ce.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
+                             "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", ns):
+            val = _value(pe)
+            if val is not None:
+                params[pe.get("name")] = val
+    return out
+
+
+def _merge_ssd_parameters(root, ns, data: dict) -> None:
+    """Make the SSD's parameter sets authoritative over the embedded configuration.
+
+    libcosim (and any SSP tool) applies the SSD's parameter values; so does ``run X.ssp``, so
+    that an archive edited after export runs alike everywhere and a misspelt name is refused
+    by the check. The plant start written by the export (``q_start[i]``, ``qd_start[i]``,
+    the result of the initialization sequence) is left out when the embedded configuration
+    has that sequence, which recomputes it.
+    """
+    from .config import NameMap
+
+    comps = data.get("components")
+    if not isinstance(comps, dict):
+        return
+    init = data.get("initialization") or {}
+    plant = init.get("plant")
+    sequence = plant is not None and (init.get("reference", "none") not in (None, "none", "None")
+                                      or bool(init.get("perturbation")))
+    for name, params in _ssd_parameters(root, ns).items():
+        comp = comps.get(name)
+        if not isinstance(comp, dict) or not params:
+            continue
+        if sequence and name == plant:
+            names = NameMap(comp.get("names") or {})
+            skip = {names.to_actual(f"{base}[{i}]") for base in ("q_start", "qd_start") for i in range(1, 1000)}
+            params = {k: v for k, v in params.items() if k not in skip}
+        comp.setdefault("parameters", {}).update(params)
+
+
 def config_from_ssp(path) -> SystemConfig:
     """Read an ``.ssp`` archive (or an extracted folder / an ``.ssd`` file) as a configuration."""
     path = Path(path)
@@ -317,6 +362,7 @@ def config_from_ssp(path) -> SystemConfig:
                     data = json.loads(node.text)
                 except ValueError as e:
                     raise ConfigError(f"{str(path)!r}: the ga-walker annotation is not valid JSON: {e}") from None
+                _merge_ssd_parameters(root, ns, data)
                 return config_from_mapping(data, base_dir=folder, source=str(path))
     # a plain SSP: components, parameters, connections, default experiment
     system = root.find("ssd:System", ns)

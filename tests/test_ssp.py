@@ -227,3 +227,38 @@ def test_plain_ssp_from_another_tool_runs_with_its_parameters(tmp_path, fmus):
     assert len(r) == 11 and r["time"][-1] == pytest.approx(0.01)
     assert np.all(r["q[1]"] == 0.125) and np.all(r["qd[1]"] == 0.0)
     assert "tau[2] is not connected" in p.stderr
+
+
+def _edit_ssd(src: Path, dst: Path, edit) -> Path:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "SystemStructure.ssd":
+                data = edit(data.decode("utf-8")).encode("utf-8")
+            zout.writestr(item, data)
+    return dst
+
+
+def _add_controller_parameter(text: str, name: str, value: float) -> str:
+    i = text.index('<ssd:Component name="controller"')
+    j = text.index("</ssd:Connectors>", i) + len("</ssd:Connectors>")
+    binding = ('<ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>'
+               '<ssv:ParameterSet version="1.0" name="edited"><ssv:Parameters>'
+               f'<ssv:Parameter name="{name}"><ssv:Real value="{value!r}"/></ssv:Parameter>'
+               '</ssv:Parameters></ssv:ParameterSet></ssd:ParameterValues></ssd:ParameterBinding>'
+               '</ssd:ParameterBindings>')
+    return text[:j] + binding + text[j:]
+
+
+def test_edited_ssp_parameters_apply_to_our_run_as_to_libcosim(default_ssp, tmp_path):
+    """The SSD's parameter sets are authoritative (libcosim applies them): an edit after export is
+    used by `run X.ssp`, and a misspelt name is refused by the check (libcosim would only warn)."""
+    from orchestrator.config import load_config
+    edited = _edit_ssd(default_ssp, tmp_path / "theta22.ssp", lambda t: _add_controller_parameter(t, "theta", 22.0))
+    cfg = load_config(edited)
+    assert cfg.components["controller"].parameters == {"theta": 22.0}
+    # the exported plant start is not taken as a parameter: the initialization sequence recomputes it
+    assert not any(k.startswith(("q_start", "qd_start")) for k in cfg.components["plant"].parameters)
+    bad = _edit_ssd(default_ssp, tmp_path / "thetta.ssp", lambda t: _add_controller_parameter(t, "thetta", 22.0))
+    p = subprocess.run([PY, "-m", "orchestrator", "validate", str(bad)], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "unknown variable controller.thetta" in p.stderr, p.stderr
