@@ -25,6 +25,8 @@ from pathlib import Path
 __all__ = ["BuildError", "builtin_fmu", "build_fmu", "cache_dir", "source_hash", "builder_available"]
 
 PACKAGES = {"plant": "plant_fmu", "controller": "controller_fmu"}
+#: packages bundled into each kind's FMU (all of them key the cache: the controller bundles the mechanics)
+BUNDLED = {"plant": ("plant",), "controller": ("controller", "plant")}
 
 
 class BuildError(RuntimeError):
@@ -56,13 +58,15 @@ def builder_available(kind: str) -> bool:
 
 
 def source_hash(kind: str) -> str:
-    """SHA-256 (16 hex digits) of the package's files, Python and pythonfmu versions."""
-    root = _package_dir(kind)
+    """SHA-256 (16 hex digits) of the bundled packages' files, Python and pythonfmu versions."""
     h = hashlib.sha256()
-    for path in sorted(root.rglob("*")):
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix not in (".pyc", ".fmu"):
-            h.update(str(path.relative_to(root)).encode())
-            h.update(path.read_bytes())
+    for part in BUNDLED[kind] if kind in BUNDLED else (kind,):
+        root = _package_dir(part)
+        h.update(PACKAGES[part].encode())
+        for path in sorted(root.rglob("*")):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix not in (".pyc", ".fmu"):
+                h.update(str(path.relative_to(root)).encode())
+                h.update(path.read_bytes())
     h.update(sys.version.encode())
     try:
         h.update(importlib.metadata.version("pythonfmu").encode())
