@@ -106,6 +106,10 @@ class ControllerSlave(Fmi2Slave):
         return self._core
 
     def _out(self, what, k):
+        core = self._core
+        if core is not None and core._out is not None:     # cached for the current inputs/time
+            v = getattr(core._out, what)
+            return v if k is None else v[k]
         core = self._current()
         if core is None:
             return _NAN
