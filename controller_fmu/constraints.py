@@ -211,11 +211,10 @@ class ConstraintSet:
     def __call__(self, h: float):
         """``(phi, dphi, ddphi)``, each of shape ``(n_constraints,)`` (fresh arrays)."""
         if self._poly:
-            u = h - self._h0
-            v = h - self._hT
-            c = self._c
-            return (c * (u * u * v * v) + self._k0, 2.0 * c * (u * v * (u + v)),
-                    2.0 * c * (u * u + 4.0 * u * v + v * v))
+            # the same elementwise operations as the vectorized form (identical values), on
+            # plain floats: for a handful of constraints numpy's per-call overhead dominates
+            p, dp, ddp = self.lists(h)
+            return np.array(p), np.array(dp), np.array(ddp)
         out = np.empty((3, self.size))
         for k, fn in enumerate(self.funcs):
             out[:, k] = fn(h)

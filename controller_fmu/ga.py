@@ -35,6 +35,7 @@ the absolute angles ``theta_a = qbar1 + psi_a(qbar2)``:
 from __future__ import annotations
 
 import math
+from itertools import accumulate
 
 import numpy as np
 
@@ -70,15 +71,18 @@ class ManifoldFunctions:
         self._gsl = self._gs.tolist()
 
     def _psi(self, h):
-        p, dp, ddp = self.cset(h)
-        z = np.zeros((3, self.n))
-        z[0, self.g_idx] = h
-        z[1, self.g_idx] = 1.0
-        z[0, self.r_idx] = p
-        z[1, self.r_idx] = dp
-        z[2, self.r_idx] = ddp
-        np.cumsum(z, axis=1, out=z)
-        return z[0], z[1], z[2]
+        # cumulative sums along the chain, left to right on plain floats (what np.cumsum
+        # does along a row: identical values, less per-call overhead)
+        p, dp, ddp = self.cset.lists(h)
+        n = self.n
+        rows = ([0.0] * n, [0.0] * n, [0.0] * n)
+        rows[0][self._g] = h
+        rows[1][self._g] = 1.0
+        for k, j in enumerate(self._r):
+            rows[0][j] = p[k]
+            rows[1][j] = dp[k]
+            rows[2][j] = ddp[k]
+        return tuple(np.array(list(accumulate(row))) for row in rows)
 
     def inertia_row(self, h):
         """``(d11, d12, d11', d12')`` at ``qbar2 = h`` (primes: d/dqbar2)."""

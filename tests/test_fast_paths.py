@@ -130,7 +130,27 @@ def test_generated_dp5_step_equals_vectorized_loop(n):
 
 
 def test_constraint_lists_identical_to_vectorized(ctrl):
+    """The plain-float Poly63 family gives exactly the vectorized formula's values."""
     cs = ctrl.coords.cset
     for h in np.linspace(np.pi - 0.8, np.pi + 0.8, 41):
-        for x, y in zip(cs(h), cs.lists(h)):
+        got = cs(h)
+        for x, y in zip(got, cs.lists(h)):
             assert np.array_equal(x, np.array(y, dtype=float).reshape(np.shape(x)))
+        if cs._poly:
+            u, v, c = h - cs._h0, h - cs._hT, cs._c
+            want = (c * (u * u * v * v) + cs._k0, 2.0 * c * (u * v * (u + v)),
+                    2.0 * c * (u * u + 4.0 * u * v + v * v))
+            for x, y in zip(got, want):
+                assert np.array_equal(x, y)
+
+
+def test_psi_identical_to_vectorized_cumsum(ctrl):
+    f = ctrl.lin.fast
+    for h in np.linspace(np.pi - 0.8, np.pi + 0.8, 41):
+        p, dp, ddp = f.cset(h)
+        z = np.zeros((3, f.n))
+        z[0, f.g_idx], z[1, f.g_idx] = h, 1.0
+        z[0, f.r_idx], z[1, f.r_idx], z[2, f.r_idx] = p, dp, ddp
+        np.cumsum(z, axis=1, out=z)
+        for x, y in zip(z, f._psi(h)):
+            assert np.array_equal(x, y)
