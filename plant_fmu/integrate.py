@@ -86,13 +86,16 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
     IntegrationError
         If the state becomes non-finite or the substep collapses.
     """
-    _check_positive("step size h", h)
-    _check_positive("max_substep", max_substep)
-    _check_positive("tol", tol)
+    if not (type(h) is float and type(max_substep) is float and type(tol) is float
+            and 0.0 < h < math.inf and 0.0 < max_substep < math.inf and 0.0 < tol < math.inf):
+        _check_positive("step size h", h)          # the slow path names the culprit
+        _check_positive("max_substep", max_substep)
+        _check_positive("tol", tol)
     n = chain.n
     f = chain._state_derivative
     u = [0.0] + [float(v) for v in tau]
-    x = [float(v) for v in q] + [float(v) for v in qd]
+    x = (q.tolist() if type(q) is np.ndarray and q.dtype == np.float64 else [float(v) for v in q]) + \
+        (qd.tolist() if type(qd) is np.ndarray and qd.dtype == np.float64 else [float(v) for v in qd])
     if len(x) != 2 * n:
         x = np.concatenate([np.asarray(q, dtype=float), np.asarray(qd, dtype=float)]).tolist()
     if not all(math.isfinite(v) for v in x):

@@ -127,15 +127,17 @@ class PlantModel:
         tau = np.array(tau, dtype=float).reshape(-1)
         if tau.size != n - 1:
             raise PlantStepError(f"tau must have {n - 1} entries (joints 2..{n}), got {tau.size}")
-        for i, v in enumerate(tau, start=2):
-            if not math.isfinite(v):
-                raise PlantStepError(f"input tau[{i}] = {v} N.m is not finite at t = {t!r} s; "
-                                     f"step refused, state kept")
+        tl = tau.tolist()
+        if not all(map(math.isfinite, tl)):
+            for i, v in enumerate(tl, start=2):
+                if not math.isfinite(v):
+                    raise PlantStepError(f"input tau[{i}] = {v} N.m is not finite at t = {t!r} s; "
+                                         f"step refused, state kept")
         if not (math.isfinite(h) and h > 0):
             raise PlantStepError(f"communication step size h = {h!r} s at t = {t!r} s must be "
                                  f"finite and > 0")
         try:
-            q, qd = step(self.chain, self.q, self.qd, tau, h, self.max_substep, self.tol)
+            q, qd = step(self.chain, self.q, self.qd, tl, h, self.max_substep, self.tol)
         except IntegrationError as exc:
             bad = self._nonfinite_names(getattr(exc, "q", None), getattr(exc, "qd", None))
             raise PlantStepError(
