@@ -238,3 +238,31 @@ def test_native_c_host_runs_both_fmus_with_libpython_preloaded(tmp_path, h1ms):
     r = _read(str(tmp_path / "o" / "results.csv"))
     ref = np.array([r[f"q[{i}]"][-1] for i in range(1, 5)] + [r[f"qd[{i}]"][-1] for i in range(1, 5)])
     np.testing.assert_array_equal(x, ref)     # the same code on the same floats: bit for bit
+
+
+GUARD_RUN = textwrap.dedent("""
+    import json
+    from orchestrator import simulate
+    from orchestrator.libcosim_run import run_libcosim
+    out = {}
+    for name, fn in (("ours", lambda: simulate(ordering="jacobi", parameters={"controller.kp": 1e12}, plots=False)),
+                     ("cosim", lambda: run_libcosim(None, parameters={"controller.kp": 1e12}, echo_log=False))):
+        r = fn()
+        out[name] = {"status": r.status, "message": r.message, "t_stop": r.t_stop, "time": r.time.tolist(),
+                     "y2": r["y[2]"].tolist()}
+    print(json.dumps(out))
+""")
+
+
+@needs_libcosim
+def test_libcosim_run_stops_at_the_configured_guard_like_our_master(tmp_path):
+    """A guard of the configuration (hip above the ground) stops the libcosim run at the same point."""
+    p = run(["-c", GUARD_RUN])
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    a, b = out["ours"], out["cosim"]
+    assert a["status"] == b["status"] == 1
+    assert "guard hip above the ground" in b["message"] and "y[2]" in b["message"]
+    assert a["t_stop"] == pytest.approx(b["t_stop"], abs=1e-15) and a["time"] == pytest.approx(b["time"], abs=1e-15)
+    np.testing.assert_allclose(a["y2"], b["y2"], rtol=0, atol=1e-9)
+    assert b["y2"][-1] < 0 <= min(b["y2"][:-1])   # the point where it fired is kept, every earlier one is good
