@@ -365,8 +365,21 @@ class ControllerCore:
         if self._out is None:
             _check_inputs(self.q, self.qd, self.time)
             t = self.local_time()
-            with np.errstate(all="ignore"):      # a non-finite result is reported below
-                out = self.controller.evaluate(t, self.q, self.qd)
+            try:
+                with np.errstate(all="ignore"):      # a non-finite result is reported below
+                    out = self.controller.evaluate(t, self.q, self.qd)
+            except InputError:
+                raise
+            except (ArithmeticError, ValueError) as exc:
+                # the per-step law runs on plain floats: overflow to inf then sin(inf), or a
+                # zero pivot, raise instead of producing nan
+                raise ControllerStepError(
+                    f"the control law failed ({type(exc).__name__}: {exc}) at t = {self.time!r} s "
+                    f"for the inputs q = {self.q.tolist()}, qd = {self.qd.tolist()}") from None
+            if (all(map(math.isfinite, out.tau.tolist())) and all(map(math.isfinite, out.e.tolist()))
+                    and all(map(math.isfinite, out.xi.tolist())) and math.isfinite(out.V)):
+                self._out = out
+                return out
             bad = [f"tau[{i}]" for i, v in enumerate(out.tau, 2) if not math.isfinite(v)]
             bad += [f"{k}[{i}]" for k in ("e", "xi") for i, v in
                     enumerate(getattr(out, k), 1) if not math.isfinite(v)]
