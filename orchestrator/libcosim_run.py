@@ -34,6 +34,10 @@ checked against our Jacobi mode to 1e-9 rad in ``tests/test_libcosim.py``)
 
 Stops: an FMU step that fails (discard/error/fatal) stops libcosim's step; a
 non-finite recorded output or a guard of the configuration stops the run here.
+An FMU that fails during *initialization* would abort the process inside libcosim
+(an uncaught exception in its worker thread), so the system is first initialized
+once with our own master (:func:`_preflight`) and such a failure is reported
+without starting libcosim.
 Results keep every point up to the last good one; the message quotes libcosim's
 error and the FMU's logged error.
 """
@@ -224,6 +228,12 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
         raise ConfigError(f"log_level must be one of {', '.join(levels)}, got {log_level!r}")
     log_output_level(levels[log_level])
 
+    pre = _preflight(cfg, resolve_system)
+    if pre is not None:
+        empty = np.empty(0)
+        return SimulationResult(time=empty, values={col: empty.copy() for col, _, _ in sys_.record}, status=-1,
+                                message=pre, t_stop=t0, columns={col: f"{c}.{v.name}" for col, c, v in sys_.record},
+                                info={"master": "libcosim (not started)", "ssp": str(ssp)})
     info = {"master": "libcosim", "libcosimpy": _version(), "start_time": t0, "stop_time": sim.stop_time,
             "step_size": h, "n_steps": K, "ordering": "jacobi (libcosim fixed-step algorithm)",
             "n_links": sys_.n_links, "ssp": str(ssp), "warnings": list(sys_.warnings),
@@ -354,6 +364,27 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
     del ex
     return SimulationResult(time=times, values=values, status=status, message=message, t_stop=t_stop,
                             columns=columns, info=info)
+
+
+def _preflight(cfg: SystemConfig, resolve_system):
+    """Initialize the system once with our own master (fmpy, one step); the failure message, or None.
+
+    libcosim's fixed-step algorithm initializes the FMUs in worker threads and does not catch
+    an FMU error there: a refused parameter or an infeasible design (``fmi2Fatal`` from
+    ``fmi2ExitInitializationMode``, or a failing ``fmi2GetReal`` while the start values are
+    propagated) ends in ``std::terminate`` and aborts the whole process (observed with
+    libcosimpy 0.0.6). So the initialization is tried here first, where it fails cleanly.
+    """
+    from .master import Master
+
+    sim = cfg.simulation
+    one = cfg.with_overrides(stop_time=sim.start_time + sim.step_size)
+    one.guards = []
+    res = Master(resolve_system(one)).run()
+    if res.status == -1 and res.message.startswith("initialization failed"):
+        return (f"{res.message} (found by initializing the system with fmpy before starting libcosim, which "
+                "aborts the process when an FMU fails during its initialization)")
+    return None
 
 
 def _first_values(series, rec, idx):

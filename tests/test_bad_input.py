@@ -487,6 +487,19 @@ def test_B42_libcosim_step_not_whole_nanoseconds(tmp_path):
     assert p.returncode == 2 and "not a whole number of nanoseconds" in p.stderr, p.stderr[-2000:]
 
 
+def test_B43_libcosim_with_a_refused_parameter_does_not_abort(tmp_path):
+    """libcosim aborts the process when an FMU fails during its initialization (an uncaught exception in
+    its worker thread); run_libcosim initializes once with fmpy first and reports the failure instead."""
+    pytest.importorskip("libcosimpy")
+    code = ("from orchestrator.libcosim_run import run_libcosim\n"
+            "r = run_libcosim(None, parameters={'plant.m[2]': 0.0}, stop_time=0.01, echo_log=False)\n"
+            "print('STATUS', r.status, len(r.time)); print(r.message)\n")
+    p = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=TIMEOUT)
+    assert p.returncode == 0, (p.returncode, p.stderr[-2000:])
+    assert "STATUS -1 0" in p.stdout
+    assert "m[2] = 0.0 kg (mass of link 2) must be > 0" in p.stdout and "before starting libcosim" in p.stdout
+
+
 # ------------------------------------------------------------------------- the table in docs
 
 def test_campaign_has_25_kinds_and_the_table_lists_them():
