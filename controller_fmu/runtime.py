@@ -376,15 +376,15 @@ class ControllerCore:
                 raise ControllerStepError(
                     f"the control law failed ({type(exc).__name__}: {exc}) at t = {self.time!r} s "
                     f"for the inputs q = {self.q.tolist()}, qd = {self.qd.tolist()}") from None
-            if (all(map(math.isfinite, out.tau.tolist())) and all(map(math.isfinite, out.e.tolist()))
-                    and all(map(math.isfinite, out.xi.tolist())) and math.isfinite(out.V)):
-                self._out = out
-                return out
-            bad = [f"tau[{i}]" for i, v in enumerate(out.tau, 2) if not math.isfinite(v)]
-            bad += [f"{k}[{i}]" for k in ("e", "xi") for i, v in
-                    enumerate(getattr(out, k), 1) if not math.isfinite(v)]
-            if not math.isfinite(out.V):
-                bad.append("V")
+            finite = (all(map(math.isfinite, out.tau.tolist()))
+                      and all(map(math.isfinite, out.e.tolist()))
+                      and all(map(math.isfinite, out.xi.tolist())) and math.isfinite(out.V))
+            bad = [] if finite else [f"tau[{i}]" for i, v in enumerate(out.tau, 2) if not math.isfinite(v)]
+            if not finite:
+                bad += [f"{k}[{i}]" for k in ("e", "xi") for i, v in
+                        enumerate(getattr(out, k), 1) if not math.isfinite(v)]
+                if not math.isfinite(out.V):
+                    bad.append("V")
             if bad:
                 raise ControllerStepError(
                     f"outputs {', '.join(bad)} are not finite at t = {self.time!r} s for the "
