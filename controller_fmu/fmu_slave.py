@@ -122,6 +122,9 @@ class ControllerSlave(Fmi2Slave):
         return v if k is None else v[k]
 
     def _ref(self, what, i):
+        core = self._core
+        if core is not None and core._ref is not None:     # cached for the current time
+            return core._ref[what][i]
         core = self._current()
         return _NAN if core is None else core.reference()[what][i]
 
