@@ -98,7 +98,8 @@ LOOP = textwrap.dedent(r'''
 
     def done(obj):
         gc.collect()
-        print("RESULT " + json.dumps(obj))
+        print("RESULT " + json.dumps(obj), flush=True)
+        import os; os._exit(0)   # skip pythonfmu 0.7.0's exit-time teardown (README_fmi.md)
 ''')
 
 
@@ -176,9 +177,9 @@ def test_controller_fmus_from_different_versions_run_their_own_code(fmus, tmp_pa
         shutil.copytree(REPO / pkg, alt / pkg, ignore=shutil.ignore_patterns("__pycache__"))
     rt = alt / "controller_fmu" / "runtime.py"
     text = rt.read_text()
-    marker = "            out = self.controller.evaluate(t, self.q, self.qd)\n"
-    assert marker in text, "controller_fmu/runtime.py changed: update the marker of this test"
-    rt.write_text(text.replace(marker, marker + "            out = out._replace(tau=2.0 * out.tau)  # ALTERED\n"))
+    marker = "            self._out = out\n"          # ControllerCore.outputs caches the law's result
+    assert text.count(marker) == 1, "controller_fmu/runtime.py changed: update the marker of this test"
+    rt.write_text(text.replace(marker, "            out = out._replace(tau=2.0 * out.tau)  # ALTERED\n" + marker))
     alt_fmu = tmp_path / "alt_controller4.fmu"
     proc = subprocess.run(
         [PY, "-c", "import sys, controller_fmu; from controller_fmu.build import build_controller_fmu; "

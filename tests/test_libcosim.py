@@ -250,7 +250,8 @@ GUARD_RUN = textwrap.dedent("""
         r = fn()
         out[name] = {"status": r.status, "message": r.message, "t_stop": r.t_stop, "time": r.time.tolist(),
                      "y2": r["y[2]"].tolist()}
-    print(json.dumps(out))
+    print(json.dumps(out), flush=True)
+    import os; os._exit(0)   # fmpy's and libcosim's copies of the binaries: skip pythonfmu's exit teardown
 """)
 
 
