@@ -159,7 +159,8 @@ CONTROLLER_REPLAY = textwrap.dedent("""
     f.setReal([vr[n] for n in names], rec["x1"])
     out["tau1_gs"] = f.getReal(taus)                     # inputs q(t1): what Gauss-Seidel would use
     f.terminate(); f.freeInstance()
-    print(json.dumps(out))
+    print(json.dumps(out), flush=True)
+    import os; os._exit(0)   # skip pythonfmu 0.7.0's exit-time teardown (README_fmi.md)
 """)
 
 
