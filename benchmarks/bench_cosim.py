@@ -208,19 +208,29 @@ def _references_and_ivp(repeat: int) -> dict:
 
     n = 4
     chain = LinkChain(**plant_defaults(n))
-    ctrl = design_controller(default_parameters(n), n)
+    params = default_parameters(n)
+    ctrl = design_controller(params, n)
     q0, qd0 = _perturbed_start(*ctrl.reference(0.0))
     x0 = np.concatenate([q0, qd0])
 
-    def rhs(t, x):                 # the way a researcher writes it: public, validated APIs
-        q, qd = x[:n], x[n:]
-        tau = ctrl.evaluate(t, q, qd).tau
-        return np.concatenate([qd, chain.forward_dynamics(q, qd, tau)])
+    def make_rhs(c):               # the way a researcher writes it: public, validated APIs
+        def rhs(t, x):
+            q, qd = x[:n], x[n:]
+            tau = c.evaluate(t, q, qd).tau
+            return np.concatenate([qd, chain.forward_dynamics(q, qd, tau)])
+        return rhs
+
+    rhs = make_rhs(ctrl)
 
     def ivp():
         return solve_ivp(rhs, (0.0, T_END), x0, rtol=1e-8, atol=1e-8)
 
+    def ivp_with_design():         # the whole script: design the controller, then integrate
+        c = design_controller(params, n)
+        return solve_ivp(make_rhs(c), (0.0, T_END), x0, rtol=1e-8, atol=1e-8)
+
     t_ivp, sol = _median(ivp, repeat)
+    t_ivp_all, _ = _median(ivp_with_design, repeat)
     ref = solve_ivp(rhs, (0.0, T_END), x0, method="DOP853", rtol=1e-12, atol=1e-12)
     ivp_err = float(np.max(np.abs(sol.y[:, -1] - ref.y[:, -1])))
 
@@ -230,7 +240,7 @@ def _references_and_ivp(repeat: int) -> dict:
     for k in range(K):
         tau = ctrl._evaluate(k * H, q, qd).tau
         q, qd = step(chain, q, qd, tau, H, tol=1e-13)
-    return {"ivp_time": t_ivp, "ivp_nfev": int(sol.nfev), "ivp_steps": int(sol.t.size - 1),
+    return {"ivp_time": t_ivp, "ivp_total": t_ivp_all, "ivp_nfev": int(sol.nfev), "ivp_steps": int(sol.t.size - 1),
             "ivp_error": ivp_err, "sh_reference": np.concatenate([q, qd]).tolist()}
 
 
@@ -343,8 +353,9 @@ def main(argv=None):
           f" {med['cosim_total']:14.3f} {med['cosim_loop']:9.3f} {med['cosim_loop'] * us:14.0f}")
     print(f"3 same code in one process, no FMI{'':24s} {inp['total']:14.3f} {inp['loop']:9.3f} "
           f"{inp['loop'] * us:14.0f}")
-    print(f"4 solve_ivp RK45 rtol 1e-8, controller in the RHS{'':9s} {acc['ivp_time']:14.3f} "
-          f"{'':9s} {'':14s}  ({acc['ivp_nfev']} RHS evaluations, {acc['ivp_steps']} steps)")
+    print(f"4 solve_ivp RK45 rtol 1e-8, controller in the RHS{'':9s} {acc['ivp_total']:14.3f} "
+          f"{acc['ivp_time']:9.3f} {'':14s}  ({acc['ivp_nfev']} RHS evaluations, "
+          f"{acc['ivp_steps']} steps; whole = design + solve_ivp, loop = solve_ivp)")
     print()
     print(f"final-state error (max over q, qd) against its own tight reference:")
     print(f"  ours (co-simulation, sample-and-hold 1 ms, tol 1e-10 vs 1e-13): {ours_err:.2e}")
@@ -366,14 +377,16 @@ def main(argv=None):
     print()
     r21t, r21l = med["cosim_total"] / med["floor_total"], med["cosim_loop"] / med["floor_loop"]
     r23t, r23l = med["cosim_total"] / inp["total"], med["cosim_loop"] / inp["loop"]
-    r24 = med["cosim_total"] / acc["ivp_time"]
+    r24t = med["cosim_total"] / acc["ivp_total"]
+    r24l = med["cosim_loop"] / acc["ivp_time"]
     c10 = cost[10]["per_step"] / cost[4]["per_step"] if 10 in cost and 4 in cost else float("nan")
     print(f"ratio 2/1 (whole run) = {r21t:.2f}   (target <= 3)")
     print(f"ratio 2/1 (stepping loop) = {r21l:.2f}   (target <= 3)")
     print(f"ratio 2/3 (whole run) = {r23t:.2f}   (target <= 1.2)")
     print(f"ratio 2/3 (stepping loop) = {r23l:.2f}   (target <= 1.2)")
-    print(f"ratio 2/4 (whole run) = {r24:.2f}   (target <= 0.5; final-state error ours "
+    print(f"ratio 2/4 (whole run) = {r24t:.2f}   (target <= 0.5; final-state error ours "
           f"{ours_err:.1e} vs solve_ivp {acc['ivp_error']:.1e})")
+    print(f"ratio 2/4 (stepping loop vs solve_ivp alone) = {r24l:.2f}   (target <= 0.5)")
     print(f"ratio cost(n=10)/cost(n=4) = {c10:.2f}   (target <= 6.25)")
     print(f"controller init n = 4 = {builds['design']:.3f} s   (target < 1 s)")
     return 0
