@@ -367,7 +367,12 @@ class ControllerCore:
             t = self.local_time()
             try:
                 with np.errstate(all="ignore"):      # a non-finite result is reported below
-                    out = self.controller.evaluate(t, self.q, self.qd)
+                    if 0.0 <= t < math.inf and self.q.shape == self.qd.shape == (self.n,):
+                        # q, qd: float arrays of shape (n,), checked finite above, t checked
+                        # here: the validation of evaluate() would repeat this
+                        out = self.controller._evaluate(t, self.q, self.qd)
+                    else:
+                        out = self.controller.evaluate(t, self.q, self.qd)
             except InputError:
                 raise
             except (ArithmeticError, ValueError) as exc:
