@@ -21,6 +21,8 @@ import zipfile
 import numpy as np
 import pytest
 
+from fmu_driver import COMMON_PRELUDE, run_script
+
 from controller_fmu.build import (build_controller_fmu, controller_start_values,
                                   controller_variable_meta)
 from controller_fmu.closed_loop import simulate
@@ -31,73 +33,7 @@ from plant_fmu.fmubuild import build_id_of
 from plant_fmu.mechanics import LinkChain
 
 # --------------------------------------------------------------------------- subprocess driver
-PRELUDE = textwrap.dedent(r'''
-    import json, math, sys
-    nan, inf = float("nan"), float("inf")      # so that repr() of parameters can be pasted
-    from fmpy import read_model_description, extract, calloc, free
-    from fmpy.fmi1 import FMICallException
-    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
-                           fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
-
-    INSTANCES = []   # freed by done(), as a correct master does before it exits
-
-    class Inst:
-        """One FMU instance with a logger callback that records every message."""
-        def __init__(self, path, name, logging=False, params=None, start=True):
-            INSTANCES.append(self)
-            self.md = read_model_description(path)
-            self.dir = extract(path)
-            self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-            self.types = {v.name: v.type for v in self.md.modelVariables}
-            self.n = sum(1 for k in self.vr if k.startswith("q["))
-            self.msgs = []
-            cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(self._log)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            self.cb = cb
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                 instanceName=name)
-            self.fmu.instantiate(callbacks=cb, loggingOn=logging)
-            self.t = 0.0
-            if start:
-                self.init(params)
-
-        def _log(self, env, name, status, cat, msg):
-            self.msgs.append([int(status), (cat or b"").decode(), msg.decode()])
-
-        def set(self, values):
-            for k, v in values.items():
-                typ = self.types[k]
-                if typ == "Integer":
-                    self.fmu.setInteger([self.vr[k]], [int(v)])
-                elif typ == "Boolean":
-                    self.fmu.setBoolean([self.vr[k]], [bool(v)])
-                else:
-                    self.fmu.setReal([self.vr[k]], [float(v)])
-
-        def get(self, names):
-            return self.fmu.getReal([self.vr[k] for k in names])
-
-        def init(self, params=None):
-            self.fmu.setupExperiment(startTime=0.0)
-            self.fmu.enterInitializationMode()
-            if params:
-                self.set(params)
-            self.fmu.exitInitializationMode()
-            self.t = 0.0
-
-        def names(self, *groups):
-            out = []
-            for g in groups:
-                out += [k for k in self.vr if k.startswith(g + "[")] if g not in self.vr else [g]
-            return out
-
-        def do_step(self, h):
-            self.fmu.doStep(currentCommunicationPoint=self.t, communicationStepSize=h)
-            self.t += h
-
+PRELUDE = COMMON_PRELUDE + textwrap.dedent(r'''
     CTRL_OUT = ("tau", "e", "xi", "V", "q_ref", "qd_ref")
 
     def ctrl_outputs(c):
@@ -129,33 +65,12 @@ PRELUDE = textwrap.dedent(r'''
             c.do_step(h)
             p.do_step(h)
         return rows
-
-    def done(result, allow_host=False):
-        if not allow_host:
-            host = [m for m in sys.modules if m.split(".")[0] in
-                    ("plant_fmu", "controller_fmu", "orchestrator")]
-            assert not host, f"the driver imported project packages: {host}"
-        for inst in INSTANCES:
-            for call in (inst.fmu.terminate, inst.fmu.freeInstance):
-                try:
-                    call()
-                except Exception:
-                    pass
-        print("RESULT " + json.dumps(result))
 ''')
 
 
 def run_driver(body: str, tmp_path, timeout=600):
-    """Run PRELUDE + body in a fresh interpreter (cwd = tmp_path, so the repo is not on
-    sys.path) and return the JSON passed to done()."""
-    script = tmp_path / "driver.py"
-    script.write_text(PRELUDE + textwrap.dedent(body))
-    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=timeout)
-    assert proc.returncode == 0, f"driver failed:\n{proc.stdout}\n{proc.stderr}"
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-    assert lines, f"no result:\n{proc.stdout}\n{proc.stderr}"
-    return json.loads(lines[-1][len("RESULT "):])
+    """Run PRELUDE + body in a fresh interpreter; return the JSON passed to done()."""
+    return run_script(PRELUDE, body, tmp_path, timeout)
 
 
 def default_perturbation(n):

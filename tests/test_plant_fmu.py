@@ -17,6 +17,8 @@ import zipfile
 
 import numpy as np
 import pytest
+
+from fmu_driver import COMMON_PRELUDE, run_script
 from scipy.integrate import solve_ivp
 
 from plant_fmu.build import build_plant_fmu, plant_start_values, plant_variable_meta
@@ -25,69 +27,23 @@ from plant_fmu.mechanics import LinkChain, default_parameters
 from plant_fmu.simulate import default_start, simulate_plant
 
 # --------------------------------------------------------------------------- subprocess driver
-PRELUDE = textwrap.dedent(r'''
-    import json, sys
-    from fmpy import read_model_description, extract, calloc, free
-    from fmpy.fmi2 import (FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE,
-                           fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE)
+PRELUDE = COMMON_PRELUDE + textwrap.dedent(r'''
+    def outputs(inst):
+        n = inst.n
+        names = ([f"q[{i}]" for i in range(1, n + 1)] + [f"qd[{i}]" for i in range(1, n + 1)]
+                 + [f"x[{i}]" for i in range(1, n + 1)] + [f"y[{i}]" for i in range(1, n + 1)]
+                 + ["energy"])
+        return inst.get(names)
 
-    INSTANCES = []   # freed by done(), as a correct master does before it exits
+    def step(inst, tau, h):
+        inst.set({f"tau[{i}]": tau[i - 2] for i in range(2, inst.n + 1)})
+        inst.do_step(h)
 
-    class Inst:
-        """One FMU instance with a logger callback that records every message."""
-        def __init__(self, path, name, logging=False, params=None, start=True):
-            INSTANCES.append(self)
-            self.md = read_model_description(path)
-            self.dir = extract(path)
-            self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-            self.n = sum(1 for k in self.vr if k.startswith("q["))
-            self.msgs = []
-            cb = fmi2CallbackFunctions()
-            cb.logger = fmi2CallbackLoggerTYPE(self._log)
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            self.cb = cb
-            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                 instanceName=name)
-            self.fmu.instantiate(callbacks=cb, loggingOn=logging)
-            self.t = 0.0
-            if start:
-                self.init(params)
-
-        def _log(self, env, name, status, cat, msg):
-            self.msgs.append([int(status), (cat or b"").decode(), msg.decode()])
-
-        def set(self, values):
-            names = list(values)
-            self.fmu.setReal([self.vr[k] for k in names], [float(values[k]) for k in names])
-
-        def get(self, names):
-            return self.fmu.getReal([self.vr[k] for k in names])
-
-        def init(self, params=None):
-            self.fmu.setupExperiment(startTime=0.0)
-            self.fmu.enterInitializationMode()
-            if params:
-                self.set(params)
-            self.fmu.exitInitializationMode()
-            self.t = 0.0
-
-        def outputs(self):
-            n = self.n
-            names = ([f"q[{i}]" for i in range(1, n + 1)] + [f"qd[{i}]" for i in range(1, n + 1)]
-                     + [f"x[{i}]" for i in range(1, n + 1)] + [f"y[{i}]" for i in range(1, n + 1)]
-                     + ["energy"])
-            return self.get(names)
-
-        def step(self, tau, h):
-            self.set({f"tau[{i}]": tau[i - 2] for i in range(2, self.n + 1)})
-            self.fmu.doStep(currentCommunicationPoint=self.t, communicationStepSize=h)
-            self.t += h
+    Inst.outputs = outputs
+    Inst.step = step
 
     def tau_profile(k, n):
         # a deterministic, varying torque for step k (joints 2..n)
-        import math
         return [3.0 * math.sin(0.05 * k + j) for j in range(n - 1)]
 
     def run(inst, steps, h=1e-3, profile=tau_profile):
@@ -96,33 +52,12 @@ PRELUDE = textwrap.dedent(r'''
             inst.step(profile(k, inst.n), h)
             out.append(inst.outputs())
         return out
-
-    def done(result, allow_host=False):
-        if not allow_host:
-            host = [m for m in sys.modules if m.split(".")[0] in
-                    ("plant_fmu", "controller_fmu", "orchestrator")]
-            assert not host, f"the driver imported project packages: {host}"
-        for inst in INSTANCES:
-            for call in (inst.fmu.terminate, inst.fmu.freeInstance):
-                try:
-                    call()
-                except Exception:
-                    pass
-        print("RESULT " + json.dumps(result))
 ''')
 
 
 def run_driver(body: str, tmp_path, timeout=300):
-    """Run PRELUDE + body in a fresh interpreter (cwd = tmp_path, so the repo is not on
-    sys.path) and return the JSON passed to done()."""
-    script = tmp_path / "driver.py"
-    script.write_text(PRELUDE + textwrap.dedent(body))
-    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=timeout)
-    assert proc.returncode == 0, f"driver failed:\n{proc.stdout}\n{proc.stderr}"
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
-    assert lines, f"no result:\n{proc.stdout}\n{proc.stderr}"
-    return json.loads(lines[-1][len("RESULT "):])
+    """Run PRELUDE + body in a fresh interpreter; return the JSON passed to done()."""
+    return run_script(PRELUDE, body, tmp_path, timeout)
 
 
 def tau_profile(k, n):
