@@ -101,7 +101,13 @@ class ManifoldFunctions:
         return d11, d12, d11p, d12p
 
     def first_row(self, q1, h):
-        """``(d11, d12, Gbar1, grad Gbar1 (2,))`` at ``qbar = (q1, h)`` in one pass."""
+        """``(d11, d12, Gbar1, grad Gbar1 (2,))`` at ``qbar = (q1, h)`` in one pass (on plain
+        floats via :meth:`all_terms_list`; equal to :meth:`first_row_numpy` to rounding)."""
+        _, _, _, d11, d12, G1, (g0, g1), _ = self.all_terms_list(q1, h)
+        return d11, d12, G1, np.array([g0, g1])
+
+    def first_row_numpy(self, q1, h):
+        """The vectorized form of :meth:`first_row` (reference)."""
         psi, dpsi, _ = self._psi(h)
         colM = np.cos(psi[:, None] - psi[None, :]).__imul__(self.P).sum(axis=0) + self.Jd
         th = q1 + psi

@@ -154,3 +154,14 @@ def test_psi_identical_to_vectorized_cumsum(ctrl):
         np.cumsum(z, axis=1, out=z)
         for x, y in zip(z, f._psi(h)):
             assert np.array_equal(x, y)
+
+
+def test_first_row_plain_floats_equal_vectorized(ctrl):
+    fast = ctrl.lin.fast
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        q1, h = rng.uniform(-0.4, 0.4), rng.uniform(np.pi - 0.6, np.pi + 0.6)
+        a, b = fast.first_row(q1, h), fast.first_row_numpy(q1, h)
+        got = [a[0], a[1], a[2], *a[3]]
+        want = [b[0], b[1], b[2], *b[3]]
+        assert np.allclose(got, want, rtol=0, atol=1e-13 * max(1.0, np.abs(want).max()))
