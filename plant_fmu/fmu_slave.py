@@ -48,6 +48,9 @@ class PlantSlave(Fmi2Slave):
         self.register_variable(Real("energy", causality=Fmi2Causality.output,
                                     variability=Fmi2Variability.continuous,
                                     getter=lambda: self._current().energy))
+        # value reference of each output -> its slot in PlantModel.flat (same order as registered)
+        outputs = [v for v in self.vars.values() if v.causality == Fmi2Causality.output]
+        self._slot = {v.value_reference: k for k, v in enumerate(outputs)}
         for name in ("m", "l", "lc", "J"):
             self._register_vector_parameter(name)
         self.register_variable(Real("g", causality=Fmi2Causality.parameter,
@@ -111,6 +114,15 @@ class PlantSlave(Fmi2Slave):
         return self._model
 
     # ------------------------------------------------------------------ FMI calls
+    def get_real(self, vrs):
+        """Outputs straight from the model's flat list; other variables by their getters."""
+        flat = self._current().flat
+        slot = self._slot
+        try:
+            return [flat[slot[vr]] for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)
+
     def setup_experiment(self, start_time, *args, **kwargs):
         if self._initialized:  # FMI allows it only before initialization: ignore
             self._error("fmi2SetupExperiment after initialization is ignored")
@@ -164,3 +176,4 @@ class _NanOutputs:
     def __init__(self, n):
         self.q = self.qd = self.x = self.y = np.full(n, np.nan)
         self.energy = float("nan")
+        self.flat = [float("nan")] * (4 * n + 1)

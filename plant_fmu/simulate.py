@@ -85,6 +85,8 @@ class PlantModel:
     ----------
     time, q, qd, x, y, energy
         Current time and state and the outputs derived from it (link ends [m], energy [J]).
+    flat : list of float
+        The outputs as one plain list in FMU order: q[1..n], qd[1..n], x[1..n], y[1..n], energy.
     """
 
     def __init__(self, chain: LinkChain, q0, qd0, max_substep: float = DEFAULT_MAX_SUBSTEP,
@@ -110,8 +112,10 @@ class PlantModel:
         return self.chain.n
 
     def _commit(self, q, qd):
-        x, y, e = self.chain._outputs(q.tolist(), qd.tolist())   # = link_ends, energy
+        ql, qdl = q.tolist(), qd.tolist()
+        x, y, e = self.chain._outputs(ql, qdl)   # = link_ends, energy
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
+        self.flat = ql + qdl + list(x) + list(y) + [e]
 
     def advance(self, t: float, h: float, tau) -> None:
         """Advance from ``t`` by ``h`` with the torques ``tau`` (joints 2..n) held.
@@ -144,11 +148,13 @@ class PlantModel:
                 f"state {bad} diverged or became non-finite integrating from t = {t!r} s over "
                 f"h = {h!r} s (tau = {tau.tolist()} N.m; integrator: {exc}); "
                 f"step refused, state kept at t = {t!r} s") from exc
-        x, y, e = self.chain._outputs(q.tolist(), qd.tolist())   # = link_ends, energy
+        ql, qdl = q.tolist(), qd.tolist()
+        x, y, e = self.chain._outputs(ql, qdl)   # = link_ends, energy
         if not math.isfinite(e):
             raise PlantStepError(f"output energy = {e} J is not finite at t = {t + h!r} s; "
                                  f"step refused, state kept at t = {t!r} s")
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
+        self.flat = ql + qdl + list(x) + list(y) + [e]
         self.time = t + h
 
     def _nonfinite_names(self, q, qd) -> str:

@@ -163,6 +163,25 @@ def test_fmu_parameters_are_applied(fmus, tmp_path):
     assert np.max(np.abs(np.array(res) - library_run(2, 200))) > 1e-3
 
 
+def test_get_real_mixes_outputs_parameters_and_inputs(fmus, tmp_path):
+    """getReal with outputs, parameters and inputs in one call returns each variable's value
+    (the outputs come from the model's flat list, the rest from their getters)."""
+    res = run_driver(f"""
+        a = Inst({str(fmus[4])!r}, "a", params={{"m[2]": 4.5}})
+        a.set({{"tau[3]": 1.25}})
+        a.do_step(1e-3)
+        names = ["energy", "m[2]", "q[4]", "tau[3]", "qd[1]", "y[4]", "g", "x[1]"]
+        mixed = a.get(names)
+        single = [a.get([k])[0] for k in names]
+        done([mixed, single, a.outputs()])
+    """, tmp_path)
+    mixed, single, outs = res
+    assert mixed == single
+    assert mixed[1] == 4.5 and mixed[3] == 1.25 and mixed[6] == 9.81
+    n = 4
+    assert mixed[0] == outs[4 * n] and mixed[2] == outs[3] and mixed[4] == outs[n] and mixed[5] == outs[3 * n + 3]
+
+
 def test_10ms_step_accuracy_against_dop853(fmus, tmp_path):
     """One 10 ms doStep with constant torque agrees with DOP853 (rtol 1e-13) to 1e-9 rad."""
     tau = [4.0, -2.0, 1.0]
