@@ -1,7 +1,7 @@
 """Command line: ``python -m controller_fmu build --links N --output FILE.fmu``.
 
 Exit status 0 on success (the FMU path is printed), 2 for bad arguments (argparse), 1 when the
-FMU cannot be built (N without a default design, infeasible design, unwritable output); the
+FMU cannot be built (N < 2, invalid parameter, infeasible design, unwritable output); the
 reason goes to stderr.
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser("build", help="build the controller FMU",
                        description="Build the n-link controller FMU (see README_fmi.md).")
     b.add_argument("--links", "-n", type=int, required=True, metavar="N",
-                   help="number of links, N in 2..5 (the link counts with a default design)")
+                   help="number of links, N >= 2 (defaults: controller_fmu.scenarios)")
     b.add_argument("--output", "-o", required=True, metavar="FILE.fmu",
                    help="destination FMU file (must end in .fmu)")
     return p

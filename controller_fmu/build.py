@@ -148,7 +148,7 @@ def build_controller_fmu(n: int, output, **overrides) -> Path:
     Parameters
     ----------
     n : int
-        Number of links (2, 3, 4 or 5: the links with a default design).
+        Number of links, >= 2 (defaults: ``scenario(n)`` for 2..5, ``generic_scenario(n)`` beyond).
     output : str or Path
         Destination ``.fmu`` file (parent directories are created).
     **overrides
@@ -161,7 +161,7 @@ def build_controller_fmu(n: int, output, **overrides) -> Path:
     Raises
     ------
     ParameterError
-        Invalid n (no default design) or parameter (named).
+        Invalid n or parameter (named).
     DesignError
         The design of the given start values is infeasible (the message names the cause).
     FmuBuildError

@@ -38,7 +38,7 @@ from plant_fmu.mechanics import LinkChain, ParameterError
 from .constraints import Poly63
 from .controller import ControllerOutput, GAController, InputError
 from .reference import DesignError, StepSpec
-from .scenarios import SCENARIO_LINKS, scenario
+from .scenarios import SCENARIO_LINKS, generic_scenario, scenario
 
 __all__ = ["ControllerCore", "ControllerStepError", "DesignCache", "DesignError",
            "InputError", "ParameterError", "T_SNAP", "default_parameters", "design_controller",
@@ -86,7 +86,8 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
 
 def default_parameters(n: int) -> dict:
     """Default parameter values of the n-link controller FMU: the scenario of
-    :func:`controller_fmu.scenarios.scenario` (``n = 4``: the default scenario).
+    :func:`controller_fmu.scenarios.scenario` for n = 2..5 (``n = 4``: the default scenario),
+    :func:`controller_fmu.scenarios.generic_scenario` for n >= 6.
 
     The chain is the scenario's (the plant's default chain), ``hold_kp = kp``,
     ``hold_kd = kd``, ``theta_from_proof = False``.  The GA joint's own ``k0``, ``b`` entries
@@ -95,16 +96,12 @@ def default_parameters(n: int) -> dict:
     Raises
     ------
     ParameterError
-        No predefined scenario for ``n`` (available: 2, 3, 4, 5).
+        ``n`` is not an integer >= 2.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
         raise ParameterError(f"number of links must be an integer >= 2, got {n!r}")
     n = int(n)
-    if n not in SCENARIO_LINKS:
-        raise ParameterError(
-            f"no default controller design for N = {n}: defaults exist for N in "
-            f"{list(SCENARIO_LINKS)} (controller_fmu.scenarios); choose one of those")
-    sc = scenario(n)
+    sc = scenario(n) if n in SCENARIO_LINKS else generic_scenario(n)
     chain = sc.chain().parameters()
     p = {}
     for name in _LINK_VECTORS:

@@ -27,7 +27,8 @@ from controller_fmu.build import (build_controller_fmu, controller_start_values,
                                   controller_variable_meta)
 from controller_fmu.closed_loop import simulate
 from controller_fmu.runtime import design_controller, parameter_kinds
-from controller_fmu.scenarios import scenario
+from controller_fmu.scenarios import SCENARIO_LINKS, generic_scenario
+from controller_fmu.scenarios import scenario as _scenario
 from plant_fmu.build import build_plant_fmu
 from plant_fmu.fmubuild import build_id_of
 from plant_fmu.mechanics import LinkChain
@@ -73,6 +74,11 @@ def run_driver(body: str, tmp_path, timeout=600):
     return run_script(PRELUDE, body, tmp_path, timeout)
 
 
+def scenario(n):
+    """The controller FMU's default design for n links (as controller_fmu.runtime.default_parameters)."""
+    return _scenario(n) if n in SCENARIO_LINKS else generic_scenario(n)
+
+
 def default_perturbation(n):
     """Issue 3's perturbation: dq1 = +0.005, GA joint -0.005, every constraint joint +0.005."""
     sc = scenario(n)
@@ -85,8 +91,8 @@ def default_perturbation(n):
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
     d = tmp_path_factory.mktemp("cfmus")
-    out = {n: build_controller_fmu(n, d / f"ctrl{n}.fmu") for n in (2, 3, 4, 5)}
-    out.update({("plant", n): build_plant_fmu(n, d / f"plant{n}.fmu") for n in (2, 3, 4, 5)})
+    out = {n: build_controller_fmu(n, d / f"ctrl{n}.fmu") for n in (2, 3, 4, 5, 10)}
+    out.update({("plant", n): build_plant_fmu(n, d / f"plant{n}.fmu") for n in (2, 3, 4, 5, 10)})
     return out
 
 
@@ -100,7 +106,7 @@ def _flat(rows):
 
 
 # --------------------------------------------------------------------------- model description
-@pytest.mark.parametrize("n", [2, 3, 4, 5])
+@pytest.mark.parametrize("n", [2, 3, 4, 5, 10])
 def test_model_description_complete_and_valid(n, fmus):
     from fmpy.validation import validate_fmu
     path = fmus[n]
@@ -251,12 +257,12 @@ def test_parameters_set_at_initialization_are_the_design(fmus, tmp_path):
 
 
 # --------------------------------------------------------------------------- closed loop
-@pytest.mark.parametrize("n", [4, 2, 3, 5])
+@pytest.mark.parametrize("n", [4, 2, 3, 5, 10])
 def test_controller_fmu_drives_plant_fmu(n, fmus, tmp_path):
     """Plain fmpy Gauss-Seidel loop at h = 1 ms from q_ref(0) + the default perturbation:
     the FMU pair equals the library's sample-and-hold loop to 1e-9 rad, and the step completes
     with V(T) <= 1e-2 V(0) and |q - q_ref|(T) <= 0.03 rad (issue 3's limits for the default
-    scenario n = 4; measured for n = 2, 3, 5 too)."""
+    scenario n = 4; measured for n = 2, 3, 5 and the segmented 10-link too)."""
     h = 1e-3
     sc = scenario(n)
     T = sc.step.T
@@ -499,7 +505,6 @@ def test_cli_builds_a_valid_fmu(tmp_path):
 
 @pytest.mark.parametrize("args, code, words", [
     (["build", "--links", "1", "--output", "x.fmu"], 1, "--links must be >= 2"),
-    (["build", "--links", "6", "--output", "x.fmu"], 1, "no default controller design for N = 6"),
     (["build", "--links", "abc", "--output", "x.fmu"], 2, "invalid int value"),
     (["build", "--output", "x.fmu"], 2, "--links"),
     (["build", "--links", "3"], 2, "--output"),
