@@ -5,42 +5,21 @@ FMU cannot be built (invalid N or parameter, unwritable output); the reason goes
 """
 from __future__ import annotations
 
-import argparse
 import sys
 
-
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m plant_fmu",
-                                description="Build the planar n-link plant FMU (FMI 2.0 CS).")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    b = sub.add_parser("build", help="build the plant FMU",
-                       description="Build the n-link plant FMU (see README_fmi.md).")
-    b.add_argument("--links", "-n", type=int, required=True, metavar="N",
-                   help="number of links, N >= 2")
-    b.add_argument("--output", "-o", required=True, metavar="FILE.fmu",
-                   help="destination FMU file (must end in .fmu)")
-    return p
+from ._cli import build_command
 
 
-def main(argv=None) -> int:
-    args = _parser().parse_args(argv)
-    if args.links < 2:
-        print(f"error: --links must be >= 2 (a chain needs a pivot and an actuated joint), "
-              f"got {args.links}", file=sys.stderr)
-        return 1
-    if not args.output.endswith(".fmu"):
-        print(f"error: --output must name a .fmu file, got {args.output!r}", file=sys.stderr)
-        return 1
+def _load():
     from .build import build_plant_fmu
     from .fmubuild import FmuBuildError
     from .mechanics import ParameterError, ShapeError
-    try:
-        path = build_plant_fmu(args.links, args.output)
-    except (FmuBuildError, ParameterError, ShapeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(path)
-    return 0
+    return build_plant_fmu, (FmuBuildError, ParameterError, ShapeError)
+
+
+def main(argv=None) -> int:
+    return build_command(argv, prog="python -m plant_fmu", what="the planar n-link plant FMU",
+                         links_help="number of links, N >= 2", load=_load)
 
 
 if __name__ == "__main__":
