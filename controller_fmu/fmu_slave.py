@@ -8,6 +8,7 @@ lazy evaluation per get after the inputs or the time changed, one ``advance`` pe
 Bundled under a unique module name by :mod:`plant_fmu.fmubuild` (with ``controller_fmu`` and
 ``plant_fmu``), so its imports resolve to the FMU's own copies.
 """
+import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
@@ -61,6 +62,13 @@ class ControllerSlave(Fmi2Slave):
                 name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
                 getter=lambda name=name: self._params[name],
                 setter=lambda v, name=name: self._set_param(name, v)))
+        # value reference -> slot: inputs in (q, qd) order, outputs in the order registered above
+        reals = [v for v in self.vars.values() if isinstance(v, Real)]
+        self._in_slot = {v.value_reference: k for k, v in
+                         enumerate(v for v in reals if v.causality == Fmi2Causality.input)}
+        self._out_slot = {v.value_reference: k for k, v in
+                          enumerate(v for v in reals if v.causality == Fmi2Causality.output)}
+        self._flat = self._flat_key = None
         self.log(f"controller FMU n = {n}, build {self.build_id}, code {__file__}", Fmi2Status.ok)
 
     # ------------------------------------------------------------------ helpers
@@ -127,6 +135,47 @@ class ControllerSlave(Fmi2Slave):
             return core._ref[what][i]
         core = self._current()
         return _NAN if core is None else core.reference()[what][i]
+
+    # ------------------------------------------------------------------ vectorized get/set
+    def get_real(self, vrs):
+        """Outputs from one flat list of the cached evaluation; anything else (parameters,
+        inputs, a failing evaluation with its message) through the variables' getters."""
+        core = self._core
+        if self._initialized and core is not None:
+            try:
+                out = core._out if core._out is not None else core.outputs()
+                ref = core._ref if core._ref is not None else core.reference()
+                if self._flat_key is None or self._flat_key[0] is not out or self._flat_key[1] is not ref:
+                    self._flat = (out.tau.tolist() + out.e.tolist() + out.xi.tolist() + [float(out.V)]
+                                  + np.asarray(ref[0], dtype=float).tolist()
+                                  + np.asarray(ref[1], dtype=float).tolist())
+                    self._flat_key = (out, ref)
+                flat, slot = self._flat, self._out_slot
+                return [flat[slot[vr]] for vr in vrs]
+            except Exception:
+                pass
+        return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        """Inputs straight into the core (invalidating its cached outputs); parameters by setter."""
+        slot = self._in_slot
+        try:
+            idx = [slot[vr] for vr in vrs]
+        except KeyError:
+            return super().set_real(vrs, values)
+        n, core = self.n, self._core
+        for k, v in zip(idx, values):
+            v = float(v)
+            if k < n:
+                self._q[k] = v
+                if core is not None:
+                    core.q[k] = v
+            else:
+                self._qd[k - n] = v
+                if core is not None:
+                    core.qd[k - n] = v
+        if core is not None:
+            core._out = None
 
     # ------------------------------------------------------------------ FMI calls
     def setup_experiment(self, start_time, *args, **kwargs):

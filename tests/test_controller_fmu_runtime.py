@@ -59,10 +59,20 @@ def test_issue3_default_scenario_values():
                for i in range(1, 5))
 
 
-@pytest.mark.parametrize("n", [1, 6, 10])
-def test_no_default_design_for_other_n(n):
-    with pytest.raises(ParameterError, match=f"N = {n}" if n >= 2 else ">= 2"):
-        default_parameters(n)
+def test_no_default_design_below_two_links():
+    with pytest.raises(ParameterError, match=">= 2"):
+        default_parameters(1)
+
+
+@pytest.mark.parametrize("n, ga", [(6, 3), (10, 6)])
+def test_defaults_beyond_five_links_are_the_generic_scenario(n, ga):
+    """N >= 6: generic_scenario(n) (n = 6, 7 the 5-link pattern, n >= 8 the segmented gait)."""
+    from controller_fmu.scenarios import generic_scenario
+    p = default_parameters(n)
+    sc = generic_scenario(n)
+    assert p["ga_joint"] == sc.ga_joint == ga
+    assert p["kp"] == sc.kp and p["T"] == sc.step.T and p["qga_end"] == sc.step.qga_T
+    assert all(p[f"b[{j}]"] == c.b for j, c in sc.constraints.items())
 
 
 @pytest.mark.parametrize("change, exc, words", [
