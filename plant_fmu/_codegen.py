@@ -27,6 +27,39 @@ def _lit(v: float) -> str:
     return repr(float(v))
 
 
+def _angles(w, n: int, q: str, qd: str, squares: bool = True) -> None:
+    """Emit absolute angles ``t_a``, rates ``w_a``, ``s_a = sin t_a``, ``c_a = cos t_a`` (and
+    ``ww_a = w_a^2``) from the relative ``q``, ``qd`` given as name templates (``{}`` = index)."""
+    w(f"    t0 = {q.format(0)}")
+    w(f"    w0 = {qd.format(0)}")
+    for a in range(1, n):
+        w(f"    t{a} = t{a - 1} + {q.format(a)}")
+        w(f"    w{a} = w{a - 1} + {qd.format(a)}")
+    for a in range(n):
+        w(f"    s{a} = sin(t{a})")
+        w(f"    c{a} = cos(t{a})")
+        if squares:
+            w(f"    ww{a} = w{a} * w{a}")
+
+
+def _inertia(w, P, J, n: int, mirror: bool = False) -> None:
+    """Emit ``M_ab = P_ab cos(t_a - t_b)`` (+ ``J_a`` on the diagonal) and ``S_ab = P_ab sin(t_a - t_b)``
+    for ``b <= a`` from the angle-difference identities (``mirror``: also ``M_ba``)."""
+    for a in range(n):
+        w(f"    M{a}_{a} = {_lit(P[a][a] + J[a])}")
+        for b in range(a):
+            w(f"    M{a}_{b} = {_lit(P[a][b])} * (c{a} * c{b} + s{a} * s{b})")
+            if mirror:
+                w(f"    M{b}_{a} = M{a}_{b}")
+            w(f"    S{a}_{b} = {_lit(P[a][b])} * (s{a} * c{b} - c{a} * s{b})")
+
+
+def _compile(src: str, label: str, name: str):
+    namespace = {"sin": math.sin, "cos": math.cos, "sqrt": math.sqrt}
+    exec(compile(src, f"<generated n-link {label}>", "exec"), namespace)
+    return namespace[name]
+
+
 def state_derivative_source(P, s, J, g, name: str = "f") -> str:
     """Python source of the state-derivative function for the given constant parameters."""
     n = len(s)
@@ -37,22 +70,8 @@ def state_derivative_source(P, s, J, g, name: str = "f") -> str:
         w(f"    q{a} = x[{a}]")
     for a in range(n):
         w(f"    v{a} = x[{n + a}]")
-    # absolute angles and rates
-    w("    t0 = q0")
-    w("    w0 = v0")
-    for a in range(1, n):
-        w(f"    t{a} = t{a - 1} + q{a}")
-        w(f"    w{a} = w{a - 1} + v{a}")
-    for a in range(n):
-        w(f"    s{a} = sin(t{a})")
-        w(f"    c{a} = cos(t{a})")
-        w(f"    ww{a} = w{a} * w{a}")
-    # M entries (lower triangle incl. diagonal) and sin differences
-    for a in range(n):
-        w(f"    M{a}_{a} = {_lit(P[a][a] + J[a])}")
-        for b in range(a):
-            w(f"    M{a}_{b} = {_lit(P[a][b])} * (c{a} * c{b} + s{a} * s{b})")
-            w(f"    S{a}_{b} = {_lit(P[a][b])} * (s{a} * c{b} - c{a} * s{b})")
+    _angles(w, n, "q{}", "v{}")
+    _inertia(w, P, J, n)  # M entries (lower triangle incl. diagonal) and sin differences
     # right-hand side r_a = (u_a - u_{a+1}) - sum_b P_ab sin(th_a - th_b) w_b^2 + g s_a sin(th_a)
     for a in range(n):
         terms = [f"u[{a}]"]
@@ -100,10 +119,7 @@ def state_derivative_source(P, s, J, g, name: str = "f") -> str:
 
 def make_state_derivative(P, s, J, g):
     """Compile the generated state derivative ``f(x, u) -> [qd..., qdd...]``."""
-    src = state_derivative_source(P, s, J, g)
-    namespace = {"sin": math.sin, "cos": math.cos, "sqrt": math.sqrt}
-    exec(compile(src, f"<generated n-link state derivative, n={len(s)}>", "exec"), namespace)
-    fn = namespace["f"]
+    fn = _compile(state_derivative_source(P, s, J, g), f"state derivative, n={len(s)}", "f")
     fn.__doc__ = "Generated state derivative (see plant_fmu._codegen)."
     return fn
 
@@ -120,21 +136,8 @@ def mass_bias_source(P, s, J, g, name: str = "mb") -> str:
     L = []
     w = L.append
     w(f"def {name}(q, qd):")
-    w("    t0 = q[0]")
-    w("    w0 = qd[0]")
-    for a in range(1, n):
-        w(f"    t{a} = t{a - 1} + q[{a}]")
-        w(f"    w{a} = w{a - 1} + qd[{a}]")
-    for a in range(n):
-        w(f"    s{a} = sin(t{a})")
-        w(f"    c{a} = cos(t{a})")
-        w(f"    ww{a} = w{a} * w{a}")
-    for a in range(n):
-        w(f"    M{a}_{a} = {_lit(P[a][a] + J[a])}")
-        for b in range(a):
-            w(f"    M{a}_{b} = {_lit(P[a][b])} * (c{a} * c{b} + s{a} * s{b})")
-            w(f"    M{b}_{a} = M{a}_{b}")
-            w(f"    S{a}_{b} = {_lit(P[a][b])} * (s{a} * c{b} - c{a} * s{b})")
+    _angles(w, n, "q[{}]", "qd[{}]")
+    _inertia(w, P, J, n, mirror=True)
     # c_a = sum_b P_ab sin(th_a - th_b) thd_b^2 - g s_a sin(th_a)
     for a in range(n):
         terms = []
@@ -169,10 +172,7 @@ def mass_bias_source(P, s, J, g, name: str = "mb") -> str:
 
 def make_mass_bias(P, s, J, g):
     """Compile :func:`mass_bias_source`: ``mb(q, qd) -> (D rows, b)`` on plain sequences."""
-    src = mass_bias_source(P, s, J, g)
-    namespace = {"sin": math.sin, "cos": math.cos}
-    exec(compile(src, f"<generated n-link mass matrix and bias, n={len(s)}>", "exec"), namespace)
-    fn = namespace["mb"]
+    fn = _compile(mass_bias_source(P, s, J, g), f"mass matrix and bias, n={len(s)}", "mb")
     fn.__doc__ = "Generated D(q), C(q, qd) qd + G(q) (see plant_fmu._codegen.mass_bias_source)."
     return fn
 
@@ -185,14 +185,7 @@ def outputs_source(P, s, J, g, l, name: str = "kin") -> str:
     L = []
     w = L.append
     w(f"def {name}(q, qd):")
-    w("    t0 = q[0]")
-    w("    w0 = qd[0]")
-    for a in range(1, n):
-        w(f"    t{a} = t{a - 1} + q[{a}]")
-        w(f"    w{a} = w{a - 1} + qd[{a}]")
-    for a in range(n):
-        w(f"    s{a} = sin(t{a})")
-        w(f"    c{a} = cos(t{a})")
+    _angles(w, n, "q[{}]", "qd[{}]", squares=False)
     w(f"    x0 = {_lit(-l[0])} * s0")
     w(f"    y0 = {_lit(l[0])} * c0")
     for a in range(1, n):
@@ -213,10 +206,7 @@ def outputs_source(P, s, J, g, l, name: str = "kin") -> str:
 
 def make_outputs(P, s, J, g, l):
     """Compile :func:`outputs_source`: ``kin(q, qd) -> (x, y, E)`` on plain sequences."""
-    src = outputs_source(P, s, J, g, l)
-    namespace = {"sin": math.sin, "cos": math.cos}
-    exec(compile(src, f"<generated n-link link ends and energy, n={len(s)}>", "exec"), namespace)
-    return namespace["kin"]
+    return _compile(outputs_source(P, s, J, g, l), f"link ends and energy, n={len(s)}", "kin")
 
 
 def dp5_substep_source(P, s, J, g, A, E, name: str = "dp5") -> str:
@@ -278,10 +268,7 @@ def make_dp5_substep(P, s, J, g, A, E):
     key = (tuple(map(tuple, P)), tuple(s), tuple(J), g, A, E)
     fn = _DP5_CACHE.get(key)
     if fn is None:
-        src = dp5_substep_source(P, s, J, g, A, E)
-        namespace = {"sin": math.sin, "cos": math.cos, "sqrt": math.sqrt}
-        exec(compile(src, f"<generated n-link DP5(4) substep, n={len(s)}>", "exec"), namespace)
-        fn = namespace["dp5"]
+        fn = _compile(dp5_substep_source(P, s, J, g, A, E), f"DP5(4) substep, n={len(s)}", "dp5")
         if len(_DP5_CACHE) > 64:
             _DP5_CACHE.clear()
         _DP5_CACHE[key] = fn
