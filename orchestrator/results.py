@@ -135,8 +135,9 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
     Returns
     -------
     dict
-        ``final_e`` (e[1..4] at the last point), ``V_ratio`` (V at the end over V at
-        t0), ``max_abs_q_err_final`` and ``max_abs_q_err_run`` (max over joints of
+        ``final_e`` (e[1..4] at the last point), ``V0`` (V at t0), ``V_ratio`` (V at the
+        end over V at t0; None when the run starts on the reference, V(0) <= 1e-12 max V),
+        ``max_abs_q_err_final`` and ``max_abs_q_err_run`` (max over joints of
         \\|q - q_ref\\| at the end, and over the whole run), ``q_err_final`` (per joint),
         ``min_foot_height`` (lowest y[N] on (t0 + 0.05 T, t0 + 0.95 T), T the
         planned duration), ``t_final``, ``wall_time``, ``real_time_factor``
@@ -148,7 +149,14 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
                  "t_final": float(t[-1]) if len(t) else None}
     es = [f"e[{i}]" for i in range(1, 5)]
     out["final_e"] = [float(v[e][-1]) for e in es] if len(t) and all(e in v for e in es) else None
-    out["V_ratio"] = (float(v["V"][-1] / v["V"][0]) if len(t) and "V" in v and v["V"][0] != 0 else None)
+    # V(end)/V(0) is meaningful only when the run starts off the reference (V(0) not rounding noise)
+    if len(t) and "V" in v:
+        V = np.asarray(v["V"], dtype=float)
+        out["V0"] = float(V[0])
+        scale = float(np.nanmax(np.abs(V))) if np.isfinite(V).any() else 0.0
+        out["V_ratio"] = float(V[-1] / V[0]) if V[0] > 1e-12 * scale and V[0] != 0 else None
+    else:
+        out["V0"] = out["V_ratio"] = None
     n = _links(result)
     if n and len(t) and all(f"q_ref[{i}]" in v for i in range(1, n + 1)):
         err = np.array([v[f"q[{i}]"] - v[f"q_ref[{i}]"] for i in range(1, n + 1)])
@@ -187,7 +195,10 @@ def format_summary(summary: dict) -> str:
     fe = summary.get("final_e")
     for i in range(4):
         rows.append((f"final e[{i + 1}]", _num(fe[i] if fe else None, "{:+.3e}")))
-    rows.append(("V(end) / V(0)", _num(summary.get("V_ratio"))))
+    rows.append(("V(0)", _num(summary.get("V0"))))
+    ratio = summary.get("V_ratio")
+    rows.append(("V(end) / V(0)", _num(ratio) if ratio is not None or summary.get("V0") is None
+                 else "n/a (the run starts on the reference)"))
     qe = summary.get("q_err_final")
     if qe:
         rows.append(("q - q_ref at end [rad]", " ".join(f"{x:+.2e}" for x in qe)))
