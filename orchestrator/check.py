@@ -80,6 +80,18 @@ class ResolvedSystem:
     record: list = field(default_factory=list)   # [(column, component, ModelVariable)]
     warnings: list = field(default_factory=list)
 
+    def link_length_vars(self):
+        """``(plant component name, [l[1] ... l[N] variables])`` for drawing, or None when the
+        plant has no Real ``l[i]`` parameters."""
+        plant = self.config.initialization.plant
+        if plant is None or not self.n_links or plant not in self.components:
+            return None
+        comp = self.components[plant]
+        found = [comp.find(f"l[{i}]") for i in range(1, self.n_links + 1)]
+        if any(v is None or v.type != "Real" for v in found):
+            return None
+        return plant, found
+
 
 def read_fmu(path: Path, where: str):
     """Read an FMU's model description; raise ConfigError saying what is wrong with the file."""

@@ -411,16 +411,11 @@ def _check_first(first, rec, sys_, t0):
 
 
 def _link_lengths(last, sys_, idx, vrs):
-    plant = sys_.config.initialization.plant
-    if plant is None or not sys_.n_links or plant not in idx:
+    found = sys_.link_length_vars()
+    if found is None or found[0] not in idx:
         return None
-    comp = sys_.components[plant]
-    refs = []
-    for i in range(1, sys_.n_links + 1):
-        v = comp.find(f"l[{i}]")
-        if v is None or v.type != "Real":
-            return None
-        refs.append(v.valueReference)
+    plant, lengths = found
+    refs = [v.valueReference for v in lengths]
     try:
         return list(last.last_real_values(idx[plant], refs))
     except AssertionError:

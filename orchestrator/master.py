@@ -503,18 +503,11 @@ class Master:
 
     def _read_parameters(self, slaves: dict) -> dict:
         """Link lengths l[i] of the plant (for drawing), read from the FMU after initialization."""
-        sys_ = self.system
         out: dict = {}
-        plant = self.config.initialization.plant
-        if plant is None or plant not in slaves or not sys_.n_links:
+        found = self.system.link_length_vars()
+        if found is None or found[0] not in slaves:
             return out
-        comp = sys_.components[plant]
-        lengths = []
-        for i in range(1, sys_.n_links + 1):
-            v = comp.find(f"l[{i}]")
-            if v is None or v.type != "Real":
-                return out
-            lengths.append(v)
+        plant, lengths = found
         s = slaves[plant]
         try:
             out["link_lengths"] = list(s.fmu.getReal([v.valueReference for v in lengths]))

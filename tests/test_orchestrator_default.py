@@ -62,6 +62,8 @@ def test_default_scenario_tracking_numbers(default_run):
     window = (r["time"] > 0.025) & (r["time"] < 0.475)
     assert summary["summary"]["min_foot_height"] == pytest.approx(np.min(r["y[4]"][window]))
     assert summary["summary"]["final_e"] == pytest.approx([r[f"e[{j}]"][-1] for j in range(1, 5)])
+    # the plant's link lengths, read from the FMU for the reference stick figures
+    assert summary["info"]["parameters"]["link_lengths"] == [0.5, 0.5, 0.5, 0.5]
 
 
 def test_validate_default_system():
