@@ -14,7 +14,7 @@ from pythonfmu.enums import Fmi2Status
 
 from controller_fmu.runtime import (ControllerCore, ControllerStepError, DesignCache,
                                     DesignError, InputError, ParameterError, parameter_kinds)
-from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, read_config
+from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, install_exit_guard, read_config
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _NAN = float("nan")
@@ -39,6 +39,7 @@ class ControllerSlave(Fmi2Slave):
         self._initialized = False
         self._start_time = 0.0
         self._master = MasterLog(self.instance_name, kwargs.get("logger"))
+        install_exit_guard()  # pythonfmu 0.7.0 tears its interpreter state down twice at exit
 
         for name in ("q", "qd"):
             for i in range(1, n + 1):

@@ -472,11 +472,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    # Leave without running the C++ exit handlers: with the FMU binaries loaded twice (fmpy's
-    # copy for the initialization check, libcosim's copy for the run), pythonfmu 0.7.0's
-    # teardown deletes its interpreter state twice and may abort the process *after* all
-    # results are written ("corrupted double-linked list", seen in about 1 of 20 runs).
-    _code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(_code)
+    sys.exit(main())

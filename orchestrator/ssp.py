@@ -260,9 +260,17 @@ def _extract(path: Path) -> Path:
                 if not str(dest).startswith(str(tmp.resolve())):
                     raise ConfigError(f"{str(path)!r}: unsafe path {member!r} in the archive")
             zf.extractall(tmp)
-        if target.exists():
-            shutil.rmtree(target, ignore_errors=True)
-        tmp.replace(target)
+        try:
+            tmp.replace(target)          # atomic; fails if another process put a folder there first
+        except OSError:
+            if (target / "SystemStructure.ssd").is_file():
+                return target            # a concurrent extraction of the same archive won: use it
+            # a damaged leftover (not made by this function, which only renames complete folders):
+            # move it aside atomically so that no reader sees it half deleted, then take its place
+            trash = Path(tempfile.mkdtemp(prefix=".ssp-trash-", dir=target.parent))
+            target.replace(trash / "old")
+            shutil.rmtree(trash, ignore_errors=True)
+            tmp.replace(target)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return target

@@ -25,15 +25,41 @@ and crashes it later, at random (seen as a segfault during garbage collection af
 parameter; found with valgrind).  :func:`guard_fatal` wraps the slave's FMI-facing methods so
 that an escaping exception first takes one extra reference to each of the three objects,
 balancing the binary's extra release: the instance is then freed exactly once.
+Exit-time teardown of pythonfmu's binary (:func:`install_exit_guard`)
+--------------------------------------------------------------------
+pythonfmu 0.7.0's binary keeps its interpreter state in a global ``std::shared_ptr<PyState>``
+(``pyState`` in ``PySlaveInstance.cpp``) and tears it down twice when the process exits: first
+the global's static destructor (which releases the last reference and frees the control block),
+then the library's ``__attribute__((destructor)) onLibraryUnload`` -> ``finalizePythonInterpreter``,
+which assigns ``pyState = nullptr`` on the already destroyed object and so decrements a counter
+inside the freed block (an invalid read and write, seen with valgrind; the libstdc++ destructor
+leaves the stale pointers in place).  Whether that aborts the process (``corrupted double-linked
+list``, ``free(): corrupted unsorted chunks``, SIGSEGV) depends on the state of the heap, so an
+fmpy script that loaded our FMU and finished correctly fails at exit now and then.  The library
+cannot be unloaded early (it has ``STB_GNU_UNIQUE`` symbols), so both teardowns always run at exit.
+
+:func:`install_exit_guard` registers a Python ``atexit`` handler.  Python runs it during
+``Py_FinalizeEx``, before the C library's exit handlers; it finds every mapped copy of the
+**exact** pythonfmu binary (by the GNU build ID of the mapped image, see ``_KNOWN_BINARIES``), checks that the global holds
+a ``make_shared`` control block of that binary (pointer = control block + 16, the block's vtable
+inside the library's mapping), and zeroes the global's 16 bytes.  Both teardowns then see an empty
+``shared_ptr`` and do nothing; the PyState object (a finished thread handle and a mutex) is not
+freed, which at process exit costs nothing.  Any other binary, or a layout that does not match,
+is left untouched.  A native host that lets pythonfmu finalize the interpreter runs the handler
+inside that finalization; zeroing the global is safe there too (the static destructor has
+already loaded the control block's address).
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import json
+import os
+import struct
 import sys
 from pathlib import Path
 
-__all__ = ["CONFIG_FILE", "read_config", "MasterLog", "guard_fatal", "STATUS_OK", "STATUS_WARNING", "STATUS_DISCARD", "STATUS_ERROR",
+__all__ = ["CONFIG_FILE", "read_config", "MasterLog", "guard_fatal", "install_exit_guard", "exit_guard_report", "STATUS_OK", "STATUS_WARNING", "STATUS_DISCARD", "STATUS_ERROR",
            "STATUS_FATAL"]
 
 STATUS_OK, STATUS_WARNING, STATUS_DISCARD, STATUS_ERROR, STATUS_FATAL = 0, 1, 2, 3, 4
@@ -180,3 +206,109 @@ def guard_fatal(cls):
             wrapped._gaw_guarded = True
             setattr(cls, name, wrapped)
     return cls
+
+
+# --------------------------------------------------------------------------- exit teardown guard
+
+#: pythonfmu binaries whose exit-time double teardown the guard knows how to neutralize:
+#: GNU build ID of the linux64 ``libpythonfmu-export.so`` -> offset of the global
+#: ``(anonymous namespace)::pyState`` from the load base (its ``.symtab`` entry
+#: ``_ZN12_GLOBAL__N_17pyStateE``).  The build ID is read from the mapped image, not from the
+#: file: fmpy's ``simulate_fmu`` deletes the extracted FMU (and so the library file) before exit.
+_KNOWN_BINARIES = {
+    "53b448516c9f69e2b55747662159547ecebf55e7": 0x45C60,  # pythonfmu 0.7.0 (PyPI wheel)
+}
+
+_EXIT_GUARD = {"installed": False, "report": []}
+
+
+def _mapped_images():
+    """``{path: (load base, end of its last mapping)}`` of the file-backed mappings of this process
+    (the base is the lowest mapping at file offset 0; a deleted file keeps its `` (deleted)`` name)."""
+    spans = {}
+    with open("/proc/self/maps", encoding="utf-8", errors="replace") as fh:
+        for line in fh:
+            parts = line.rstrip("\n").split(None, 5)
+            if len(parts) < 6 or not parts[5].startswith("/"):
+                continue
+            lo, hi = (int(a, 16) for a in parts[0].split("-"))
+            base, end = spans.get(parts[5], (None, 0))
+            if int(parts[2], 16) == 0 and "r" in parts[1] and (base is None or lo < base):
+                base = lo
+            spans[parts[5]] = (base, max(end, hi))
+    return {p: v for p, v in spans.items() if v[0] is not None}
+
+
+def _build_id(base: int, end: int):
+    """The GNU build ID (hex) of the 64-bit little-endian ELF image mapped at ``base``, or None."""
+    head = ctypes.string_at(base, 64)
+    if head[:4] != b"\x7fELF" or head[4] != 2 or head[5] != 1:
+        return None
+    phoff, = struct.unpack_from("<Q", head, 32)
+    phentsize, phnum = struct.unpack_from("<HH", head, 54)
+    if phentsize != 56 or phnum > 64 or base + phoff + phnum * 56 > end:
+        return None
+    for k in range(phnum):
+        ptype, _, _, vaddr, _, filesz = struct.unpack_from(
+            "<IIQQQQ", ctypes.string_at(base + phoff + 56 * k, 40))
+        if ptype != 4 or base + vaddr + filesz > end or filesz > 4096:   # PT_NOTE
+            continue
+        notes, pos = ctypes.string_at(base + vaddr, filesz), 0
+        while pos + 12 <= len(notes):
+            namesz, descsz, ntype = struct.unpack_from("<III", notes, pos)
+            name_end = pos + 12 + ((namesz + 3) & ~3)
+            if ntype == 3 and notes[pos + 12:pos + 12 + namesz] == b"GNU\x00":   # NT_GNU_BUILD_ID
+                return notes[name_end:name_end + descsz].hex()
+            pos = name_end + ((descsz + 3) & ~3)
+    return None
+
+
+def _neutralize_teardown():
+    """The ``atexit`` handler: empty the global ``pyState`` of every known mapped binary."""
+    report = _EXIT_GUARD["report"]
+    try:
+        for path, (base, end) in _mapped_images().items():
+            if ".so" not in path:
+                continue
+            offset = _KNOWN_BINARIES.get(_build_id(base, end))
+            if offset is None or base + offset + 16 > end:
+                continue
+            slot = base + offset
+            words = (ctypes.c_uint64 * 2).from_address(slot)
+            ptr, block = int(words[0]), int(words[1])
+            if ptr == 0 and block == 0:
+                report.append((path, "empty"))
+                continue
+            vtable = int(ctypes.c_uint64.from_address(block).value) if block else 0
+            if ptr != block + 16 or not base <= vtable < end:
+                report.append((path, "layout not recognized; left alone"))
+                continue
+            ctypes.memset(slot, 0, 16)
+            report.append((path, "neutralized"))
+    except Exception as exc:  # pragma: no cover - never let the guard itself fail
+        report.append(("", f"guard failed: {exc!r}"))
+    if os.environ.get("GA_WALKER_EXIT_GUARD_REPORT"):
+        for path, what in report:
+            print(f"ga-walker exit guard: {what}: {path}", file=sys.stderr, flush=True)
+
+
+def install_exit_guard() -> bool:
+    """Register (once per bundled copy of this module) the handler that neutralizes pythonfmu
+    0.7.0's second teardown at process exit (see the module docstring).
+
+    Returns True if it was registered now. A no-op on platforms other than Linux; set the
+    environment variable ``GA_WALKER_EXIT_GUARD=0`` to disable it, ``GA_WALKER_EXIT_GUARD_REPORT=1``
+    to have it say on stderr what it did at exit.
+    """
+    if _EXIT_GUARD["installed"] or not sys.platform.startswith("linux"):
+        return False
+    if os.environ.get("GA_WALKER_EXIT_GUARD", "1") == "0":
+        return False
+    _EXIT_GUARD["installed"] = True
+    atexit.register(_neutralize_teardown)
+    return True
+
+
+def exit_guard_report():
+    """What the exit guard did so far in this process: a list of ``(path, what)``."""
+    return list(_EXIT_GUARD["report"])

@@ -9,7 +9,7 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Status
 
-from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, read_config
+from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, install_exit_guard, read_config
 from plant_fmu.mechanics import ParameterError, ShapeError
 from plant_fmu.simulate import PlantModel, PlantStepError
 
@@ -34,6 +34,7 @@ class PlantSlave(Fmi2Slave):
         self._initialized = False
         self._start_time = 0.0
         self._master = MasterLog(self.instance_name, kwargs.get("logger"))
+        install_exit_guard()  # pythonfmu 0.7.0 tears its interpreter state down twice at exit
 
         for i in range(2, n + 1):
             self.register_variable(Real(

@@ -5,9 +5,8 @@ For each kind (``B01`` ... below; the table with outcomes is in README.md, "Bad 
 * the message names the problem (asserted substring: the variable, parameter, file or
   condition, with its value or time where there is one);
 * no crash of the host: the driver runs in a subprocess, frees every instance after the
-  failure, runs the garbage collector and reports (then leaves with ``os._exit``: pythonfmu
-  0.7.0's exit-time teardown can abort independently of the input, see README_fmi.md) (a segfault shows as a negative
-  return code -- pythonfmu 0.7.0 used to crash the host here, see
+  failure, runs the garbage collector, reports and exits normally (a crash, also one at exit, shows as a
+  non-zero return code -- pythonfmu 0.7.0 used to crash the host here, see
   ``plant_fmu.fmu_runtime.guard_fatal``); the CLI exits with its documented code (2 bad input,
   1 run stopped) and never with a Python traceback;
 * no hang: every subprocess has a time limit (``timeout=`` below);
@@ -109,9 +108,6 @@ DRIVER = textwrap.dedent(r'''
                 OUT["events"].append(["freeInstance", "failed", str(e)])
         gc.collect(); gc.collect()
         print("RESULT " + json.dumps(OUT), flush=True)
-        # skip the C++ exit handlers: pythonfmu 0.7.0's teardown can abort at exit regardless of the
-        # input (README_fmi.md); a crash caused by the bad input shows above, in freeInstance or gc
-        import os; os._exit(0)
 ''')
 
 
@@ -497,8 +493,7 @@ def test_B43_libcosim_with_a_refused_parameter_does_not_abort(tmp_path):
     pytest.importorskip("libcosimpy")
     code = ("from orchestrator.libcosim_run import run_libcosim\n"
             "r = run_libcosim(None, parameters={'plant.m[2]': 0.0}, stop_time=0.01, echo_log=False)\n"
-            "print('STATUS', r.status, len(r.time)); print(r.message, flush=True)\n"
-            "import os; os._exit(0)\n")
+            "print('STATUS', r.status, len(r.time)); print(r.message, flush=True)\n")
     p = subprocess.run([PY, "-c", code], capture_output=True, text=True, timeout=TIMEOUT)
     assert p.returncode == 0, (p.returncode, p.stderr[-2000:])
     assert "STATUS -1 0" in p.stdout

@@ -99,7 +99,6 @@ LOOP = textwrap.dedent(r'''
     def done(obj):
         gc.collect()
         print("RESULT " + json.dumps(obj), flush=True)
-        import os; os._exit(0)   # skip pythonfmu 0.7.0's exit-time teardown (README_fmi.md)
 ''')
 
 

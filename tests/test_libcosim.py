@@ -160,7 +160,6 @@ CONTROLLER_REPLAY = textwrap.dedent("""
     out["tau1_gs"] = f.getReal(taus)                     # inputs q(t1): what Gauss-Seidel would use
     f.terminate(); f.freeInstance()
     print(json.dumps(out), flush=True)
-    import os; os._exit(0)   # skip pythonfmu 0.7.0's exit-time teardown (README_fmi.md)
 """)
 
 
@@ -252,7 +251,6 @@ GUARD_RUN = textwrap.dedent("""
         out[name] = {"status": r.status, "message": r.message, "t_stop": r.t_stop, "time": r.time.tolist(),
                      "y2": r["y[2]"].tolist()}
     print(json.dumps(out), flush=True)
-    import os; os._exit(0)   # fmpy's and libcosim's copies of the binaries: skip pythonfmu's exit teardown
 """)
 
 
