@@ -41,8 +41,8 @@ cannot be unloaded early (it has ``STB_GNU_UNIQUE`` symbols), so both teardowns 
 :func:`install_exit_guard` registers a Python ``atexit`` handler.  Python runs it during
 ``Py_FinalizeEx``, before the C library's exit handlers; it finds every mapped copy of the
 **exact** pythonfmu binary (by the GNU build ID of the mapped image, see ``_KNOWN_BINARIES``), checks that the global holds
-a ``make_shared`` control block of that binary (pointer = control block + 16, the block's vtable
-inside the library's mapping), and zeroes the global's 16 bytes.  Both teardowns then see an empty
+a ``make_shared`` control block (pointer = control block + 16; the block itself is not read: in a
+native host another copy's block may already be freed), and zeroes the global's 16 bytes.  Both teardowns then see an empty
 ``shared_ptr`` and do nothing; the PyState object (a finished thread handle and a mutex) is not
 freed, which at process exit costs nothing.  Any other binary, or a layout that does not match,
 is left untouched.  A native host that lets pythonfmu finalize the interpreter runs the handler
@@ -279,8 +279,7 @@ def _neutralize_teardown():
             if ptr == 0 and block == 0:
                 report.append((path, "empty"))
                 continue
-            vtable = int(ctypes.c_uint64.from_address(block).value) if block else 0
-            if ptr != block + 16 or not base <= vtable < end:
+            if block == 0 or ptr != block + 16:
                 report.append((path, "layout not recognized; left alone"))
                 continue
             ctypes.memset(slot, 0, 16)

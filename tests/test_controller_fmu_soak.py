@@ -24,6 +24,7 @@ from test_controller_fmu import default_perturbation, run_driver
 
 @pytest.mark.skipif(not __import__("os").path.exists("/proc/self/status"),
                     reason="needs /proc/self/status (Linux) for the memory measurement")
+@pytest.mark.slow
 def test_soak_100s_hold_memory_does_not_grow(tmp_path):
     c = build_controller_fmu(4, tmp_path / "c4.fmu")
     p = build_plant_fmu(4, tmp_path / "p4.fmu")

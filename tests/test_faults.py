@@ -208,6 +208,7 @@ def test_controller_fmus_from_different_versions_run_their_own_code(fmus, tmp_pa
     assert len(res["modules"]) == 2          # two bundled copies of the runtime, one per build
 
 
+@pytest.mark.slow
 def test_soak_100s_holding_posture_memory_does_not_grow(fmus, tmp_path):
     """100 s at h = 1 ms (100 000 steps), the controller holding its end-of-step posture after
     T = 0.5 s, no ground guard (the held robot swings around the pivot). Resident memory is
