@@ -112,6 +112,11 @@ class Poly63:
     def d2(self, h):
         return self(h)[2]
 
+    def d3(self, h):
+        """Third derivative ``12 c (2h - h0 - hT)`` (used by the sampled-data design's linearization)."""
+        c = self._coef()
+        return 12.0 * c * ((h - self.h0) + (h - self.hT))
+
 
 class FunctionConstraint:
     """A constraint from three callables ``f, df, ddf`` (value, first and second derivative)."""
@@ -219,6 +224,24 @@ class ConstraintSet:
         for k, fn in enumerate(self.funcs):
             out[:, k] = fn(h)
         return out[0], out[1], out[2]
+
+    def third(self, h: float) -> np.ndarray:
+        """Third derivatives ``d3 phi / dh3`` of every constraint, shape ``(n_constraints,)``.
+
+        Exact for :class:`Poly63` and for constraint objects with a ``d3(h)`` method; for the
+        other shapes (which give only ``phi, phi', phi''``) a central difference of ``phi''``
+        with step ``1e-4 (1 + |h|)`` rad (error about ``1e-8`` relative for smooth constraints).
+        Only the sampled-data design's linearization uses it.
+        """
+        out = np.empty(self.size)
+        for k, fn in enumerate(self.funcs):
+            obj = fn.obj if isinstance(fn, _MethodConstraint) else fn
+            if callable(getattr(obj, "d3", None)):
+                out[k] = float(obj.d3(h))
+            else:
+                dh = 1e-4 * (1.0 + abs(h))
+                out[k] = (float(fn(h + dh)[2]) - float(fn(h - dh)[2])) / (2.0 * dh)
+        return out
 
     def lists(self, h: float):
         """:meth:`__call__` as three lists of floats (the per-step path: for the paper's family

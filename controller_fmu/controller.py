@@ -463,8 +463,15 @@ class GAController:
         self._f_scale = [float(v) for v in self._scale]
         self._f_qrefT = self._q_ref_T.tolist()
 
-    def _evaluate(self, t, q, qd) -> ControllerOutput:
+    def _evaluate(self, t, q, qd, w=None, outer=None) -> ControllerOutput:
         """Fast path of :meth:`evaluate` (no validation), on plain floats.
+
+        The outer law: ``w`` given (the virtual input of (54) to realize), or ``outer`` given (a
+        callable ``outer(t, e, rho, rhod) -> w`` of the errors ``e = xi - xi_r`` and of the
+        constraint coordinates ``rho_j = q_j - phi_j(q_ga)``, ``rhod_j = qd_j - phi_j' qd_ga`` in
+        the order of the constraint joints: :class:`controller_fmu.sampled.SampledLQR`), or
+        neither (default): Theorem 3's ``w = K . (et1, e2, e3, e4)``.  Ignored in the posture hold
+        (``t > T``).
 
         The same law as :meth:`_evaluate_numpy` (the original vectorized formulation, kept as
         the reference); equal to it to rounding (``tests/test_fast_paths.py``: <= 1e-12
@@ -523,8 +530,14 @@ class GAController:
             tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
             return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
                                     qd_ref.copy(), 0.0, "hold")
-        K = self._f_K
-        w = K[0] * et[0] + K[1] * et[1] + K[2] * et[2] + K[3] * et[3]
+        if w is None:
+            if outer is None:
+                K = self._f_K
+                w = K[0] * et[0] + K[1] * et[1] + K[2] * et[2] + K[3] * et[3]
+            else:
+                rj = self._f_r
+                w = outer(t, e, [q[j] - p[k] for k, j in enumerate(rj)],
+                          [qd[j] - dp[k] * hd for k, j in enumerate(rj)])
         aperm = self._f_aperm
         rowB = Dred[g - 1]
         # B X = A with B[0] = Dred[g-1, aperm], B[k] = (-dp[k-1] at col 0, 1 at col k), k >= 1;

@@ -409,6 +409,43 @@ class LinkChain:
             out[k] = T.T @ dM @ T
         return out
 
+    def inverse_dynamics_derivatives(self, q, qd, qdd):
+        """Partial derivatives of the inverse dynamics ``u = D(q) qdd + C(q, qd) qd + G(q)``.
+
+        Returns ``(du/dq, du/dqd)``, each of shape (n, n) (``qdd`` held fixed), exact (closed form).
+
+        In absolute angles ``c_a = sum_b M_ab thdd_b + P_ab sin(th_a - th_b) thd_b^2 - g s_a sin th_a``
+        (see the module docstring), so with ``SP = P sin(th_a - th_b)``, ``CP = P cos(th_a - th_b)``
+
+            dc_a/dth_c = delta_ac (sum_b CP_ab thd_b^2 - SP_ab thdd_b - g s_a cos th_a)
+                         + SP_ac thdd_c - CP_ac thd_c^2,
+            dc_a/dthd_c = 2 SP_ac thd_c,
+
+        and ``u = T^T c`` with ``th = T q``: ``du/dq = T^T (dc/dth) T``, likewise for ``qd``.
+        The linearization of the forward dynamics follows as ``dqdd/dq = -D^{-1} du/dq``,
+        ``dqdd/dqd = -D^{-1} du/dqd``, ``dqdd/dtau = D^{-1} B``.
+        """
+        q, qd, qdd = self._vec("q", q), self._vec("qd", qd), self._vec("qdd", qdd)
+        return self._id_derivatives(q, qd, qdd)
+
+    def _id_derivatives(self, q, qd, qdd):
+        th = np.cumsum(q)
+        thd = np.cumsum(qd)
+        thdd = np.cumsum(qdd)
+        d = th[:, None] - th[None, :]
+        P = self._d.P
+        SP = P * np.sin(d)
+        CP = P * np.cos(d)
+        w2 = thd * thd
+        dth = SP * thdd[None, :] - CP * w2[None, :]
+        dth[self._idx, self._idx] += CP @ w2 - SP @ thdd - self.g * self._d.s * np.cos(th)
+        dthd = SP * (2.0 * thd)[None, :]
+        # T^T X T: suffix sums over rows, then over columns
+        def tt(X):
+            X = np.cumsum(X[::-1], axis=0)[::-1]
+            return np.cumsum(X[:, ::-1], axis=1)[:, ::-1]
+        return tt(dth), tt(dthd)
+
     def gravity_jacobian(self, q) -> np.ndarray:
         """``dG/dq`` (the Hessian of V), shape (n, n), symmetric."""
         q = self._vec("q", q)

@@ -1,0 +1,456 @@
+"""The sampled-data LQR outer law: tracking that survives sampling, delay and model error.
+
+The paper's Theorem 3 law ``w = K . et`` is designed in continuous time with high gains; under a
+zero-order hold at the communication period ``h``, a one-step input delay (a Jacobi master) or a
+plant that is not a bit-exact copy of the model it diverges.  This module keeps everything else of
+the controller -- the reference, the coordinate change (25), the Theorem 1 torque map that realizes
+``xi4' = w`` and the PD of the constraint coordinates -- and replaces only the outer law by a
+finite-horizon, discrete-time, time-varying LQR designed for the loop that a master actually runs.
+
+Design (once, :class:`SampledLQR`)
+----------------------------------
+Grid ``t_k = min(k h, T)``, ``k = 0..N``, ``N = ceil(T/h)``; ``x = (q, qd)`` (2n), ``x_k^r`` the
+reference, ``tau_k^r`` the torque of the inner map at the reference with ``w = 0``.
+
+1. **Inner map, linearized** (:func:`inner_linearization`).  The torque map solves, for the
+   unknowns ``u = (qdd, tau)``, the ``2n - 1`` equations that are linear in ``u``:
+
+   * the model, ``D(q) qdd + b(q, qd) - S tau = 0`` (``S = [0; I]``);
+   * the PD of every constraint coordinate ``qbar_j = q_j - phi_j(q_g)``,
+     ``qdd_j - phi_j' qdd_g - phi_j'' qd_g^2 + kp qbar_j + kd (qd_j - phi_j' qd_g) = 0``;
+   * ``xi4' = w``: ``-(qd1, qd_g) Hess(Gbar1) (qd1, qd_g)^T - dGbar1/dq1 qdd_1 - dGbar1/dq_g qdd_g = w``.
+
+   So ``E(x, u, w) = M_u(x) u + e(x, w) = 0`` and, by the implicit function theorem,
+   ``du/d(x, w) = -M_u^{-1} dE/d(x, w)``: exact derivatives from closed forms (the inverse dynamics'
+   own derivatives :meth:`plant_fmu.mechanics.LinkChain.inverse_dynamics_derivatives`, the third
+   derivatives of ``Gbar1`` and of the constraints), no finite differences.  ``K_x = dtau/dx``,
+   ``K_w = dtau/dw``.
+2. **Plant, linearized**: ``A = [[0, I], [-D^{-1} du/dq, -D^{-1} du/dqd]]``, ``B = [0; D^{-1} S]``
+   at ``(x_k^r, tau_k^r)`` (the same derivatives).
+3. **Zero-order hold over one period**: ``[Phi_k, Gamma_k] = expm([[Abar, Bbar], [0, 0]] h_k)`` with
+   ``Abar, Bbar`` the means of the two ends of the interval (second order in ``h``, like the
+   trapezoidal rule); the affine term ``c_k = F_h(x_k^r, tau_k^r) - x_{k+1}^r`` integrates the model
+   one period with the held torque (:func:`plant_fmu.integrate.step`): it is where the sampled model
+   and the reference differ.  The one-sample map of the model's closed loop is
+   ``dx_{k+1} = A_k dx_k + B_k w_k + c_k``, ``A_k = Phi_k + Gamma_k K_x``, ``B_k = Gamma_k K_w``.
+4. **Riccati** backward over the grid with the cost
+   ``sum_k (h_k / T) (dx_k^T Q dx_k + r w_k^2) + dx_N^T Q_N dx_N`` (the running cost is the time
+   average over the step, so the design does not change with ``h`` and ``Q_N = terminal Q`` weighs
+   the end of the step ``terminal`` times the mean along it) and the affine term:
+   ``S = a_k r + B^T P B``, ``K_k = B^T P A / S``, ``g = P c + p``, ``kff_k = B^T g / S``,
+   ``P <- a_k Q + A^T P (A - B K_k)``, ``p <- (A - B K_k)^T g``, ``a_k = h_k / T``; ``P_N = Q_N``,
+   ``p_N = 0``.
+
+5. **The law's coordinates.**  The Riccati recursion runs on ``dx``; the law is applied in the
+   controller's error coordinates ``z = (e1..e4, rho_j, rhod_j)`` (``e = xi - xi_r`` of (53),
+   ``rho_j = q_j - phi_j(q_g)``, ``rhod_j = qd_j - phi_j' qd_g``): ``K_z = K P^{-1}`` with
+   ``P = dz/dx`` at the reference (:func:`error_jacobian`), the same linear problem.  To first order
+   the two laws are one; for larger errors the GA coordinates, in which the inner loop makes the
+   dynamics a chain of integrators, keep the loop in its linear regime (measured: the default step
+   with twice the default perturbation diverges with the joint-space law and tracks to ~2 mrad at
+   ``T`` with this one).
+
+Law (per call): ``w_k = -K_z[k] . z - kff_k``, then the Theorem 1 torque map
+(:meth:`controller_fmu.controller.GAController._evaluate` with ``outer=`` the law).  After ``T`` the
+posture hold of the controller is unchanged.
+
+Weights (:class:`LQRWeights`, Bryson's rule in joint-space units): ``Q = diag(1/angle^2 (n
+entries), 1/rate^2 (n))``, ``r = 1/w_scale^2``, ``Q_N = terminal Q``.  ``angle`` [rad] and ``rate``
+[rad/s] are the state errors that cost as much as ``w_scale`` [N m/s^2] of virtual input
+(``xi4' = w``: ``xi3 = -Gbar1`` is the gravity torque about the stance foot, so ``w`` is its second
+time derivative).  The terminal weight stresses the state at the end of the step, where the next
+step (and the posture hold) starts.
+
+One-step input delay (Jacobi masters, :meth:`SampledLQR.predict`): the torque applied over
+``[t_k, t_{k+1}]`` is computed at ``t_k`` from ``x_{k-1}``; the controller then evaluates its law
+on the one-step prediction ``x_k^r + Phi_{k-1} dx_{k-1} + Gamma_{k-1} (tau_{k-1} - tau_{k-1}^r) +
+c_{k-1}`` made from the measured state and the torque it applied itself -- the design augmented
+with the previous input (certainty equivalence: for the linear model the same loop as without the
+delay).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from plant_fmu.integrate import step as plant_step
+
+from .controller import ControllerOutput, GAController, InputError
+
+__all__ = ["LQRWeights", "SampledLQR", "error_jacobian", "inner_linearization", "plant_linearization"]
+
+
+def _positive(name, value, unit):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number in {unit}, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} = {value!r} {unit} must be finite and > 0")
+    return v
+
+
+@dataclass(frozen=True)
+class LQRWeights:
+    """Weights of the sampled-data LQR (Bryson's rule, joint-space units).
+
+    Parameters
+    ----------
+    angle : float or sequence of n floats
+        Joint-angle error [rad] that costs as much as ``w_scale`` of input (default 0.05).
+    rate : float or sequence of n floats
+        Joint-rate error [rad/s] (default 2).
+    w_scale : float
+        Virtual input ``w`` [N m/s^2] (default 100).
+    terminal : float
+        Factor of the terminal weight ``Q_N = terminal Q`` (>= 0, default 1000).
+
+    The defaults were chosen on the default 4-link step (twice the default perturbation,
+    plant masses and inertias x0.9 / x1.1, h = 1 and 5 ms): errors along the step cost little
+    (0.05 rad, 2 rad/s), the virtual input is expensive (peak torque below 100 N m) and the end
+    of the step dominates (``terminal = 1000``: the state at T, where the next step or the
+    posture hold starts, is what walking needs); worst error at T 1.9 mrad, peak torque 86 N m
+    in that grid (``benchmarks/bench_robustness.py`` prints the whole table).
+    """
+
+    angle: object = 0.05
+    rate: object = 2.0
+    w_scale: float = 100.0
+    terminal: float = 1000.0
+
+    def __post_init__(self):
+        for name, unit in (("angle", "rad"), ("rate", "rad/s")):
+            v = getattr(self, name)
+            vals = list(v) if np.ndim(v) else [v]
+            for i, x in enumerate(vals, 1):
+                _positive(f"lqr {name} weight scale" + (f"[{i}]" if np.ndim(v) else ""), x, unit)
+        _positive("lqr w weight scale", self.w_scale, "N.m/s2")
+        t = self.terminal
+        if not (isinstance(t, (int, float, np.floating, np.integer)) and math.isfinite(t) and t >= 0):
+            raise ValueError(f"lqr terminal weight factor = {t!r} must be finite and >= 0")
+
+    def matrices(self, n: int):
+        """``(Q (2n, 2n), r, Q_N)``."""
+        sc = []
+        for name in ("angle", "rate"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.ndim and v.shape != (n,):
+                raise ValueError(f"lqr {name} weight scales must be one number or one per joint "
+                                 f"(shape ({n},)), got shape {v.shape}")
+            sc.append(np.broadcast_to(v, (n,)))
+        qd = np.concatenate([sc[0] ** -2.0, sc[1] ** -2.0])
+        Q = np.diag(qd)
+        return Q, self.w_scale ** -2, float(self.terminal) * Q
+
+
+def _third_gravity(fast, cset, co, q1, h):
+    """Third derivatives ``(G_111, G_112, G_122, G_222)`` of ``Gbar1(q1, h)`` (1 = q1, 2 = h)."""
+    n = fast.n
+    p, dp, ddp = cset(h)
+    d3 = cset.third(h)
+    z = np.zeros((4, n))
+    z[0, co.g] = h
+    z[1, co.g] = 1.0
+    z[0, co.r] = p
+    z[1, co.r] = dp
+    z[2, co.r] = ddp
+    z[3, co.r] = d3
+    psi, d1, d2, d3s = np.cumsum(z, axis=1)
+    th = q1 + psi
+    S = fast._gs * np.sin(th)
+    C = fast._gs * np.cos(th)
+    return (C.sum(), C @ d1, C @ (d1 * d1) + S @ d2,
+            C @ (d1 * d1 * d1) + 3.0 * S @ (d1 * d2) - C @ d3s)
+
+
+def inner_linearization(ctrl: GAController, t: float, q, qd, w: float = 0.0):
+    """The Theorem 1 torque map of ``ctrl`` at ``(t, q, qd)`` for the virtual input ``w`` and its
+    exact derivatives (see the module docstring, item 1).
+
+    Returns
+    -------
+    tau : ndarray (n-1,)
+    qdd : ndarray (n,)
+        The model's accelerations under ``tau``.
+    dtau_dx : ndarray (n-1, 2n)
+        ``d tau / d (q, qd)``.
+    dtau_dw : ndarray (n-1,)
+    plant : tuple
+        ``(D, du/dq, du/dqd)`` at ``(q, qd, qdd)`` (reused by :func:`plant_linearization`).
+    """
+    co, ch, fast = ctrl.coords, ctrl.chain, ctrl.lin.fast
+    n = ctrl.n
+    m = n - 1
+    g, r = int(co.g), [int(j) for j in co.r]
+    q = np.asarray(q, dtype=float)
+    qd = np.asarray(qd, dtype=float)
+    q1, h, q1d, hd = q[0], q[g], qd[0], qd[g]
+    p, dp, ddp, _, _, _, grad, H = fast.all_terms(q1, h)
+    d3p = co.cset.third(h) if r else np.zeros(0)
+    g0, g1 = grad
+    D = ch._mass_matrix(q)
+    b = ch._bias(q, qd)
+    kp, kd = ctrl.kp, ctrl.kd
+    ne = 2 * n - 1
+    Mu = np.zeros((ne, n + m))
+    e0 = np.zeros(ne)
+    Mu[:n, :n] = D
+    Mu[1:n, n:] = -np.eye(m)
+    e0[:n] = b
+    for k, j in enumerate(r):
+        row = n + k
+        Mu[row, j] = 1.0
+        Mu[row, g] = -dp[k]
+        e0[row] = -ddp[k] * hd * hd + kp * (q[j] - p[k]) + kd * (qd[j] - dp[k] * hd)
+    row = ne - 1
+    Mu[row, 0] = -g0
+    Mu[row, g] = -g1
+    e0[row] = -(H[0, 0] * q1d * q1d + 2.0 * H[0, 1] * q1d * hd + H[1, 1] * hd * hd) - w
+    lu = np.linalg.solve(Mu, -e0)
+    qdd, tau = lu[:n], lu[n:]
+
+    IDq, IDqd = ch._id_derivatives(q, qd, qdd)
+    Ex = np.zeros((ne, 2 * n + 1))
+    Ex[:n, :n] = IDq
+    Ex[:n, n:2 * n] = IDqd
+    for k, j in enumerate(r):
+        row = n + k
+        Ex[row, j] += kp
+        Ex[row, g] += -ddp[k] * qdd[g] - d3p[k] * hd * hd - kp * dp[k] - kd * ddp[k] * hd
+        Ex[row, n + j] += kd
+        Ex[row, n + g] += -2.0 * ddp[k] * hd - kd * dp[k]
+    T111, T112, T122, T222 = _third_gravity(fast, co.cset, co, q1, h)
+    row = ne - 1
+    Ex[row, 0] = (-(T111 * q1d * q1d + 2.0 * T112 * q1d * hd + T122 * hd * hd)
+                  - H[0, 0] * qdd[0] - H[0, 1] * qdd[g])
+    Ex[row, g] = (-(T112 * q1d * q1d + 2.0 * T122 * q1d * hd + T222 * hd * hd)
+                  - H[0, 1] * qdd[0] - H[1, 1] * qdd[g])
+    Ex[row, n] = -2.0 * (H[0, 0] * q1d + H[0, 1] * hd)
+    Ex[row, n + g] = -2.0 * (H[0, 1] * q1d + H[1, 1] * hd)
+    Ex[row, 2 * n] = -1.0                                   # d/dw
+    du = np.linalg.solve(Mu, -Ex)
+    return tau, qdd, du[n:, :2 * n], du[n:, 2 * n], (D, IDq, IDqd)
+
+
+def error_jacobian(ctrl: GAController, q, qd) -> np.ndarray:
+    """``P = dz/dx`` (2n, 2n) of the controller's error coordinates
+    ``z = (e1..e4, rho_j, rhod_j)`` with respect to ``x = (q, qd)`` (``e = xi(x) - xi_r(t)``, so
+    ``P`` does not depend on ``t``); closed form from (53) and the constraints."""
+    co, fast = ctrl.coords, ctrl.lin.fast
+    n = ctrl.n
+    g, r = int(co.g), [int(j) for j in co.r]
+    q1, h, q1d, hd = q[0], q[g], qd[0], qd[g]
+    p, dp, ddp, d11, d12, _, grad, H = fast.all_terms(q1, h)
+    _, _, d11p, d12p = fast.inertia_row(h)
+    P = np.zeros((2 * n, 2 * n))
+    P[0, 0], P[0, g] = 1.0, d12 / d11                                   # xi1 = q1 + F(h)
+    P[1, g], P[1, n], P[1, n + g] = d11p * q1d + d12p * hd, d11, d12    # xi2
+    P[2, 0], P[2, g] = -grad[0], -grad[1]                               # xi3 = -Gbar1
+    P[3, 0] = -(H[0, 0] * q1d + H[0, 1] * hd)                           # xi4
+    P[3, g] = -(H[0, 1] * q1d + H[1, 1] * hd)
+    P[3, n], P[3, n + g] = -grad[0], -grad[1]
+    m = len(r)
+    for k, j in enumerate(r):
+        P[4 + k, j], P[4 + k, g] = 1.0, -dp[k]                          # rho_j
+        P[4 + m + k, n + j], P[4 + m + k, n + g] = 1.0, -dp[k]          # rhod_j
+        P[4 + m + k, g] = -ddp[k] * hd
+    return P
+
+
+def plant_linearization(D, IDq, IDqd):
+    """``(A (2n, 2n), B (2n, n-1))`` of ``x' = (qd, D^{-1}(S tau - b))`` from the inverse
+    dynamics' derivatives at the point."""
+    n = D.shape[0]
+    S = np.zeros((n, n - 1))
+    S[1:] = np.eye(n - 1)
+    X = np.linalg.solve(D, np.hstack([IDq, IDqd, S]))
+    A = np.zeros((2 * n, 2 * n))
+    A[:n, n:] = np.eye(n)
+    A[n:, :] = -X[:, :2 * n]
+    B = np.zeros((2 * n, n - 1))
+    B[n:] = X[:, 2 * n:]
+    return A, B
+
+
+class SampledLQR:
+    """The sampled-data LQR outer law around a designed :class:`GAController`.
+
+    Parameters
+    ----------
+    ctrl : GAController
+        The designed controller (reference, coordinates, torque map, posture hold).
+    h : float
+        Sample period [s] the law is designed for (the master's communication step), > 0.
+    weights : LQRWeights, optional
+    input_delay : {0, 1}
+        1: the master applies the torque one period late (Jacobi); the law then runs on the
+        one-step prediction (:meth:`predict`).
+
+    Attributes
+    ----------
+    h, N : float, int
+        Sample period and number of periods on ``[0, T]``.
+    t_grid : ndarray (N+1,)
+    K : ndarray (N, 2n)
+        Feedback gains on ``dx = x - x_k^r``.
+    Kz : ndarray (N, 2n)
+        The same gains on the error coordinates ``z``: ``w_k = -Kz[k] . z - kff[k]``.
+    kff : ndarray (N,)
+    design_time : float
+        Wall time of the design [s].
+    """
+
+    law_name = "sampled-data LQR"
+
+    def __init__(self, ctrl: GAController, h: float, weights: LQRWeights = None,
+                 input_delay: int = 0):
+        t_start = time.perf_counter()
+        if not isinstance(ctrl, GAController):
+            raise TypeError(f"ctrl must be a GAController, got {type(ctrl).__name__}")
+        self.h = h = _positive("sample period h", h, "s")
+        if input_delay not in (0, 1) or isinstance(input_delay, bool):
+            raise ValueError(f"input_delay must be 0 or 1 (communication steps), got {input_delay!r}")
+        self.weights = weights = LQRWeights() if weights is None else weights
+        if not isinstance(weights, LQRWeights):
+            raise TypeError(f"weights must be an LQRWeights, got {type(weights).__name__}")
+        self.ctrl = ctrl
+        self.n = n = ctrl.n
+        self.T = T = ctrl.T
+        self.input_delay = int(input_delay)
+        self.N = N = max(1, int(math.ceil(T / h - 1e-9)))
+        if N > 10 ** 6:
+            raise ValueError(f"sample period h = {h} s gives {N} periods over T = {T} s (limit 1e6)")
+        self.t_grid = tg = np.minimum(np.arange(N + 1) * h, T)
+        m = n - 1
+        X = np.empty((N + 1, 2 * n))
+        Tn = np.empty((N + 1, m))
+        A = np.empty((N + 1, 2 * n, 2 * n))
+        B = np.empty((N + 1, 2 * n, m))
+        Kx = np.empty((N + 1, m, 2 * n))
+        Kw = np.empty((N + 1, m))
+        for k, t in enumerate(tg):
+            qr, qdr = ctrl.reference(t)
+            tau, _, dx, dw, pl = inner_linearization(ctrl, t, qr, qdr, 0.0)
+            X[k, :n], X[k, n:] = qr, qdr
+            Tn[k] = tau
+            A[k], B[k] = plant_linearization(*pl)
+            Kx[k], Kw[k] = dx, dw
+        Phi = np.empty((N, 2 * n, 2 * n))
+        Gam = np.empty((N, 2 * n, m))
+        c = np.empty((N, 2 * n))
+        big = np.zeros((3 * n - 1, 3 * n - 1))
+        for k in range(N):
+            hk = tg[k + 1] - tg[k]
+            big[:2 * n, :2 * n] = 0.5 * hk * (A[k] + A[k + 1])
+            big[:2 * n, 2 * n:] = 0.5 * hk * (B[k] + B[k + 1])
+            E = expm(big)
+            Phi[k], Gam[k] = E[:2 * n, :2 * n], E[:2 * n, 2 * n:]
+            q1, qd1 = plant_step(ctrl.chain, X[k, :n], X[k, n:], Tn[k], float(hk))
+            c[k, :n], c[k, n:] = q1 - X[k + 1, :n], qd1 - X[k + 1, n:]
+        Ad = Phi + Gam @ Kx[:N]
+        Bd = np.einsum("kij,kj->ki", Gam, Kw[:N])
+        Q, r, QN = weights.matrices(n)
+        P = QN.copy()
+        p = np.zeros(2 * n)
+        K = np.empty((N, 2 * n))
+        kff = np.empty(N)
+        for k in range(N - 1, -1, -1):
+            Ak, Bk = Ad[k], Bd[k]
+            wk = (tg[k + 1] - tg[k]) / T             # running cost: time average over the step
+            PB = P @ Bk
+            s = wk * r + Bk @ PB
+            Kk = (PB @ Ak) / s
+            gv = P @ c[k] + p
+            kff[k] = (Bk @ gv) / s
+            Acl = Ak - np.outer(Bk, Kk)
+            P = wk * Q + Ak.T @ P @ Acl
+            P = 0.5 * (P + P.T)
+            p = Acl.T @ gv
+            K[k] = Kk
+        # the law runs in the error coordinates z = (e, rho, rhod): K_z = K_x P^{-1}, the same
+        # linear problem (dz = P dx) with the nonlinear coordinates of the GA embedding
+        Kz = np.empty_like(K)
+        for k in range(N):
+            Pk = error_jacobian(ctrl, X[k, :n], X[k, n:])
+            Kz[k] = np.linalg.solve(Pk.T, K[k])
+        self.K, self.Kz, self.kff = K, Kz, kff
+        self.x_ref, self.tau_ref = X, Tn
+        self.Phi, self.Gamma, self.c = Phi, Gam, c
+        self.A_cl_model, self.B_model = Ad, Bd      # one-sample map of the model's closed loop
+        self.P0 = P
+        self._Kl = K.tolist()
+        self._Kzl = Kz.tolist()
+        self._kffl = kff.tolist()
+        self._Xl = X.tolist()
+        self.design_time = time.perf_counter() - t_start
+
+    # ------------------------------------------------------------------ law
+    def index(self, t: float) -> int:
+        """Grid index of the period that ``t`` falls in (nearest grid point, clipped to 0..N-1)."""
+        k = int(round(t / self.h))
+        return 0 if k < 0 else (self.N - 1 if k >= self.N else k)
+
+    def __call__(self, t, e, rho, rhod) -> float:
+        """The outer law ``w = -K_z[k] . (e, rho, rhod) - kff[k]`` (the hook of
+        :meth:`GAController._evaluate`)."""
+        k = self.index(t)
+        Kk = self._Kzl[k]
+        acc = self._kffl[k] + Kk[0] * e[0] + Kk[1] * e[1] + Kk[2] * e[2] + Kk[3] * e[3]
+        m = len(rho)
+        for i in range(m):
+            acc += Kk[4 + i] * rho[i] + Kk[4 + m + i] * rhod[i]
+        return -acc
+
+    def w_joint_space(self, t: float, q, qd) -> float:
+        """The same law written on ``dx = x - x_k^r`` (``-K[k] . dx - kff[k]``): equal to the
+        law to first order in the error (tests compare the two)."""
+        k = self.index(t)
+        dx = np.concatenate([np.asarray(q, float), np.asarray(qd, float)]) - self.x_ref[k]
+        return float(-self.K[k] @ dx - self.kff[k])
+
+    def _evaluate(self, t, q, qd) -> ControllerOutput:
+        """Fast path (no validation): ``w`` of the LQR, then the controller's torque map."""
+        if t > self.T:
+            return self.ctrl._evaluate(t, q, qd)
+        return self.ctrl._evaluate(t, q, qd, outer=self)
+
+    def evaluate(self, t, q, qd) -> ControllerOutput:
+        """The law at ``t`` for the measured state (validated like
+        :meth:`GAController.evaluate`; raises :class:`~controller_fmu.controller.InputError`)."""
+        t = self.ctrl._time(t)
+        q, qd = self.ctrl._state(q, qd)
+        return self._evaluate(t, q, qd)
+
+    def predict(self, t: float, q, qd, tau):
+        """The model's state one period after ``t`` from ``(q, qd)`` with ``tau`` held (the delay
+        compensation).  On ``[0, T)``: the design's one-sample map
+        ``x_{k+1}^r + Phi_k dx + Gamma_k (tau - tau_k^r) + c_k``; after ``T``: a second-order
+        Taylor step with the model's accelerations."""
+        n = self.n
+        q = np.asarray(q, dtype=float)
+        qd = np.asarray(qd, dtype=float)
+        if t < self.T - 1e-9:
+            k = self.index(t)
+            dx = np.concatenate([q, qd]) - self.x_ref[k]
+            x = self.x_ref[k + 1] + self.Phi[k] @ dx + self.Gamma[k] @ (np.asarray(tau) - self.tau_ref[k]) \
+                + self.c[k]
+            return x[:n], x[n:]
+        qdd = self.ctrl.chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float))
+        h = self.h
+        return q + h * qd + 0.5 * h * h * qdd, qd + h * qdd
+
+    def report(self) -> dict:
+        """Design figures: sample period, periods, weights, design time, largest gains."""
+        return {"law": self.law_name, "sample_period": self.h, "periods": self.N,
+                "input_delay": self.input_delay, "weights": self.weights.__dict__.copy(),
+                "max_abs_K": float(np.max(np.abs(self.K))), "design_time": self.design_time}
+
+    # delegation so that SampledLQR can stand where a GAController is expected
+    def __getattr__(self, name):
+        if name in ("ctrl", "__setstate__"):
+            raise AttributeError(name)
+        return getattr(self.ctrl, name)
