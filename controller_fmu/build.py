@@ -26,7 +26,8 @@ __all__ = ["build_controller_fmu", "controller_start_values", "controller_variab
 #: the pythonfmu slave module bundled into the FMU
 SLAVE_SOURCE = Path(__file__).with_name("fmu_slave.py")
 
-EXTRA_UNITS = {"kg.m2/s": {"kg": 1, "m": 2, "s": -1}, "N.m/s": {"kg": 1, "m": 2, "s": -3}}
+EXTRA_UNITS = {"kg.m2/s": {"kg": 1, "m": 2, "s": -1}, "N.m/s": {"kg": 1, "m": 2, "s": -3},
+               "N.m/s2": {"kg": 1, "m": 2, "s": -4}}
 
 _XI_UNITS = ("rad", "kg.m2/s", "N.m", "N.m/s")
 _XI_WHAT = ("xi1 = q1 + F(q_ga) of (53) (a pivot angle)",
@@ -139,6 +140,24 @@ def controller_variable_meta(n: int) -> dict:
     meta["kd"] = ("1/s", "PD gain kd of the constraint coordinates (> 0)")
     meta["hold_kp"] = ("1/s2", "PD gain of the posture hold after the step (> 0)")
     meta["hold_kd"] = ("1/s", "damping gain of the posture hold after the step (> 0)")
+    meta["law"] = (None, "outer tracking law: 1 = sampled-data LQR designed for sample_period (default), "
+                         "0 = the paper's Theorem 3 (w = K et, continuous-time design)")
+    meta["sample_period"] = ("s", "sample period the LQR is designed for: set it to the master's "
+                                  "communication step (> 0, <= T)")
+    meta["input_delay"] = (None, "0: the torque is applied at once (Gauss-Seidel); 1: one communication "
+                                 "step late (Jacobi): the law runs on its one-step prediction and the "
+                                 "outputs after the first step do not depend on the inputs")
+    for i in range(1, n + 1):
+        meta[f"lqr_angle[{i}]"] = ("rad", f"LQR weight scale of the q[{i}] error (Bryson: weight "
+                                          f"1/scale^2; > 0)")
+    for i in range(1, n + 1):
+        meta[f"lqr_rate[{i}]"] = ("rad/s", f"LQR weight scale of the qd[{i}] error (> 0)")
+    meta["lqr_w"] = ("N.m/s2", "LQR weight scale of the virtual input w = xi4' (> 0)")
+    meta["lqr_terminal"] = ("1", "LQR terminal weight: the error at T counts lqr_terminal times the mean "
+                                 "error along the step (>= 0)")
+    for j in range(2, n + 1):
+        meta[f"tau_max[{j}]"] = ("N.m", f"limit of |tau[{j}]| (saturation; 0 = no limit)")
+    meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")
     return meta
 
 
@@ -175,7 +194,8 @@ def build_controller_fmu(n: int, output, **overrides) -> Path:
     inputs = [f"q[{i}]" for i in range(1, n + 1)] + [f"qd[{i}]" for i in range(1, n + 1)]
     refs = [f"{w}[{i}]" for w in ("q_ref", "qd_ref") for i in range(1, n + 1)]
     outputs = ([f"tau[{i}]" for i in range(2, n + 1)] + [f"{w}[{k}]" for w in ("e", "xi")
-                                                          for k in range(1, 5)] + ["V"] + refs)
+                                                          for k in range(1, 5)] + ["V"] + refs
+               + ["saturated"])
     pars = list(parameter_kinds(n))
     return build_fmu(
         SLAVE_SOURCE, "ControllerSlave", output,

@@ -112,12 +112,14 @@ def _pack(t, qs, qds, outs, status, message):
 
 def simulate(ctrl: GAController, plant_chain: LinkChain, q0, qd0, t_end: float,
              h: Optional[float] = None, *, max_substep: float = DEFAULT_MAX_SUBSTEP,
-             rtol: float = 1e-10, atol: float = 1e-12, output_dt: float = 1e-3) -> SimulationResult:
+             rtol: float = 1e-10, atol: float = 1e-12, output_dt: float = 1e-3,
+             input_delay: int = 0) -> SimulationResult:
     """Simulate the closed loop from ``(q0, qd0)`` at ``t = 0`` to ``t_end``.
 
     Parameters
     ----------
-    ctrl : GAController
+    ctrl : GAController or SampledLQR
+        The law (any object with ``n``, ``T``, ``evaluate`` and ``_evaluate``).
     plant_chain : LinkChain
         The plant (same n as the controller).
     q0, qd0 : array_like (n,)
@@ -131,6 +133,13 @@ def simulate(ctrl: GAController, plant_chain: LinkChain, q0, qd0, t_end: float,
         Tolerances of ``solve_ivp`` (continuous time).
     output_dt : float
         Output spacing of the continuous-time loop [s] (the step end T is always included).
+    input_delay : {0, 1}
+        Sample-and-hold only.  1 models a Jacobi master: the torque held over ``[t_k, t_k+1]``
+        is the controller's output at ``t_k`` computed from the state at ``t_{k-1}`` (``k >= 1``;
+        at ``t_0`` from the state at ``t_0``).  A law with delay compensation
+        (:class:`controller_fmu.sampled.SampledLQR` with ``input_delay=1``) evaluates itself on
+        its own one-step prediction from that state and the torque it applied; any other law (the
+        Theorem 3 law) sees the old state as it is.
 
     Returns
     -------
@@ -138,6 +147,8 @@ def simulate(ctrl: GAController, plant_chain: LinkChain, q0, qd0, t_end: float,
         ``status = -1`` with a message if the plant state becomes non-finite or the
         integration fails; the arrays then end at the last good sample.
     """
+    if h is None and input_delay:
+        raise ValueError("input_delay needs a sample period h (the continuous-time loop has no delay)")
     if plant_chain.n != ctrl.n:
         raise ValueError(f"plant has n = {plant_chain.n} links, controller n = {ctrl.n}")
     if not (math.isfinite(t_end) and t_end > 0):
@@ -148,11 +159,22 @@ def simulate(ctrl: GAController, plant_chain: LinkChain, q0, qd0, t_end: float,
     if h is not None:
         if not (math.isfinite(h) and h > 0):
             raise ValueError(f"h must be finite and > 0, got {h!r}")
+        if input_delay not in (0, 1) or isinstance(input_delay, bool):
+            raise ValueError(f"input_delay must be 0 or 1, got {input_delay!r}")
+        compensate = input_delay == 1 and getattr(ctrl, "input_delay", 0) == 1
         K = int(round(t_end / h))
         ts, qs, qds, outs = [], [], [], []
+        prev = None
         for k in range(K + 1):
             t = k * h
-            out = ctrl._evaluate(t, q, qd)
+            if input_delay and prev is not None:
+                qp, qdp, tau_p = prev
+                if compensate:
+                    qp, qdp = ctrl.predict(t - h, qp, qdp, tau_p)
+                out = ctrl._evaluate(t, qp, qdp)
+            else:
+                out = ctrl._evaluate(t, q, qd)
+            prev = (q, qd, out.tau)
             ts.append(t)
             qs.append(q)
             qds.append(qd)

@@ -14,7 +14,8 @@ from pythonfmu.enums import Fmi2Status
 
 from controller_fmu.runtime import (ControllerCore, ControllerStepError, DesignCache,
                                     DesignError, InputError, ParameterError, parameter_kinds)
-from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, install_exit_guard, read_config
+from plant_fmu.fmu_runtime import (STATUS_ERROR, STATUS_WARNING, MasterLog, guard_fatal, install_exit_guard,
+                                   read_config)
 
 _TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
 _NAN = float("nan")
@@ -58,6 +59,8 @@ class ControllerSlave(Fmi2Slave):
             for i in range(1, n + 1):
                 self._register_output(f"{('q_ref', 'qd_ref')[what]}[{i}]",
                                       lambda what=what, i=i: self._ref(what, i - 1))
+        self.register_variable(Integer("saturated", causality=Fmi2Causality.output,
+                                       variability=Fmi2Variability.discrete, getter=self._saturated))
         for name, kind in parameter_kinds(n).items():
             self.register_variable(_TYPES[kind](
                 name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
@@ -76,6 +79,15 @@ class ControllerSlave(Fmi2Slave):
     def _register_output(self, name, getter):
         self.register_variable(Real(name, causality=Fmi2Causality.output,
                                     variability=Fmi2Variability.continuous, getter=getter))
+
+    def _saturated(self):
+        self._out("tau", 0)             # evaluates (and clips) the outputs if needed
+        return int(self._core.saturated) if self._core is not None else 0
+
+    def _warning(self, msg):
+        """Warnings reach the master even with logging off, like errors."""
+        if not self._master.send(STATUS_WARNING, "logStatusWarning", msg):
+            self._master.stderr(STATUS_WARNING, msg)
 
     def _error(self, msg):
         """Error messages reach the master even with logging off (see plant_fmu.fmu_runtime)."""
@@ -209,6 +221,8 @@ class ControllerSlave(Fmi2Slave):
         except (InputError, ControllerStepError) as exc:
             self._error(f"{exc}; step refused, time kept")
             return False
+        while self._core.warnings:
+            self._warning(self._core.warnings.pop(0))
         return True
 
     # ------------------------------------------------------------------ FMU state

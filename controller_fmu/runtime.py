@@ -38,11 +38,13 @@ from plant_fmu.mechanics import LinkChain, ParameterError
 from .constraints import Poly63
 from .controller import ControllerOutput, GAController, InputError
 from .reference import DesignError, StepSpec
+from .sampled import LQRWeights, SampledLQR
 from .scenarios import SCENARIO_LINKS, generic_scenario, scenario
 
 __all__ = ["ControllerCore", "ControllerStepError", "DesignCache", "DesignError",
-           "InputError", "ParameterError", "T_SNAP", "default_parameters", "design_controller",
-           "parameter_kinds", "validate_parameters"]
+           "InputError", "LAWS", "LAW_LQR", "LAW_THEOREM3", "ParameterError", "T_SNAP",
+           "default_parameters", "design_controller", "lqr_weights", "parameter_kinds",
+           "validate_parameters"]
 
 _LINK_VECTORS = ("m", "l", "lc", "J")
 _STEP = ("T", "q1_start", "q1_end", "qga_start", "qga_end")
@@ -62,7 +64,9 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
 
     ``m[i], l[i], lc[i], J[i]`` (i = 1..n), ``g``, ``ga_joint``, ``T``, ``q1_start``,
     ``q1_end``, ``qga_start``, ``qga_end``, ``k0[j], b[j]`` (j = 2..n), ``pole[1..4]``,
-    ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``.
+    ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``, ``law``,
+    ``sample_period``, ``input_delay``, ``lqr_angle[i]``, ``lqr_rate[i]`` (i = 1..n), ``lqr_w``,
+    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n).
     """
     kinds = OrderedDict()
     for name in _LINK_VECTORS:
@@ -81,7 +85,22 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     kinds["theta_from_proof"] = "Boolean"
     for name in ("kp", "kd", "hold_kp", "hold_kd"):
         kinds[name] = "Real"
+    kinds["law"] = "Integer"
+    kinds["sample_period"] = "Real"
+    kinds["input_delay"] = "Integer"
+    for name in ("lqr_angle", "lqr_rate"):
+        for i in range(1, n + 1):
+            kinds[f"{name}[{i}]"] = "Real"
+    kinds["lqr_w"] = "Real"
+    kinds["lqr_terminal"] = "Real"
+    for j in range(2, n + 1):
+        kinds[f"tau_max[{j}]"] = "Real"
     return kinds
+
+
+#: values of the ``law`` parameter
+LAW_THEOREM3, LAW_LQR = 0, 1
+LAWS = {LAW_THEOREM3: "Theorem 3 (the paper's continuous-time law)", LAW_LQR: "sampled-data LQR"}
 
 
 def default_parameters(n: int) -> dict:
@@ -123,6 +142,14 @@ def default_parameters(n: int) -> dict:
     p["theta"] = float(sc.theta)
     p["theta_from_proof"] = False
     p.update(kp=float(sc.kp), kd=float(sc.kd), hold_kp=float(sc.kp), hold_kd=float(sc.kd))
+    w = LQRWeights()
+    p.update(law=LAW_LQR, sample_period=1e-3, input_delay=0)
+    for name, v in (("lqr_angle", w.angle), ("lqr_rate", w.rate)):
+        for i in range(1, n + 1):
+            p[f"{name}[{i}]"] = float(v)
+    p.update(lqr_w=float(w.w_scale), lqr_terminal=float(w.terminal))
+    for j in range(2, n + 1):
+        p[f"tau_max[{j}]"] = 0.0
     assert list(p) == list(parameter_kinds(n))
     return p
 
@@ -198,12 +225,44 @@ def validate_parameters(params: Mapping, n: int) -> dict:
         raise ParameterError(f"parameter theta = {p['theta']} must be >= 1 (Theorem 3)")
     for name, unit in (("kp", "1/s2"), ("kd", "1/s"), ("hold_kp", "1/s2"), ("hold_kd", "1/s")):
         p[name] = _real(p, name, unit, positive=True)
+    if p["law"] not in LAWS:
+        raise ParameterError(f"parameter law = {p['law']} must be one of "
+                             + ", ".join(f"{k} ({v})" for k, v in LAWS.items()))
+    p["sample_period"] = _real(p, "sample_period", "s", positive=True)
+    if p["sample_period"] > p["T"]:
+        raise ParameterError(f"parameter sample_period = {p['sample_period']} s must not exceed the step "
+                             f"duration T = {p['T']} s")
+    if p["input_delay"] not in (0, 1):
+        raise ParameterError(f"parameter input_delay = {p['input_delay']} must be 0 or 1 (communication "
+                             f"steps; 1 for a Jacobi master)")
+    for name, unit in (("lqr_angle", "rad"), ("lqr_rate", "rad/s")):
+        for i in range(1, n + 1):
+            p[f"{name}[{i}]"] = _real(p, f"{name}[{i}]", unit, positive=True)
+    p["lqr_w"] = _real(p, "lqr_w", "N.m/s2", positive=True)
+    p["lqr_terminal"] = _real(p, "lqr_terminal", "")
+    if p["lqr_terminal"] < 0:
+        raise ParameterError(f"parameter lqr_terminal = {p['lqr_terminal']} must be >= 0")
+    for j in range(2, n + 1):
+        v = _real(p, f"tau_max[{j}]", "N.m")
+        if v < 0:
+            raise ParameterError(f"parameter tau_max[{j}] = {v} N.m must be >= 0 (0: no limit)")
+        p[f"tau_max[{j}]"] = v
     return p
 
 
-def design_controller(params: Mapping, n: int) -> GAController:
-    """Design the :class:`GAController` described by a flat parameter dict (see
-    :func:`parameter_kinds`); the GA joint's ``k0``, ``b`` entries are ignored.
+def lqr_weights(p: Mapping, n: int) -> LQRWeights:
+    """The :class:`~controller_fmu.sampled.LQRWeights` of a validated parameter dict."""
+    return LQRWeights(angle=[p[f"lqr_angle[{i}]"] for i in range(1, n + 1)],
+                      rate=[p[f"lqr_rate[{i}]"] for i in range(1, n + 1)],
+                      w_scale=p["lqr_w"], terminal=p["lqr_terminal"])
+
+
+def design_controller(params: Mapping, n: int):
+    """Design the law described by a flat parameter dict (see :func:`parameter_kinds`): the
+    :class:`GAController` (``law = 0``, Theorem 3) or a :class:`~controller_fmu.sampled.SampledLQR`
+    around it (``law = 1``, designed for ``sample_period`` and ``input_delay``); the GA joint's
+    ``k0``, ``b`` entries are ignored.  Both have ``reference``, ``evaluate``, ``_evaluate``,
+    ``T``, ``n``.
 
     Raises
     ------
@@ -223,8 +282,11 @@ def design_controller(params: Mapping, n: int) -> GAController:
     poles = tuple(p[f"pole[{k}]"] for k in range(1, 5))
     theta = "bound" if p["theta_from_proof"] else p["theta"]
     try:
-        return GAController(chain, ga, cons, step, poles=poles, theta=theta, kp=p["kp"],
+        ctrl = GAController(chain, ga, cons, step, poles=poles, theta=theta, kp=p["kp"],
                             kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"])
+        if p["law"] == LAW_THEOREM3:
+            return ctrl
+        return SampledLQR(ctrl, p["sample_period"], lqr_weights(p, n), input_delay=p["input_delay"])
     except DesignError:
         raise
     except ParameterError:
@@ -300,6 +362,12 @@ class ControllerCore:
         self.params = dict(params)
         self.cache = cache if cache is not None else DesignCache()
         self.controller = self.cache.get(self.params, self.n)
+        p = self.params
+        self.law = int(p.get("law", LAW_THEOREM3))
+        self.sample_period = float(p.get("sample_period", 0.0))
+        self.input_delay = int(p.get("input_delay", 0))
+        lim = [float(p.get(f"tau_max[{j}]", 0.0)) for j in range(2, self.n + 1)]
+        self._tau_max = lim if any(v > 0 for v in lim) else None
         self.t0 = float(t0)
         self.time = self.t0
         r = self.controller.reference(0.0)
@@ -307,6 +375,14 @@ class ControllerCore:
         self.qd = np.array(r[1] if qd is None else qd, dtype=float)
         self._out: Optional[ControllerOutput] = None
         self._ref = None
+        #: number of joints whose torque was clipped to tau_max at the current output
+        self.saturated = 0
+        # input_delay = 1: the output computed at the last doStep for the new time (after the
+        # first doStep the outputs do not depend on the inputs)
+        self._held: Optional[ControllerOutput] = None
+        self._warned_period = False
+        #: warnings for the FMU to log (the slave empties it)
+        self.warnings: list = []
 
     # ------------------------------------------------------------------ inputs and time
     def set_input(self, name: str, i: int, value: float) -> None:
@@ -322,10 +398,41 @@ class ControllerCore:
         exactly: a master that accumulates ``t += h`` reaches ``T`` with a rounding error of a
         few ulps, and the law switches from the step to the posture hold at ``t > T``.
         """
-        t = self.time - self.t0
+        return self._snap(self.time - self.t0)
+
+    def _snap(self, t: float) -> float:
         if abs(t - self.controller.T) <= T_SNAP:
             return self.controller.T
         return t
+
+    def _limit(self, out: ControllerOutput) -> ControllerOutput:
+        """Clip the torques to ``tau_max[j]`` (where > 0); count the clipped joints."""
+        if self._tau_max is None:
+            self.saturated = 0
+            return out
+        tau = out.tau.tolist()
+        count = 0
+        for i, lim in enumerate(self._tau_max):
+            if lim > 0 and abs(tau[i]) > lim:
+                tau[i] = math.copysign(lim, tau[i])
+                count += 1
+        self.saturated = count
+        return out._replace(tau=np.array(tau)) if count else out
+
+    def _check_finite(self, out: ControllerOutput, t_abs: float) -> None:
+        finite = (all(map(math.isfinite, out.tau.tolist()))
+                  and all(map(math.isfinite, out.e.tolist()))
+                  and all(map(math.isfinite, out.xi.tolist())) and math.isfinite(out.V))
+        if finite:
+            return
+        bad = [f"tau[{i}]" for i, v in enumerate(out.tau, 2) if not math.isfinite(v)]
+        bad += [f"{k}[{i}]" for k in ("e", "xi") for i, v in
+                enumerate(getattr(out, k), 1) if not math.isfinite(v)]
+        if not math.isfinite(out.V):
+            bad.append("V")
+        raise ControllerStepError(
+            f"outputs {', '.join(bad)} are not finite at t = {t_abs!r} s for the "
+            f"inputs q = {self.q.tolist()}, qd = {self.qd.tolist()}")
 
     def advance(self, t: float, h: float) -> None:
         """doStep(t, h): move the controller's time to ``t + h`` (the inputs stay).
@@ -344,9 +451,38 @@ class ControllerCore:
             raise ControllerStepError(f"doStep at t = {t!r} s: the time must be finite and not "
                                       f"before the start time {self.t0!r} s")
         _check_inputs(self.q, self.qd, t)
+        if (self.law == LAW_LQR and not self._warned_period
+                and abs(h - self.sample_period) > 1e-9 * self.sample_period):
+            self._warned_period = True
+            self.warnings.append(
+                f"communication step h = {h!r} s differs from the parameter sample_period = "
+                f"{self.sample_period!r} s that the sampled-data LQR was designed for; running on "
+                f"(set sample_period to the master's step)")
+        held = None
+        if self.input_delay == 1:
+            # the torque applied over [t, t + h] is the output at t (at the start time: for the
+            # current inputs; later: the held output, which does not depend on them); the output
+            # at t + h is the law on the model's one-step prediction from the current inputs
+            applied = self.outputs()
+            tl = self.local_time()
+            ctrl = self.controller
+            try:
+                with np.errstate(all="ignore"):
+                    if self.law == LAW_LQR:
+                        qp, qdp = ctrl.predict(tl, self.q, self.qd, applied.tau)
+                    else:
+                        qp, qdp = taylor_predict(ctrl.chain, self.q, self.qd, applied.tau, h)
+                    t_next = self._snap(t + h - self.t0)
+                    held = self._limit(ctrl._evaluate(t_next, qp, qdp))
+            except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+                raise ControllerStepError(
+                    f"the delay-compensated law failed ({type(exc).__name__}: {exc}) at t = {t + h!r} s "
+                    f"for the inputs q = {self.q.tolist()}, qd = {self.qd.tolist()}") from None
+            self._check_finite(held, t + h)
         self.time = t + h
         self._out = None
         self._ref = None
+        self._held = held
 
     # ------------------------------------------------------------------ outputs
     def outputs(self) -> ControllerOutput:
@@ -359,6 +495,8 @@ class ControllerCore:
         ControllerStepError
             The law gives a non-finite output (e.g. for a huge input).
         """
+        if self._out is None and self._held is not None:
+            self._out = self._held                      # input_delay = 1: no feed-through
         if self._out is None:
             _check_inputs(self.q, self.qd, self.time)
             t = self.local_time()
@@ -378,19 +516,8 @@ class ControllerCore:
                 raise ControllerStepError(
                     f"the control law failed ({type(exc).__name__}: {exc}) at t = {self.time!r} s "
                     f"for the inputs q = {self.q.tolist()}, qd = {self.qd.tolist()}") from None
-            finite = (all(map(math.isfinite, out.tau.tolist()))
-                      and all(map(math.isfinite, out.e.tolist()))
-                      and all(map(math.isfinite, out.xi.tolist())) and math.isfinite(out.V))
-            bad = [] if finite else [f"tau[{i}]" for i, v in enumerate(out.tau, 2) if not math.isfinite(v)]
-            if not finite:
-                bad += [f"{k}[{i}]" for k in ("e", "xi") for i, v in
-                        enumerate(getattr(out, k), 1) if not math.isfinite(v)]
-                if not math.isfinite(out.V):
-                    bad.append("V")
-            if bad:
-                raise ControllerStepError(
-                    f"outputs {', '.join(bad)} are not finite at t = {self.time!r} s for the "
-                    f"inputs q = {self.q.tolist()}, qd = {self.qd.tolist()}")
+            self._check_finite(out, self.time)
+            out = self._limit(out)
             self._out = out
         return self._out
 
@@ -405,13 +532,44 @@ class ControllerCore:
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
-        """JSON-able snapshot: parameters, ``n``, ``t0``, time and inputs (exact floats)."""
+        """JSON-able snapshot: parameters, ``n``, ``t0``, time, inputs (exact floats) and, with
+        ``input_delay = 1``, the held output."""
         return {"params": dict(self.params), "n": self.n, "t0": self.t0, "time": self.time,
-                "q": [float(v) for v in self.q], "qd": [float(v) for v in self.qd]}
+                "q": [float(v) for v in self.q], "qd": [float(v) for v in self.qd],
+                "held": _out_to_json(self._held),
+                "warned_period": self._warned_period}
 
     @classmethod
     def from_state(cls, state: Mapping, cache: Optional[DesignCache] = None) -> "ControllerCore":
         """Rebuild from :meth:`get_state` (the design from ``cache`` or redesigned)."""
         core = cls(state["params"], state["n"], state["t0"], state["q"], state["qd"], cache)
         core.time = float(state["time"])
+        core._held = _out_from_json(state.get("held"))
+        core._warned_period = bool(state.get("warned_period", False))
+        if core._held is not None:
+            core._limit(core._held)
         return core
+
+
+def taylor_predict(chain: LinkChain, q, qd, tau, h: float):
+    """``(q, qd)`` one period ``h`` ahead with ``tau`` held: second-order Taylor step with the
+    model's accelerations (the Theorem 3 law's delay compensation)."""
+    q = np.asarray(q, dtype=float)
+    qd = np.asarray(qd, dtype=float)
+    qdd = chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float))
+    return q + h * qd + 0.5 * h * h * qdd, qd + h * qdd
+
+
+def _out_to_json(out):
+    if out is None:
+        return None
+    return {"tau": out.tau.tolist(), "e": out.e.tolist(), "xi": out.xi.tolist(), "V": float(out.V),
+            "q_ref": np.asarray(out.q_ref).tolist(), "qd_ref": np.asarray(out.qd_ref).tolist(),
+            "w": float(out.w), "phase": out.phase}
+
+
+def _out_from_json(d):
+    if d is None:
+        return None
+    return ControllerOutput(np.array(d["tau"]), np.array(d["e"]), np.array(d["xi"]), float(d["V"]),
+                            np.array(d["q_ref"]), np.array(d["qd_ref"]), float(d["w"]), d["phase"])

@@ -80,8 +80,10 @@ from scipy.linalg import expm
 from plant_fmu.integrate import step as plant_step
 
 from .controller import ControllerOutput, GAController, InputError
+from .reference import DesignError
 
-__all__ = ["LQRWeights", "SampledLQR", "error_jacobian", "inner_linearization", "plant_linearization"]
+__all__ = ["LQRWeights", "SampledLQR", "error_jacobian", "inner_linearization", "plant_linearization",
+           "riccati"]
 
 
 def _positive(name, value, unit):
@@ -276,6 +278,50 @@ def plant_linearization(D, IDq, IDqd):
     return A, B
 
 
+def riccati(A, B, c, Q, r, QN, a):
+    """Finite-horizon LQR with an affine term, single input.
+
+    Minimizes ``sum_k a_k (x_k^T Q x_k + r w_k^2) + x_N^T QN x_N`` subject to
+    ``x_{k+1} = A_k x_k + B_k w_k + c_k`` (``k = 0..N-1``) by the backward recursion of the
+    module docstring (item 4); the optimal input is ``w_k = -K_k x_k - kff_k``.
+
+    Parameters
+    ----------
+    A : ndarray (N, m, m)
+    B : ndarray (N, m)
+    c : ndarray (N, m)
+    Q, QN : ndarray (m, m)
+    r : float
+    a : ndarray (N,)
+        Weights of the running cost per period (``h_k / T``).
+
+    Returns
+    -------
+    K : ndarray (N, m)
+    kff : ndarray (N,)
+    P0 : ndarray (m, m)
+        The cost-to-go matrix at ``k = 0``.
+    """
+    N, m = B.shape
+    P = np.array(QN, dtype=float)
+    p = np.zeros(m)
+    K = np.empty((N, m))
+    kff = np.empty(N)
+    for k in range(N - 1, -1, -1):
+        Ak, Bk, ak = A[k], B[k], a[k]
+        PB = P @ Bk
+        s = ak * r + Bk @ PB
+        Kk = (PB @ Ak) / s
+        gv = P @ c[k] + p
+        kff[k] = (Bk @ gv) / s
+        Acl = Ak - np.outer(Bk, Kk)
+        P = ak * Q + Ak.T @ P @ Acl
+        P = 0.5 * (P + P.T)
+        p = Acl.T @ gv
+        K[k] = Kk
+    return K, kff, P
+
+
 class SampledLQR:
     """The sampled-data LQR outer law around a designed :class:`GAController`.
 
@@ -354,23 +400,15 @@ class SampledLQR:
         Ad = Phi + Gam @ Kx[:N]
         Bd = np.einsum("kij,kj->ki", Gam, Kw[:N])
         Q, r, QN = weights.matrices(n)
-        P = QN.copy()
-        p = np.zeros(2 * n)
-        K = np.empty((N, 2 * n))
-        kff = np.empty(N)
-        for k in range(N - 1, -1, -1):
-            Ak, Bk = Ad[k], Bd[k]
-            wk = (tg[k + 1] - tg[k]) / T             # running cost: time average over the step
-            PB = P @ Bk
-            s = wk * r + Bk @ PB
-            Kk = (PB @ Ak) / s
-            gv = P @ c[k] + p
-            kff[k] = (Bk @ gv) / s
-            Acl = Ak - np.outer(Bk, Kk)
-            P = wk * Q + Ak.T @ P @ Acl
-            P = 0.5 * (P + P.T)
-            p = Acl.T @ gv
-            K[k] = Kk
+        with np.errstate(all="ignore"):
+            K, kff, P = riccati(Ad, Bd, c, Q, r, QN, np.diff(tg) / T)
+        for name, arr in (("the one-sample map", Ad), ("the gains", K), ("the feedforward", kff)):
+            if not np.all(np.isfinite(arr)):
+                k = int(np.argmax(~np.isfinite(arr.reshape(arr.shape[0], -1)).any(axis=1)))
+                raise DesignError(
+                    f"sampled-data LQR design failed: {name} is not finite at t = {tg[k]:.4g} s (h = {h} s); "
+                    f"the model's inner loop is too stiff for this sample period (kp = {ctrl.kp:g}, "
+                    f"kd = {ctrl.kd:g}: need kd h and kp h^2 well below 1) or the weights are extreme")
         # the law runs in the error coordinates z = (e, rho, rhod): K_z = K_x P^{-1}, the same
         # linear problem (dz = P dx) with the nonlinear coordinates of the GA embedding
         Kz = np.empty_like(K)

@@ -357,6 +357,21 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
                 continue
             params[name].append((var, value))
 
+    # The sampled-data controller is designed for the master's step and ordering: a controller
+    # with the parameters sample_period (Real) and input_delay (Integer) gets the step size and 1
+    # under Jacobi ordering (the torque one step late), 0 otherwise, unless they are set explicitly.
+    for name, comp in comps.items():
+        if comp.spec.role != "controller":
+            continue
+        given = {var.name for var, _ in params[name]}
+        auto = (("sample_period", "Real", float(config.simulation.step_size)),
+                ("input_delay", "Integer", 1 if config.simulation.ordering == "jacobi" else 0))
+        for vname, vtype, value in auto:
+            var = comp.variables.get(vname)
+            if (var is not None and var.causality == "parameter" and var.type == vtype
+                    and vname not in given):
+                params[name].append((var, value))
+
     # Initialization sequence.
     init = config.initialization
     resolved = ResolvedSystem(config=config, components=comps, connections=conns, order=[], parameters=params,

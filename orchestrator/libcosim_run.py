@@ -200,8 +200,11 @@ def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None
             cfg = cfg.with_overrides(step_size=step_size, stop_time=stop_time)
     else:
         cfg = load_config(system)
-        if any(v is not None for v in (step_size, stop_time, parameters)):
-            cfg = cfg.with_overrides(step_size=step_size, stop_time=stop_time, parameters=parameters)
+        _check_ns(step_size if step_size is not None else cfg.simulation.step_size)
+        # libcosim's only algorithm is Jacobi: export the system for it (a sampled-data controller
+        # then gets input_delay = 1, see orchestrator.check)
+        cfg = cfg.with_overrides(step_size=step_size, stop_time=stop_time, parameters=parameters,
+                                 ordering="jacobi")
         tmpdir = tempfile.TemporaryDirectory(prefix="ga-walker-libcosim-")
         ssp = export_ssp(cfg, Path(tmpdir.name) / "system.ssp")
         cfg = config_from_ssp(ssp)
@@ -213,15 +216,21 @@ def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None
             tmpdir.cleanup()
 
 
+def _check_ns(h) -> int:
+    """``h`` in integer nanoseconds (libcosim's clock), or ConfigError."""
+    h_ns = round(h * 1e9)
+    if h_ns < 1 or abs(h_ns - h * 1e9) > 1e-6 * max(1.0, h * 1e9):
+        raise ConfigError(f"libcosim counts time in integer nanoseconds: step_size = {h!r} s is not a whole "
+                          "number of nanoseconds")
+    return h_ns
+
+
 def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, progress, CosimVariableType,
          CosimExecution, CosimLogLevel, log_output_level, CosimObserver, get_last_error_message):
     sys_ = resolve_system(cfg)
     sim = cfg.simulation
     t0, h, K = sim.start_time, sim.step_size, sim.n_steps
-    h_ns = round(h * 1e9)
-    if h_ns < 1 or abs(h_ns - h * 1e9) > 1e-6 * max(1.0, h * 1e9):
-        raise ConfigError(f"libcosim counts time in integer nanoseconds: step_size = {h!r} s is not a whole "
-                          "number of nanoseconds")
+    h_ns = _check_ns(h)
     levels = {"trace": CosimLogLevel.TRACE, "debug": CosimLogLevel.DEBUG, "info": CosimLogLevel.INFO,
               "warning": CosimLogLevel.WARNING, "error": CosimLogLevel.ERROR, "fatal": CosimLogLevel.FATAL}
     if log_level not in levels:

@@ -429,9 +429,11 @@ def test_B37_unwritable_output_folder(tmp_path):
 # ------------------------------------------------------------------ failures during a run
 
 def test_B38_divergence_during_a_run_keeps_the_results(tmp_path):
-    """Jacobi at h = 1 ms is unstable for the default gains: the plant refuses the step at 0.388 s."""
+    """The paper's Theorem 3 law without delay compensation is unstable under Jacobi at h = 1 ms: the
+    plant refuses the step at 0.388 s."""
     out = tmp_path / "out"
-    p = cli("run", "--ordering", "jacobi", "--out", out, "--no-plots", "-q")
+    p = cli("run", "--ordering", "jacobi", "--set", "controller.law=0", "--set", "controller.input_delay=0",
+            "--out", out, "--no-plots", "-q")
     assert p.returncode == 1, p.stderr
     assert "run stopped at t = 0.388 s" in p.stderr and "plant: fmi2DoStep failed" in p.stderr
     assert "diverged or became non-finite integrating from t = 0.388 s" in p.stderr

@@ -26,7 +26,7 @@ from fmu_driver import COMMON_PRELUDE, run_script
 from controller_fmu.build import (build_controller_fmu, controller_start_values,
                                   controller_variable_meta)
 from controller_fmu.closed_loop import simulate
-from controller_fmu.runtime import design_controller, parameter_kinds
+from controller_fmu.runtime import default_parameters, design_controller, parameter_kinds
 from controller_fmu.scenarios import SCENARIO_LINKS, generic_scenario
 from controller_fmu.scenarios import scenario as _scenario
 from plant_fmu.build import build_plant_fmu
@@ -119,7 +119,8 @@ def test_model_description_complete_and_valid(n, fmus):
                                                          for k in range(1, 5)]
                + ["V"] + [f"{v}[{i}]" for v in ("q_ref", "qd_ref") for i in range(1, n + 1)])
     params = list(parameter_kinds(n))
-    assert names == inputs + outputs + params
+    assert names == inputs + outputs + ["saturated"] + params
+    outputs = outputs + ["saturated"]             # Integer: clipped joints (depends on the inputs)
     assert "ga_joint" in params and "k0[2]" in params and "k0[1]" not in params
     meta = controller_variable_meta(n)
     units = {u.get("name"): u for u in root.find("UnitDefinitions")}
@@ -172,6 +173,7 @@ def test_model_description_complete_and_valid(n, fmus):
     all_inputs = " ".join(idx[k] for k in inputs)
     for o in outputs:
         assert deps[o] == ("" if o.startswith(("q_ref", "qd_ref")) else all_inputs), o
+    assert "sample_period" in params and "lqr_w" in params and f"tau_max[{n}]" in params
     init = {names[int(u.get("index")) - 1]: u.get("dependencies").split()
             for u in ms.find("InitialUnknowns").findall("Unknown")}
     assert list(init) == outputs
@@ -189,7 +191,7 @@ def test_feedthrough_outputs_at_t_k_for_the_inputs_set_at_t_k(fmus, tmp_path):
     readable right after initialization and depend on the time only."""
     n, h = 4, 0.004
     sc = scenario(n)
-    ctrl = sc.controller()
+    ctrl = design_controller(default_parameters(n), n)   # the FMU's default law (sampled-data LQR)
     q0, qd0 = sc.initial_state(ctrl)
     q1 = q0 + np.array([0.01, -0.02, 0.03, -0.01])
     qd1 = qd0 + np.array([0.1, 0.2, -0.1, 0.3])
@@ -233,7 +235,8 @@ def test_parameters_set_at_initialization_are_the_design(fmus, tmp_path):
     n = 4
     params = {"m[1]": 2.3, "lc[3]": 0.27, "g": 9.7, "theta": 24.0, "kp": 1200.0, "kd": 70.0,
               "k0[2]": -0.12, "b[4]": 0.18, "pole[2]": -1.5, "q1_end": -0.21, "T": 0.52,
-              "hold_kp": 900.0, "hold_kd": 50.0, "k0[3]": 123.0}   # k0[3]: GA joint, ignored
+              "hold_kp": 900.0, "hold_kd": 50.0, "k0[3]": 123.0,   # k0[3]: GA joint, ignored
+              "law": 0}                                           # the paper's Theorem 3
     sc = scenario(n)
     chain_p = LinkChain.default(n).parameters()
     chain_p["m"][0], chain_p["lc"][2], chain_p["g"] = 2.3, 0.27, 9.7
@@ -260,9 +263,9 @@ def test_parameters_set_at_initialization_are_the_design(fmus, tmp_path):
 @pytest.mark.parametrize("n", [4, 2, 3, 5, 10])
 def test_controller_fmu_drives_plant_fmu(n, fmus, tmp_path):
     """Plain fmpy Gauss-Seidel loop at h = 1 ms from q_ref(0) + the default perturbation:
-    the FMU pair equals the library's sample-and-hold loop to 1e-9 rad, and the step completes
-    with V(T) <= 1e-2 V(0) and |q - q_ref|(T) <= 0.03 rad (issue 3's limits for the default
-    scenario n = 4; measured for n = 2, 3, 5 and the segmented 10-link too)."""
+    the FMU pair (default law: the sampled-data LQR) equals the library's sample-and-hold loop to
+    1e-9 rad, and the step ends within 5 mrad of the reference (n = 2..5; 0.03 rad for the
+    10-link)."""
     h = 1e-3
     sc = scenario(n)
     T = sc.step.T
@@ -280,7 +283,7 @@ def test_controller_fmu_drives_plant_fmu(n, fmus, tmp_path):
     q_ref = rows[:, o + n + 8: o + 2 * n + 8]
     assert np.allclose(t, np.arange(steps + 1) * h, atol=1e-12)
 
-    ctrl = sc.controller()
+    ctrl = design_controller(default_parameters(n), n)   # the FMU's default law (sampled-data LQR)
     q0, qd0 = sc.initial_state(ctrl)
     assert np.array_equal(q[0], q0) and np.array_equal(qd[0], qd0)
     lib = simulate(ctrl, sc.chain(), q0, qd0, T, h=h)
@@ -294,9 +297,9 @@ def test_controller_fmu_drives_plant_fmu(n, fmus, tmp_path):
           f"q {dev_q:.2e} rad, tau {dev_tau:.2e} N.m, V {dev_V:.2e}")
     assert dev_q <= 1e-9
     assert dev_tau <= 1e-6 * max(1.0, float(np.max(np.abs(lib.tau))))
-    # issue 3's limits for the default scenario; the other scenarios meet them too
-    assert V[-1] <= 1e-2 * V[0]
-    assert np.all(err_T <= 0.03)
+    # the default law (sampled-data LQR) ends the step on the reference: issue 10's 5 mrad at T
+    # (issue 3's limit for the paper's law was 0.03 rad, with V(T) <= 1e-2 V(0))
+    assert np.all(err_T <= (5e-3 if n <= 5 else 0.03)), err_T
 
 
 # --------------------------------------------------------------------------- bad input
@@ -552,7 +555,7 @@ def test_controller_fmus_from_different_code_versions_run_their_own_code(tmp_pat
     cur_fmu = build_controller_fmu(4, tmp_path / "cur4.fmu")
     assert build_id_of(alt_fmu) != build_id_of(cur_fmu)
     sc = scenario(4)
-    ctrl = sc.controller()
+    ctrl = design_controller(default_parameters(4), 4)
     q, qd = sc.initial_state(ctrl)
     res = run_driver(f"""
         a = Inst({str(alt_fmu)!r}, "alt"); c = Inst({str(cur_fmu)!r}, "cur")
@@ -607,8 +610,8 @@ def test_integer_and_boolean_parameters(fmus, tmp_path):
     q, qd = sc.initial_state(b)
     res = run_driver(f"""
         out = []
-        for name, params in (("a", {{"ga_joint": 2, "k0[3]": math.pi, "b[3]": 0.0}}),
-                             ("b", {{"theta_from_proof": True}})):
+        for name, params in (("a", {{"ga_joint": 2, "k0[3]": math.pi, "b[3]": 0.0, "law": 0}}),
+                             ("b", {{"theta_from_proof": True, "law": 0}})):
             c = Inst({str(fmus[4])!r}, name, params=params)
             c.set(dict(zip(c.names("q", "qd"), {(q.tolist() + qd.tolist())!r})))
             out.append([ctrl_outputs(c), c.fmu.getInteger([c.vr["ga_joint"]]),

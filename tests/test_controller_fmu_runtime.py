@@ -16,6 +16,7 @@ from controller_fmu.build import controller_start_values
 from controller_fmu.runtime import (T_SNAP, ControllerCore, ControllerStepError, DesignCache,
                                     DesignError, InputError, ParameterError, default_parameters,
                                     design_controller, parameter_kinds, validate_parameters)
+from controller_fmu.sampled import LQRWeights, SampledLQR
 from controller_fmu.scenarios import scenario
 
 
@@ -37,9 +38,20 @@ def test_defaults_are_the_scenario(n):
     assert (p["theta"], p["kp"], p["kd"], p["hold_kp"], p["hold_kd"]) == (
         sc.theta, sc.kp, sc.kd, sc.kp, sc.kd)
     assert p["theta_from_proof"] is False
+    # the default law: the sampled-data LQR for h = 1 ms, no delay, default weights, no limits
+    assert (p["law"], p["sample_period"], p["input_delay"]) == (1, 1e-3, 0)
+    w = LQRWeights()
+    assert all(p[f"lqr_angle[{i}]"] == w.angle and p[f"lqr_rate[{i}]"] == w.rate for i in range(1, n + 1))
+    assert (p["lqr_w"], p["lqr_terminal"]) == (w.w_scale, w.terminal)
+    assert all(p[f"tau_max[{j}]"] == 0.0 for j in range(2, n + 1))
     # the design from the flat parameters is the scenario's controller, output for output
-    a, b = design_controller(p, n), sc.controller()
+    a, b = design_controller(p, n), SampledLQR(sc.controller(), 1e-3)
     q, qd = sc.initial_state(b)
+    for t in (0.0, 0.17, sc.step.T, 0.8):
+        oa, ob = a.evaluate(t, q, qd), b.evaluate(t, q, qd)
+        assert np.array_equal(oa.tau, ob.tau) and oa.V == ob.V
+    # law = 0: the scenario's Theorem 3 controller itself
+    a, b = design_controller(dict(p, law=0), n), sc.controller()
     for t in (0.0, 0.17, sc.step.T, 0.8):
         oa, ob = a.evaluate(t, q, qd), b.evaluate(t, q, qd)
         assert np.array_equal(oa.tau, ob.tau) and oa.V == ob.V

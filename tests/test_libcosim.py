@@ -66,10 +66,11 @@ def q_matrix(r, n=4, base="q"):
 
 @pytest.fixture(scope="module")
 def h1ms(tmp_path_factory):
-    """The default scenario (h = 1 ms): export, our Jacobi run of the .ssp, libcosim's run of it."""
+    """The default scenario (h = 1 ms): export for Jacobi (the controller's input_delay = 1), our Jacobi
+    run, libcosim's run of the .ssp."""
     d = tmp_path_factory.mktemp("h1ms")
     ssp = d / "default.ssp"
-    p = run(["-m", "orchestrator", "export-ssp", "--output", ssp])
+    p = run(["-m", "orchestrator", "export-ssp", "--ordering", "jacobi", "--output", ssp])
     assert p.returncode == 0, p.stderr
     ours = run(["-m", "orchestrator", "run", "--ordering", "jacobi", "--out", d / "ours", "--no-plots", "-q"])
     cosim = run(["-m", "orchestrator.libcosim_run", ssp, "--out", d / "cosim", "--no-plots", "-q"])
@@ -78,25 +79,23 @@ def h1ms(tmp_path_factory):
 
 @needs_libcosim
 def test_default_scenario_h1ms_libcosim_equals_our_jacobi(h1ms):
+    """libcosim (Jacobi only) runs the default system at h = 1 ms and tracks: the sampled-data LQR with its
+    one-step delay compensation ends the step within 5 mrad of the reference (issue 10), and libcosim's run
+    equals our Jacobi master's to 1e-9 rad."""
     d, ssp, ours, cosim = h1ms
-    # both masters hit the same divergence of the Jacobi loop, at the same step
-    assert ours.returncode == 1 and cosim.returncode == 1, ours.stderr[-2000:] + cosim.stderr[-2000:]
-    for p in (ours, cosim):
-        assert "diverged or became non-finite" in p.stderr and "t = 0.388" in p.stderr, p.stderr[-2000:]
+    assert ours.returncode == 0 and cosim.returncode == 0, ours.stderr[-2000:] + cosim.stderr[-2000:]
     a, b = read_csv(d / "ours" / "results.csv"), read_csv(d / "cosim" / "results.csv")
     assert a.dtype.names == b.dtype.names
-    assert len(a) == len(b) == 389                      # t = 0 .. 0.388 s, the last good point
+    assert len(a) == len(b) == 501
     np.testing.assert_allclose(a["time"], b["time"], rtol=0, atol=1e-15)
     dq = np.max(np.abs(q_matrix(a) - q_matrix(b)), axis=1)
-    tau = np.max(np.abs(np.array([a[f"tau[{i}]"] for i in range(2, 5)])), axis=0)
-    print(f"h = 1 ms: max |q_libcosim - q_ours| = {dq[:-1].max():.3e} rad over t = 0..0.387 s "
-          f"(|tau| up to {tau[:-1].max():.3g} N.m), {dq[-1]:.3e} rad at 0.388 s (after |tau| = {tau[-2]:.3g})")
+    err_T = np.max(np.abs(q_matrix(b)[-1] - q_matrix(b, base="q_ref")[-1]))
+    tau = max(np.max(np.abs(b[f"tau[{i}]"])) for i in range(2, 5))
+    print(f"h = 1 ms: max |q_libcosim - q_ours| = {dq.max():.3e} rad; libcosim: max |q - q_ref| at T = "
+          f"{err_T:.3e} rad, peak |tau| = {tau:.1f} N.m")
     assert dq[0] == 0.0                                 # the same start (exported initialization)
-    assert np.all(dq[:-1] <= 1e-9)
-    # the last point follows a step with |tau| ~ 6e7 N.m (qd ~ 5e4 rad/s): the ulp differences of h
-    # are amplified there; relative to the (blown-up) state they are still tiny
-    assert tau[-2] > 1e7
-    assert dq[-1] <= 1e-6 * np.max(np.abs(q_matrix(a)[-1]))
+    assert np.all(dq <= 1e-9)
+    assert err_T <= 5e-3 and tau <= 100.0
 
 
 @needs_libcosim
@@ -147,25 +146,31 @@ CONTROLLER_REPLAY = textwrap.dedent("""
     path, rec = sys.argv[1], json.loads(sys.argv[2])
     md = fmpy.read_model_description(path)
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    f = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path), modelIdentifier=md.coSimulation.modelIdentifier,
-                  instanceName="c")
-    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()
-    names = [f"q[{i}]" for i in range(1, 5)] + [f"qd[{i}]" for i in range(1, 5)]
-    taus = [vr[f"tau[{i}]"] for i in range(2, 5)]
-    f.setReal([vr[n] for n in names], rec["x0"])
-    out = {"tau0": f.getReal(taus)}
-    f.doStep(0.0, rec["h"])
-    out["tau1_jacobi"] = f.getReal(taus)                 # inputs still q(t0)
-    f.setReal([vr[n] for n in names], rec["x1"])
-    out["tau1_gs"] = f.getReal(taus)                     # inputs q(t1): what Gauss-Seidel would use
-    f.terminate(); f.freeInstance()
+    out = {}
+    for delay in (1, 0):
+        f = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=f"c{delay}")
+        f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode()
+        f.setInteger([vr["input_delay"]], [delay])
+        f.exitInitializationMode()
+        names = [f"q[{i}]" for i in range(1, 5)] + [f"qd[{i}]" for i in range(1, 5)]
+        taus = [vr[f"tau[{i}]"] for i in range(2, 5)]
+        f.setReal([vr[n] for n in names], rec["x0"])
+        out[f"tau0_{delay}"] = f.getReal(taus)
+        f.doStep(0.0, rec["h"])
+        out[f"tau1_{delay}"] = f.getReal(taus)            # inputs still q(t0)
+        f.setReal([vr[n] for n in names], rec["x1"])
+        out[f"tau1_{delay}_after_set"] = f.getReal(taus)  # inputs q(t1): what Gauss-Seidel would see
+        f.terminate(); f.freeInstance()
     print(json.dumps(out), flush=True)
 """)
 
 
 @needs_libcosim
 def test_libcosim_ordering_is_jacobi_with_a_consistent_start(h1ms):
-    """libcosim's tau at t0 is tau(t0, q(t0)); at t1 it is tau(t1, q(t0)) (one step late), not tau(t1, q(t1))."""
+    """libcosim's tau at t0 is tau(t0, q(t0)); at t1 the controller (input_delay = 1, exported for Jacobi)
+    gives the law on its one-step prediction from q(t0) and tau(t0): the replay through fmpy gives the same,
+    the output no longer depends on the inputs set at t1, and it differs from the uncompensated tau(t1, q(t0))."""
     d, ssp, ours, cosim = h1ms
     b = read_csv(d / "cosim" / "results.csv")
     with zipfile.ZipFile(ssp) as zf:
@@ -176,9 +181,12 @@ def test_libcosim_ordering_is_jacobi_with_a_consistent_start(h1ms):
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout.strip().splitlines()[-1])
     tau = lambda k: np.array([b[f"tau[{i}]"][k] for i in range(2, 5)])
-    np.testing.assert_allclose(tau(0), out["tau0"], rtol=1e-12, atol=1e-9)
-    np.testing.assert_allclose(tau(1), out["tau1_jacobi"], rtol=1e-12, atol=1e-9)
-    assert np.max(np.abs(tau(1) - np.array(out["tau1_gs"]))) > 1.0   # N.m: Gauss-Seidel is visibly different
+    np.testing.assert_allclose(tau(0), out["tau0_1"], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(tau(0), out["tau0_0"], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(tau(1), out["tau1_1"], rtol=1e-12, atol=1e-9)
+    assert out["tau1_1_after_set"] == out["tau1_1"]          # no feed-through after the first step
+    assert np.max(np.abs(tau(1) - np.array(out["tau1_0"]))) > 0.1    # N.m: the compensation acts
+    assert np.max(np.abs(np.array(out["tau1_0_after_set"]) - np.array(out["tau1_0"]))) > 1.0
 
 
 # ----------------------------------------------------------------------------- a native (C) host
@@ -245,8 +253,9 @@ GUARD_RUN = textwrap.dedent("""
     from orchestrator import simulate
     from orchestrator.libcosim_run import run_libcosim
     out = {}
-    for name, fn in (("ours", lambda: simulate(ordering="jacobi", parameters={"controller.kp": 1e12}, plots=False)),
-                     ("cosim", lambda: run_libcosim(None, parameters={"controller.kp": 1e12}, echo_log=False))):
+    par = {"controller.kp": 1e12, "controller.law": 0}   # the paper's law with an absurd knee gain
+    for name, fn in (("ours", lambda: simulate(ordering="jacobi", parameters=par, plots=False)),
+                     ("cosim", lambda: run_libcosim(None, parameters=par, echo_log=False))):
         r = fn()
         out[name] = {"status": r.status, "message": r.message, "t_stop": r.t_stop, "time": r.time.tolist(),
                      "y2": r["y[2]"].tolist()}

@@ -50,8 +50,9 @@ def test_default_scenario_tracking_numbers(default_run):
     v_ratio = r["V"][-1] / r["V"][0]
     q_err = np.array([r[f"q[{i}]"][-1] - r[f"q_ref[{i}]"][-1] for i in range(1, 5)])
     print(f"default scenario: V(T)/V(0) = {v_ratio:.3e}, q - q_ref at T = {q_err}")
-    assert v_ratio <= 1e-2
-    assert np.max(np.abs(q_err)) <= 0.03
+    # the default law (sampled-data LQR): issue 10's 5 mrad at T (the paper's law: 0.021 rad)
+    assert np.max(np.abs(q_err)) <= 5e-3
+    assert max(np.max(np.abs(r[f"tau[{i}]"])) for i in range(2, 5)) <= 100.0
     # the plant started from the controller's reference plus the default perturbation
     pert = [0.005, 0.005, -0.005, 0.005]
     for i in range(4):

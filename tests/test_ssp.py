@@ -256,7 +256,8 @@ def test_edited_ssp_parameters_apply_to_our_run_as_to_libcosim(default_ssp, tmp_
     from orchestrator.config import load_config
     edited = _edit_ssd(default_ssp, tmp_path / "theta22.ssp", lambda t: _add_controller_parameter(t, "theta", 22.0))
     cfg = load_config(edited)
-    assert cfg.components["controller"].parameters == {"theta": 22.0}
+    # (the export wrote the sampled-data controller's sample_period and input_delay for its master)
+    assert cfg.components["controller"].parameters == {"theta": 22.0, "sample_period": 1e-3, "input_delay": 0}
     # the exported plant start is not taken as a parameter: the initialization sequence recomputes it
     assert not any(k.startswith(("q_start", "qd_start")) for k in cfg.components["plant"].parameters)
     bad = _edit_ssd(default_ssp, tmp_path / "thetta.ssp", lambda t: _add_controller_parameter(t, "thetta", 22.0))
