@@ -142,7 +142,7 @@ def _metrics(res, n: int) -> dict:
     import numpy as np
     out = {"status": "ok" if res.status == 0 else ("guard" if res.status == 1 else "failed"),
            "message": " ".join(str(res.message).split()), "t_end": float(res.time[-1]) if len(res.time) else None,
-           "err_T": None, "err_run": None, "tau_peak": None, "saturated": None}
+           "err_T": None, "err_run": None, "tau_peak": None, "saturated": None, "foot_min": None}
     t = np.asarray(res.time)
     if len(t):
         taus = [np.asarray(res[f"tau[{j}]"], float) for j in range(2, n + 1) if f"tau[{j}]" in res]
@@ -156,6 +156,11 @@ def _metrics(res, n: int) -> dict:
                 out["err_T"] = float(np.max(np.abs(err[:, k])))
         if "saturated" in res:
             out["saturated"] = int(np.nanmax(res["saturated"]))
+        try:
+            from orchestrator.results import summarize
+            out["foot_min"] = summarize(res).get("min_foot_height")
+        except Exception:  # a summary that cannot be made leaves the column empty
+            pass
     return out
 
 
@@ -254,7 +259,7 @@ def _f(x, fmt):
 
 
 HEADER = (f"{'group':<10s} {'master':<12s} {'n':>2s} {'h[ms]':>5s} {'ordering':<12s} {'model':<7s} {'law':>3s} "
-          f"{'status':<10s} {'|q-q_ref|@T':>11s} {'run max':>8s} {'max|tau|':>9s} {'wall[s]':>7s}  target")
+          f"{'status':<10s} {'|q-q_ref|@T':>11s} {'run max':>8s} {'max|tau|':>9s} {'foot':>6s} {'wall[s]':>7s}  target")
 
 
 def fmt_row(row: dict) -> str:
@@ -264,7 +269,7 @@ def fmt_row(row: dict) -> str:
     return (f"{row['group']:<10s} {row['master']:<12s} {row['n']:>2d} {row['h'] * 1e3:>5g} {row['ordering']:<12s} "
             f"{row['error']:<7s} {row['law']:>3d} {status:<10s} {_f(row['err_T'], '{:11.2e}'):>11s} "
             f"{_f(row['err_run'], '{:8.3f}'):>8s} "
-            f"{_tau(row['tau_peak'])} {row['wall']:7.2f}  {row['verdict']}")
+            f"{_tau(row['tau_peak'])} {_f(row.get('foot_min'), '{:+.3f}'):>6s} {row['wall']:7.2f}  {row['verdict']}")
 
 
 def _tau(x):
@@ -345,8 +350,9 @@ def main(argv=None) -> int:
                                         "no [initialization.perturbation] (starts on the reference)"))
     print()
     print("columns: |q-q_ref|@T = max over joints at t = 0.5 s [rad]; run max = max over joints and the whole "
-          "run [rad]; max|tau| = peak |tau[j]| over the run [N.m]; wall = the whole simulate() call [s] "
-          "(load, design, stepping)")
+          "run [rad]; max|tau| = peak |tau[j]| over the run [N.m]; "
+          "foot = lowest swing foot y[N] on (0.05 T, 0.95 T) [m] (the summary's min_foot_height; "
+          "not a target); wall = the whole simulate() call [s] (load, design, stepping)")
     print(HEADER)
     sys.stdout.flush()
 
@@ -416,7 +422,7 @@ def main(argv=None) -> int:
                   f"{r['error']}, law {r['law']}] {r['status']}: {msg}")
     if args.csv:
         fields = ["group", "master", "n", "h", "ordering", "error", "law", "pert", "status", "t_end", "err_T",
-                  "err_run", "tau_peak", "saturated", "wall", "verdict", "message"]
+                  "err_run", "tau_peak", "saturated", "foot_min", "wall", "verdict", "message"]
         with open(args.csv, "w", newline="", encoding="utf-8") as f:
             w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             w.writeheader()
