@@ -20,8 +20,8 @@ Prints, from one run on one machine:
     repetitions; median microseconds per call and the ratio LQR / Theorem 3 measured in the
     same run.  Target: the LQR law's cost at or below today's ~35 us (ratio close to 1).
 
-``--busy-core`` keeps one core busy during part (a) (a child process spinning), to reproduce what
-a loaded shared machine does to the design.  Nothing is asserted (the machine is shared): the
+``--busy-cores K`` keeps K cores busy during part (a) (K child processes spinning), to reproduce
+what a loaded shared machine does to the design.  Nothing is asserted (the machine is shared): the
 figures are printed.
 """
 from __future__ import annotations
@@ -163,9 +163,9 @@ def main(argv=None) -> int:
     ap.add_argument("--links", type=int, nargs="+", default=[4, 10], help="n for the design times (default 4 10)")
     ap.add_argument("--cost-links", type=int, nargs="+", default=[4, 10],
                     help="n for the per-step cost (default 4 10)")
-    ap.add_argument("--busy-core", action="store_true",
-                    help="keep one core busy (a child process spinning in a Python loop) during part (a), "
-                         "to reproduce a loaded machine")
+    ap.add_argument("--busy-cores", type=int, default=0, metavar="K",
+                    help="keep K cores busy (K child processes spinning in a Python loop) during part (a), "
+                         "to reproduce a loaded machine (default 0)")
     ap.add_argument("--no-blas-compare", action="store_true",
                     help="skip the child process with single-threaded BLAS for part (a)")
     ap.add_argument("--blas-threads", type=int, help="set the BLAS thread variables before numpy is imported")
@@ -181,16 +181,16 @@ def main(argv=None) -> int:
     print("machine:\n  " + _machine().replace("\n", "\n  "))
     print(f"command: python benchmarks/bench_lqr.py {' '.join(argv if argv is not None else sys.argv[1:])}")
     print()
-    hog = None
-    if args.busy_core:
-        hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(max(0, args.busy_cores))]
+    if hogs:
         time.sleep(0.5)
-        print(f"part (a) with one core kept busy (child process {hog.pid} spinning)")
+        print(f"part (a) with {len(hogs)} core(s) kept busy (child processes "
+              f"{', '.join(str(h.pid) for h in hogs)} spinning)")
     try:
         here = design_times(args.links, args.repeat)
         single = None if args.no_blas_compare else _design_child(args.links, args.repeat, 1)
     finally:
-        if hog is not None:
+        for hog in hogs:
             hog.kill()
             hog.wait()
     env_label = ",".join(f"{k}={os.environ[k]}" for k in BLAS_VARS if k in os.environ) or "BLAS default threads"
@@ -231,10 +231,13 @@ def main(argv=None) -> int:
         print(f"  of which the outer law SampledLQR.__call__ alone:   {c['outer_us']:.1f} us/call")
         print(f"  ratio LQR / Theorem 3: {c['ratio_of_medians']:.2f} (of the medians), "
               f"{c['median_ratio']:.2f} (median of the per-sweep ratios)")
-        tgt = 35.0
-        print(f"  target: LQR law <= ~{tgt:g} us/call (ratio ~1): "
-              f"{'pass' if c['lqr'] * 1e6 <= tgt else 'FAIL'} ({c['lqr'] * 1e6:.1f} us, ratio "
-              f"{c['ratio_of_medians']:.2f})")
+        if n == 4:
+            tgt = 35.0
+            print(f"  target (n = 4): LQR law <= ~{tgt:g} us/call, ratio ~1: "
+                  f"{'pass' if c['lqr'] * 1e6 <= tgt else 'FAIL'} ({c['lqr'] * 1e6:.1f} us, ratio "
+                  f"{c['ratio_of_medians']:.2f})")
+        else:
+            print(f"  (no absolute target for n = {n}; ratio {c['ratio_of_medians']:.2f})")
     return 0
 
 

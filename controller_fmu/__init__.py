@@ -9,6 +9,7 @@ The library (no pythonfmu import) implements the paper's method for any n >= 2 a
 * :mod:`.reference` -- the pseudo-passive step (55) (:class:`StepSpec`, :func:`design_reference`).
 * :mod:`.tracking` -- Theorem 3 (mu's, gains, Lyapunov function).
 * :mod:`.controller` -- :class:`GAController`, the n-link law of Theorem 1.
+* :mod:`.sampled` -- :class:`SampledLQR`, the sampled-data LQR outer law (the FMU's default).
 * :mod:`.closed_loop` -- :func:`simulate` (sample-and-hold or continuous time).
 * :mod:`.scenarios` -- the default 4-link scenario and scenarios for n = 2, 3, 5.
 """
@@ -19,13 +20,14 @@ from .coordinates import GACoordinates
 from .ga import GeneralizedAcrobot
 from .linearization import InverseMapError, PartialLinearization
 from .reference import DesignError, NoBracketError, StepSpec
+from .sampled import LQRWeights, SampledLQR
 from .scenarios import Scenario, default_scenario, scenario
 from .tracking import TrackingGains, design_gains
 
 __all__ = [
     "ConstraintError", "ControllerOutput", "DesignError", "DesignReport", "FunctionConstraint",
-    "GACoordinates", "GAController", "GeneralizedAcrobot", "InputError", "InverseMapError",
-    "NoBracketError", "PartialLinearization", "Poly63", "Scenario", "SimulationResult",
+    "GACoordinates", "GAController", "GeneralizedAcrobot", "InputError", "InverseMapError", "LQRWeights",
+    "NoBracketError", "PartialLinearization", "Poly63", "SampledLQR", "Scenario", "SimulationResult",
     "StepSpec", "TrackingGains", "default_scenario", "design_gains", "perturbed_initial_state",
     "scenario", "simulate",
 ]

@@ -361,3 +361,19 @@ def test_fmus_track_under_jacobi_with_model_error(h, scale, tmp_path):
     print(f"h = {h}, scale {scale}: max |q - q_ref| at T = {err:.3e} rad, peak |tau| = {peak:.1f} N.m")
     assert r["time"][-1] == pytest.approx(0.5, abs=1e-12)
     assert err <= 5e-3 and peak <= 100.0
+
+
+def test_paper_example_configuration_reproduces_the_theorem3_numbers(tmp_path):
+    """examples/paper_theorem3.toml (law = 0) through the FMUs is the library's Theorem 3 loop, with the
+    numbers measured before the LQR became the default (README: V(T)/V(0) = 3.76e-3, 0.0207 rad)."""
+    from pathlib import Path
+    example = Path(__file__).resolve().parents[1] / "examples" / "paper_theorem3.toml"
+    r, summary = _run([str(example)], tmp_path, "paper")
+    sc = scenario(4)
+    ctrl = sc.controller()
+    q0, qd0 = sc.initial_state(ctrl)
+    lib = simulate(ctrl, ctrl.chain, q0, qd0, 0.5, 1e-3)
+    q = np.array([r[f"q[{i}]"] for i in range(1, 5)]).T
+    assert q.shape == lib.q.shape and np.abs(q - lib.q).max() <= 1e-12
+    assert summary["summary"]["V_ratio"] == pytest.approx(3.76e-3, rel=2e-3)
+    assert summary["summary"]["max_abs_q_err_final"] == pytest.approx(0.0207, rel=2e-3)
