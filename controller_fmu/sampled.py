@@ -402,11 +402,12 @@ class SampledLQR:
         Q, r, QN = weights.matrices(n)
         with np.errstate(all="ignore"):
             K, kff, P = riccati(Ad, Bd, c, Q, r, QN, np.diff(tg) / T)
-        for name, arr in (("the one-sample map", Ad), ("the gains", K), ("the feedforward", kff)):
+        for name, arr in (("the one-sample map is", Ad), ("the feedback gains are", K),
+                          ("the feedforward is", kff)):
             if not np.all(np.isfinite(arr)):
                 k = int(np.argmax(~np.isfinite(arr.reshape(arr.shape[0], -1)).any(axis=1)))
                 raise DesignError(
-                    f"sampled-data LQR design failed: {name} is not finite at t = {tg[k]:.4g} s (h = {h} s); "
+                    f"sampled-data LQR design failed: {name} not finite at t = {tg[k]:.4g} s (h = {h} s); "
                     f"the model's inner loop is too stiff for this sample period (kp = {ctrl.kp:g}, "
                     f"kd = {ctrl.kd:g}: need kd h and kp h^2 well below 1) or the weights are extreme")
         # the law runs in the error coordinates z = (e, rho, rhod): K_z = K_x P^{-1}, the same

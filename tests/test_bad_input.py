@@ -271,6 +271,25 @@ def test_B14_B20_controller_design_refused(fmus, tmp_path, params, words):
     said(res, words)
 
 
+@pytest.mark.parametrize("params,words", [
+    ({"lqr_w": -5.0}, "invalid parameter at initialization: parameter lqr_w = -5.0 N.m/s2 must be > 0"),
+    ({"lqr_angle[2]": float("nan")}, "parameter lqr_angle[2] = nan rad must be finite"),
+    ({"tau_max[3]": -10.0}, "parameter tau_max[3] = -10.0 N.m must be >= 0 (0: no limit)"),
+    ({"input_delay": 2}, "parameter input_delay = 2 must be 0 or 1"),
+    ({"kp": 1e12}, "sampled-data LQR design failed: the feedback gains are not finite"),
+], ids=["B44_negative_lqr_weight", "B45_nan_lqr_weight", "B46_negative_torque_limit", "B47_input_delay_2",
+        "B48_lqr_design_not_finite"])
+def test_B44_B48_sampled_lqr_parameters_refused(fmus, tmp_path, params, words):
+    res = drive(f"""
+        c = Inst({fmus['controller']!r}, "controller")
+        c.set({params!r})
+        attempt("init", c.init)
+        finish(c)
+    """, tmp_path)
+    assert "fatal" in failed(res, "init")
+    said(res, words)
+
+
 # ------------------------------------------------------------------------------ N below 2
 
 @pytest.mark.parametrize("module", ["plant_fmu", "controller_fmu"])

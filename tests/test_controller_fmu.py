@@ -625,3 +625,30 @@ def test_integer_and_boolean_parameters(fmus, tmp_path):
         assert got == o.tau.tolist() + o.e.tolist() + o.xi.tolist() + [o.V] + \
             o.q_ref.tolist() + o.qd_ref.tolist()
     assert b.theta > 300
+
+
+def test_sampled_lqr_parameters_through_fmpy(fmus, tmp_path):
+    """Through fmpy with logging off: a master step that differs from sample_period gives exactly one
+    warning naming both values (and the run goes on); tau_max clips the torque and `saturated` counts the
+    clipped joints; the outputs equal the library's design for the same parameters."""
+    from controller_fmu.runtime import ControllerCore
+    n = 4
+    sc = scenario(n)
+    q, qd = sc.initial_state(design_controller(default_parameters(n), n), 2.0)
+    res = run_driver(f"""
+        c = Inst({str(fmus[n])!r}, "c", params={{"tau_max[3]": 5.0, "sample_period": 1e-3}})
+        c.set(dict(zip(c.names("q", "qd"), {(q.tolist() + qd.tolist())!r})))
+        tau0 = c.get(c.names("tau")); sat0 = c.fmu.getInteger([c.vr["saturated"]])
+        for k in range(3):
+            c.do_step(2e-3)
+        tau3 = c.get(c.names("tau")); sat3 = c.fmu.getInteger([c.vr["saturated"]])
+        done([tau0, sat0, tau3, sat3, c.msgs, c.t])
+    """, tmp_path)
+    tau0, sat0, tau3, sat3, msgs, t = res
+    core = ControllerCore(dict(default_parameters(n), **{"tau_max[3]": 5.0}), n, q=q, qd=qd)
+    assert tau0 == core.outputs().tau.tolist() and sat0 == [core.saturated] == [1]
+    assert abs(tau0[1]) == 5.0
+    warnings = [m for m in msgs if m[0] == 1]
+    assert len(warnings) == 1, msgs
+    assert "communication step h = 0.002 s differs from the parameter sample_period = 0.001 s" in warnings[0][2]
+    assert t == pytest.approx(6e-3) and all(math.isfinite(v) for v in tau3) and sat3[0] in (0, 1)
