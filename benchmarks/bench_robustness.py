@@ -331,9 +331,18 @@ def main(argv=None) -> int:
     tmp = tempfile.TemporaryDirectory(prefix="bench-robustness-")
     systems = Systems(Path(tmp.name))
     t_build = time.perf_counter()
-    for n in sorted({4, *args.links}):
-        systems.fmu("plant", n)
-        systems.fmu("controller", n)
+    for attempt in range(4):
+        # the sources may change while the FMUs are built: snapshot again until every FMU of a kind
+        # is of one source version (the hash at the end of the cached name)
+        systems.fmus.clear()
+        for n in sorted({4, *args.links}):
+            systems.fmu("plant", n)
+            systems.fmu("controller", n)
+        versions = {kind: {p.stem.rsplit("-", 1)[-1] for (k, _), p in systems.fmus.items() if k == kind}
+                    for kind in ("plant", "controller")}
+        if all(len(v) == 1 for v in versions.values()):
+            break
+        print(f"warning: the FMU sources changed during the snapshot ({versions}); snapshot again")
     print(f"FMUs (built or taken from the cache in {time.perf_counter() - t_build:.1f} s, then copied): "
           + ", ".join(p.name for p in systems.fmus.values()))
     base4 = systems.config(4, 1.0).initialization.perturbation
