@@ -335,9 +335,14 @@ def main(argv=None) -> int:
         # the sources may change while the FMUs are built: snapshot again until every FMU of a kind
         # is of one source version (the hash at the end of the cached name)
         systems.fmus.clear()
-        for n in sorted({4, *args.links}):
-            systems.fmu("plant", n)
-            systems.fmu("controller", n)
+        try:
+            for n in sorted({4, *args.links}):
+                systems.fmu("plant", n)
+                systems.fmu("controller", n)
+        except Exception as e:  # BuildError: the project's FMUs cannot be built from the current sources
+            print(f"error: cannot build the FMUs: {type(e).__name__}: {e}")
+            tmp.cleanup()
+            return 1
         versions = {kind: {p.stem.rsplit("-", 1)[-1] for (k, _), p in systems.fmus.items() if k == kind}
                     for kind in ("plant", "controller")}
         if all(len(v) == 1 for v in versions.values()):

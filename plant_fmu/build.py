@@ -22,7 +22,8 @@ __all__ = ["build_plant_fmu", "plant_start_values", "plant_variable_meta", "SLAV
 #: the pythonfmu slave module bundled into the FMU
 SLAVE_SOURCE = Path(__file__).with_name("fmu_slave.py")
 
-_OVERRIDABLE = ("m", "l", "lc", "J", "g", "q_start", "qd_start", "max_substep", "tol")
+_OVERRIDABLE = ("m", "l", "lc", "J", "g", "q_start", "qd_start", "max_substep", "tol", "walking", "slope",
+                "m_hip", "mu")
 
 
 def plant_start_values(n: int, **overrides) -> dict:
@@ -44,9 +45,11 @@ def plant_start_values(n: int, **overrides) -> dict:
     start = default_parameters(n)
     q0, qd0 = default_start(n)
     start.update(q_start=q0.tolist(), qd_start=qd0.tolist(), max_substep=DEFAULT_MAX_SUBSTEP,
-                 tol=DEFAULT_TOL)
+                 tol=DEFAULT_TOL, walking=False, slope=0.0, m_hip=0.0, mu=0.8)
     for key, value in overrides.items():
-        if key in ("g", "max_substep", "tol"):
+        if key == "walking":
+            start[key] = bool(value)
+        elif key in ("g", "max_substep", "tol", "slope", "m_hip", "mu"):
             start[key] = float(value)
         else:
             arr = np.array(value, dtype=float).reshape(-1)
@@ -54,7 +57,9 @@ def plant_start_values(n: int, **overrides) -> dict:
                 raise ShapeError(f"{key} must have {n} entries (one per link), got {arr.size}")
             start[key] = arr.tolist()
     PlantModel.from_parameters(start["m"], start["l"], start["lc"], start["J"], start["g"],
-                               start["q_start"], start["qd_start"], start["max_substep"], start["tol"])
+                               start["q_start"], start["qd_start"], start["max_substep"], start["tol"],
+                               walking=start["walking"], slope=start["slope"], m_hip=start["m_hip"],
+                               mu=start["mu"])
     return start
 
 
@@ -72,7 +77,12 @@ def plant_variable_meta(n: int) -> dict:
         meta[f"x[{i}]"] = ("m", f"horizontal position of the distal end of link {i} (x right)")
         meta[f"y[{i}]"] = ("m", f"vertical position of the distal end of link {i} (y up)")
     meta["energy"] = ("J", "total mechanical energy (kinetic + potential, V = 0 at the pivot "
-                           "height)")
+                           "height; walking: at y = 0 of the world frame)")
+    meta["t_impact"] = ("s", "walking: time of the last heel strike (the start time before the first)")
+    meta["stance_x"] = ("m", "walking: x of the stance foot in the world frame (0 when pinned)")
+    meta["stance_y"] = ("m", "walking: y of the stance foot in the world frame (0 when pinned)")
+    meta["impact_loss"] = ("J", "walking: kinetic energy lost at the last heel strike")
+    meta["impact_friction_ratio"] = ("1", "walking: |tangential / normal| impulse of the last heel strike")
     for i in range(1, n + 1):
         meta[f"m[{i}]"] = ("kg", f"mass of link {i} (> 0)")
         meta[f"l[{i}]"] = ("m", f"length of link {i} (> 0)")
@@ -87,6 +97,13 @@ def plant_variable_meta(n: int) -> dict:
                                 "integration of one communication step (> 0)")
     meta["tol"] = ("1", "relative and absolute local error tolerance of every internal substep "
                         "(> 0)")
+    meta["walking"] = (None, "walking mode: ground contact, heel strikes and the leg swap (n even, symmetric "
+                             "legs); false: the chain pinned at the origin")
+    meta["slope"] = ("rad", "walking: ground slope, positive = downhill in +x (in (-pi/4, pi/4))")
+    meta["m_hip"] = ("kg", "point mass at the hip, chain joint n/2 + 1 (>= 0; n even)")
+    meta["mu"] = ("1", "walking: friction coefficient of the feet; a heel strike needing more is refused (> 0)")
+    meta["steps"] = (None, "walking: heel strikes so far (each swaps the legs)")
+    meta["scuffs"] = (None, "walking: times the swing foot went below the ground without a heel strike")
     return meta
 
 
@@ -100,8 +117,14 @@ def _initial_dependencies(n: int) -> dict:
         deps[f"y[{i}]"] = geo
     deps["energy"] = ([f"{p}[{k}]" for p in ("m", "lc", "J", "q_start", "qd_start")
                        for k in range(1, n + 1)]
-                      + [f"l[{k}]" for k in range(1, n)] + ["g"])
+                      + [f"l[{k}]" for k in range(1, n)] + ["g", "m_hip"])
+    for name in _WALK_OUTPUTS:
+        deps[name] = []           # walking: 0 (t_impact: the start time) until the first heel strike
     return deps
+
+
+#: outputs of walking mode (0 when the chain is pinned)
+_WALK_OUTPUTS = ("t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio", "steps", "scuffs")
 
 
 def build_plant_fmu(n: int, output, **param_overrides) -> Path:
@@ -115,7 +138,8 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
         Destination ``.fmu`` file (parent directories are created).
     **param_overrides
         New start values of parameters: ``m, l, lc, J, q_start, qd_start`` (n floats each),
-        ``g``, ``max_substep``, ``tol``.  See :func:`plant_start_values`.
+        ``g``, ``max_substep``, ``tol``, ``walking``, ``slope``, ``m_hip``, ``mu``.  See
+        :func:`plant_start_values`.
 
     Returns
     -------
@@ -135,7 +159,7 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
     start = plant_start_values(n, **param_overrides)
     n = int(n)
     meta = plant_variable_meta(n)
-    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy")]
+    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy") or k in _WALK_OUTPUTS]
     return build_fmu(
         SLAVE_SOURCE, "PlantSlave", output,
         bundled_packages=("plant_fmu",),
@@ -144,7 +168,8 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
         output_dependencies={o: [] for o in outputs},
         initial_unknown_dependencies=_initial_dependencies(n),
         model_name=f"ga_walker_plant_{n}link",
-        description=(f"Planar {n}-link chain pinned at the origin, torques tau[2..{n}] at "
-                     f"joints 2..{n} held over each step, adaptive Dormand-Prince 5(4) (ga-walker)"),
+        description=(f"Planar {n}-link chain pinned at its stance foot, torques tau[2..{n}] at "
+                     f"joints 2..{n} held over each step, adaptive Dormand-Prince 5(4); walking mode "
+                     f"(n even): heel strikes and the leg swap on a slope (ga-walker)"),
         default_experiment={"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3},
     )

@@ -6,7 +6,7 @@ The wrapper registers the FMI variables, reads its build configuration (n, defau
 by :mod:`plant_fmu.fmubuild`, so its imports of ``plant_fmu`` resolve to the FMU's own copy.
 """
 import numpy as np
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
 from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, install_exit_guard, read_config
@@ -19,7 +19,11 @@ _VECTOR_PARAMETERS = ("m", "l", "lc", "J", "q_start", "qd_start")
 @guard_fatal  # pythonfmu 0.7.0 releases the slave twice after an exception
 class PlantSlave(Fmi2Slave):
     author = "ga-walker"
-    description = "Planar n-link chain pinned at the origin (torques at joints 2..n)"
+    description = ("Planar n-link chain pinned at its stance foot (torques at joints 2..n); walking mode: "
+                   "heel strikes and the leg swap on a slope")
+
+    #: Real outputs after energy, in PlantModel.flat order (walking mode; 0 when pinned)
+    _WALK_OUTPUTS = ("t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -28,7 +32,8 @@ class PlantSlave(Fmi2Slave):
         self.n = n = int(cfg["n"])
         start = cfg["start"]
         self._par = {k: np.array(start[k], dtype=float) for k in _VECTOR_PARAMETERS}
-        self._scalar = {k: float(start[k]) for k in ("g", "max_substep", "tol")}
+        self._scalar = {k: float(start[k]) for k in ("g", "max_substep", "tol", "slope", "m_hip", "mu")}
+        self._walking = bool(start["walking"])
         self._tau = np.zeros(n - 1)
         self._model = None
         self._initialized = False
@@ -49,6 +54,10 @@ class PlantSlave(Fmi2Slave):
         self.register_variable(Real("energy", causality=Fmi2Causality.output,
                                     variability=Fmi2Variability.continuous,
                                     getter=lambda: self._current().energy))
+        for k, name in enumerate(self._WALK_OUTPUTS):
+            self.register_variable(Real(name, causality=Fmi2Causality.output,
+                                        variability=Fmi2Variability.continuous,
+                                        getter=lambda k=k: self._current().flat[4 * n + 1 + k]))
         # value reference of each output -> its slot in PlantModel.flat (same order as registered)
         outputs = [v for v in self.vars.values() if v.causality == Fmi2Causality.output]
         self._slot = {v.value_reference: k for k, v in enumerate(outputs)}
@@ -65,6 +74,18 @@ class PlantSlave(Fmi2Slave):
                                         variability=Fmi2Variability.fixed,
                                         getter=lambda name=name: self._scalar[name],
                                         setter=lambda v, name=name: self._set_scalar(name, v)))
+        self.register_variable(Boolean("walking", causality=Fmi2Causality.parameter,
+                                       variability=Fmi2Variability.fixed,
+                                       getter=lambda: self._walking, setter=self._set_walking))
+        for name in ("slope", "m_hip", "mu"):
+            self.register_variable(Real(name, causality=Fmi2Causality.parameter,
+                                        variability=Fmi2Variability.fixed,
+                                        getter=lambda name=name: self._scalar[name],
+                                        setter=lambda v, name=name: self._set_scalar(name, v)))
+        for name in ("steps", "scuffs"):
+            self.register_variable(Integer(name, causality=Fmi2Causality.output,
+                                           variability=Fmi2Variability.discrete,
+                                           getter=lambda name=name: int(getattr(self._current(), name))))
         self.log(f"plant FMU n = {n}, build {self.build_id}, code {__file__}", Fmi2Status.ok)
 
     # ------------------------------------------------------------------ registration helpers
@@ -92,6 +113,11 @@ class PlantSlave(Fmi2Slave):
         self._scalar[name] = float(v)
         self._model = None
 
+    def _set_walking(self, v):
+        self._refuse_after_init("walking")
+        self._walking = bool(v)
+        self._model = None
+
     def _set_tau(self, i, v):
         self._tau[i - 2] = v
 
@@ -104,7 +130,8 @@ class PlantSlave(Fmi2Slave):
         p, s = self._par, self._scalar
         return PlantModel.from_parameters(p["m"], p["l"], p["lc"], p["J"], s["g"], p["q_start"],
                                           p["qd_start"], s["max_substep"], s["tol"],
-                                          self._start_time)
+                                          self._start_time, walking=self._walking, slope=s["slope"],
+                                          m_hip=s["m_hip"], mu=s["mu"])
 
     def _current(self):
         if self._model is None:
@@ -149,6 +176,15 @@ class PlantSlave(Fmi2Slave):
         except PlantStepError as exc:
             self._error(str(exc))
             return False
+        for kind, t, what in self._model.events:
+            if kind == "impact":
+                self.log(f"heel strike {self._model.steps} at t = {t:.12g} s: energy lost {what.energy_loss:.6g} J, "
+                         f"impulse {what.impulse_normal:.6g} N.s normal, friction ratio {what.friction_ratio:.4g}",
+                         Fmi2Status.ok, "logEvents")
+            else:
+                self.log(f"scuff at t = {t:.12g} s: the swing foot went below the ground "
+                         f"{what['s']:+.4g} m along the slope from the stance foot (not a heel strike)",
+                         Fmi2Status.warning, "logEvents")
         return True
 
     # ------------------------------------------------------------------ FMU state
@@ -158,6 +194,7 @@ class PlantSlave(Fmi2Slave):
             "tau": self._tau.tolist(),
             "par": {k: v.tolist() for k, v in self._par.items()},
             "scalar": dict(self._scalar),
+            "walking": self._walking,
             "initialized": self._initialized,
             "start_time": self._start_time,
         }
@@ -166,6 +203,7 @@ class PlantSlave(Fmi2Slave):
         self._tau = np.array(state["tau"], dtype=float)
         self._par = {k: np.array(v, dtype=float) for k, v in state["par"].items()}
         self._scalar = dict(state["scalar"])
+        self._walking = bool(state.get("walking", False))
         self._initialized = bool(state["initialized"])
         self._start_time = float(state["start_time"])
         self._model = None if state["model"] is None else PlantModel.from_state(state["model"])
@@ -177,4 +215,6 @@ class _NanOutputs:
     def __init__(self, n):
         self.q = self.qd = self.x = self.y = np.full(n, np.nan)
         self.energy = float("nan")
+        self.flat = [float("nan")] * (4 * n + 6)
+        self.steps = self.scuffs = 0
         self.flat = [float("nan")] * (4 * n + 1)

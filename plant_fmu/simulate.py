@@ -16,6 +16,7 @@ import numpy as np
 
 from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, IntegrationError, step
 from .mechanics import LinkChain, ParameterError, default_parameters
+from .walking import Biped, FallError, ImpactError, WalkState, walk_step
 
 __all__ = ["PlantModel", "PlantStepError", "default_start", "simulate_plant"]
 
@@ -81,41 +82,95 @@ class PlantModel:
     t0 : float
         Initial time [s].
 
+    walking : Biped or None
+        Walking mode (:mod:`plant_fmu.walking`): the chain is ``walking.chain`` (the hip mass lumped
+        in), heel strikes swap the legs, and the outputs are in the world frame.  ``None``: the
+        pinned chain (default; bit for bit as before walking existed).
+
     Attributes
     ----------
     time, q, qd, x, y, energy
-        Current time and state and the outputs derived from it (link ends [m], energy [J]).
+        Current time and state and the outputs derived from it (link ends [m], energy [J]); in
+        walking mode ``x, y`` are in the world frame and ``energy`` counts the potential from
+        ``y = 0`` of the world.
+    steps, scuffs : int
+        Heel strikes and scuffs so far (walking mode; 0 otherwise).
+    t_impact, stance, impact_loss, impact_friction_ratio
+        The last heel strike's time [s], the stance foot (world frame) [m], the kinetic energy lost
+        [J] and ``|F_t / F_n|`` of its impulse.
+    events : list
+        What the last :meth:`advance` met: ``("impact", t, ImpactResult)`` and
+        ``("scuff", t, {"s": ..., "d": ...})`` (for the FMU's log).
     flat : list of float
-        The outputs as one plain list in FMU order: q[1..n], qd[1..n], x[1..n], y[1..n], energy.
+        The Real outputs as one plain list in FMU order: q[1..n], qd[1..n], x[1..n], y[1..n],
+        energy, t_impact, stance_x, stance_y, impact_loss, impact_friction_ratio.
     """
 
     def __init__(self, chain: LinkChain, q0, qd0, max_substep: float = DEFAULT_MAX_SUBSTEP,
-                 t0: float = 0.0, tol: float = DEFAULT_TOL):
-        self.chain = chain
-        n = chain.n
+                 t0: float = 0.0, tol: float = DEFAULT_TOL, walking: "Biped" = None):
+        self.walking = walking
+        self.chain = chain if walking is None else walking.chain
+        n = self.chain.n
         q0 = _finite_vector("q_start", q0, n)
         qd0 = _finite_vector("qd_start", qd0, n)
         self.max_substep = _positive("max_substep", max_substep, "s")
         self.tol = _positive("tol", tol, "(relative and absolute)")
         self.time = float(t0)
+        self.walk = WalkState(q0, qd0, t_impact=float(t0)) if walking is not None else None
+        self.events = []
         self._commit(q0, qd0)
 
     @classmethod
     def from_parameters(cls, m, l, lc, J, g, q_start, qd_start,
                         max_substep: float = DEFAULT_MAX_SUBSTEP, tol: float = DEFAULT_TOL,
-                        t0: float = 0.0):
-        """Validate every parameter (errors name it, e.g. ``m[2] = -1.0 kg ...``) and build."""
-        return cls(LinkChain(m, l, lc, J, g), q_start, qd_start, max_substep, t0, tol)
+                        t0: float = 0.0, walking: bool = False, slope: float = 0.0,
+                        m_hip: float = 0.0, mu: float = 0.8):
+        """Validate every parameter (errors name it, e.g. ``m[2] = -1.0 kg ...``) and build.
+
+        ``walking=True`` builds a :class:`~plant_fmu.walking.Biped` with ``slope`` [rad], ``m_hip``
+        [kg] and ``mu``; with ``walking=False`` these must keep their defaults except ``m_hip``,
+        which is lumped into the pinned chain's link n/2 too (n even).
+        """
+        if walking:
+            return cls(None, q_start, qd_start, max_substep, t0, tol,
+                       walking=Biped(m, l, lc, J, g, m_hip=m_hip, slope=slope, mu=mu))
+        chain = LinkChain(m, l, lc, J, g)
+        Biped.check_extras(m_hip=m_hip, slope=slope, mu=mu)
+        if float(m_hip) > 0:
+            if chain.n % 2:
+                raise ParameterError(f"m_hip = {m_hip!r} kg needs a hip: an even number of links, got "
+                                     f"n = {chain.n}")
+            chain = Biped.lump_hip_mass(chain, float(m_hip))
+        return cls(chain, q_start, qd_start, max_substep, t0, tol)
 
     @property
     def n(self) -> int:
         return self.chain.n
 
+    @property
+    def steps(self) -> int:
+        return 0 if self.walk is None else self.walk.steps
+
+    @property
+    def scuffs(self) -> int:
+        return 0 if self.walk is None else self.walk.scuffs
+
+    def _outputs(self, ql, qdl):
+        x, y, e = self.chain._outputs(ql, qdl)   # = link_ends, energy
+        w = self.walk
+        if w is None:
+            return x, y, e, [0.0, 0.0, 0.0, 0.0, 0.0]
+        sx, sy = float(w.stance[0]), float(w.stance[1])
+        x = [v + sx for v in x]
+        y = [v + sy for v in y]
+        e = e + self.chain.total_mass * self.chain.g * sy
+        return x, y, e, [w.t_impact, sx, sy, w.impact_loss, w.friction_ratio]
+
     def _commit(self, q, qd):
         ql, qdl = q.tolist(), qd.tolist()
-        x, y, e = self.chain._outputs(ql, qdl)   # = link_ends, energy
+        x, y, e, extra = self._outputs(ql, qdl)
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
-        self.flat = ql + qdl + list(x) + list(y) + [e]
+        self.flat = ql + qdl + list(x) + list(y) + [e] + extra
 
     def advance(self, t: float, h: float, tau) -> None:
         """Advance from ``t`` by ``h`` with the torques ``tau`` (joints 2..n) held.
@@ -140,21 +195,35 @@ class PlantModel:
         if not (math.isfinite(h) and h > 0):
             raise PlantStepError(f"communication step size h = {h!r} s at t = {t!r} s must be "
                                  f"finite and > 0")
+        walk_new = None
         try:
-            q, qd = step(self.chain, self.q, self.qd, tl, h, self.max_substep, self.tol)
+            if self.walk is None:
+                q, qd = step(self.chain, self.q, self.qd, tl, h, self.max_substep, self.tol)
+            else:
+                res = walk_step(self.walking, self.walk, tl, t, h, self.max_substep, self.tol)
+                walk_new = res.state
+                q, qd = walk_new.q, walk_new.qd
         except IntegrationError as exc:
             bad = self._nonfinite_names(getattr(exc, "q", None), getattr(exc, "qd", None))
             raise PlantStepError(
                 f"state {bad} diverged or became non-finite integrating from t = {t!r} s over "
                 f"h = {h!r} s (tau = {tau.tolist()} N.m; integrator: {exc}); "
                 f"step refused, state kept at t = {t!r} s") from exc
+        except (FallError, ImpactError) as exc:
+            raise PlantStepError(f"{exc}; step refused, state kept at t = {t!r} s") from exc
+        old_walk = self.walk
+        if walk_new is not None:
+            self.walk = walk_new
         ql, qdl = q.tolist(), qd.tolist()
-        x, y, e = self.chain._outputs(ql, qdl)   # = link_ends, energy
+        x, y, e, extra = self._outputs(ql, qdl)
         if not math.isfinite(e):
+            self.walk = old_walk
             raise PlantStepError(f"output energy = {e} J is not finite at t = {t + h!r} s; "
                                  f"step refused, state kept at t = {t!r} s")
+        self.events = [] if walk_new is None else (
+            [("impact", ti, r) for ti, r in res.impacts] + [("scuff", sc["t"], sc) for sc in res.scuffs])
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
-        self.flat = ql + qdl + list(x) + list(y) + [e]
+        self.flat = ql + qdl + list(x) + list(y) + [e] + extra
         self.time = t + h
 
     def _nonfinite_names(self, q, qd) -> str:
@@ -168,7 +237,7 @@ class PlantModel:
     def get_state(self) -> dict:
         """A JSON-able snapshot of everything that evolves or was set (exact floats)."""
         p = self.chain.parameters()
-        return {
+        out = {
             "time": self.time,
             "q": [float(v) for v in self.q],
             "qd": [float(v) for v in self.qd],
@@ -177,10 +246,31 @@ class PlantModel:
             "chain": {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray))
                           else float(v)) for k, v in p.items()},
         }
+        if self.walk is not None:
+            w = self.walk
+            bp = self.walking.parameters()
+            out["walking"] = {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray))
+                                  else float(v)) for k, v in bp.items()}
+            out["walk"] = {"stance": [float(v) for v in w.stance], "steps": int(w.steps),
+                           "t_impact": float(w.t_impact), "impact_loss": float(w.impact_loss),
+                           "scuffs": int(w.scuffs), "friction_ratio": float(w.friction_ratio)}
+        return out
 
     @classmethod
     def from_state(cls, state: dict) -> "PlantModel":
         """Rebuild a model from :meth:`get_state` (bitwise the same state and outputs)."""
+        if "walking" in state:
+            b = state["walking"]
+            biped = Biped(b["m"], b["l"], b["lc"], b["J"], b["g"], m_hip=b["m_hip"], slope=b["slope"],
+                          mu=b["mu"])
+            model = cls(None, state["q"], state["qd"], state["max_substep"], state["time"], state["tol"],
+                        walking=biped)
+            w = state["walk"]
+            model.walk = WalkState(np.array(state["q"], dtype=float), np.array(state["qd"], dtype=float),
+                                   np.array(w["stance"], dtype=float), int(w["steps"]), float(w["t_impact"]),
+                                   float(w["impact_loss"]), int(w["scuffs"]), float(w["friction_ratio"]))
+            model._commit(model.walk.q, model.walk.qd)
+            return model
         c = state["chain"]
         model = cls(LinkChain(c["m"], c["l"], c["lc"], c["J"], c["g"]), state["q"], state["qd"],
                     state["max_substep"], state["time"], state["tol"])

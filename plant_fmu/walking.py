@@ -176,12 +176,9 @@ class Biped:
         negative hip mass, a non-positive friction coefficient.
     """
 
-    def __init__(self, m, l, lc, J, g=9.81, m_hip: float = 0.0, slope: float = 0.0, mu: float = 0.8):
-        base = LinkChain(m, l, lc, J, g)           # validates every per-link parameter
-        n = base.n
-        if n % 2:
-            raise ParameterError(f"a walking biped needs an even number of links (two legs), got n = {n}")
-        self.n, self.k = n, n // 2
+    @staticmethod
+    def check_extras(m_hip=0.0, slope=0.0, mu=0.8):
+        """Validate the walking parameters (``ParameterError`` naming the parameter)."""
         for name, v, cond, what in (("m_hip", m_hip, lambda x: x >= 0, ">= 0 kg"),
                                     ("slope", slope, lambda x: -math.pi / 4 < x < math.pi / 4,
                                      "in (-pi/4, pi/4) rad"),
@@ -192,13 +189,35 @@ class Biped:
                 raise ParameterError(f"{name} must be a number, got {v!r}") from None
             if not (math.isfinite(x) and cond(x)):
                 raise ParameterError(f"{name} = {v!r} must be finite and {what}")
+
+    @staticmethod
+    def lump_hip_mass(chain: LinkChain, m_hip: float) -> LinkChain:
+        """The chain with a point mass ``m_hip`` at the distal end of link n/2 (the hip), lumped into
+        that link: mass, centre of mass and inertia of the rigid combination."""
+        if m_hip <= 0:
+            return chain
+        ml, ll, lcl, Jl = (np.array(a, dtype=float) for a in (chain.m, chain.l, chain.lc, chain.J))
+        i = chain.n // 2 - 1
+        mt = ml[i] + m_hip
+        c = (ml[i] * lcl[i] + m_hip * ll[i]) / mt
+        Jl[i] = Jl[i] + ml[i] * (lcl[i] - c) ** 2 + m_hip * (ll[i] - c) ** 2
+        ml[i], lcl[i] = mt, c
+        return LinkChain(ml, ll, lcl, Jl, chain.g)
+
+    def __init__(self, m, l, lc, J, g=9.81, m_hip: float = 0.0, slope: float = 0.0, mu: float = 0.8):
+        base = LinkChain(m, l, lc, J, g)           # validates every per-link parameter
+        n = base.n
+        if n % 2:
+            raise ParameterError(f"a walking biped needs an even number of links (two legs), got n = {n}")
+        self.n, self.k = n, n // 2
+        self.check_extras(m_hip, slope, mu)
         self.m_hip, self.slope, self.mu = float(m_hip), float(slope), float(mu)
         self.base = base
         ml, ll, lcl, Jl = (np.asarray(a, dtype=float) for a in (base.m, base.l, base.lc, base.J))
         for i in range(self.k):
             j = n - 1 - i
-            for name, a, b in (("m", ml[i], ml[j]), ("l", ll[i], ll[j]), ("J", Jl[i], Jl[j]),
-                               ("lc", lcl[i], ll[j] - lcl[j])):
+            for name, a, b in (("m", float(ml[i]), float(ml[j])), ("l", float(ll[i]), float(ll[j])),
+                               ("J", float(Jl[i]), float(Jl[j])), ("lc", float(lcl[i]), float(ll[j] - lcl[j]))):
                 if abs(a - b) > 1e-12 * max(1.0, abs(a), abs(b)):
                     other = (f"l[{j + 1}] - lc[{j + 1}] = {b!r}" if name == "lc"
                              else f"{name}[{j + 1}] = {b!r}")
@@ -207,14 +226,7 @@ class Biped:
                         f"of the stance leg and link {j + 1} of the swing leg must be the same body; lc is "
                         f"measured from each link's proximal joint, so lc[{i + 1}] = l[{j + 1}] - lc[{j + 1}])")
         # the hip mass lumped into link k (a rigid point at its distal end)
-        m2, lc2, J2 = ml.copy(), lcl.copy(), Jl.copy()
-        if self.m_hip > 0:
-            i = self.k - 1
-            mt = ml[i] + self.m_hip
-            c = (ml[i] * lcl[i] + self.m_hip * ll[i]) / mt
-            J2[i] = Jl[i] + ml[i] * (lcl[i] - c) ** 2 + self.m_hip * (ll[i] - c) ** 2
-            m2[i], lc2[i] = mt, c
-        self.chain = LinkChain(m2, ll, lc2, J2, g)
+        self.chain = self.lump_hip_mass(base, self.m_hip)
         self.leg_length = float(ll[:self.k].sum())
         s, c = math.sin(self.slope), math.cos(self.slope)
         self.normal = np.array([s, c])
