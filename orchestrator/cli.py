@@ -1,15 +1,18 @@
 """Command line: ``ga-walker`` / ``python -m orchestrator``.
 
-Commands: ``run``, ``build``, ``validate``, ``plot``, ``export-ssp`` (``--help`` on each).
+Commands: ``run``, ``build``, ``validate``, ``plot``, ``export-ssp``, ``gait`` (``--help`` on each).
 Exit codes: 0 success; 1 a run that did not complete (an FMU failure or a
 guard), or a build that failed; 2 bad input (configuration, FMU file, step
-size, stop time, output folder), with nothing written.
+size, stop time, output folder), with nothing written.  ``gait`` runs
+``python -m plant_fmu gait ARGS...`` in a subprocess and returns its exit code
+(0 converged, 1 no periodic gait found, 2 bad arguments).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import subprocess
 import sys
 from pathlib import Path
 
@@ -93,7 +96,20 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("csv", help="results CSV")
     pl.add_argument("--out", "-o", help="output folder (default: the CSV's folder)")
     pl.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+
+    # `gait` is dispatched by main() before argparse (every argument, --help included, goes to the plant
+    # tool); this entry only lists it in `ga-walker --help`.
+    sub.add_parser("gait", add_help=False,
+                   help="find a periodic gait of a passive biped (passes its arguments to "
+                        "`python -m plant_fmu gait`; `ga-walker gait --help` for its options)",
+                   description=GAIT_DESCRIPTION)
     return p
+
+
+GAIT_DESCRIPTION = ("Find a periodic gait of a passive biped and its stability: runs `python -m plant_fmu gait "
+                    "ARGS...` in a subprocess (the orchestrator never imports the FMUs' packages) and returns "
+                    "its exit code: 0 converged (stable or unstable), 1 no periodic gait found, 2 bad "
+                    "arguments. All arguments, --help included, are passed through.")
 
 
 def _progress_bar(quiet: bool):
@@ -267,10 +283,37 @@ def _cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def _cmd_gait(argv) -> int:
+    """``ga-walker gait ARGS...``: ``python -m plant_fmu gait ARGS...`` in a subprocess (output streamed)."""
+    from .builtin import _package_dir
+    _package_dir("plant")      # BuildError if plant_fmu is not installed (located, not imported)
+    cmd = [sys.executable, "-m", "plant_fmu", "gait", *argv]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        proc = subprocess.run(cmd)           # inherits stdout/stderr: the child's output streams through
+    except OSError as e:
+        _err(f"cannot run {' '.join(cmd)}: {e}")
+        return EXIT_RUN_FAILED
+    rc = proc.returncode
+    return 128 - rc if rc < 0 else rc        # killed by a signal: the shell's convention 128 + signal
+
+
 def main(argv=None) -> int:
     """Entry point of ``ga-walker`` and ``python -m orchestrator``; returns the exit code."""
     from .builtin import BuildError
     from .config import ConfigError
+    argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    if argv[:1] == ["gait"]:
+        # before argparse: its REMAINDER cannot pass an option (or --help) as the first argument
+        try:
+            return _cmd_gait(argv[1:])
+        except BuildError as e:
+            _err(str(e))
+            return EXIT_RUN_FAILED
+        except KeyboardInterrupt:
+            _err("interrupted")
+            return 130
     parser = _parser()
     try:
         args = parser.parse_args(argv)

@@ -192,7 +192,8 @@ def test_build_plant_fmu_overrides_and_errors(tmp_path):
     p = build_plant_fmu(3, tmp_path / "p3.fmu", m=[1.0, 2.0, 3.0], g=0.0, tol=1e-9)
     with zipfile.ZipFile(p) as zf:
         root = ET.fromstring(zf.read("modelDescription.xml"))
-    start = {sv.get("name"): sv.find("Real").get("start") for sv in root.find("ModelVariables")}
+    start = {sv.get("name"): sv.find("Real").get("start") for sv in root.find("ModelVariables")
+             if sv.find("Real") is not None}
     assert start["m[3]"] == "3.0" and start["g"] == "0.0" and start["tol"] == "1e-09"
     with pytest.raises(ParameterError, match=r"m\[2\]"):
         build_plant_fmu(3, tmp_path / "bad.fmu", m=[1.0, -2.0, 3.0])
