@@ -18,7 +18,9 @@ Prints, from one run on one machine:
     (the LQR loop, sample-and-hold at 1 ms, twice the default perturbation, nominal plant):
     every state of the run is evaluated once per repetition, both laws alternately, ``C``
     repetitions; median microseconds per call and the ratio LQR / Theorem 3 measured in the
-    same run.  Target: the LQR law's cost at or below today's ~35 us (ratio close to 1).
+    same run.  Target: the LQR law's cost at or below today's ~35 us (ratio close to 1).  For the
+    breakdown: the torque map with a trivial outer law (``outer`` returning 0.0) and the outer law
+    alone (``SampledLQR.__call__`` on the arguments the hook passes at mid-step).
 
 ``--busy-cores K`` keeps K cores busy during part (a) (K child processes spinning), to reproduce
 what a loaded shared machine does to the design.  Nothing is asserted (the machine is shared): the
@@ -112,21 +114,30 @@ def per_step_cost(n: int, calls_repeat: int, h: float = 1e-3, scale: float = 2.0
         t3.append(a)
         lq.append(b)
         ratios.append(b / a)
-    # the outer law alone (SampledLQR.__call__ on the errors of one state)
-    o = ctrl._evaluate(*states[len(states) // 2])
-    m = len(ctrl.coords.r)
-    e = o.e.tolist()
-    rho, rhod = [0.001] * m, [0.01] * m
-    tm = states[len(states) // 2][0]
+    # the hook alone: the Theorem 1 torque map with a trivial outer law (returns 0.0)
+    zero = lambda t, e, rho, rhod: 0.0  # noqa: E731
+
+    def sweep_hook():
+        t0 = time.perf_counter()
+        for t, q, qd in states:
+            ctrl._evaluate(t, q, qd, outer=zero)
+        return (time.perf_counter() - t0) / len(states)
+
+    hook = statistics.median(sweep_hook() for _ in range(max(3, calls_repeat // 3)))
+    # the outer law alone (SampledLQR.__call__) on the arguments the hook really passes at mid-step
+    captured = []
+    mid = states[len(states) // 2]
+    ctrl._evaluate(*mid, outer=lambda *a: (captured.append(a), 0.0)[1])
+    args = captured[0]
     K = 20000
     t0 = time.perf_counter()
     for _ in range(K):
-        lqr(tm, e, rho, rhod)
+        lqr(*args)
     outer_us = (time.perf_counter() - t0) / K * 1e6
     return {"n": n, "states": len(states), "t3": statistics.median(t3), "lqr": statistics.median(lq),
             "ratio_of_medians": statistics.median(lq) / statistics.median(t3),
             "median_ratio": statistics.median(ratios), "min_t3": min(t3), "min_lqr": min(lq),
-            "outer_us": outer_us, "err_T": err_T, "run_status": run.message}
+            "outer_us": outer_us, "hook": hook, "err_T": err_T, "run_status": run.message}
 
 
 # ---------------------------------------------------------------------------- main
@@ -228,7 +239,8 @@ def main(argv=None) -> int:
               f"(min {c['min_t3'] * 1e6:.1f})")
         print(f"  sampled-data LQR  SampledLQR(ctrl, 1e-3)._evaluate: median {c['lqr'] * 1e6:6.1f} us/call "
               f"(min {c['min_lqr'] * 1e6:.1f})")
-        print(f"  of which the outer law SampledLQR.__call__ alone:   {c['outer_us']:.1f} us/call")
+        print(f"  the torque map with a trivial outer law (0.0):      median {c['hook'] * 1e6:6.1f} us/call")
+        print(f"  the outer law SampledLQR.__call__ alone (mid-step arguments): {c['outer_us']:.1f} us/call")
         print(f"  ratio LQR / Theorem 3: {c['ratio_of_medians']:.2f} (of the medians), "
               f"{c['median_ratio']:.2f} (median of the per-sweep ratios)")
         if n == 4:

@@ -335,6 +335,7 @@ def main(argv=None) -> int:
         # the sources may change while the FMUs are built: snapshot again until every FMU of a kind
         # is of one source version (the hash at the end of the cached name)
         systems.fmus.clear()
+        systems.nominal.clear()
         try:
             for n in sorted({4, *args.links}):
                 systems.fmu("plant", n)

@@ -275,7 +275,10 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     # Connections.
     conns: list[ResolvedConnection] = []
     if config.connections is None:
-        if plant is None or ctrl is None:
+        if plant is not None and ctrl is None and len(comps) == 1:
+            pairs = []               # the plant alone (e.g. passive walking): its inputs keep their starts
+            warnings.append(f"no controller: {plant.name} runs alone, its inputs keep their start values")
+        elif plant is None or ctrl is None:
             problems.append("no [[connections]] given and no plant/controller pair for the standard wiring: "
                             "add [[connections]] tables with from = \"a.y\", to = \"b.u\"")
             pairs = []

@@ -174,6 +174,17 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         out["min_foot_height"] = float(np.min(v[foot][mask])) if mask.any() else None
     else:
         out["min_foot_height"] = None
+    # walking: heel strikes, distance and speed; the world-frame y[N] is no clearance then
+    walking = len(t) and "stance_x" in v and "stance_y" in v and (
+        ("steps" in v and np.max(v["steps"]) > 0) or np.ptp(v["stance_x"]) > 0)
+    if walking:
+        sx, sy = np.asarray(v["stance_x"], dtype=float), np.asarray(v["stance_y"], dtype=float)
+        out["min_foot_height"] = None
+        out["steps"] = int(np.max(v["steps"])) if "steps" in v else None
+        out["scuffs"] = int(np.max(v["scuffs"])) if "scuffs" in v else None
+        out["distance"] = float(np.hypot(sx[-1] - sx[0], sy[-1] - sy[0]))
+        span_t = float(t[-1] - t[0])
+        out["speed"] = out["distance"] / span_t if span_t > 0 else None
     out["wall_time"] = result.info.get("wall_time")
     out["real_time_factor"] = result.info.get("real_time_factor")
     return out
@@ -204,7 +215,13 @@ def format_summary(summary: dict) -> str:
         rows.append(("q - q_ref at end [rad]", " ".join(f"{x:+.2e}" for x in qe)))
     rows.append(("max |q - q_ref| at end [rad]", _num(summary.get("max_abs_q_err_final"))))
     rows.append(("max |q - q_ref| over run [rad]", _num(summary.get("max_abs_q_err_run"))))
-    rows.append(("lowest swing foot (0.05T..0.95T) [m]", _num(summary.get("min_foot_height"), "{:+.4f}")))
+    if "steps" in summary:
+        rows.append(("heel strikes (steps walked)", str(summary.get("steps"))))
+        rows.append(("scuffs (swing foot below the ground)", str(summary.get("scuffs"))))
+        rows.append(("distance walked (stance feet) [m]", _num(summary.get("distance"), "{:.4g}")))
+        rows.append(("mean speed [m/s]", _num(summary.get("speed"), "{:.4g}")))
+    else:
+        rows.append(("lowest swing foot (0.05T..0.95T) [m]", _num(summary.get("min_foot_height"), "{:+.4f}")))
     rows.append(("wall time [s]", _num(summary.get("wall_time"), "{:.2f}")))
     rows.append(("real-time factor (sim/wall)", _num(summary.get("real_time_factor"), "{:.3g}")))
     width = max(len(r[0]) for r in rows)
