@@ -385,17 +385,17 @@ class SampledLQR:
             Tn[k] = tau
             A[k], B[k] = plant_linearization(*pl)
             Kx[k], Kw[k] = dx, dw
-        Phi = np.empty((N, 2 * n, 2 * n))
-        Gam = np.empty((N, 2 * n, m))
         c = np.empty((N, 2 * n))
-        big = np.zeros((3 * n - 1, 3 * n - 1))
+        hk = np.diff(tg)
+        big = np.zeros((N, 3 * n - 1, 3 * n - 1))
+        big[:, :2 * n, :2 * n] = 0.5 * hk[:, None, None] * (A[:N] + A[1:])
+        big[:, :2 * n, 2 * n:] = 0.5 * hk[:, None, None] * (B[:N] + B[1:])
+        # one stacked expm for all periods (the same values as one call per period; a loop of small
+        # calls is slow when the BLAS thread pool competes with other work on the machine)
+        E = expm(big)
+        Phi, Gam = E[:, :2 * n, :2 * n].copy(), E[:, :2 * n, 2 * n:].copy()
         for k in range(N):
-            hk = tg[k + 1] - tg[k]
-            big[:2 * n, :2 * n] = 0.5 * hk * (A[k] + A[k + 1])
-            big[:2 * n, 2 * n:] = 0.5 * hk * (B[k] + B[k + 1])
-            E = expm(big)
-            Phi[k], Gam[k] = E[:2 * n, :2 * n], E[:2 * n, 2 * n:]
-            q1, qd1 = plant_step(ctrl.chain, X[k, :n], X[k, n:], Tn[k], float(hk))
+            q1, qd1 = plant_step(ctrl.chain, X[k, :n], X[k, n:], Tn[k], float(hk[k]))
             c[k, :n], c[k, n:] = q1 - X[k + 1, :n], qd1 - X[k + 1, n:]
         Ad = Phi + Gam @ Kx[:N]
         Bd = np.einsum("kij,kj->ki", Gam, Kw[:N])

@@ -1,4 +1,6 @@
-"""Command line: ``python -m plant_fmu build --links N --output FILE.fmu``.
+"""Command line: ``python -m plant_fmu build --links N --output FILE.fmu`` and
+``python -m plant_fmu gait [--preset compass] ...`` (a periodic gait of a passive biped and its
+stability, docs/walking_gait.md).
 
 Exit status 0 on success (the FMU path is printed), 2 for bad arguments (argparse), 1 when the
 FMU cannot be built (invalid N or parameter, unwritable output); the reason goes to stderr.
@@ -19,7 +21,7 @@ def _load():
 
 def main(argv=None) -> int:
     return build_command(argv, prog="python -m plant_fmu", what="the planar n-link plant FMU",
-                         links_help="number of links, N >= 2", load=_load)
+                         links_help="number of links, N >= 2", load=_load, gait=True)
 
 
 if __name__ == "__main__":

@@ -63,7 +63,7 @@ def step_map(biped: Biped, q, qd, tau: Optional[Callable] = None, h: float = 0.0
         st = r.state
         k += 1
         t = k * h
-    raise RuntimeError(f"no heel strike within t_max = {t_max} s")
+    raise RuntimeError(f"no heel strike within t_max = {t_max} s: the walker does not complete a step")
 
 
 @dataclass
@@ -79,6 +79,7 @@ class GaitResult:
     residual : float
         ``max |P(z) - z|`` at the returned point.
     iterations : int
+        Newton steps taken.
     period : float
         Step duration [s].
     step_length : float
@@ -107,13 +108,15 @@ class GaitResult:
     energy_loss: float = math.nan
 
     def as_dict(self) -> dict:
+        """JSON-able (non-finite numbers as None)."""
         ev = np.asarray(self.eigenvalues)
+        fin = lambda x: float(x) if math.isfinite(x) else None  # noqa: E731
         return {"converged": self.converged, "message": self.message, "q": self.q.tolist(),
-                "qd": self.qd.tolist(), "residual": self.residual, "iterations": self.iterations,
-                "period": self.period, "step_length": self.step_length, "speed": self.speed,
+                "qd": self.qd.tolist(), "residual": fin(self.residual), "iterations": self.iterations,
+                "period": fin(self.period), "step_length": fin(self.step_length), "speed": fin(self.speed),
                 "eigenvalues": [[float(v.real), float(v.imag)] for v in ev],
                 "eigenvalue_magnitudes": np.abs(ev).tolist(), "stable": self.stable,
-                "energy_loss": self.energy_loss}
+                "energy_loss": fin(self.energy_loss)}
 
 
 def find_periodic_gait(biped: Biped, q, qd, tau: Optional[Callable] = None, tol: float = 1e-10,
@@ -135,32 +138,32 @@ def find_periodic_gait(biped: Biped, q, qd, tau: Optional[Callable] = None, tol:
         return J
 
     res = math.inf
-    it = 0
-    msg = "not converged"
+    steps = 0
     converged = False
     try:
-        for it in range(1, max_iter + 1):
-            pz, _ = P(z)
+        while True:
+            pz, r = P(z)
             F = pz - z
             res = float(np.max(np.abs(F)))
             if res <= tol:
-                converged, msg = True, f"converged in {it - 1} Newton steps"
+                converged = True
+                msg = f"converged in {steps} Newton steps"
+                break
+            if steps >= max_iter:
+                msg = f"no convergence in {max_iter} Newton steps (residual {res:.3g})"
                 break
             J = jac(z) - np.eye(2 * n)
             dz = np.linalg.lstsq(J, -F, rcond=None)[0]
             # damping: never move further than 0.2 in any coordinate per iteration
             scale = min(1.0, 0.2 / max(1e-300, float(np.max(np.abs(dz)))))
             z = z + scale * dz
-        else:
-            pz, _ = P(z)
-            res = float(np.max(np.abs(pz - z)))
-            converged = res <= tol
-            msg = "converged" if converged else f"no convergence in {max_iter} iterations (residual {res:.3g})"
+            steps += 1
+        if not converged:
+            return GaitResult(False, msg, z[:n], z[n:], res, steps)
+        ev = np.linalg.eigvals(jac(z))
     except Exception as exc:   # the walker fell, an invalid impact, no heel strike
-        return GaitResult(False, f"step map failed: {type(exc).__name__}: {exc}", z[:n], z[n:], res, it)
-    pz, r = P(z)
-    ev = np.linalg.eigvals(jac(z))
+        return GaitResult(False, f"step map failed: {type(exc).__name__}: {exc}", z[:n], z[n:], res, steps)
     ev = ev[np.argsort(-np.abs(ev))]
     length = float(r.displacement @ biped.tangent)
-    return GaitResult(converged, msg, z[:n], z[n:], float(np.max(np.abs(pz - z))), it, r.period,
-                      length, length / r.period, ev, bool(np.all(np.abs(ev) < 1.0)), r.impact.energy_loss)
+    return GaitResult(True, msg, z[:n], z[n:], res, steps, r.period, length, length / r.period, ev,
+                      bool(np.all(np.abs(ev) < 1.0)), r.impact.energy_loss)

@@ -386,7 +386,8 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
     """Advance the walker by ``h`` from time ``t`` with the torques ``tau`` held.
 
     The same adaptive Dormand--Prince 5(4) substeps as :func:`plant_fmu.integrate.step`; after every
-    accepted substep the heel-strike guard and the joints' heights are checked; an event inside
+    accepted substep (at most ``max_substep`` long) the heel-strike guard and the joints' heights are
+    checked (a dip below the ground and back within one substep is not seen); an event inside
     the substep is located by Brent's method on the substep's own length (to ``EVENT_XTOL``), the
     impact is applied there and the integration continues to ``t + h`` (several impacts per step are
     possible).
@@ -462,7 +463,10 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
             return sub(xs, k1s, u, tau_, tol)[0]
 
         if event == "impact":
-            gfun = lambda tau_: biped.heel_strike_guard(state_at(tau_)[:n], state_at(tau_)[n:])[0]
+            def gfun(tau_):
+                xx = state_at(tau_)
+                return biped.heel_strike_guard(xx[:n], xx[n:])[0]
+
             te = brentq(gfun, 0.0, dt, xtol=EVENT_XTOL, rtol=4 * np.finfo(float).eps, maxiter=200)
             xe = state_at(te)
             res = biped.impact(xe[:n], xe[n:])
@@ -485,9 +489,8 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
         h0 = hfun(0.0)
         tf = brentq(hfun, 0.0, dt, xtol=EVENT_XTOL) if h0 > 0 else 0.0
         joint = j + 2
-        what = "the hip" if joint == biped.k + 1 else f"joint {joint}"
-        raise FallError(f"the walker fell: {what} (chain joint {joint}) reached the ground at t = "
-                        f"{t + tt + tf:.10g} s")
+        what = f"the hip (chain joint {joint})" if joint == biped.k + 1 else f"chain joint {joint}"
+        raise FallError(f"the walker fell: {what} reached the ground at t = {t + tt + tf:.10g} s")
     st.q = np.array(x[:n])
     st.qd = np.array(x[n:])
     return WalkStepResult(st, impacts, scuffs)
