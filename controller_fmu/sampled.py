@@ -105,24 +105,26 @@ class LQRWeights:
     angle : float or sequence of n floats
         Joint-angle error [rad] that costs as much as ``w_scale`` of input (default 0.05).
     rate : float or sequence of n floats
-        Joint-rate error [rad/s] (default 2).
+        Joint-rate error [rad/s] (default 1).
     w_scale : float
         Virtual input ``w`` [N m/s^2] (default 100).
     terminal : float
-        Factor of the terminal weight ``Q_N = terminal Q`` (>= 0, default 1000).
+        Factor of the terminal weight ``Q_N = terminal Q`` (>= 0, default 300).
 
-    The defaults were chosen on the default 4-link step (twice the default perturbation,
-    plant masses and inertias x0.9 / x1.1, h = 1 and 5 ms): errors along the step cost little
-    (0.05 rad, 2 rad/s), the virtual input is expensive (peak torque below 100 N m) and the end
-    of the step dominates (``terminal = 1000``: the state at T, where the next step or the
-    posture hold starts, is what walking needs); worst error at T 1.9 mrad, peak torque 86 N m
-    in that grid (``benchmarks/bench_robustness.py`` prints the whole table).
+    The defaults were chosen on the default 4-link step (twice the default perturbation; plant
+    masses and inertias x0.9, x1.1 and two per-link random sets within +-10 %; h = 1, 2, 5 ms;
+    Gauss-Seidel and Jacobi with the delay compensation; and 4 x the perturbation at 1 ms) among
+    seven sets: errors along the step are cheap (0.05 rad, 1 rad/s), the virtual input is
+    expensive (peak torque below 100 N m) and the end of the step dominates (``terminal = 300``:
+    the state at T, where the next step or the posture hold starts, is what walking needs).
+    Worst case of that grid: 2.7 mrad at T, 87 N m, 0.25 rad mid-step; 4 x perturbation 8.8 mrad,
+    156 N m (``benchmarks/bench_robustness.py`` prints the table through the FMUs).
     """
 
     angle: object = 0.05
-    rate: object = 2.0
+    rate: object = 1.0
     w_scale: float = 100.0
-    terminal: float = 1000.0
+    terminal: float = 300.0
 
     def __post_init__(self):
         for name, unit in (("angle", "rad"), ("rate", "rad/s")):
