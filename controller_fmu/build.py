@@ -158,6 +158,9 @@ def controller_variable_meta(n: int) -> dict:
     for j in range(2, n + 1):
         meta[f"tau_max[{j}]"] = ("N.m", f"limit of |tau[{j}]| (saturation; 0 = no limit)")
     meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")
+    meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
+                           "step at t_impact (unconnected: one step, as without walking)")
+    meta["t_impact"] = ("s", "walking: time of the plant's last heel strike")
     return meta
 
 
@@ -197,14 +200,16 @@ def build_controller_fmu(n: int, output, **overrides) -> Path:
                                                           for k in range(1, 5)] + ["V"] + refs
                + ["saturated"])
     pars = list(parameter_kinds(n))
+    walk = ["steps", "t_impact"]
     return build_fmu(
         SLAVE_SOURCE, "ControllerSlave", output,
         bundled_packages=("controller_fmu", "plant_fmu"),
         config={"kind": "controller", "n": n, "parameters": params,
                 "input_start": {"q": [float(v) for v in q0], "qd": [float(v) for v in qd0]}},
         meta=meta,
-        output_dependencies={o: ([] if o in refs else inputs) for o in outputs},
-        initial_unknown_dependencies={o: (pars if o in refs else inputs + pars) for o in outputs},
+        # walking: a heel strike (inputs steps, t_impact) restarts the step, so every output depends on them
+        output_dependencies={o: (walk if o in refs else inputs + walk) for o in outputs},
+        initial_unknown_dependencies={o: (pars + walk if o in refs else inputs + walk + pars) for o in outputs},
         model_name=f"ga_walker_controller_{n}link",
         description=(f"GA-embedding walking controller for a planar {n}-link chain: "
                      f"pseudo-passive step designed at initialization, Theorem 1/3 feedback, "

@@ -72,6 +72,16 @@ class ControllerSlave(Fmi2Slave):
                          enumerate(v for v in reals if v.causality == Fmi2Causality.input)}
         self._out_slot = {v.value_reference: k for k, v in
                           enumerate(v for v in reals if v.causality == Fmi2Causality.output)}
+        # walking: the plant's heel strikes (registered after the slot maps: not Real q/qd inputs)
+        self._walk_in = {"steps": 0, "t_impact": 0.0}
+        self.register_variable(Integer("steps", causality=Fmi2Causality.input,
+                                       variability=Fmi2Variability.discrete,
+                                       getter=lambda: self._walk_in["steps"],
+                                       setter=lambda v: self._set_walk("steps", int(v))))
+        self.register_variable(Real("t_impact", causality=Fmi2Causality.input,
+                                    variability=Fmi2Variability.continuous,
+                                    getter=lambda: self._walk_in["t_impact"],
+                                    setter=lambda v: self._set_walk("t_impact", float(v))))
         self._flat = self._flat_key = None
         self.log(f"controller FMU n = {n}, build {self.build_id}, code {__file__}", Fmi2Status.ok)
 
@@ -104,6 +114,11 @@ class ControllerSlave(Fmi2Slave):
         if self._core is not None:
             self._core.set_input(name, i, float(v))
 
+    def _set_walk(self, name, v):
+        self._walk_in[name] = v
+        if self._core is not None:
+            self._core.set_walk_inputs(**{name: v})
+
     def _set_param(self, name, v):
         if self._initialized:
             msg = f"parameter {name} is fixed: it cannot be set after initialization"
@@ -114,8 +129,9 @@ class ControllerSlave(Fmi2Slave):
         self._failed = False
 
     def _make_core(self):
-        return ControllerCore(self._params, self.n, self._start_time, self._q, self._qd,
-                              self._cache)
+        core = ControllerCore(self._params, self.n, self._start_time, self._q, self._qd, self._cache)
+        core.set_walk_inputs(self._walk_in["steps"], self._walk_in["t_impact"])
+        return core
 
     def _current(self):
         """The core; before initialization it is designed on demand (None if infeasible)."""
@@ -229,6 +245,7 @@ class ControllerSlave(Fmi2Slave):
     def _get_fmu_state(self):
         return {"core": None if self._core is None else self._core.get_state(),
                 "params": dict(self._params), "q": list(self._q), "qd": list(self._qd),
+                "walk_in": dict(self._walk_in),
                 "initialized": self._initialized, "start_time": self._start_time,
                 "failed": self._failed}
 
@@ -236,6 +253,7 @@ class ControllerSlave(Fmi2Slave):
         self._params = dict(state["params"])
         self._q = [float(v) for v in state["q"]]
         self._qd = [float(v) for v in state["qd"]]
+        self._walk_in = dict(state.get("walk_in", {"steps": 0, "t_impact": 0.0}))
         self._initialized = bool(state["initialized"])
         self._start_time = float(state["start_time"])
         self._failed = bool(state["failed"])

@@ -370,6 +370,10 @@ class ControllerCore:
         self._tau_max = lim if any(v > 0 for v in lim) else None
         self.t0 = float(t0)
         self.time = self.t0
+        # walking: the plant's heel strikes restart the step (inputs steps, t_impact; see set_walk_inputs)
+        self.step_start = self.t0
+        self.step_count = 0
+        self._steps_in, self._t_impact_in = 0, self.t0
         r = self.controller.reference(0.0)
         self.q = np.array(r[0] if q is None else q, dtype=float)
         self.qd = np.array(r[1] if qd is None else qd, dtype=float)
@@ -391,14 +395,37 @@ class ControllerCore:
         arr[i - 1] = value
         self._out = None
 
+    def set_walk_inputs(self, steps=None, t_impact=None) -> None:
+        """The plant's heel-strike count and the time of its last heel strike (the FMU inputs
+        ``steps``, ``t_impact``).  When ``steps`` grows, the controller restarts its step at
+        ``t_impact``: local time ``time - t_impact``, the reference from its start, errors from the
+        post-impact state (applied lazily, so the two inputs may be set in either order)."""
+        if t_impact is not None:
+            self._t_impact_in = float(t_impact)
+        if steps is not None:
+            self._steps_in = int(steps)
+        self._out = None
+
+    def _sync_walk(self) -> None:
+        if self._steps_in > self.step_count:
+            self.step_count = self._steps_in
+            if not math.isfinite(self._t_impact_in):
+                raise InputError(f"input t_impact = {self._t_impact_in} is not finite at a heel strike")
+            self.step_start = self._t_impact_in
+            self._held = None          # a prediction across the impact is void: start from the inputs
+            self._out = None
+            self._ref = None
+
     def local_time(self) -> float:
-        """The controller's time ``t = time - t0`` [s].
+        """The controller's time in the current step ``t = time - t0`` [s] (walking: ``time -
+        t_impact`` of the last heel strike).
 
         A time within :data:`T_SNAP` (1e-9 s) of the step duration ``T`` is taken as ``T``
         exactly: a master that accumulates ``t += h`` reaches ``T`` with a rounding error of a
         few ulps, and the law switches from the step to the posture hold at ``t > T``.
         """
-        return self._snap(self.time - self.t0)
+        self._sync_walk()
+        return self._snap(self.time - self.step_start)
 
     def _snap(self, t: float) -> float:
         if abs(t - self.controller.T) <= T_SNAP:
@@ -451,6 +478,7 @@ class ControllerCore:
             raise ControllerStepError(f"doStep at t = {t!r} s: the time must be finite and not "
                                       f"before the start time {self.t0!r} s")
         _check_inputs(self.q, self.qd, t)
+        self._sync_walk()
         if (self.law == LAW_LQR and not self._warned_period
                 and abs(h - self.sample_period) > 1e-9 * self.sample_period):
             self._warned_period = True
@@ -472,7 +500,7 @@ class ControllerCore:
                         qp, qdp = ctrl.predict(tl, self.q, self.qd, applied.tau)
                     else:
                         qp, qdp = taylor_predict(ctrl.chain, self.q, self.qd, applied.tau, h)
-                    t_next = self._snap(t + h - self.t0)
+                    t_next = self._snap(t + h - self.step_start)
                     held = self._limit(ctrl._evaluate(t_next, qp, qdp))
             except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
                 raise ControllerStepError(
@@ -495,6 +523,7 @@ class ControllerCore:
         ControllerStepError
             The law gives a non-finite output (e.g. for a huge input).
         """
+        self._sync_walk()
         if self._out is None and self._held is not None:
             self._out = self._held                      # input_delay = 1: no feed-through
         if self._out is None:
@@ -537,7 +566,8 @@ class ControllerCore:
         return {"params": dict(self.params), "n": self.n, "t0": self.t0, "time": self.time,
                 "q": [float(v) for v in self.q], "qd": [float(v) for v in self.qd],
                 "held": _out_to_json(self._held),
-                "warned_period": self._warned_period}
+                "warned_period": self._warned_period,
+                "walk": [self.step_start, self.step_count, self._steps_in, self._t_impact_in]}
 
     @classmethod
     def from_state(cls, state: Mapping, cache: Optional[DesignCache] = None) -> "ControllerCore":
@@ -546,6 +576,9 @@ class ControllerCore:
         core.time = float(state["time"])
         core._held = _out_from_json(state.get("held"))
         core._warned_period = bool(state.get("warned_period", False))
+        if "walk" in state:
+            a, b, c, d = state["walk"]
+            core.step_start, core.step_count, core._steps_in, core._t_impact_in = float(a), int(b), int(c), float(d)
         if core._held is not None:
             core._limit(core._held)
         return core

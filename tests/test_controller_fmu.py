@@ -119,7 +119,7 @@ def test_model_description_complete_and_valid(n, fmus):
                                                          for k in range(1, 5)]
                + ["V"] + [f"{v}[{i}]" for v in ("q_ref", "qd_ref") for i in range(1, n + 1)])
     params = list(parameter_kinds(n))
-    assert names == inputs + outputs + ["saturated"] + params
+    assert names == inputs + outputs + ["saturated"] + params + ["steps", "t_impact"]
     outputs = outputs + ["saturated"]             # Integer: clipped joints (depends on the inputs)
     assert "ga_joint" in params and "k0[2]" in params and "k0[1]" not in params
     meta = controller_variable_meta(n)
@@ -170,15 +170,16 @@ def test_model_description_complete_and_valid(n, fmus):
     deps = {names[int(u.get("index")) - 1]: u.get("dependencies")
             for u in ms.find("Outputs").findall("Unknown")}
     assert list(deps) == outputs
-    all_inputs = " ".join(idx[k] for k in inputs)
+    walk = " ".join(idx[k] for k in ("steps", "t_impact"))   # a heel strike restarts the step
+    all_inputs = " ".join(idx[k] for k in inputs) + " " + walk
     for o in outputs:
-        assert deps[o] == ("" if o.startswith(("q_ref", "qd_ref")) else all_inputs), o
+        assert deps[o] == (walk if o.startswith(("q_ref", "qd_ref")) else all_inputs), o
     assert "sample_period" in params and "lqr_w" in params and f"tau_max[{n}]" in params
     init = {names[int(u.get("index")) - 1]: u.get("dependencies").split()
             for u in ms.find("InitialUnknowns").findall("Unknown")}
     assert list(init) == outputs
-    assert set(init["tau[2]"]) == {idx[k] for k in inputs + params}
-    assert set(init["q_ref[1]"]) == {idx[k] for k in params}
+    assert set(init["tau[2]"]) == {idx[k] for k in inputs + params + ["steps", "t_impact"]}
+    assert set(init["q_ref[1]"]) == {idx[k] for k in params + ["steps", "t_impact"]}
     cs = root.find("CoSimulation")
     assert cs.get("canGetAndSetFMUstate") == "true" and cs.get("canSerializeFMUstate") == "true"
     assert cs.get("modelIdentifier") == "ControllerSlave"

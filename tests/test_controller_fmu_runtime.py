@@ -248,3 +248,34 @@ def test_design_cache_reuses_and_evicts():
     assert b is not a and c is not b
     assert cache.get(dict(p, theta=22.0), 2) is c
     assert cache.get(p, 2) is not a            # evicted (least recently used)
+
+
+def test_heel_strikes_restart_the_step():
+    """Walking: when the input steps grows, the controller restarts its step at t_impact (local time
+    time - t_impact, also for an impact between communication points); two impacts in a row restart it twice;
+    with steps unchanged nothing happens."""
+    p = default_parameters(4)
+    core = ControllerCore(p, 4)
+    sc = scenario(4)
+    q, qd = sc.initial_state(core.controller)
+    core.q[:], core.qd[:] = q, qd
+    for k in range(300):
+        core.advance(k * 1e-3, 1e-3)
+    assert core.local_time() == pytest.approx(0.3)
+    core.set_walk_inputs(t_impact=0.2874)          # t_impact alone does nothing
+    assert core.local_time() == pytest.approx(0.3)
+    core.set_walk_inputs(steps=1)
+    out = core.outputs()
+    assert core.local_time() == pytest.approx(0.3 - 0.2874, abs=1e-12) and core.step_count == 1
+    fresh = design_controller(p, 4)
+    ref = fresh.evaluate(0.3 - 0.2874, core.q, core.qd)
+    np.testing.assert_allclose(out.tau, ref.tau, rtol=1e-12)
+    np.testing.assert_allclose(core.reference()[0], fresh.reference(0.3 - 0.2874)[0], rtol=0, atol=1e-15)
+    core.advance(0.3, 1e-3)
+    core.set_walk_inputs(steps=2, t_impact=0.3005)  # a second impact right after
+    assert core.local_time() == pytest.approx(0.301 - 0.3005, abs=1e-12) and core.step_count == 2
+    state = core.get_state()
+    back = ControllerCore.from_state(state)
+    assert back.local_time() == core.local_time() and back.step_count == 2
+    core.set_walk_inputs(steps=2, t_impact=0.9)     # no new impact: the step goes on
+    assert core.local_time() == pytest.approx(0.301 - 0.3005, abs=1e-12)

@@ -93,6 +93,7 @@ def standard_wiring(n=4):
     c = [(("plant", f"q[{i}]"), ("controller", f"q[{i}]")) for i in range(1, n + 1)]
     c += [(("plant", f"qd[{i}]"), ("controller", f"qd[{i}]")) for i in range(1, n + 1)]
     c += [(("controller", f"tau[{i}]"), ("plant", f"tau[{i}]")) for i in range(2, n + 1)]
+    c += [(("plant", name), ("controller", name)) for name in ("steps", "t_impact")]   # heel strikes
     return c
 
 
@@ -104,13 +105,15 @@ def test_model_structure_declares_no_algebraic_loop(fmus):
     outs = {u.variable.name for u in plant.outputs}
     assert outs == {v.name for v in plant.modelVariables if v.causality == "output"}
     assert all(u.dependencies == [] for u in plant.outputs)
-    # the controller: tau[i] depends directly on every q, qd (feedthrough), the reference on none
+    # the controller: tau[i] depends directly on every q, qd (feedthrough) and on the plant's heel strikes
+    # (steps, t_impact restart the step), the reference on the heel strikes only
     deps = {u.variable.name: {d.name for d in u.dependencies} for u in ctrl.outputs}
-    qs = {f"q[{i}]" for i in range(1, 5)} | {f"qd[{i}]" for i in range(1, 5)}
+    walk = {"steps", "t_impact"}
+    qs = {f"q[{i}]" for i in range(1, 5)} | {f"qd[{i}]" for i in range(1, 5)} | walk
     for i in range(2, 5):
         assert deps[f"tau[{i}]"] == qs
     for i in range(1, 5):
-        assert deps[f"q_ref[{i}]"] == set() and deps[f"qd_ref[{i}]"] == set()
+        assert deps[f"q_ref[{i}]"] == walk and deps[f"qd_ref[{i}]"] == walk
     graph = dependency_graph(mds, standard_wiring())
     assert find_cycle(graph) is None
     # the evaluation order that follows: plant outputs -> controller -> plant inputs
@@ -156,7 +159,7 @@ def test_exported_ssp_is_valid_and_complete(default_ssp):
         root = ET.fromstring(zf.read("SystemStructure.ssd"))
     assert {"SystemStructure.ssd", "resources/plant.fmu", "resources/controller.fmu"} <= members
     conns = root.findall(f"{{{SSD}}}System/{{{SSD}}}Connections/{{{SSD}}}Connection")
-    assert len(conns) == 4 + 4 + 3
+    assert len(conns) == 4 + 4 + 3 + 2          # q, qd, tau and the heel strikes (steps, t_impact)
     pairs = {(c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
              for c in conns}
     assert ("controller", "tau[3]", "plant", "tau[3]") in pairs and ("plant", "qd[4]", "controller", "qd[4]") in pairs
