@@ -41,6 +41,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _machine import machine_info
+
 HERE = Path(__file__).resolve().parent
 H = 1e-3
 T_END = 0.5
@@ -290,20 +292,7 @@ def _build_times(repeat: int) -> dict:
 
 # ---------------------------------------------------------------------------- main
 def _machine() -> str:
-    lines = []
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
-        keep = ("Architecture", "CPU(s):", "Model name", "Thread(s) per core", "CPU max MHz")
-        lines = [ln.strip() for ln in lscpu if ln.strip().startswith(keep)]
-    except OSError:
-        pass
-    lines.append(f"python {platform.python_version()} ({platform.python_implementation()}), "
-                 f"{platform.system()} {platform.release()}")
-    try:
-        lines.append(f"load average {os.getloadavg()[0]:.2f} at start")
-    except OSError:
-        pass
-    return "\n".join(lines)
+    return machine_info(libraries=False, blas=False)
 
 
 def main(argv=None):

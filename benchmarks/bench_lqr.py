@@ -38,6 +38,8 @@ import sys
 import time
 from pathlib import Path
 
+from _machine import machine_info
+
 H_LIST = (1e-3, 2e-3, 5e-3)
 BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -142,28 +144,7 @@ def per_step_cost(n: int, calls_repeat: int, h: float = 1e-3, scale: float = 2.0
 
 # ---------------------------------------------------------------------------- main
 def _machine() -> str:
-    lines = []
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
-        keep = ("Architecture", "CPU(s):", "Model name", "Thread(s) per core")
-        lines = [ln.strip() for ln in lscpu if ln.strip().startswith(keep)]
-    except OSError:
-        pass
-    lines.append(f"python {platform.python_version()} ({platform.python_implementation()}), "
-                 f"{platform.system()} {platform.release()}")
-    try:
-        import numpy
-        import scipy
-        lines.append(f"numpy {numpy.__version__}, scipy {scipy.__version__}")
-    except ImportError:
-        pass
-    blas = {k: os.environ[k] for k in BLAS_VARS if k in os.environ}
-    lines.append("BLAS threads: " + (", ".join(f"{k}={v}" for k, v in blas.items()) or "not set (library default)"))
-    try:
-        lines.append(f"load average {os.getloadavg()[0]:.2f} at start")
-    except OSError:
-        pass
-    return "\n".join(lines)
+    return machine_info()
 
 
 def main(argv=None) -> int:

@@ -51,6 +51,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _machine import machine_info
+
 H_LIST = (1e-3, 2e-3, 5e-3)
 ORDERINGS = ("gauss-seidel", "jacobi")
 ERRORS = ("x0.9", "x1.1", "rand")
@@ -279,23 +281,7 @@ def _tau(x):
 
 
 def _machine() -> str:
-    lines = []
-    try:
-        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
-        keep = ("Architecture", "CPU(s):", "Model name", "Thread(s) per core")
-        lines = [ln.strip() for ln in lscpu if ln.strip().startswith(keep)]
-    except OSError:
-        pass
-    lines.append(f"python {platform.python_version()} ({platform.python_implementation()}), "
-                 f"{platform.system()} {platform.release()}")
-    blas = {k: os.environ[k] for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-            if k in os.environ}
-    lines.append("BLAS threads: " + (", ".join(f"{k}={v}" for k, v in blas.items()) or "not set (library default)"))
-    try:
-        lines.append(f"load average {os.getloadavg()[0]:.2f} at start")
-    except OSError:
-        pass
-    return "\n".join(lines)
+    return machine_info(libraries=False)
 
 
 # ---------------------------------------------------------------------------- main

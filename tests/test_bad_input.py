@@ -257,29 +257,16 @@ def test_B13_huge_controller_input(fmus, tmp_path):
     ({"k0[2]": 1.0}, "became singular (det d(xi1,xi3)/dqbar = 0)"),
     ({"theta": 0.5}, "theta = 0.5 must be >= 1"),
     ({"pole[2]": 1.0}, "pole[2] = 1.0 1/s must be < 0"),
-], ids=["B14_ga_joint_out_of_range", "B15_ga_joint_unactuated", "B16_infeasible_step_no_bracket",
-        "B17_theorem3_condition_fails", "B18_regularity_condition_fails", "B19_theta_below_1",
-        "B20_unstable_pole"])
-def test_B14_B20_controller_design_refused(fmus, tmp_path, params, words):
-    res = drive(f"""
-        c = Inst({fmus['controller']!r}, "controller")
-        c.set({params!r})
-        attempt("init", c.init)
-        finish(c)
-    """, tmp_path)
-    assert "fatal" in failed(res, "init")
-    said(res, words)
-
-
-@pytest.mark.parametrize("params,words", [
     ({"lqr_w": -5.0}, "invalid parameter at initialization: parameter lqr_w = -5.0 N.m/s2 must be > 0"),
     ({"lqr_angle[2]": float("nan")}, "parameter lqr_angle[2] = nan rad must be finite"),
     ({"tau_max[3]": -10.0}, "parameter tau_max[3] = -10.0 N.m must be >= 0 (0: no limit)"),
     ({"input_delay": 2}, "parameter input_delay = 2 must be 0 or 1"),
     ({"kp": 1e12}, "sampled-data LQR design failed: the feedback gains are not finite"),
-], ids=["B44_negative_lqr_weight", "B45_nan_lqr_weight", "B46_negative_torque_limit", "B47_input_delay_2",
-        "B48_lqr_design_not_finite"])
-def test_B44_B48_sampled_lqr_parameters_refused(fmus, tmp_path, params, words):
+], ids=["B14_ga_joint_out_of_range", "B15_ga_joint_unactuated", "B16_infeasible_step_no_bracket",
+        "B17_theorem3_condition_fails", "B18_regularity_condition_fails", "B19_theta_below_1",
+        "B20_unstable_pole", "B44_negative_lqr_weight", "B45_nan_lqr_weight", "B46_negative_torque_limit",
+        "B47_input_delay_2", "B48_lqr_design_not_finite"])
+def test_B14_B20_B44_B48_controller_design_refused(fmus, tmp_path, params, words):
     res = drive(f"""
         c = Inst({fmus['controller']!r}, "controller")
         c.set({params!r})
