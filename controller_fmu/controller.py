@@ -463,15 +463,17 @@ class GAController:
         self._f_scale = [float(v) for v in self._scale]
         self._f_qrefT = self._q_ref_T.tolist()
 
-    def _evaluate(self, t, q, qd, w=None, outer=None) -> ControllerOutput:
+    def _evaluate(self, t, q, qd, w=None, outer=None, gains=None) -> ControllerOutput:
         """Fast path of :meth:`evaluate` (no validation), on plain floats.
 
         The outer law: ``w`` given (the virtual input of (54) to realize), or ``outer`` given (a
         callable ``outer(t, e, rho, rhod) -> w`` of the errors ``e = xi - xi_r`` and of the
         constraint coordinates ``rho_j = q_j - phi_j(q_ga)``, ``rhod_j = qd_j - phi_j' qd_ga`` in
-        the order of the constraint joints: :class:`controller_fmu.sampled.SampledLQR`), or
-        neither (default): Theorem 3's ``w = K . (et1, e2, e3, e4)``.  Ignored in the posture hold
-        (``t > T``).
+        the order of the constraint joints), or ``gains``, the same linear law as a table
+        ``(K rows, kff, 1/h, N)``: ``w = -K[k] . (e, rho, rhod) - kff[k]`` with ``k`` the nearest
+        grid index of ``t`` (:class:`controller_fmu.sampled.SampledLQR`'s fast path, inlined), or
+        none of them (default): Theorem 3's ``w = K . (et1, e2, e3, e4)``.  Ignored in the posture
+        hold (``t > T``).
 
         The same law as :meth:`_evaluate_numpy` (the original vectorized formulation, kept as
         the reference); equal to it to rounding (``tests/test_fast_paths.py``: <= 1e-12
@@ -530,6 +532,16 @@ class GAController:
             tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
             return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
                                     qd_ref.copy(), 0.0, "hold")
+        if w is None and gains is not None:
+            rows, kff, inv_h, last = gains
+            k = int(t * inv_h + 0.5)
+            if k > last:
+                k = last
+            Kk = rows[k]
+            w = -(kff[k] + Kk[0] * e[0] + Kk[1] * e[1] + Kk[2] * e[2] + Kk[3] * e[3])
+            m2 = n - 2
+            for k2, j in enumerate(self._f_r):
+                w -= Kk[4 + k2] * (q[j] - p[k2]) + Kk[4 + m2 + k2] * (qd[j] - dp[k2] * hd)
         if w is None:
             if outer is None:
                 K = self._f_K

@@ -425,6 +425,7 @@ class SampledLQR:
         self.P0 = P
         self._Kl = K.tolist()
         self._Kzl = Kz.tolist()
+        self._gains = (self._Kzl, kff.tolist(), 1.0 / h, N - 1)
         self._kffl = kff.tolist()
         self._Xl = X.tolist()
         self.design_time = time.perf_counter() - t_start
@@ -432,8 +433,8 @@ class SampledLQR:
     # ------------------------------------------------------------------ law
     def index(self, t: float) -> int:
         """Grid index of the period that ``t`` falls in (nearest grid point, clipped to 0..N-1)."""
-        k = int(round(t / self.h))
-        return 0 if k < 0 else (self.N - 1 if k >= self.N else k)
+        k = int(t * self._gains[2] + 0.5) if t > 0 else 0      # as the inlined law in GAController._evaluate
+        return self.N - 1 if k >= self.N else k
 
     def __call__(self, t, e, rho, rhod) -> float:
         """The outer law ``w = -K_z[k] . (e, rho, rhod) - kff[k]`` (the hook of
@@ -457,7 +458,7 @@ class SampledLQR:
         """Fast path (no validation): ``w`` of the LQR, then the controller's torque map."""
         if t > self.T:
             return self.ctrl._evaluate(t, q, qd)
-        return self.ctrl._evaluate(t, q, qd, outer=self)
+        return self.ctrl._evaluate(t, q, qd, gains=self._gains)
 
     def evaluate(self, t, q, qd) -> ControllerOutput:
         """The law at ``t`` for the measured state (validated like
