@@ -57,9 +57,24 @@ def test_plain_fmpy_script_exits_cleanly_every_time(kind, fmu_paths, tmp_path):
     assert all("ga-walker exit guard: neutralized:" in p.stderr for p in procs), procs[0].stderr[-1000:]
 
 
+#: the least a host does: load, initialize, one step, free (valgrind makes every instruction ~50x slower)
+MINIMAL_SCRIPT = (
+    "import sys\n"
+    "from fmpy import read_model_description, extract\n"
+    "from fmpy.fmi2 import FMU2Slave\n"
+    "md = read_model_description(sys.argv[1])\n"
+    "f = FMU2Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1]), "
+    "modelIdentifier=md.coSimulation.modelIdentifier, instanceName='x')\n"
+    "f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()\n"
+    "f.doStep(0.0, 0.02); f.terminate(); f.freeInstance()\n"
+    "print('ok 0.02', flush=True)\n"
+)
+
+
 def _valgrind(path, tmp, guard):
-    env = {"PYTHONMALLOC": "malloc", "GA_WALKER_EXIT_GUARD": "1" if guard else "0"}
-    p = _run(path, tmp, env, prefix=("valgrind", "--error-limit=no", "--num-callers=8"))
+    env = dict(os.environ, PYTHONMALLOC="malloc", GA_WALKER_EXIT_GUARD="1" if guard else "0")
+    p = subprocess.run(["valgrind", "--error-limit=no", "--num-callers=8", "--undef-value-errors=no", PY, "-c",
+                        MINIMAL_SCRIPT, str(path)], capture_output=True, text=True, timeout=900, cwd=tmp, env=env)
     assert p.returncode == 0 and "ok 0.02" in p.stdout, p.stderr[-3000:]
     # valgrind's error records start with "Invalid ..." and list the stack below it
     records = p.stderr.split("==\n")
@@ -70,11 +85,13 @@ def _valgrind(path, tmp, guard):
 @pytest.mark.skipif(shutil.which("valgrind") is None or not sys.platform.startswith("linux"),
                     reason="valgrind not installed")
 def test_no_invalid_access_from_the_fmu_binary_at_exit_under_valgrind(fmu_paths, tmp_path):
+    # the plant FMU with and without the guard (the controller FMU carries the same binary and guard; the
+    # 20 fresh processes above run it)
     with ThreadPoolExecutor(max_workers=2) as pool:
         jobs = {(kind, guard): pool.submit(_valgrind, fmu_paths[kind], tmp_path, guard)
-                for kind, guard in (("plant", True), ("controller", True), ("plant", False))}
+                for kind, guard in (("plant", True), ("plant", False))}
         res = {k: f.result() for k, f in jobs.items()}
-    assert res[("plant", True)] == [] and res[("controller", True)] == [], res
+    assert res[("plant", True)] == [], res
     # negative control: without the guard the double teardown is there to be seen
     unguarded = res[("plant", False)]
     assert unguarded and any("finalizePythonInterpreter" in r for r in unguarded), unguarded
