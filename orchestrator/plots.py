@@ -1,6 +1,9 @@
 """Pictures of a run, drawn from FMU outputs and parameters only.
 
 * :func:`plot_errors` -- the paper's Fig. 3: 1000 e1, 100 e2, 10 e3, e4 against time.
+* :func:`plot_ground_force` -- beside Fig. 3: the ground reaction force at the stance foot (the plant's
+  ``grf_x``, ``grf_y``, ``friction_ratio``: means over each communication step) against time, in the
+  force plane with the friction cone, and the friction ratio against ``mu``.
 * :func:`plot_stick_figures` -- the paper's Fig. 4: the robot every 0.08 s, actual
   (from the plant's outputs x[i], y[i]) solid, reference (from the controller's
   q_ref[i] and the plant's link lengths l[i]) dashed.
@@ -25,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["chain_points", "plot_errors", "plot_stick_figures", "animate_step", "plot_limit_cycle", "make_plots",
+__all__ = ["chain_points", "plot_errors", "plot_ground_force", "plot_stick_figures", "animate_step", "plot_limit_cycle", "make_plots",
            "link_lengths", "is_walking"]
 
 
@@ -152,6 +155,79 @@ def plot_errors(result, path) -> Path | None:
     ax.set_title("Tracking errors e = xi - xi_ref (paper Fig. 3)")
     ax.grid(True, alpha=0.3)
     ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_ground_force(result, path, mu=None) -> Path | None:
+    """The stance foot's ground reaction force and the friction cone (None if grf_x, grf_y,
+    friction_ratio were not recorded).
+
+    Left: ``grf_x``, ``grf_y`` against time (each value the mean over the step that ends there,
+    drawn as steps; the start point, before any step, is left out), steps in lift-off or slip shaded.
+    Middle: the force plane ``(grf_x, grf_y)`` with the cone ``|grf_x| <= mu grf_y`` of level ground.
+    Right: ``friction_ratio`` (``|F_t| / F_n`` along / normal to the plant's ground) against ``mu``.
+    """
+    from .results import contact_metrics, _column
+
+    fx, fy, ratio = (_column(result, k) for k in ("grf_x", "grf_y", "friction_ratio"))
+    if fx is None or fy is None or ratio is None or len(result.time) < 2:
+        return None
+    m = contact_metrics(result, mu)
+    mu = m["contact_mu"] if m["contact_mu"] is not None else 0.8
+    t = np.asarray(result.time, dtype=float)
+    t, fx, fy, ratio = t[1:], fx[1:], fy[1:], ratio[1:]
+    plt = _plt()
+    fig, axs = plt.subplots(1, 3, figsize=(14, 4.2), dpi=100)
+    ax = axs[0]
+    ax.step(t, fx, where="pre", label="grf_x (horizontal)")
+    ax.step(t, fy, where="pre", label="grf_y (vertical)")
+    ax.step(t, mu * fy, where="pre", color="k", ls=":", lw=0.8, label=f"+-mu grf_y (mu = {mu:g})")
+    ax.step(t, -mu * fy, where="pre", color="k", ls=":", lw=0.8)
+    bad = (ratio < 0) | (ratio > mu)
+    if bad.any():
+        t_prev = np.concatenate([[float(result.time[0])], t[:-1]])
+        for a, b in zip(t_prev[bad], t[bad]):
+            ax.axvspan(a, b, color="red", alpha=0.15, lw=0)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("force of the ground on the stance foot [N]")
+    ax.set_title("Ground reaction force (step means)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    ax = axs[1]
+    sc = ax.scatter(fx, fy, c=t, s=4, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="time [s]")
+    top = max(float(np.nanmax(fy)), 1.0) * 1.1
+    lo = min(float(np.nanmin(fy)), 0.0)
+    ys = np.array([0.0, top])
+    ax.fill_betweenx(ys, -mu * ys, mu * ys, color="green", alpha=0.12, label=f"friction cone, mu = {mu:g}")
+    ax.plot(-mu * ys, ys, "g-", lw=0.8)
+    ax.plot(mu * ys, ys, "g-", lw=0.8)
+    ax.axhline(0.0, color="k", lw=0.6)
+    span = max(float(np.nanmax(np.abs(fx))), mu * top) * 1.1
+    ax.set_xlim(-span, span)
+    ax.set_ylim(lo - 0.05 * (top - lo), top)
+    ax.set_xlabel("grf_x [N]")
+    ax.set_ylabel("grf_y [N]")
+    ax.set_title("In the force plane (level ground)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax = axs[2]
+    ax.step(t, ratio, where="pre", color="C2", label="friction ratio |F_t| / F_n")
+    ax.axhline(mu, color="r", ls="--", lw=1, label=f"mu = {mu:g} (slip above)")
+    ax.axhline(0.0, color="k", lw=0.6)
+    share = m["contact_violation_share"]
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("friction ratio [-] (< 0: lift-off)")
+    ax.set_title("Friction needed" + (f": {100 * share:.3g} % of the time violated" if share is not None else ""))
+    finite = ratio[np.isfinite(ratio) & (np.abs(ratio) < 1e6)]
+    if finite.size:
+        ax.set_ylim(min(-0.1, float(finite.min()) * 1.1), max(1.2 * mu, float(finite.max()) * 1.1))
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -314,7 +390,8 @@ def plot_limit_cycle(result, path) -> Path | None:
 
 
 def make_plots(result, out_dir, gif: bool = True) -> dict:
-    """Write fig3_errors.png, fig4_stick_figures.png and step.gif (what the recorded data allow).
+    """Write fig3_errors.png, fig3_ground_force.png, fig4_stick_figures.png and step.gif (what the
+    recorded data allow).
 
     Returns
     -------
@@ -330,6 +407,9 @@ def make_plots(result, out_dir, gif: bool = True) -> dict:
         written["fig3_errors.png"] = p
     else:
         skipped.append("fig3_errors.png: e[1]..e[4] not recorded")
+    p = plot_ground_force(result, out_dir / "fig3_ground_force.png")
+    if p:
+        written["fig3_ground_force.png"] = p
     p = plot_stick_figures(result, out_dir / "fig4_stick_figures.png")
     if p:
         written["fig4_stick_figures.png"] = p

@@ -15,9 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SimulationResult", "write_csv", "read_results", "summarize", "format_summary", "STATUS_TEXT"]
+__all__ = ["SimulationResult", "write_csv", "read_results", "summarize", "format_summary", "STATUS_TEXT",
+           "contact_metrics", "DEFAULT_MU"]
 
 STATUS_TEXT = {0: "completed", 1: "stopped by a guard", -1: "failed"}
+
+#: the plant FMU's default friction coefficient (its parameter ``mu``), used when the run's info has none
+DEFAULT_MU = 0.8
 
 
 @dataclass
@@ -141,7 +145,9 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         \\|q - q_ref\\| at the end, and over the whole run), ``q_err_final`` (per joint),
         ``min_foot_height`` (lowest y[N] on (t0 + 0.05 T, t0 + 0.95 T), T the
         planned duration), ``t_final``, ``wall_time``, ``real_time_factor``
-        (simulated time / wall time), ``status``, ``message``.
+        (simulated time / wall time), ``status``, ``message``; with the plant's ``grf_y`` and
+        ``friction_ratio`` recorded, the stance foot's contact figures of :func:`contact_metrics`
+        (``min_grf_y``, ``max_friction_ratio``, ``contact_violation_share``, ``contact_mu``).
     """
     t = result.time
     v = result.values
@@ -185,8 +191,62 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         out["distance"] = float(np.hypot(sx[-1] - sx[0], sy[-1] - sy[0]))
         span_t = float(t[-1] - t[0])
         out["speed"] = out["distance"] / span_t if span_t > 0 else None
+    out.update(contact_metrics(result))
     out["wall_time"] = result.info.get("wall_time")
     out["real_time_factor"] = result.info.get("real_time_factor")
+    return out
+
+
+def _column(result, name):
+    v = result.values
+    if name in v:
+        return np.asarray(v[name], dtype=float)
+    hits = [k for k in v if k.endswith("." + name)]     # component.name when two components share it
+    return np.asarray(v[hits[0]], dtype=float) if len(hits) == 1 else None
+
+
+def contact_metrics(result, mu=None) -> dict:
+    """The stance foot's contact figures from the plant outputs ``grf_y`` and ``friction_ratio``.
+
+    Each recorded point after the first holds the **mean** ground force over the communication
+    step that ends there (the plant FMU's definition); the first point (the start, before any
+    step) is not a step and is left out.  A step violates the contact when the ground would have to
+    pull (``friction_ratio < 0``: lift-off) or friction cannot hold (``friction_ratio > mu``: slip);
+    ``friction_ratio`` is the plant's ``|F_t| / F_n`` along / normal to its ground, so the test holds
+    on a slope too.
+
+    Parameters
+    ----------
+    mu : float, optional
+        Friction coefficient; default ``result.info["parameters"]["mu"]`` if the master recorded it,
+        else :data:`DEFAULT_MU` (the plant FMU's default).
+
+    Returns
+    -------
+    dict
+        ``min_grf_y`` [N], ``max_friction_ratio`` (over the steps where the ground pushes; None if it
+        never does), ``contact_violation_share`` (share of the recorded time, by the length of the
+        intervals between recorded points), ``contact_mu`` (the mu used); all None when not recorded.
+    """
+    out = {"min_grf_y": None, "max_friction_ratio": None, "contact_violation_share": None, "contact_mu": None}
+    t = np.asarray(result.time, dtype=float)
+    fy, ratio = _column(result, "grf_y"), _column(result, "friction_ratio")
+    if fy is None or ratio is None or len(t) < 2:
+        return out
+    if mu is None:
+        mu = (result.info or {}).get("parameters", {}).get("mu", DEFAULT_MU)
+    mu = float(mu)
+    fy, ratio, dt = fy[1:], ratio[1:], np.diff(t)
+    ok = np.isfinite(fy) & np.isfinite(ratio)
+    if not ok.any():
+        return out
+    out["contact_mu"] = mu
+    out["min_grf_y"] = float(np.min(fy[ok]))
+    pushing = ok & (ratio >= 0)
+    out["max_friction_ratio"] = float(np.max(ratio[pushing])) if pushing.any() else None
+    bad = ok & ((ratio < 0) | (ratio > mu))
+    total = float(np.sum(dt[ok]))
+    out["contact_violation_share"] = float(np.sum(dt[bad]) / total) if total > 0 else None
     return out
 
 
@@ -222,6 +282,12 @@ def format_summary(summary: dict) -> str:
         rows.append(("mean speed [m/s]", _num(summary.get("speed"), "{:.4g}")))
     else:
         rows.append(("lowest swing foot (0.05T..0.95T) [m]", _num(summary.get("min_foot_height"), "{:+.4f}")))
+    if summary.get("min_grf_y") is not None:
+        rows.append(("min grf_y (stance foot, step means) [N]", _num(summary.get("min_grf_y"), "{:+.4g}")))
+        rows.append(("max friction ratio |F_t|/F_n", _num(summary.get("max_friction_ratio"), "{:.4g}")))
+        share = summary.get("contact_violation_share")
+        rows.append((f"time in lift-off or slip (mu = {summary.get('contact_mu'):g})",
+                     "n/a" if share is None else f"{100 * share:.3g} %"))
     rows.append(("wall time [s]", _num(summary.get("wall_time"), "{:.2f}")))
     rows.append(("real-time factor (sim/wall)", _num(summary.get("real_time_factor"), "{:.3g}")))
     width = max(len(r[0]) for r in rows)

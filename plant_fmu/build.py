@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .contact import CONTACT_WARN, check_contact_mode
 from .fmubuild import FmuBuildError, build_fmu
 from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL
 from .mechanics import LinkChain, ParameterError, ShapeError, default_parameters
@@ -23,7 +24,7 @@ __all__ = ["build_plant_fmu", "plant_start_values", "plant_variable_meta", "SLAV
 SLAVE_SOURCE = Path(__file__).with_name("fmu_slave.py")
 
 _OVERRIDABLE = ("m", "l", "lc", "J", "g", "q_start", "qd_start", "max_substep", "tol", "walking", "slope",
-                "m_hip", "mu")
+                "m_hip", "mu", "contact_check")
 
 
 def plant_start_values(n: int, **overrides) -> dict:
@@ -45,10 +46,12 @@ def plant_start_values(n: int, **overrides) -> dict:
     start = default_parameters(n)
     q0, qd0 = default_start(n)
     start.update(q_start=q0.tolist(), qd_start=qd0.tolist(), max_substep=DEFAULT_MAX_SUBSTEP,
-                 tol=DEFAULT_TOL, walking=False, slope=0.0, m_hip=0.0, mu=0.8)
+                 tol=DEFAULT_TOL, walking=False, slope=0.0, m_hip=0.0, mu=0.8, contact_check=CONTACT_WARN)
     for key, value in overrides.items():
         if key == "walking":
             start[key] = bool(value)
+        elif key == "contact_check":
+            start[key] = check_contact_mode(value)
         elif key in ("g", "max_substep", "tol", "slope", "m_hip", "mu"):
             start[key] = float(value)
         else:
@@ -59,7 +62,7 @@ def plant_start_values(n: int, **overrides) -> dict:
     PlantModel.from_parameters(start["m"], start["l"], start["lc"], start["J"], start["g"],
                                start["q_start"], start["qd_start"], start["max_substep"], start["tol"],
                                walking=start["walking"], slope=start["slope"], m_hip=start["m_hip"],
-                               mu=start["mu"])
+                               mu=start["mu"], contact_check=start["contact_check"])
     return start
 
 
@@ -83,6 +86,13 @@ def plant_variable_meta(n: int) -> dict:
     meta["stance_y"] = ("m", "walking: y of the stance foot in the world frame (0 when pinned)")
     meta["impact_loss"] = ("J", "walking: kinetic energy lost at the last heel strike")
     meta["impact_friction_ratio"] = ("1", "walking: |tangential / normal| impulse of the last heel strike")
+    meta["grf_x"] = ("N", "horizontal force of the ground on the stance foot (world frame, x right), mean over "
+                          "the last communication step (momentum change / h; heel-strike impulses excluded)")
+    meta["grf_y"] = ("N", "vertical force of the ground on the stance foot (world frame, y up), mean over the "
+                          "last communication step (momentum change / h + M g; heel-strike impulses excluded)")
+    meta["friction_ratio"] = ("1", "|tangential| / normal part of (grf_x, grf_y) (level ground when pinned: "
+                                   "|grf_x| / grf_y; walking: along / normal to the slope); the friction "
+                                   "coefficient the motion needs; negative: the ground would have to pull")
     for i in range(1, n + 1):
         meta[f"m[{i}]"] = ("kg", f"mass of link {i} (> 0)")
         meta[f"l[{i}]"] = ("m", f"length of link {i} (> 0)")
@@ -101,7 +111,11 @@ def plant_variable_meta(n: int) -> dict:
                              "legs); false: the chain pinned at the origin")
     meta["slope"] = ("rad", "walking: ground slope, positive = downhill in +x (in (-pi/4, pi/4))")
     meta["m_hip"] = ("kg", "point mass at the hip, chain joint n/2 + 1 (>= 0; n even)")
-    meta["mu"] = ("1", "walking: friction coefficient of the feet; a heel strike needing more is refused (> 0)")
+    meta["mu"] = ("1", "friction coefficient of the feet (> 0): the stance foot's contact check (see "
+                       "contact_check) and, walking, the heel strike's (a heel strike needing more is refused)")
+    meta["contact_check"] = (None, "stance foot contact check of every step's mean ground force: 0 = off, "
+                                   "1 = warn (one warning per stance, default), 2 = error (the step fails); "
+                                   "violated when grf normal <= 0 (lift-off) or friction_ratio > mu (slip)")
     meta["steps"] = (None, "walking: heel strikes so far (each swaps the legs)")
     meta["scuffs"] = (None, "walking: times the swing foot went below the ground without a heel strike")
     return meta
@@ -120,11 +134,19 @@ def _initial_dependencies(n: int) -> dict:
                       + [f"l[{k}]" for k in range(1, n)] + ["g", "m_hip"])
     for name in _WALK_OUTPUTS:
         deps[name] = []           # walking: 0 (t_impact: the start time) until the first heel strike
+    # at the start: the instantaneous ground force of the initial state with zero torques
+    grf = ([f"{p}[{k}]" for p in ("m", "l", "lc", "J", "q_start", "qd_start") for k in range(1, n + 1)]
+           + ["g", "m_hip"])
+    deps["grf_x"] = list(grf)
+    deps["grf_y"] = list(grf)
+    deps["friction_ratio"] = grf + ["walking", "slope"]
     return deps
 
 
 #: outputs of walking mode (0 when the chain is pinned)
 _WALK_OUTPUTS = ("t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio", "steps", "scuffs")
+#: the stance foot's ground reaction force (both modes; no direct feed-through: step means)
+_CONTACT_OUTPUTS = ("grf_x", "grf_y", "friction_ratio")
 
 
 def build_plant_fmu(n: int, output, **param_overrides) -> Path:
@@ -138,7 +160,8 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
         Destination ``.fmu`` file (parent directories are created).
     **param_overrides
         New start values of parameters: ``m, l, lc, J, q_start, qd_start`` (n floats each),
-        ``g``, ``max_substep``, ``tol``, ``walking``, ``slope``, ``m_hip``, ``mu``.  See
+        ``g``, ``max_substep``, ``tol``, ``walking``, ``slope``, ``m_hip``, ``mu``, ``contact_check``
+        (0 off, 1 warn, 2 error).  See
         :func:`plant_start_values`.
 
     Returns
@@ -159,7 +182,8 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
     start = plant_start_values(n, **param_overrides)
     n = int(n)
     meta = plant_variable_meta(n)
-    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy") or k in _WALK_OUTPUTS]
+    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy") or k in _WALK_OUTPUTS
+               or k in _CONTACT_OUTPUTS]
     return build_fmu(
         SLAVE_SOURCE, "PlantSlave", output,
         bundled_packages=("plant_fmu",),
@@ -172,4 +196,5 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
                      f"joints 2..{n} held over each step, adaptive Dormand-Prince 5(4); walking mode "
                      f"(n even): heel strikes and the leg swap on a slope (ga-walker)"),
         default_experiment={"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3},
+        extra_units={"N": {"kg": 1, "m": 1, "s": -2}},
     )

@@ -9,7 +9,7 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-from plant_fmu.fmu_runtime import STATUS_ERROR, MasterLog, guard_fatal, install_exit_guard, read_config
+from plant_fmu.fmu_runtime import STATUS_ERROR, STATUS_WARNING, MasterLog, guard_fatal, install_exit_guard, read_config
 from plant_fmu.mechanics import ParameterError, ShapeError
 from plant_fmu.simulate import PlantModel, PlantStepError
 
@@ -22,8 +22,10 @@ class PlantSlave(Fmi2Slave):
     description = ("Planar n-link chain pinned at its stance foot (torques at joints 2..n); walking mode: "
                    "heel strikes and the leg swap on a slope")
 
-    #: Real outputs after energy, in PlantModel.flat order (walking mode; 0 when pinned)
+    #: Real outputs after energy, in PlantModel.flat order (walking mode; 0 when pinned), then the
+    #: stance foot's ground reaction force (both modes)
     _WALK_OUTPUTS = ("t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio")
+    _CONTACT_OUTPUTS = ("grf_x", "grf_y", "friction_ratio")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -34,6 +36,7 @@ class PlantSlave(Fmi2Slave):
         self._par = {k: np.array(start[k], dtype=float) for k in _VECTOR_PARAMETERS}
         self._scalar = {k: float(start[k]) for k in ("g", "max_substep", "tol", "slope", "m_hip", "mu")}
         self._walking = bool(start["walking"])
+        self._contact_check = int(start.get("contact_check", 1))
         self._tau = np.zeros(n - 1)
         self._model = None
         self._initialized = False
@@ -54,7 +57,7 @@ class PlantSlave(Fmi2Slave):
         self.register_variable(Real("energy", causality=Fmi2Causality.output,
                                     variability=Fmi2Variability.continuous,
                                     getter=lambda: self._current().energy))
-        for k, name in enumerate(self._WALK_OUTPUTS):
+        for k, name in enumerate(self._WALK_OUTPUTS + self._CONTACT_OUTPUTS):
             self.register_variable(Real(name, causality=Fmi2Causality.output,
                                         variability=Fmi2Variability.continuous,
                                         getter=lambda k=k: self._current().flat[4 * n + 1 + k]))
@@ -82,6 +85,9 @@ class PlantSlave(Fmi2Slave):
                                         variability=Fmi2Variability.fixed,
                                         getter=lambda name=name: self._scalar[name],
                                         setter=lambda v, name=name: self._set_scalar(name, v)))
+        self.register_variable(Integer("contact_check", causality=Fmi2Causality.parameter,
+                                       variability=Fmi2Variability.fixed,
+                                       getter=lambda: self._contact_check, setter=self._set_contact_check))
         for name in ("steps", "scuffs"):
             self.register_variable(Integer(name, causality=Fmi2Causality.output,
                                            variability=Fmi2Variability.discrete,
@@ -118,6 +124,11 @@ class PlantSlave(Fmi2Slave):
         self._walking = bool(v)
         self._model = None
 
+    def _set_contact_check(self, v):
+        self._refuse_after_init("contact_check")
+        self._contact_check = int(v)
+        self._model = None
+
     def _set_tau(self, i, v):
         self._tau[i - 2] = v
 
@@ -126,12 +137,17 @@ class PlantSlave(Fmi2Slave):
         if not self._master.send(STATUS_ERROR, "logStatusError", msg):
             self._master.stderr(STATUS_ERROR, msg)
 
+    def _warn(self, msg):
+        """Contact warnings reach the master even with logging off, like errors (status fmi2Warning)."""
+        if not self._master.send(STATUS_WARNING, "logStatusWarning", msg):
+            self._master.stderr(STATUS_WARNING, msg)
+
     def _build_model(self):
         p, s = self._par, self._scalar
         return PlantModel.from_parameters(p["m"], p["l"], p["lc"], p["J"], s["g"], p["q_start"],
                                           p["qd_start"], s["max_substep"], s["tol"],
                                           self._start_time, walking=self._walking, slope=s["slope"],
-                                          m_hip=s["m_hip"], mu=s["mu"])
+                                          m_hip=s["m_hip"], mu=s["mu"], contact_check=self._contact_check)
 
     def _current(self):
         if self._model is None:
@@ -177,7 +193,9 @@ class PlantSlave(Fmi2Slave):
             self._error(str(exc))
             return False
         for kind, t, what in self._model.events:
-            if kind == "impact":
+            if kind == "contact":
+                self._warn(f"{what} (contact_check = 1: warn; reported once per stance)")
+            elif kind == "impact":
                 self.log(f"heel strike {self._model.steps} at t = {t:.12g} s: energy lost {what.energy_loss:.6g} J, "
                          f"impulse {what.impulse_normal:.6g} N.s normal, friction ratio {what.friction_ratio:.4g}",
                          Fmi2Status.ok, "logEvents")
@@ -195,6 +213,7 @@ class PlantSlave(Fmi2Slave):
             "par": {k: v.tolist() for k, v in self._par.items()},
             "scalar": dict(self._scalar),
             "walking": self._walking,
+            "contact_check": self._contact_check,
             "initialized": self._initialized,
             "start_time": self._start_time,
         }
@@ -204,6 +223,7 @@ class PlantSlave(Fmi2Slave):
         self._par = {k: np.array(v, dtype=float) for k, v in state["par"].items()}
         self._scalar = dict(state["scalar"])
         self._walking = bool(state.get("walking", False))
+        self._contact_check = int(state.get("contact_check", 1))
         self._initialized = bool(state["initialized"])
         self._start_time = float(state["start_time"])
         self._model = None if state["model"] is None else PlantModel.from_state(state["model"])
@@ -215,6 +235,5 @@ class _NanOutputs:
     def __init__(self, n):
         self.q = self.qd = self.x = self.y = np.full(n, np.nan)
         self.energy = float("nan")
-        self.flat = [float("nan")] * (4 * n + 6)
+        self.flat = [float("nan")] * (4 * n + 9)
         self.steps = self.scuffs = 0
-        self.flat = [float("nan")] * (4 * n + 1)

@@ -57,6 +57,21 @@ def _check_positive(name, value):
         raise ValueError(f"{name} must be finite and > 0, got {value!r}")
 
 
+def grow_substep(dt: float, enorm: float, max_substep: float) -> float:
+    """The next substep after an accepted one with error norm ``enorm`` (<= 1): at most 5 times longer."""
+    factor = 5.0 if enorm == 0.0 else min(5.0, 0.9 * enorm ** -0.2)
+    return min(max_substep, dt * factor)
+
+
+def shrink_substep(dt: float, enorm: float) -> float:
+    """The retried substep after a rejected one (``enorm > 1``, possibly inf); IntegrationError below
+    ``MIN_SUBSTEP``."""
+    dt = dt * max(0.2, 0.9 * enorm ** -0.2) if math.isfinite(enorm) else dt * 0.2
+    if dt < MIN_SUBSTEP:
+        raise IntegrationError(f"substep fell below {MIN_SUBSTEP} s (state diverging?)")
+    return dt
+
+
 def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MAX_SUBSTEP,
          tol: float = DEFAULT_TOL):
     """Advance ``(q, qd)`` by ``h`` seconds with the torques ``tau`` (joints 2..n) held.
@@ -130,12 +145,9 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
                 x = xi
                 k1 = k7
                 if not last:
-                    factor = 5.0 if enorm == 0.0 else min(5.0, 0.9 * enorm ** -0.2)
-                    dt = min(max_substep, dt * factor)
+                    dt = grow_substep(dt, enorm, max_substep)
             else:
-                dt = dt * max(0.2, 0.9 * enorm ** -0.2) if math.isfinite(enorm) else dt * 0.2
-                if dt < MIN_SUBSTEP:
-                    raise IntegrationError(f"substep fell below {MIN_SUBSTEP} s (state diverging?)")
+                dt = shrink_substep(dt, enorm)
     except (OverflowError, ValueError, ArithmeticError) as exc:
         if isinstance(exc, IntegrationError):
             raise

@@ -14,6 +14,8 @@ from typing import Callable, Sequence, Union
 
 import numpy as np
 
+from .contact import (CONTACT_ERROR, CONTACT_OFF, CONTACT_WARN, check_contact_mode, contact_violation,
+                      friction_ratio, ground_force, mean_ground_force, normal_tangent, violation_message)
 from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, IntegrationError, step
 from .mechanics import LinkChain, ParameterError, default_parameters
 from .walking import Biped, FallError, ImpactError, WalkState, walk_step
@@ -86,6 +88,13 @@ class PlantModel:
         Walking mode (:mod:`plant_fmu.walking`): the chain is ``walking.chain`` (the hip mass lumped
         in), heel strikes swap the legs, and the outputs are in the world frame.  ``None``: the
         pinned chain (default; bit for bit as before walking existed).
+    mu : float
+        Friction coefficient of the stance foot for the contact check (pinned mode; walking mode
+        uses ``walking.mu``), > 0.
+    contact_check : int
+        0 off, 1 warn (default: one ``("contact", t, message)`` event per stance), 2 error (a step
+        whose mean ground force lifts off or slips is refused with :class:`PlantStepError`, state
+        kept).  See :mod:`plant_fmu.contact`.
 
     Attributes
     ----------
@@ -98,16 +107,25 @@ class PlantModel:
     t_impact, stance, impact_loss, impact_friction_ratio
         The last heel strike's time [s], the stance foot (world frame) [m], the kinetic energy lost
         [J] and ``|F_t / F_n|`` of its impulse.
+    grf : ndarray (2,)
+        The ground's force on the stance foot [N] (world frame), the mean over the last
+        communication step (:func:`plant_fmu.contact.mean_ground_force`; impulses of heel strikes
+        excluded); before the first step: the instantaneous force of the initial state with zero
+        torques.
+    friction_ratio : float
+        ``|F_t| / F_n`` of ``grf`` (tangential and normal to the ground; negative: lift-off).
     events : list
-        What the last :meth:`advance` met: ``("impact", t, ImpactResult)`` and
-        ``("scuff", t, {"s": ..., "d": ...})`` (for the FMU's log).
+        What the last :meth:`advance` met: ``("impact", t, ImpactResult)``,
+        ``("scuff", t, {"s": ..., "d": ...})`` and ``("contact", t, message)`` (for the FMU's log).
     flat : list of float
         The Real outputs as one plain list in FMU order: q[1..n], qd[1..n], x[1..n], y[1..n],
-        energy, t_impact, stance_x, stance_y, impact_loss, impact_friction_ratio.
+        energy, t_impact, stance_x, stance_y, impact_loss, impact_friction_ratio, grf_x, grf_y,
+        friction_ratio.
     """
 
     def __init__(self, chain: LinkChain, q0, qd0, max_substep: float = DEFAULT_MAX_SUBSTEP,
-                 t0: float = 0.0, tol: float = DEFAULT_TOL, walking: "Biped" = None):
+                 t0: float = 0.0, tol: float = DEFAULT_TOL, walking: "Biped" = None,
+                 mu: float = 0.8, contact_check: int = CONTACT_WARN):
         self.walking = walking
         self.chain = chain if walking is None else walking.chain
         n = self.chain.n
@@ -115,25 +133,39 @@ class PlantModel:
         qd0 = _finite_vector("qd_start", qd0, n)
         self.max_substep = _positive("max_substep", max_substep, "s")
         self.tol = _positive("tol", tol, "(relative and absolute)")
+        if walking is None:
+            Biped.check_extras(mu=mu)
+            self.mu = float(mu)
+            self._normal, self._tangent = normal_tangent(0.0)
+        else:
+            self.mu = walking.mu
+            self._normal, self._tangent = walking.normal, walking.tangent
+        self.contact_check = check_contact_mode(contact_check)
         self.time = float(t0)
         self.walk = WalkState(q0, qd0, t_impact=float(t0)) if walking is not None else None
         self.events = []
+        #: the stance (heel strikes so far) whose contact violation was already reported, or -1
+        self.contact_warned = -1
+        self._set_grf(ground_force(self.chain, q0, qd0, np.zeros(n - 1)))
         self._commit(q0, qd0)
 
     @classmethod
     def from_parameters(cls, m, l, lc, J, g, q_start, qd_start,
                         max_substep: float = DEFAULT_MAX_SUBSTEP, tol: float = DEFAULT_TOL,
                         t0: float = 0.0, walking: bool = False, slope: float = 0.0,
-                        m_hip: float = 0.0, mu: float = 0.8):
+                        m_hip: float = 0.0, mu: float = 0.8, contact_check: int = CONTACT_WARN):
         """Validate every parameter (errors name it, e.g. ``m[2] = -1.0 kg ...``) and build.
 
         ``walking=True`` builds a :class:`~plant_fmu.walking.Biped` with ``slope`` [rad], ``m_hip``
-        [kg] and ``mu``; with ``walking=False`` these must keep their defaults except ``m_hip``,
-        which is lumped into the pinned chain's link n/2 too (n even).
+        [kg] and ``mu``; with ``walking=False`` the slope is not used, ``m_hip`` is lumped into the
+        pinned chain's link n/2 too (n even) and ``mu`` is the stance foot's friction coefficient.
+        ``contact_check``: 0 off, 1 warn, 2 error (:mod:`plant_fmu.contact`).
         """
+        check_contact_mode(contact_check)
         if walking:
             return cls(None, q_start, qd_start, max_substep, t0, tol,
-                       walking=Biped(m, l, lc, J, g, m_hip=m_hip, slope=slope, mu=mu))
+                       walking=Biped(m, l, lc, J, g, m_hip=m_hip, slope=slope, mu=mu),
+                       contact_check=contact_check)
         chain = LinkChain(m, l, lc, J, g)
         Biped.check_extras(m_hip=m_hip, slope=slope, mu=mu)
         if float(m_hip) > 0:
@@ -141,7 +173,7 @@ class PlantModel:
                 raise ParameterError(f"m_hip = {m_hip!r} kg needs a hip: an even number of links, got "
                                      f"n = {chain.n}")
             chain = Biped.lump_hip_mass(chain, float(m_hip))
-        return cls(chain, q_start, qd_start, max_substep, t0, tol)
+        return cls(chain, q_start, qd_start, max_substep, t0, tol, mu=mu, contact_check=contact_check)
 
     @property
     def n(self) -> int:
@@ -166,11 +198,18 @@ class PlantModel:
         e = e + self.chain.total_mass * self.chain.g * sy
         return x, y, e, [w.t_impact, sx, sy, w.impact_loss, w.friction_ratio]
 
+    def _set_grf(self, force):
+        self.grf = np.array(force, dtype=float)
+        self.friction_ratio = friction_ratio(float(self.grf @ self._normal), float(self.grf @ self._tangent))
+
+    def _contact_outputs(self):
+        return [float(self.grf[0]), float(self.grf[1]), self.friction_ratio]
+
     def _commit(self, q, qd):
         ql, qdl = q.tolist(), qd.tolist()
         x, y, e, extra = self._outputs(ql, qdl)
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
-        self.flat = ql + qdl + list(x) + list(y) + [e] + extra
+        self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs()
 
     def advance(self, t: float, h: float, tau) -> None:
         """Advance from ``t`` by ``h`` with the torques ``tau`` (joints 2..n) held.
@@ -211,6 +250,21 @@ class PlantModel:
                 f"step refused, state kept at t = {t!r} s") from exc
         except (FallError, ImpactError) as exc:
             raise PlantStepError(f"{exc}; step refused, state kept at t = {t!r} s") from exc
+        # the mean ground force over the step (heel-strike impulses excluded) and its check
+        impulse = (0.0, 0.0) if walk_new is None else sum((r.impulse for _, r in res.impacts), np.zeros(2))
+        grf = mean_ground_force(self.chain, self.q, self.qd, q, qd, h, impulse)
+        f_n, f_t = float(grf @ self._normal), float(grf @ self._tangent)
+        stance = 0 if walk_new is None else walk_new.steps
+        contact_event = None
+        if self.contact_check != CONTACT_OFF and all(map(math.isfinite, grf.tolist())):
+            kind = contact_violation(f_n, f_t, self.mu)
+            if kind is not None:
+                msg = violation_message(kind, t, t + h, grf, f_n, f_t, self.mu, walk_new is not None)
+                if self.contact_check == CONTACT_ERROR:
+                    raise PlantStepError(f"{msg} (contact_check = 2: error); step refused, state kept at "
+                                         f"t = {t!r} s")
+                if self.contact_warned != stance:
+                    contact_event = ("contact", t, msg)
         old_walk = self.walk
         if walk_new is not None:
             self.walk = walk_new
@@ -222,8 +276,12 @@ class PlantModel:
                                  f"step refused, state kept at t = {t!r} s")
         self.events = [] if walk_new is None else (
             [("impact", ti, r) for ti, r in res.impacts] + [("scuff", sc["t"], sc) for sc in res.scuffs])
+        if contact_event is not None:
+            self.events.append(contact_event)
+            self.contact_warned = stance
+        self._set_grf(grf)
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
-        self.flat = ql + qdl + list(x) + list(y) + [e] + extra
+        self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs()
         self.time = t + h
 
     def _nonfinite_names(self, q, qd) -> str:
@@ -243,6 +301,10 @@ class PlantModel:
             "qd": [float(v) for v in self.qd],
             "max_substep": self.max_substep,
             "tol": self.tol,
+            "mu": self.mu,
+            "contact_check": self.contact_check,
+            "contact_warned": self.contact_warned,
+            "grf": [float(v) for v in self.grf],
             "chain": {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray))
                           else float(v)) for k, v in p.items()},
         }
@@ -264,16 +326,20 @@ class PlantModel:
             biped = Biped(b["m"], b["l"], b["lc"], b["J"], b["g"], m_hip=b["m_hip"], slope=b["slope"],
                           mu=b["mu"])
             model = cls(None, state["q"], state["qd"], state["max_substep"], state["time"], state["tol"],
-                        walking=biped)
+                        walking=biped, contact_check=state.get("contact_check", CONTACT_WARN))
             w = state["walk"]
             model.walk = WalkState(np.array(state["q"], dtype=float), np.array(state["qd"], dtype=float),
                                    np.array(w["stance"], dtype=float), int(w["steps"]), float(w["t_impact"]),
                                    float(w["impact_loss"]), int(w["scuffs"]), float(w["friction_ratio"]))
-            model._commit(model.walk.q, model.walk.qd)
-            return model
-        c = state["chain"]
-        model = cls(LinkChain(c["m"], c["l"], c["lc"], c["J"], c["g"]), state["q"], state["qd"],
-                    state["max_substep"], state["time"], state["tol"])
+        else:
+            c = state["chain"]
+            model = cls(LinkChain(c["m"], c["l"], c["lc"], c["J"], c["g"]), state["q"], state["qd"],
+                        state["max_substep"], state["time"], state["tol"], mu=state.get("mu", 0.8),
+                        contact_check=state.get("contact_check", CONTACT_WARN))
+        if "grf" in state:
+            model._set_grf(state["grf"])
+            model.contact_warned = int(state["contact_warned"])
+        model._commit(model.q, model.qd)
         return model
 
 

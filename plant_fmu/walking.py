@@ -58,9 +58,10 @@ from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
-from scipy.optimize import brentq
 
-from .integrate import MAX_SUBSTEPS, MIN_SUBSTEP, DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, IntegrationError
+from .contact import contact_violation
+from .integrate import (DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, MAX_SUBSTEPS, IntegrationError, grow_substep,
+                        shrink_substep)
 from .mechanics import LinkChain, ParameterError
 
 __all__ = ["Biped", "FallError", "ImpactError", "ImpactResult", "WalkState", "WalkStepResult",
@@ -340,10 +341,12 @@ class Biped:
         foot, _ = self.foot(q, qd)
         trailing = qde_p[n:]
         ratio = abs(Ft) / Fn if Fn > 0 else math.inf
-        if not Fn > 0:
+        # the same Coulomb model as the stance foot's contact check (plant_fmu.contact)
+        violation = contact_violation(Fn, Ft, self.mu)
+        if violation == "lift-off":
             raise ImpactError(f"invalid impact: the ground would have to pull the swing foot down (normal "
                               f"impulse {Fn:.4g} N s <= 0)")
-        if ratio > self.mu:
+        if violation == "slip":
             raise ImpactError(f"invalid impact: the swing foot would slip (friction ratio |F_t/F_n| = "
                               f"{ratio:.4g} > mu = {self.mu:g}; impulse {Ft:.4g} N s along the ground, "
                               f"{Fn:.4g} N s normal)")
@@ -429,9 +432,7 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
         if not math.isfinite(enorm):
             enorm = math.inf
         if enorm > 1.0:
-            dt = dt * max(0.2, 0.9 * enorm ** -0.2) if math.isfinite(enorm) else dt * 0.2
-            if dt < MIN_SUBSTEP:
-                raise IntegrationError(f"substep fell below {MIN_SUBSTEP} s (state diverging?)")
+            dt = shrink_substep(dt, enorm)
             continue
         if not all(math.isfinite(v) for v in xi):
             raise IntegrationError("the state became non-finite during the step")
@@ -454,10 +455,10 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
             d_prev = d1
             tt = h if last else tt + dt
             if not last:
-                factor = 5.0 if enorm == 0.0 else min(5.0, 0.9 * enorm ** -0.2)
-                dt = min(max_substep, dt * factor)
+                dt = grow_substep(dt, enorm, max_substep)
             continue
         xs, k1s = x, k1
+        from scipy.optimize import brentq       # only when an event happens (keeps the FMU's start light)
 
         def state_at(tau_):
             return sub(xs, k1s, u, tau_, tol)[0]

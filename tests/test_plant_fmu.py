@@ -95,18 +95,19 @@ def test_model_description_complete_and_valid(n, tmp_path, fmus):
     names = [sv.get("name") for sv in svs]
     expected = ([f"tau[{i}]" for i in range(2, n + 1)]
                 + [f"{v}[{i}]" for v in ("q", "qd", "x", "y") for i in range(1, n + 1)]
-                + ["energy", "t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio"]
+                + ["energy", "t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio",
+                   "grf_x", "grf_y", "friction_ratio"]
                 + [f"{v}[{i}]" for v in ("m", "l", "lc", "J") for i in range(1, n + 1)]
                 + ["g"] + [f"{v}[{i}]" for v in ("q_start", "qd_start") for i in range(1, n + 1)]
-                + ["max_substep", "tol", "walking", "slope", "m_hip", "mu", "steps", "scuffs"])
+                + ["max_substep", "tol", "walking", "slope", "m_hip", "mu", "contact_check", "steps", "scuffs"])
     assert names == expected
     meta = plant_variable_meta(n)
     units = {u.get("name") for u in root.find("UnitDefinitions")}
     for sv in svs:
         real = sv.find("Real")
         assert sv.get("description"), sv.get("name")
-        if real is None:                      # walking (Boolean), steps, scuffs (Integer)
-            assert sv.get("name") in ("walking", "steps", "scuffs")
+        if real is None:                      # walking (Boolean), contact_check, steps, scuffs (Integer)
+            assert sv.get("name") in ("walking", "contact_check", "steps", "scuffs")
             continue
         assert real.get("unit") == meta[sv.get("name")][0] and real.get("unit") in units
     caus = {sv.get("name"): sv.get("causality") for sv in svs}
@@ -121,11 +122,14 @@ def test_model_description_complete_and_valid(n, tmp_path, fmus):
             if name == "walking":
                 assert sv.find("Boolean").get("start") == "false" and want is False
                 continue
+            if name == "contact_check":
+                assert sv.find("Integer").get("start") == "1" and want == 1
+                continue
             assert float(sv.find("Real").get("start")) == want, name
     # plant outputs never depend directly on inputs: dependencies="" on every output
     ms = root.find("ModelStructure")
     outs = ms.find("Outputs").findall("Unknown")
-    assert len(outs) == 4 * n + 1 + 7
+    assert len(outs) == 4 * n + 1 + 7 + 3
     assert all(u.get("dependencies") == "" for u in outs)
     init = ms.find("InitialUnknowns").findall("Unknown")
     assert [u.get("index") for u in init] == [u.get("index") for u in outs]

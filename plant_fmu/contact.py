@@ -1,0 +1,134 @@
+"""Ground reaction force at the stance foot, Coulomb friction and lift-off (issue 17).
+
+The plant is pinned at its stance foot: the pin carries whatever force the motion needs.  This
+module says which force that is and whether a real floor could supply it.
+
+The force
+---------
+The only external forces on the chain are gravity and the ground's force ``F`` on the stance foot,
+so Newton's second law for the whole chain gives, exactly,
+
+    F = M a_com + (0, M g),        M = total mass (with the hip mass of a walker),
+
+and with ``M c_com = sum_a s_a u(theta_a)`` (``s = r^T m``, :mod:`plant_fmu.mechanics`),
+``u = (-sin, cos)``, the momentum ``p = M v_com = sum_a s_a u'(theta_a) thetad_a`` with
+``u' = (-cos, -sin)``, and ``M a_com = sum_a s_a (u'(theta_a) thetadd_a - u(theta_a) thetad_a^2)``.
+
+* :func:`ground_force` -- the instantaneous force at a state under given torques (the
+  accelerations from the forward dynamics).
+* :func:`mean_ground_force` -- the mean of the force over a communication step,
+  ``(p(t + h) - p(t) - sum of impulses) / h + (0, M g)``: exact (the time integral of the force
+  is the momentum change), a function of the states at both ends of the step only.  This is what
+  the plant FMU outputs (``grf_x``, ``grf_y``; no direct feed-through, see docs/contact.md).  A
+  heel strike inside the step is an impulse on the new stance foot: it is subtracted, so the mean
+  is that of the regular (finite) force -- the old stance foot's before the impact, the new one's
+  after it; the impulse itself is reported and checked by the impact (``impact_friction_ratio``).
+
+Friction and lift-off
+---------------------
+With the ground's unit normal ``n`` and tangent ``t`` (level ground when pinned: ``n = (0, 1)``,
+``t = (1, 0)``; walking: the slope's), ``F_n = F . n``, ``F_t = F . t``.  A rigid floor with
+Coulomb friction coefficient ``mu`` holds the foot iff ``F_n > 0`` (it can only push) and
+``|F_t| <= mu F_n``.  :func:`contact_violation` classifies; the impact's validity check of the
+walking plant (:meth:`plant_fmu.walking.Biped.impact`) uses the same function on the impulse.
+``friction_ratio = |F_t| / F_n`` is the friction coefficient the motion needs; it is negative when
+the ground would have to pull (then no friction helps: look at ``F_n``).
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from .mechanics import ParameterError
+
+__all__ = ["CONTACT_OFF", "CONTACT_WARN", "CONTACT_ERROR", "CONTACT_CHECK_NAMES", "check_contact_mode",
+           "momentum", "ground_force", "mean_ground_force", "friction_ratio", "contact_violation",
+           "normal_tangent", "violation_message"]
+
+#: ``contact_check`` values: no check, one warning per stance, fail the step
+CONTACT_OFF, CONTACT_WARN, CONTACT_ERROR = 0, 1, 2
+CONTACT_CHECK_NAMES = {CONTACT_OFF: "off", CONTACT_WARN: "warn", CONTACT_ERROR: "error"}
+
+#: the friction ratio reported for F_n == 0 exactly with F_t != 0 (finite, so that masters accept it)
+RATIO_AT_ZERO_NORMAL = sys.float_info.max
+
+
+def check_contact_mode(value) -> int:
+    """``contact_check`` as an int in {0, 1, 2}; ``ParameterError`` otherwise."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"contact_check must be 0 (off), 1 (warn) or 2 (error), got {value!r}") from None
+    if v not in (0.0, 1.0, 2.0):
+        raise ParameterError(f"contact_check = {value!r} must be 0 (off), 1 (warn) or 2 (error)")
+    return int(v)
+
+
+def momentum(chain, q, qd) -> np.ndarray:
+    """Linear momentum ``M v_com`` (2,) [kg m/s] of the chain with its pivot at rest."""
+    th = np.cumsum(np.asarray(q, dtype=float))
+    w = chain._d.s * np.cumsum(np.asarray(qd, dtype=float))
+    return np.array([-(w * np.cos(th)).sum(), -(w * np.sin(th)).sum()])
+
+
+def ground_force(chain, q, qd, tau) -> np.ndarray:
+    """Instantaneous force (2,) [N] of the ground on the pinned foot at ``(q, qd)`` under the
+    torques ``tau`` (joints 2..n): ``M a_com + (0, M g)``, the accelerations from the forward
+    dynamics of ``chain`` (a :class:`~plant_fmu.mechanics.LinkChain`)."""
+    q = np.asarray(q, dtype=float)
+    qd = np.asarray(qd, dtype=float)
+    qdd = chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float))
+    th, thd, thdd = np.cumsum(q), np.cumsum(qd), np.cumsum(qdd)
+    s = chain._d.s
+    c, sn = np.cos(th), np.sin(th)
+    ax = (s * (-c * thdd + sn * thd * thd)).sum()
+    ay = (s * (-sn * thdd - c * thd * thd)).sum()
+    return np.array([ax, ay + chain.total_mass * chain.g])
+
+
+def mean_ground_force(chain, q0, qd0, q1, qd1, h: float, impulse=(0.0, 0.0)) -> np.ndarray:
+    """Mean ground force (2,) [N] over a step of length ``h`` from ``(q0, qd0)`` to ``(q1, qd1)``
+    (both with the stance foot at rest; in walking mode the end state may be in the relabeled
+    chain after a heel strike), without the impulses ``impulse`` (their sum, world frame, N s)."""
+    dp = momentum(chain, q1, qd1) - momentum(chain, q0, qd0) - np.asarray(impulse, dtype=float)
+    return dp / h + np.array([0.0, chain.total_mass * chain.g])
+
+
+def normal_tangent(slope: float = 0.0):
+    """``(n, t)``: the ground's unit normal and downhill tangent for a slope [rad] (0: level)."""
+    s, c = math.sin(slope), math.cos(slope)
+    return np.array([s, c]), np.array([c, -s])
+
+
+def friction_ratio(f_n: float, f_t: float) -> float:
+    """``|F_t| / F_n`` (negative for ``F_n < 0``; finite for ``F_n = 0``)."""
+    if f_n == 0.0:
+        return 0.0 if f_t == 0.0 else RATIO_AT_ZERO_NORMAL
+    return abs(f_t) / f_n
+
+
+def contact_violation(f_n: float, f_t: float, mu: float):
+    """``None`` if a floor with friction coefficient ``mu`` holds the force (or impulse) with
+    normal part ``f_n`` and tangential part ``f_t``; ``"lift-off"`` if ``f_n <= 0``; ``"slip"`` if
+    ``|f_t| > mu f_n``."""
+    if not f_n > 0.0:
+        return "lift-off"
+    if abs(f_t) > mu * f_n:
+        return "slip"
+    return None
+
+
+def violation_message(kind: str, t0: float, t1: float, force, f_n: float, f_t: float, mu: float,
+                      walking: bool = False) -> str:
+    """The warning / error text of a contact violation over the step ``[t0, t1]``."""
+    fx, fy = float(force[0]), float(force[1])
+    where = "the stance foot" if not walking else "the stance foot (walking)"
+    comp = (f"grf_x = {fx:.6g} N, grf_y = {fy:.6g} N" if not walking else
+            f"grf_x = {fx:.6g} N, grf_y = {fy:.6g} N; along the ground {f_t:.6g} N, normal {f_n:.6g} N")
+    if kind == "lift-off":
+        what = (f"lift-off at {where}: the ground would have to pull (normal force {f_n:.6g} N <= 0)")
+    else:
+        what = (f"slip at {where}: friction ratio |F_t|/F_n = {friction_ratio(f_n, f_t):.4g} > mu = {mu:g}")
+    return f"{what} over the step t = {t0!r} .. {t1!r} s (mean ground reaction force {comp})"
