@@ -15,8 +15,8 @@ from .results import SimulationResult, summarize, write_csv
 
 __all__ = ["simulate", "check_output_dir", "write_outputs", "RESULT_FILES"]
 
-RESULT_FILES = ("results.csv", "summary.json", "timing.json", "fig3_errors.png", "fig4_stick_figures.png",
-                "step.gif")
+RESULT_FILES = ("results.csv", "summary.json", "timing.json", "fig3_errors.png", "fig3_ground_force.png",
+                "fig4_stick_figures.png", "fig_limit_cycle.png", "step.gif")
 
 
 def check_output_dir(out) -> Path:

@@ -513,6 +513,12 @@ class Master:
             out["link_lengths"] = list(s.fmu.getReal([v.valueReference for v in lengths]))
         except Exception:
             pass
+        mu = self.system.components[plant].find("mu")    # the friction coefficient of the contact check
+        if mu is not None and mu.type == "Real" and mu.causality == "parameter":
+            try:
+                out["mu"] = float(s.fmu.getReal([mu.valueReference])[0])
+            except Exception:
+                pass
         return out
 
 
