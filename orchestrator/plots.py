@@ -312,7 +312,7 @@ def animate_step(result, path, fps: int = 25, max_frames: int = 80) -> Path | No
     t = result.time
     walking = is_walking(result)
     if walking:
-        max_frames = max(max_frames, min(400, int(round(float(t[-1] - t[0]) * fps))))
+        max_frames = max(max_frames, min(150, int(round(float(t[-1] - t[0]) * fps))))
     n_frames = min(max_frames, len(t))
     idx = np.unique(np.linspace(0, len(t) - 1, n_frames).round().astype(int))
     fig, ax = plt.subplots(figsize=(5, 4), dpi=80)
