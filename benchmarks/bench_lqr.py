@@ -19,8 +19,8 @@ Prints, from one run on one machine:
     every state of the run is evaluated once per repetition, both laws alternately, ``C``
     repetitions; median microseconds per call and the ratio LQR / Theorem 3 measured in the
     same run.  Target: the LQR law's cost at or below today's ~35 us (ratio close to 1).  For the
-    breakdown: the torque map with a trivial outer law (``outer`` returning 0.0) and the outer law
-    alone (``SampledLQR.__call__`` on the arguments the hook passes at mid-step).
+    breakdown: the torque map with the virtual input given (no outer law), so that the difference
+    to each law is the outer law's own cost.
 
 ``--busy-cores K`` keeps K cores busy during part (a) (K child processes spinning), to reproduce
 what a loaded shared machine does to the design.  Nothing is asserted (the machine is shared): the
@@ -116,30 +116,18 @@ def per_step_cost(n: int, calls_repeat: int, h: float = 1e-3, scale: float = 2.0
         t3.append(a)
         lq.append(b)
         ratios.append(b / a)
-    # the hook alone: the Theorem 1 torque map with a trivial outer law (returns 0.0)
-    zero = lambda t, e, rho, rhod: 0.0  # noqa: E731
-
-    def sweep_hook():
+    # the torque map alone: the Theorem 1 map with the virtual input given (no outer law at all)
+    def sweep_given():
         t0 = time.perf_counter()
         for t, q, qd in states:
-            ctrl._evaluate(t, q, qd, outer=zero)
+            ctrl._evaluate(t, q, qd, 0.0)
         return (time.perf_counter() - t0) / len(states)
 
-    hook = statistics.median(sweep_hook() for _ in range(max(3, calls_repeat // 3)))
-    # the outer law alone (SampledLQR.__call__) on the arguments the hook really passes at mid-step
-    captured = []
-    mid = states[len(states) // 2]
-    ctrl._evaluate(*mid, outer=lambda *a: (captured.append(a), 0.0)[1])
-    args = captured[0]
-    K = 20000
-    t0 = time.perf_counter()
-    for _ in range(K):
-        lqr(*args)
-    outer_us = (time.perf_counter() - t0) / K * 1e6
+    given = statistics.median(sweep_given() for _ in range(max(3, calls_repeat // 3)))
     return {"n": n, "states": len(states), "t3": statistics.median(t3), "lqr": statistics.median(lq),
             "ratio_of_medians": statistics.median(lq) / statistics.median(t3),
             "median_ratio": statistics.median(ratios), "min_t3": min(t3), "min_lqr": min(lq),
-            "outer_us": outer_us, "hook": hook, "err_T": err_T, "run_status": run.message}
+            "given": given, "err_T": err_T, "run_status": run.message}
 
 
 # ---------------------------------------------------------------------------- main
@@ -220,8 +208,7 @@ def main(argv=None) -> int:
               f"(min {c['min_t3'] * 1e6:.1f})")
         print(f"  sampled-data LQR  SampledLQR(ctrl, 1e-3)._evaluate: median {c['lqr'] * 1e6:6.1f} us/call "
               f"(min {c['min_lqr'] * 1e6:.1f})")
-        print(f"  the torque map with a trivial outer law (0.0):      median {c['hook'] * 1e6:6.1f} us/call")
-        print(f"  the outer law SampledLQR.__call__ alone (mid-step arguments): {c['outer_us']:.1f} us/call")
+        print(f"  the torque map with w given (no outer law):         median {c['given'] * 1e6:6.1f} us/call")
         print(f"  ratio LQR / Theorem 3: {c['ratio_of_medians']:.2f} (of the medians), "
               f"{c['median_ratio']:.2f} (median of the per-sweep ratios)")
         if n == 4:

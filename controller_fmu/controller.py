@@ -463,16 +463,14 @@ class GAController:
         self._f_scale = [float(v) for v in self._scale]
         self._f_qrefT = self._q_ref_T.tolist()
 
-    def _evaluate(self, t, q, qd, w=None, outer=None, gains=None) -> ControllerOutput:
+    def _evaluate(self, t, q, qd, w=None, gains=None) -> ControllerOutput:
         """Fast path of :meth:`evaluate` (no validation), on plain floats.
 
-        The outer law: ``w`` given (the virtual input of (54) to realize), or ``outer`` given (a
-        callable ``outer(t, e, rho, rhod) -> w`` of the errors ``e = xi - xi_r`` and of the
-        constraint coordinates ``rho_j = q_j - phi_j(q_ga)``, ``rhod_j = qd_j - phi_j' qd_ga`` in
-        the order of the constraint joints), or ``gains``, the same linear law as a table
-        ``(K rows, kff, 1/h, N)``: ``w = -K[k] . (e, rho, rhod) - kff[k]`` with ``k`` the nearest
-        grid index of ``t`` (:class:`controller_fmu.sampled.SampledLQR`'s fast path, inlined), or
-        none of them (default): Theorem 3's ``w = K . (et1, e2, e3, e4)``.  Ignored in the posture
+        The outer law: ``w`` given (the virtual input of (54) to realize), or ``gains``, the linear
+        law of :class:`controller_fmu.sampled.SampledLQR` as a table ``(K rows, kff, 1/h, N - 1)``:
+        ``w = -K[k] . (e, rho, rhod) - kff[k]`` with ``rho_j = q_j - phi_j(q_ga)``,
+        ``rhod_j = qd_j - phi_j' qd_ga`` and ``k`` the nearest grid index of ``t`` (inlined: no call per
+        step), or neither (default): Theorem 3's ``w = K . (et1, e2, e3, e4)``.  Ignored in the posture
         hold (``t > T``).
 
         The same law as :meth:`_evaluate_numpy` (the original vectorized formulation, kept as
@@ -543,13 +541,8 @@ class GAController:
             for k2, j in enumerate(self._f_r):
                 w -= Kk[4 + k2] * (q[j] - p[k2]) + Kk[4 + m2 + k2] * (qd[j] - dp[k2] * hd)
         if w is None:
-            if outer is None:
-                K = self._f_K
-                w = K[0] * et[0] + K[1] * et[1] + K[2] * et[2] + K[3] * et[3]
-            else:
-                rj = self._f_r
-                w = outer(t, e, [q[j] - p[k] for k, j in enumerate(rj)],
-                          [qd[j] - dp[k] * hd for k, j in enumerate(rj)])
+            K = self._f_K
+            w = K[0] * et[0] + K[1] * et[1] + K[2] * et[2] + K[3] * et[3]
         aperm = self._f_aperm
         rowB = Dred[g - 1]
         # B X = A with B[0] = Dred[g-1, aperm], B[k] = (-dp[k-1] at col 0, 1 at col k), k >= 1;

@@ -51,7 +51,7 @@ reference, ``tau_k^r`` the torque of the inner map at the reference with ``w = 0
    ``T`` with this one).
 
 Law (per call): ``w_k = -K_z[k] . z - kff_k``, then the Theorem 1 torque map
-(:meth:`controller_fmu.controller.GAController._evaluate` with ``outer=`` the law).  After ``T`` the
+(:meth:`controller_fmu.controller.GAController._evaluate` with the gain table).  After ``T`` the
 posture hold of the controller is unchanged.
 
 Weights (:class:`LQRWeights`, Bryson's rule in joint-space units): ``Q = diag(1/angle^2 (n
@@ -423,11 +423,8 @@ class SampledLQR:
         self.Phi, self.Gamma, self.c = Phi, Gam, c
         self.A_cl_model, self.B_model = Ad, Bd      # one-sample map of the model's closed loop
         self.P0 = P
-        self._Kl = K.tolist()
-        self._Kzl = Kz.tolist()
-        self._gains = (self._Kzl, kff.tolist(), 1.0 / h, N - 1)
-        self._kffl = kff.tolist()
-        self._Xl = X.tolist()
+        #: the law as the table GAController._evaluate reads inline: (K_z rows, kff, 1/h, N - 1)
+        self._gains = (Kz.tolist(), kff.tolist(), 1.0 / h, N - 1)
         self.design_time = time.perf_counter() - t_start
 
     # ------------------------------------------------------------------ law
@@ -435,17 +432,6 @@ class SampledLQR:
         """Grid index of the period that ``t`` falls in (nearest grid point, clipped to 0..N-1)."""
         k = int(t * self._gains[2] + 0.5) if t > 0 else 0      # as the inlined law in GAController._evaluate
         return self.N - 1 if k >= self.N else k
-
-    def __call__(self, t, e, rho, rhod) -> float:
-        """The outer law ``w = -K_z[k] . (e, rho, rhod) - kff[k]`` (the hook of
-        :meth:`GAController._evaluate`)."""
-        k = self.index(t)
-        Kk = self._Kzl[k]
-        acc = self._kffl[k] + Kk[0] * e[0] + Kk[1] * e[1] + Kk[2] * e[2] + Kk[3] * e[3]
-        m = len(rho)
-        for i in range(m):
-            acc += Kk[4 + i] * rho[i] + Kk[4 + m + i] * rhod[i]
-        return -acc
 
     def w_joint_space(self, t: float, q, qd) -> float:
         """The same law written on ``dx = x - x_k^r`` (``-K[k] . dx - kff[k]``): equal to the

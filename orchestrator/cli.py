@@ -301,19 +301,10 @@ def _cmd_gait(argv) -> int:
 
 def main(argv=None) -> int:
     """Entry point of ``ga-walker`` and ``python -m orchestrator``; returns the exit code."""
-    from .builtin import BuildError
-    from .config import ConfigError
     argv = sys.argv[1:] if argv is None else [str(a) for a in argv]
     if argv[:1] == ["gait"]:
         # before argparse: its REMAINDER cannot pass an option (or --help) as the first argument
-        try:
-            return _cmd_gait(argv[1:])
-        except BuildError as e:
-            _err(str(e))
-            return EXIT_RUN_FAILED
-        except KeyboardInterrupt:
-            _err("interrupted")
-            return 130
+        return _guarded(_cmd_gait, argv[1:])
     parser = _parser()
     try:
         args = parser.parse_args(argv)
@@ -324,6 +315,13 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     handler = {"run": _cmd_run, "build": _cmd_build, "validate": _cmd_validate, "plot": _cmd_plot,
                "export-ssp": _cmd_export_ssp}[args.command]
+    return _guarded(handler, args)
+
+
+def _guarded(handler, args) -> int:
+    """Run a command: a bad configuration exits 2, a failed build 1, Ctrl-C 130 (messages on stderr)."""
+    from .builtin import BuildError
+    from .config import ConfigError
     try:
         return handler(args)
     except ConfigError as e:

@@ -68,6 +68,12 @@ def _positive(name, value, unit):
     return value
 
 
+def _floats(params: dict) -> dict:
+    """A parameter dict with plain floats (lists for the per-link ones): JSON-able, exact."""
+    return {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray)) else float(v))
+            for k, v in params.items()}
+
+
 class PlantModel:
     """The n-link plant between communication points.
 
@@ -305,14 +311,12 @@ class PlantModel:
             "contact_check": self.contact_check,
             "contact_warned": self.contact_warned,
             "grf": [float(v) for v in self.grf],
-            "chain": {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray))
-                          else float(v)) for k, v in p.items()},
+            "chain": _floats(p),
         }
         if self.walk is not None:
             w = self.walk
             bp = self.walking.parameters()
-            out["walking"] = {k: (list(map(float, v)) if isinstance(v, (list, tuple, np.ndarray))
-                                  else float(v)) for k, v in bp.items()}
+            out["walking"] = _floats(bp)
             out["walk"] = {"stance": [float(v) for v in w.stance], "steps": int(w.steps),
                            "t_impact": float(w.t_impact), "impact_loss": float(w.impact_loss),
                            "scuffs": int(w.scuffs), "friction_ratio": float(w.friction_ratio)}

@@ -14,9 +14,9 @@ only in how time is represented -- libcosim counts integer nanoseconds and passe
 h = t_k+1 - t_k computed in doubles (e.g. 0.0010000000000000009 s), we pass h = 1e-3 and
 t_k = k*h -- which moves results by ~1e-14 rad on a well-behaved trajectory.
 
-Finding (measured here): with the default gains (theta = 20, kp = 1600) the Jacobi loop at
-h = 1 ms is unstable -- the one-step delay of tau -- and diverges near t = 0.38 s in *both*
-masters (the plant refuses the step at t = 0.388 s); at h = 0.5 ms it completes the step.
+With the default law (the sampled-data LQR, exported for Jacobi: input_delay = 1) libcosim runs the
+default system at h = 1 ms and tracks; the paper's Theorem 3 law without the delay compensation
+diverges there at t = 0.388 s in both masters (test_bad_input.py, B38).
 """
 from __future__ import annotations
 
