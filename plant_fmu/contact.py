@@ -68,9 +68,28 @@ def check_contact_mode(value) -> int:
 
 def momentum(chain, q, qd) -> np.ndarray:
     """Linear momentum ``M v_com`` (2,) [kg m/s] of the chain with its pivot at rest."""
-    th = np.cumsum(np.asarray(q, dtype=float))
-    w = chain._d.s * np.cumsum(np.asarray(qd, dtype=float))
-    return np.array([-(w * np.cos(th)).sum(), -(w * np.sin(th)).sum()])
+    return np.array(_momentum(chain._d.s.tolist(), _floats(q), _floats(qd)))
+
+
+def _floats(v):
+    return v.tolist() if isinstance(v, np.ndarray) else [float(x) for x in v]
+
+
+def _momentum(s, q, qd):
+    """:func:`momentum` on plain floats (``s = chain._d.s`` as a list): the plant's per-step path."""
+    th = thd = px = py = 0.0
+    for sa, qa, qda in zip(s, q, qd):
+        th += qa
+        thd += qda
+        w = sa * thd
+        px -= w * math.cos(th)
+        py -= w * math.sin(th)
+    return px, py
+
+
+def _mean_force(p0, p1, h, impulse, weight):
+    """``(p1 - p0 - impulse) / h + (0, weight)`` on plain floats."""
+    return ((p1[0] - p0[0] - impulse[0]) / h, (p1[1] - p0[1] - impulse[1]) / h + weight)
 
 
 def ground_force(chain, q, qd, tau) -> np.ndarray:
@@ -92,8 +111,10 @@ def mean_ground_force(chain, q0, qd0, q1, qd1, h: float, impulse=(0.0, 0.0)) -> 
     """Mean ground force (2,) [N] over a step of length ``h`` from ``(q0, qd0)`` to ``(q1, qd1)``
     (both with the stance foot at rest; in walking mode the end state may be in the relabeled
     chain after a heel strike), without the impulses ``impulse`` (their sum, world frame, N s)."""
-    dp = momentum(chain, q1, qd1) - momentum(chain, q0, qd0) - np.asarray(impulse, dtype=float)
-    return dp / h + np.array([0.0, chain.total_mass * chain.g])
+    sl = chain._d.s.tolist()
+    imp = [float(v) for v in impulse]
+    return np.array(_mean_force(_momentum(sl, _floats(q0), _floats(qd0)), _momentum(sl, _floats(q1), _floats(qd1)),
+                                h, imp, chain.total_mass * chain.g))
 
 
 def normal_tangent(slope: float = 0.0):

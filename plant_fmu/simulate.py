@@ -14,8 +14,8 @@ from typing import Callable, Sequence, Union
 
 import numpy as np
 
-from .contact import (CONTACT_ERROR, CONTACT_OFF, CONTACT_WARN, check_contact_mode, contact_violation,
-                      friction_ratio, ground_force, mean_ground_force, normal_tangent, violation_message)
+from .contact import (CONTACT_ERROR, CONTACT_OFF, CONTACT_WARN, _mean_force, _momentum, check_contact_mode,
+                      contact_violation, friction_ratio, ground_force, normal_tangent, violation_message)
 from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, IntegrationError, step
 from .mechanics import LinkChain, ParameterError, default_parameters
 from .walking import Biped, FallError, ImpactError, WalkState, walk_step
@@ -152,6 +152,9 @@ class PlantModel:
         self.events = []
         #: the stance (heel strikes so far) whose contact violation was already reported, or -1
         self.contact_warned = -1
+        self._s = self.chain._d.s.tolist()
+        self._weight = self.chain.total_mass * self.chain.g
+        self._nl, self._tl = self._normal.tolist(), self._tangent.tolist()
         self._set_grf(ground_force(self.chain, q0, qd0, np.zeros(n - 1)))
         self._commit(q0, qd0)
 
@@ -204,15 +207,18 @@ class PlantModel:
         e = e + self.chain.total_mass * self.chain.g * sy
         return x, y, e, [w.t_impact, sx, sy, w.impact_loss, w.friction_ratio]
 
-    def _set_grf(self, force):
+    def _set_grf(self, force, f_n=None, f_t=None):
         self.grf = np.array(force, dtype=float)
-        self.friction_ratio = friction_ratio(float(self.grf @ self._normal), float(self.grf @ self._tangent))
+        if f_n is None:
+            f_n, f_t = float(self.grf @ self._normal), float(self.grf @ self._tangent)
+        self.friction_ratio = friction_ratio(f_n, f_t)
 
     def _contact_outputs(self):
         return [float(self.grf[0]), float(self.grf[1]), self.friction_ratio]
 
     def _commit(self, q, qd):
         ql, qdl = q.tolist(), qd.tolist()
+        self._mom = _momentum(self._s, ql, qdl)     # the start of the next step's mean force
         x, y, e, extra = self._outputs(ql, qdl)
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
         self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs()
@@ -257,12 +263,15 @@ class PlantModel:
         except (FallError, ImpactError) as exc:
             raise PlantStepError(f"{exc}; step refused, state kept at t = {t!r} s") from exc
         # the mean ground force over the step (heel-strike impulses excluded) and its check
-        impulse = (0.0, 0.0) if walk_new is None else sum((r.impulse for _, r in res.impacts), np.zeros(2))
-        grf = mean_ground_force(self.chain, self.q, self.qd, q, qd, h, impulse)
-        f_n, f_t = float(grf @ self._normal), float(grf @ self._tangent)
+        impulse = (0.0, 0.0) if walk_new is None else sum((r.impulse for _, r in res.impacts), np.zeros(2)).tolist()
+        ql, qdl = q.tolist(), qd.tolist()
+        mom = _momentum(self._s, ql, qdl)
+        grf = _mean_force(self._mom, mom, h, impulse, self._weight)   # = contact.mean_ground_force
+        nl, tl = self._nl, self._tl
+        f_n, f_t = grf[0] * nl[0] + grf[1] * nl[1], grf[0] * tl[0] + grf[1] * tl[1]
         stance = 0 if walk_new is None else walk_new.steps
         contact_event = None
-        if self.contact_check != CONTACT_OFF and all(map(math.isfinite, grf.tolist())):
+        if self.contact_check != CONTACT_OFF and math.isfinite(grf[0]) and math.isfinite(grf[1]):
             kind = contact_violation(f_n, f_t, self.mu)
             if kind is not None:
                 msg = violation_message(kind, t, t + h, grf, f_n, f_t, self.mu, walk_new is not None)
@@ -274,7 +283,6 @@ class PlantModel:
         old_walk = self.walk
         if walk_new is not None:
             self.walk = walk_new
-        ql, qdl = q.tolist(), qd.tolist()
         x, y, e, extra = self._outputs(ql, qdl)
         if not math.isfinite(e):
             self.walk = old_walk
@@ -285,7 +293,8 @@ class PlantModel:
         if contact_event is not None:
             self.events.append(contact_event)
             self.contact_warned = stance
-        self._set_grf(grf)
+        self._set_grf(grf, f_n, f_t)
+        self._mom = mom
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
         self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs()
         self.time = t + h

@@ -157,7 +157,7 @@ def test_a_fall_fails_the_step_and_keeps_the_state(plant2, tmp_path):
         done([status, last, after, p.msgs])
     """, tmp_path, 600)
     status, last, after, msgs = res
-    assert status is not None and "Discard" in status or "discard" in status.lower()
+    assert status is not None and "discard" in status.lower(), status
     assert after == last[:-1]                           # the state of the last good step
     text = " ".join(m[2] for m in msgs)
     assert "the walker fell: the hip (chain joint 2) reached the ground at t = " in text
