@@ -26,7 +26,8 @@ Groups (targets printed in the header; each row is marked pass / FAIL against it
 3. libcosim (``orchestrator.libcosim_run.run_libcosim``, its fixed-step Jacobi algorithm) on the
    default system (default perturbation) at h = 1 ms, both laws, if libcosimpy is importable;
 4. the grid of 1 for n in ``--links`` (default 2, 3, 5, 10) with the project's N-link system
-   (``orchestrator.builtin_config(N)``, what ``ga-walker run --links N`` runs), law 1.  Those
+   (``orchestrator.builtin_config(N)``: the FMUs' defaults; ``ga-walker run --links N`` runs the
+   scenarios of ``orchestrator.scenarios`` instead, with their perturbation), law 1.  Those
    systems have no ``[initialization.perturbation]`` (they start on the reference), so they run
    as they are unless ``--nlink-perturbation S`` adds S times the scenarios' perturbation pattern
    (+5 mrad on q[1] and every constraint joint, -5 mrad on the GA joint).

@@ -161,10 +161,15 @@ def _cmd_run(args) -> int:
         if args.links < 2:
             _err(f"--links must be >= 2, got {args.links}")
             return EXIT_BAD_INPUT
-        from .config import builtin_config
-        cfg = builtin_config(args.links)
+        from .scenarios import scenario_config
+        cfg = scenario_config(args.links)
     else:
         cfg = load_config(args.config)
+    if args.config is None and not args.quiet:
+        from .scenarios import links_scenario
+        import textwrap
+        n = args.links or 4
+        print(textwrap.fill(f"scenario (--links {n}): {links_scenario(n).describe()}", 110, subsequent_indent="  "))
     cfg = cfg.with_overrides(step_size=args.step, stop_time=args.stop, start_time=args.start,
                              ordering=args.ordering, parameters=overrides or None)
     out = check_output_dir(args.out)
@@ -178,6 +183,10 @@ def _cmd_run(args) -> int:
         if close:
             close()
     files = write_outputs(result, out, plots=not args.no_plots, gif=not args.no_gif)
+    from .scenarios import foot_warning
+    warning = foot_warning(result)
+    if warning:
+        print(f"ga-walker: warning: {warning}", file=sys.stderr)
     if not args.quiet:
         print(format_summary(summarize(result)))
         for reason in files.get("skipped", []):
