@@ -1,4 +1,4 @@
-"""Command line: ``python -m plant_fmu build --links N --output FILE.fmu`` and
+"""Command line: ``python -m plant_fmu build --links N [--native] --output FILE.fmu`` and
 ``python -m plant_fmu gait [--preset compass] ...`` (a periodic gait of a passive biped and its
 stability, docs/walking_gait.md).
 
@@ -19,9 +19,15 @@ def _load():
     return build_plant_fmu, (FmuBuildError, ParameterError, ShapeError)
 
 
+def _load_native():
+    from .mechanics import ParameterError, ShapeError
+    from .nativebuild import NativeBuildError, build_native_plant_fmu
+    return build_native_plant_fmu, (NativeBuildError, ParameterError, ShapeError)
+
+
 def main(argv=None) -> int:
     return build_command(argv, prog="python -m plant_fmu", what="the planar n-link plant FMU",
-                         links_help="number of links, N >= 2", load=_load, gait=True)
+                         links_help="number of links, N >= 2", load=_load, gait=True, load_native=_load_native)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,8 @@ from typing import Callable, Optional, Sequence
 
 
 def build_command(argv: Sequence[str] | None, *, prog: str, what: str, links_help: str,
-                  load: Callable[[], tuple], gait: Optional[bool] = None) -> int:
+                  load: Callable[[], tuple], gait: Optional[bool] = None,
+                  load_native: Optional[Callable[[], tuple]] = None) -> int:
     """Parse ``argv`` and build one FMU (``build``), or find a periodic gait (``gait``).
 
     Parameters
@@ -37,6 +38,8 @@ def build_command(argv: Sequence[str] | None, *, prog: str, what: str, links_hel
     gait : bool or None
         Offer the ``gait`` command (:func:`gait_command`). None (default): only for the plant
         package, i.e. when ``load`` is defined in ``plant_fmu`` (``plant_fmu/__main__.py``).
+    load_native : callable, optional
+        Like ``load``, for ``build --native`` (offered only when given: the plant's C build).
     """
     if gait is None:
         # the package of ``load`` (run with -m, its module is "__main__" but __package__ is set)
@@ -49,6 +52,10 @@ def build_command(argv: Sequence[str] | None, *, prog: str, what: str, links_hel
     b.add_argument("--links", "-n", type=int, required=True, metavar="N", help=links_help)
     b.add_argument("--output", "-o", required=True, metavar="FILE.fmu",
                    help="destination FMU file (must end in .fmu)")
+    if load_native is not None:
+        b.add_argument("--native", action="store_true",
+                       help="build the native C FMU (compiled now with the machine's C compiler: $CC, gcc or cc; "
+                            "no Python at run time) instead of the pythonfmu one")
     if gait:
         _add_gait_parser(sub, prog)
     args = p.parse_args(argv)
@@ -61,7 +68,7 @@ def build_command(argv: Sequence[str] | None, *, prog: str, what: str, links_hel
     if not args.output.endswith(".fmu"):
         print(f"error: --output must name a .fmu file, got {args.output!r}", file=sys.stderr)
         return 1
-    build, errors = load()
+    build, errors = (load_native if getattr(args, "native", False) else load)()
     try:
         path = build(args.links, args.output)
     except errors as exc:

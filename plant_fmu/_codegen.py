@@ -19,12 +19,55 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["dp5_substep_source", "make_dp5_substep", "make_mass_bias", "make_outputs", "make_state_derivative",
+__all__ = ["Symbol", "dp5_substep_source", "make_dp5_substep", "make_mass_bias", "make_outputs", "make_state_derivative",
            "mass_bias_source", "outputs_source", "state_derivative_source"]
 
 
-def _lit(v: float) -> str:
-    return repr(float(v))
+class Symbol:
+    """A parameter named in the generated code instead of baked in as a literal (the native FMU's C code,
+    :mod:`plant_fmu.nativebuild`, reads the chain's parameters at run time).
+
+    The source functions below take numbers or ``Symbol``s for ``P``, ``s``, ``J``, ``g``, ``l``; the
+    arithmetic they do on parameters (``P[a][a] + J[a]``, ``g * s[a]``, ``0.5 * (...)``, ``-l[a]``) becomes
+    a parenthesized expression evaluated in the same order, and a symbol is never taken as zero (so no
+    term is skipped: adding ``0.0 * x`` to a finite value changes at most the sign of a zero).
+    """
+
+    __slots__ = ("expr",)
+
+    def __init__(self, expr: str):
+        self.expr = expr
+
+    @staticmethod
+    def _e(v) -> str:
+        return v.expr if isinstance(v, Symbol) else repr(float(v))
+
+    def __add__(self, o):
+        return Symbol(f"({self.expr} + {Symbol._e(o)})")
+
+    def __radd__(self, o):
+        return Symbol(f"({Symbol._e(o)} + {self.expr})")
+
+    def __mul__(self, o):
+        return Symbol(f"({self.expr} * {Symbol._e(o)})")
+
+    def __rmul__(self, o):
+        return Symbol(f"({Symbol._e(o)} * {self.expr})")
+
+    def __neg__(self):
+        return Symbol(f"(-{self.expr})")
+
+    def __ne__(self, o):
+        return True
+
+    def __eq__(self, o):
+        return False
+
+    __hash__ = object.__hash__
+
+
+def _lit(v) -> str:
+    return v.expr if isinstance(v, Symbol) else repr(float(v))
 
 
 def _angles(w, n: int, q: str, qd: str, squares: bool = True) -> None:
