@@ -22,7 +22,7 @@ import numpy as np
 
 from .mechanics import LinkChain
 
-__all__ = ["DEFAULT_MAX_SUBSTEP", "DEFAULT_TOL", "IntegrationError", "step"]
+__all__ = ["DEFAULT_MAX_SUBSTEP", "DEFAULT_TOL", "IntegrationError", "dp5_substep", "step"]
 
 #: default largest internal step [s]
 DEFAULT_MAX_SUBSTEP = 1e-3
@@ -46,6 +46,17 @@ _A = (
 _E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
 _A_ROWS = [np.array(row) for row in _A]
 _E_ROW = np.array(_E)
+
+
+def dp5_substep(chain: LinkChain):
+    """The chain's Dormand--Prince substep, generated with its state derivative inlined (see
+    :func:`plant_fmu._codegen.dp5_substep_source`) at the first call and kept on the chain."""
+    sub = chain._dp5
+    if sub is None:
+        from ._codegen import make_dp5_substep
+        d = chain._d
+        sub = chain._dp5 = make_dp5_substep(d.P.tolist(), d.s.tolist(), chain.J.tolist(), chain.g, _A, _E)
+    return sub
 
 
 class IntegrationError(ArithmeticError):
@@ -122,7 +133,7 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
     # inlined (plant_fmu._codegen.dp5_substep_source).  Zero tableau entries are skipped
     # (adding 0*k is exact for finite k).
     inv_m = 1.0 / (2 * n)
-    sub = chain._dp5_substep
+    sub = dp5_substep(chain)
     t = 0.0
     dt = min(h, max_substep)
     try:

@@ -192,7 +192,7 @@ class LinkChain:
         self._xdot = None
         self._mb = None
         self._kin = None
-        self._dp5 = None
+        self._dp5 = None    # the integrator's generated substep (plant_fmu.integrate.dp5_substep)
 
     @property
     def _mass_bias(self):
@@ -212,17 +212,6 @@ class LinkChain:
             self._kin = make_outputs(self._d.P.tolist(), self._d.s.tolist(), self.J.tolist(), self.g,
                                      self.l.tolist())
         return self._kin
-
-    @property
-    def _dp5_substep(self):
-        """Generated Dormand--Prince substep with the state derivative inlined (see
-        :func:`plant_fmu._codegen.dp5_substep_source`), used by :func:`plant_fmu.integrate.step`."""
-        if self._dp5 is None:
-            from ._codegen import make_dp5_substep
-            from .integrate import _A, _E
-            self._dp5 = make_dp5_substep(self._d.P.tolist(), self._d.s.tolist(), self.J.tolist(), self.g,
-                                         _A, _E)
-        return self._dp5
 
     @property
     def _state_derivative(self):

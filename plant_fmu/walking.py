@@ -60,8 +60,8 @@ from typing import Optional
 import numpy as np
 
 from .contact import contact_violation
-from .integrate import (DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, MAX_SUBSTEPS, IntegrationError, grow_substep,
-                        shrink_substep)
+from .integrate import (DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, MAX_SUBSTEPS, IntegrationError, dp5_substep,
+                        grow_substep, shrink_substep)
 from .mechanics import LinkChain, ParameterError
 
 __all__ = ["Biped", "FallError", "ImpactError", "ImpactResult", "WalkState", "WalkStepResult",
@@ -406,7 +406,7 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
     chain = biped.chain
     n = chain.n
     f = chain._state_derivative
-    sub = chain._dp5_substep
+    sub = dp5_substep(chain)
     u = [0.0] + [float(v) for v in tau]
     x = np.concatenate([state.q, state.qd]).tolist()
     st = WalkState(np.array(state.q), np.array(state.qd), np.array(state.stance), state.steps,
