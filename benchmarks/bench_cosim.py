@@ -2,6 +2,9 @@
 
 Run: ``python benchmarks/bench_cosim.py [--repeat R] [--quick]``
 
+``--quick`` is a smoke run (1.5 min on a busy 2-core machine): one repetition, the cost per step for n = 4 only
+(the n = 10 ratio is then n/a), no FMU build timing; its figures are single samples, not medians.
+
 Prints, from one run on one machine, the median of ``R`` repetitions of
 
 1. the FMI floor: two trivial pythonfmu FMUs with the plant's and the controller's interface
@@ -275,12 +278,13 @@ def _cost_per_step(ns, repeat: int) -> dict:
     return out
 
 
-def _build_times(repeat: int) -> dict:
-    """Part 6: FMU build times (fresh interpreter, as a user runs it) and the n = 4 design."""
+def _build_times(repeat: int, builds: bool = True) -> dict:
+    """Part 6: FMU build times (fresh interpreter, as a user runs it; None without ``builds``) and
+    the n = 4 design."""
     from controller_fmu.runtime import default_parameters, design_controller
-    out = {}
+    out = {"plant_fmu": None, "controller_fmu": None}
     with tempfile.TemporaryDirectory() as tmp:
-        for pkg in ("plant_fmu", "controller_fmu"):
+        for pkg in ("plant_fmu", "controller_fmu") if builds else ():
             def build():
                 subprocess.run([sys.executable, "-m", pkg, "build", "--links", "4", "--output",
                                 str(Path(tmp) / f"{pkg}.fmu")], check=True, capture_output=True)
@@ -300,8 +304,12 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=5, help="repetitions per figure (median)")
     ap.add_argument("--links", type=int, nargs="*", default=[2, 3, 4, 6, 8, 10],
                     help="n for the cost per step")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run: one repetition, cost per step for n = 4 only, no FMU build timing")
     ap.add_argument("--fmi-worker", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.quick:
+        args.repeat, args.links = 1, [4]
     R = args.repeat
     if args.fmi_worker:
         print(json.dumps(_fmi_worker(R, args.fmi_worker)))
@@ -323,14 +331,14 @@ def main(argv=None):
                                                   "cosim_loop")}
     K = fmi["steps"]
     inp = _in_process(R)
-    acc = _references_and_ivp(max(3, R // 2))
+    acc = _references_and_ivp(1 if args.quick else max(3, R // 2))
     import numpy as np
     ours_final = np.array([fmi["final_state"][f"q[{i}]"] for i in range(1, 5)]
                           + [fmi["final_state"][f"qd[{i}]"] for i in range(1, 5)])
     ours_err = float(np.max(np.abs(ours_final - np.array(acc["sh_reference"]))))
     inproc_vs_fmu = float(np.max(np.abs(np.array(inp["final_q"] + inp["final_qd"]) - ours_final)))
-    cost = _cost_per_step(args.links, max(3, R // 2))
-    builds = _build_times(R)
+    cost = _cost_per_step(args.links, 1 if args.quick else max(3, R // 2))
+    builds = _build_times(R, builds=not args.quick)
 
     us = 1e6 / K
     print()
@@ -357,10 +365,12 @@ def main(argv=None):
               f"max |q - q_ref| at T = {c['max_err_T']:.2g} rad)")
     print()
     print("6 build and design times (n = 4):")
+    def secs(x):
+        return "skipped (--quick)" if x is None else f"{x:.2f} s"
     print(f"  plant FMU build (python -m plant_fmu build, fresh interpreter):           "
-          f"{builds['plant_fmu']:.2f} s")
+          f"{secs(builds['plant_fmu'])}")
     print(f"  controller FMU build (python -m controller_fmu build, fresh interpreter): "
-          f"{builds['controller_fmu']:.2f} s")
+          f"{secs(builds['controller_fmu'])}")
     print(f"  controller initialization (reference design, checks, gains):              "
           f"{builds['design']:.3f} s")
     print()
@@ -376,7 +386,8 @@ def main(argv=None):
     print(f"ratio 2/4 (whole run) = {r24t:.2f}   (target <= 0.5; final-state error ours "
           f"{ours_err:.1e} vs solve_ivp {acc['ivp_error']:.1e})")
     print(f"ratio 2/4 (stepping loop vs solve_ivp alone) = {r24l:.2f}   (target <= 0.5)")
-    print(f"ratio cost(n=10)/cost(n=4) = {c10:.2f}   (target <= 6.25)")
+    print(f"ratio cost(n=10)/cost(n=4) = {'n/a (needs n = 4 and 10 in --links)' if c10 != c10 else f'{c10:.2f}'}"
+          "   (target <= 6.25)")
     print(f"controller init n = 4 = {builds['design']:.3f} s   (target < 1 s)")
     return 0
 

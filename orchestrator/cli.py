@@ -46,14 +46,18 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     r = sub.add_parser("run", help="co-simulate a system (default: the 4-link default scenario)",
-                       description="Co-simulate a system configuration (TOML). Without CONFIG, runs the embedded "
-                                   "default: the 4-link step of the default scenario (T = 0.5 s, h = 1 ms, "
-                                   "Gauss-Seidel). Writes results.csv, summary.json, fig3_errors.png, "
-                                   "fig4_stick_figures.png and step.gif into --out.")
-    r.add_argument("config", nargs="?", help="system configuration (.toml); default: the embedded default system")
+                       description="Co-simulate a system configuration (.toml, or an .ssp archive). Without "
+                                   "CONFIG, runs the embedded default: the 4-link step of the default scenario "
+                                   "(T = 0.5 s, h = 1 ms, Gauss-Seidel). Writes into --out: results.csv, "
+                                   "summary.json, timing.json (wall time, real-time factor), fig3_errors.png, "
+                                   "fig3_ground_force.png, fig4_stick_figures.png, step.gif (and "
+                                   "fig_limit_cycle.png for a walking plant), as far as the recorded outputs allow.")
+    r.add_argument("config", nargs="?",
+                   help="system configuration (.toml or .ssp); default: the embedded default system")
     r.add_argument("--links", "-n", type=int,
-                   help="without CONFIG: the project's controller and plant for N links with their defaults "
-                        "(N = 4: the default scenario)")
+                   help="without CONFIG: the project's scenario for N links (the controller's design for N, "
+                        "link lengths that keep the swing foot above the ground for N = 3, 5, the start "
+                        "perturbation); N = 4 is the default scenario. Prints which scenario ran")
     r.add_argument("--out", "-o", default="results", help="output folder (default: ./results)")
     r.add_argument("--step", type=float, help="communication step size h [s] (overrides the configuration)")
     r.add_argument("--stop", type=float, help="stop time [s]")
@@ -84,7 +88,8 @@ def _parser() -> argparse.ArgumentParser:
                                    "sequence, connections, the fixed step as an OSP annotation) and the FMUs. "
                                    "libcosim runs it; `ga-walker run FILE.ssp` runs it like the original.")
     e.add_argument("config", nargs="?", help="system configuration (.toml or .ssp); default: the embedded default")
-    e.add_argument("--output", "-o", required=True, help="destination .ssp file")
+    e.add_argument("--out", "--output", "-o", dest="output", required=True,
+                   help="destination .ssp file (--out like every other command; --output also works)")
     e.add_argument("--step", type=float, help="communication step size h [s]")
     e.add_argument("--stop", type=float, help="stop time [s]")
     e.add_argument("--ordering", choices=["gauss-seidel", "jacobi"], help="signal exchange ordering")
@@ -188,7 +193,10 @@ def _cmd_run(args) -> int:
     if warning:
         print(f"ga-walker: warning: {warning}", file=sys.stderr)
     if not args.quiet:
-        print(format_summary(summarize(result)))
+        summary = summarize(result)
+        if result.status != 0:     # the reason is printed once, last, on stderr
+            summary["message"] = f"stopped at t = {result.t_stop:.6g} s (the reason follows below)"
+        print(format_summary(summary))
         for reason in files.get("skipped", []):
             print(f"ga-walker: note: skipped {reason}", file=sys.stderr)
         print("wrote: " + ", ".join(str(v) for k, v in files.items() if k != "skipped"))
@@ -229,11 +237,14 @@ def _cmd_validate(args) -> int:
     problems = []
     for f in args.fmu:
         try:
-            read_fmu(Path(f), f"--fmu {f}")
+            md = read_fmu(Path(f), f"--fmu {f}")
         except ConfigError as e:
             problems.extend(e.problems)
             continue
-        problems.extend(f"{f}: {p}" for p in validate_fmu(f))
+        probs = validate_fmu(f)
+        problems.extend(f"{f}: {p}" for p in probs)
+        print(f"--fmu {f} ({md.modelName}, FMI {md.fmiVersion} co-simulation): "
+              f"{'valid' if not probs else str(len(probs)) + ' problem(s)'}")
     try:
         system = resolve_system(load_config(args.config))
     except ConfigError as e:

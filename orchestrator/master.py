@@ -47,6 +47,7 @@ Stops
 from __future__ import annotations
 
 import math
+import re
 import shutil
 import tempfile
 import time as _time
@@ -178,6 +179,21 @@ class _FMU3Adapter:
         return self.fmu3.freeLibrary()
 
 
+_PY_FATAL = re.compile(r"^\[fatal\] Fatal py exception encountered: .*?\b\w+\((['\"])(?P<text>.*)\1\)\s*$", re.S)
+
+
+def _without_repeats(msgs: list) -> list:
+    """Drop pythonfmu's ``[fatal] Fatal py exception encountered: [...] PyObject_CallMethod Error('text')``
+    when ``text`` is already in an earlier message (the FMU's own ``[error]`` log of the same refusal)."""
+    out = []
+    for m in msgs:
+        hit = _PY_FATAL.match(m)
+        if hit and any(hit.group("text").replace("\\'", "'") in earlier for earlier in out):
+            continue
+        out.append(m)
+    return out
+
+
 class _Slave:
     """One FMU instance with its own log buffer and per-type read/write lists."""
 
@@ -222,7 +238,7 @@ class _Slave:
 
     def log_tail(self, n: int = 5) -> str:
         msgs = [m for m in self.messages if not m.startswith("[ok]")] or list(self.messages)
-        return "; ".join(msgs[-n:])
+        return "; ".join(_without_repeats(msgs)[-n:])
 
     def call(self, what: str, t: float, fn, *args):
         try:
@@ -230,8 +246,9 @@ class _Slave:
         except Exception as e:  # fmpy raises FMICallException (status > warning) or Exception
             self.healthy = False
             log = self.log_tail()
-            raise FMUFailure(f"{self.name}: {e} ({what} at t = {t:.6g} s)" + (f"; FMU log: {log}" if log else ""),
-                             t) from None
+            where = (f"{str(e).rstrip('.')} at t = {t:.6g} s" if str(e).startswith(what)
+                     else f"{e} ({what} at t = {t:.6g} s)")
+            raise FMUFailure(f"{self.name}: {where}" + (f"; FMU log: {log}" if log else ""), t) from None
 
     def set_value(self, var, value, t: float):
         vr = [var.valueReference]

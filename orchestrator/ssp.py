@@ -239,6 +239,9 @@ def export_ssp(config, path) -> Path:
             zf.writestr("SystemStructure.ssd", xml)
             for name, comp in system.components.items():
                 zf.write(comp.path, sources[name])
+        umask = os.umask(0)           # mkstemp makes 0600; give the archive a new file's mode (0644 at umask 022)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
