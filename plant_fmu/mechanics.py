@@ -184,8 +184,14 @@ class LinkChain:
         for k in range(n):
             r[k, :k] = self.l[:k]
             r[k, k] = self.lc[k]
-        P = r.T @ (self.m[:, None] * r)
-        s = r.T @ self.m
+        # P = r^T diag(m) r and s = r^T m summed over k in increasing order with elementwise products (not
+        # BLAS, whose kernels fuse and reorder differently on different CPUs): the same doubles on every
+        # machine, and the same as the native plant FMU's C (plant_fmu/native/plant_native.c, derive_chain)
+        P = np.zeros((n, n))
+        s = np.zeros(n)
+        for k in range(n):
+            P += np.outer(r[k], self.m[k] * r[k])
+            s += r[k] * self.m[k]
         T = np.tril(np.ones((n, n)))
         self._d = _Derived(P=P, s=s, T=T)
         self._idx = np.arange(n)

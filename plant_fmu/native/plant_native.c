@@ -141,8 +141,16 @@ static const char *R(double v) {
 
 static void send(Plant *p, fmi2Status status, const char *category, const char *text) {
     if (p->cb.logger) {
-        /* FMI loggers take the message as a printf format: pass it through "%s" */
-        p->cb.logger(p->cb.componentEnvironment, p->name, status, category, "%s", text);
+        /* FMI loggers take the message as a printf format (some masters do not expand it): send the text
+           itself as the format, with every '%' doubled (as plant_fmu.fmu_runtime.MasterLog does) */
+        char buf[4200];
+        size_t k = 0;
+        for (const char *c = text; *c && k + 2 < sizeof buf; c++) {
+            if (*c == '%') buf[k++] = '%';
+            buf[k++] = *c;
+        }
+        buf[k] = 0;
+        p->cb.logger(p->cb.componentEnvironment, p->name, status, category, buf);
     } else {
         fprintf(stderr, "[%s] %s\n", p->name, text);
     }
@@ -932,7 +940,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2St
     }
     if (!guid || strcmp(guid, GAW_GUID) != 0) {
         if (cb->logger) cb->logger(cb->componentEnvironment, name, fmi2Error, "logStatusError",
-                                   "wrong guid %s, expected %s", guid ? guid : "(null)", GAW_GUID);
+                                   "wrong guid: this binary is " GAW_GUID);
         return NULL;
     }
     Plant *p = calloc(1, sizeof(Plant));
