@@ -75,14 +75,19 @@ def source_hash(kind: str) -> str:
     return h.hexdigest()[:16]
 
 
-def build_fmu(kind: str, links: int, output: Path, timeout: float = 600.0) -> Path:
-    """Build the project's ``kind`` FMU for ``links`` links into ``output`` (a subprocess)."""
+def build_fmu(kind: str, links: int, output: Path, timeout: float = 600.0, native: bool = False) -> Path:
+    """Build the project's ``kind`` FMU for ``links`` links into ``output`` (a subprocess); ``native``: the
+    plant's native C build (``python -m plant_fmu build --native``, compiled with the machine's C compiler)."""
     if not builder_available(kind):
         raise BuildError(f"the builtin {kind} FMU cannot be built: {PACKAGES[kind]}/build.py does not exist yet "
                          f"(use fmu = \"path.fmu\" for the {kind} component instead)")
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", PACKAGES[kind], "build", "--links", str(int(links)), "--output", str(output)]
+    if native:
+        if kind != "plant":
+            raise BuildError(f"only the plant FMU has a native build, not the {kind}")
+        cmd.append("--native")
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:

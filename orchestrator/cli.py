@@ -75,6 +75,9 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--links", "-n", type=int, default=4, help="number of links N >= 2 (default 4)")
     b.add_argument("--out", "-o", default="fmus", help="output folder (default: ./fmus)")
     b.add_argument("--only", choices=["plant", "controller"], help="build only this FMU")
+    b.add_argument("--native", action="store_true",
+                   help="the plant as the native C FMU (plant_native_<N>links.fmu, compiled now with the machine's C "
+                        "compiler; no Python at run time); the controller stays a pythonfmu FMU")
 
     v = sub.add_parser("validate", help="validate FMUs (fmpy) and check a configuration against them",
                        description="Check a system configuration against its FMUs' model descriptions and run "
@@ -221,7 +224,9 @@ def _cmd_build(args) -> int:
     kinds = [args.only] if args.only else ["plant", "controller"]
     status = EXIT_OK
     for kind in kinds:
-        path = build_fmu(kind, args.links, out / f"{kind}_{args.links}links.fmu")
+        native = args.native and kind == "plant"
+        name = f"{kind}_native_{args.links}links.fmu" if native else f"{kind}_{args.links}links.fmu"
+        path = build_fmu(kind, args.links, out / name, native=native)
         problems = validate_fmu(str(path))
         print(f"built {path}" + ("" if not problems else f" -- fmpy validation: {'; '.join(problems)}"))
         if problems:

@@ -329,3 +329,14 @@ def test_orchestrator_runs_the_system_with_the_native_plant_swapped_in(case, fmu
     sa = json.loads((tmp_path / "py" / "summary.json").read_text())
     sb = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert sa["status"] == sb["status"] == 0
+
+
+def test_ga_walker_build_native(tmp_path):
+    """`ga-walker build --native` writes the native plant (odd N too) next to the pythonfmu controller."""
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "build", "--native", "--only", "plant", "--links", "3",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    fmu = tmp_path / "plant_native_3links.fmu"
+    assert p.stdout.strip() == f"built {fmu}"
+    md = read_model_description(str(fmu))
+    assert md.coSimulation.modelIdentifier == "PlantNative" and md.modelName == "ga_walker_plant_3link"
