@@ -103,9 +103,11 @@ def test_force_against_newton_euler_at_random_states_and_torques(n):
         scale = max(1.0, float(np.abs(f_ne).max()))
         np.testing.assert_allclose(torques, np.concatenate([[0.0], tau]), rtol=0, atol=1e-9 * max(1, np.abs(tau).max()))
         np.testing.assert_allclose(ground_force(chain, q, qd, tau), f_ne, rtol=0, atol=1e-11 * scale)
-        # the momentum is M v_com (numerical derivative of the centre of mass)
-        eps = 1e-6
-        v = (chain.center_of_mass(q + eps * qd) - chain.center_of_mass(q - eps * qd)) / (2 * eps)
+        # the momentum is M v_com (numerical derivative of the centre of mass: the 4th-order central difference,
+        # truncation ~ eps^4 |x^(5)| / 30 ~ 1e-11 at these rates; the 2nd-order one at eps = 1e-6 erred by 2e-9)
+        eps = 1e-4
+        c = lambda k: chain.center_of_mass(q + k * eps * qd)
+        v = (c(-2) - 8 * c(-1) + 8 * c(1) - c(2)) / (12 * eps)
         np.testing.assert_allclose(momentum(chain, q, qd), chain.total_mass * v, rtol=1e-8, atol=1e-9)
 
 
