@@ -1,13 +1,16 @@
 """Pictures of a run, drawn from FMU outputs and parameters only.
 
-* :func:`plot_errors` -- the paper's Fig. 3: 1000 e1, 100 e2, 10 e3, e4 against time.
+* :func:`plot_errors` -- the paper's Fig. 3: the tracking errors e1..e4 against time, one panel each with
+  its unit, a symmetric-log scale in a panel whose values span decades, a marker where a run stopped early.
 * :func:`plot_ground_force` -- beside Fig. 3: the ground reaction force at the stance foot (the plant's
   ``grf_x``, ``grf_y``, ``friction_ratio``: means over each communication step) against time, in the
   force plane with the friction cone, and the friction ratio against ``mu``.
-* :func:`plot_stick_figures` -- the paper's Fig. 4: the robot every 0.08 s, actual
-  (from the plant's outputs x[i], y[i]) solid, reference (from the controller's
-  q_ref[i] and the plant's link lengths l[i]) dashed.
-* :func:`animate_step` -- an animated GIF of the step.
+* :func:`plot_stick_figures` -- the paper's Fig. 4: the robot's postures equally spaced along the
+  motion (the paper: every 0.08 s), the end posture included, actual (from the plant's outputs
+  x[i], y[i]) solid, reference (from the controller's q_ref[i] and the plant's link lengths l[i])
+  dashed, the limits fitted to the figures.
+* :func:`animate_step` -- an animated GIF of the step, axes in metres, its playback speed stated on
+  every frame (real time for runs of 2.5 s or more, a round slow motion for a single step).
 * :func:`plot_limit_cycle` -- walking runs: the stance leg's angle q[1] against its rate qd[1]
   (a periodic gait is a closed curve, the heel strikes its jumps).
 
@@ -24,11 +27,13 @@ t0). The project's mechanics are never imported.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["chain_points", "plot_errors", "plot_ground_force", "plot_stick_figures", "animate_step", "plot_limit_cycle", "make_plots",
+__all__ = ["chain_points", "plot_errors", "errors_figure", "stick_figure", "stopped_at", "symlog_threshold", "arc_length_indices", "playback",
+           "speed_text", "plot_ground_force", "plot_stick_figures", "animate_step", "plot_limit_cycle", "make_plots",
            "link_lengths", "is_walking"]
 
 
@@ -141,24 +146,104 @@ def _reference_points(result, k: int, lengths):
     return xs + bx, ys + by
 
 
+#: the units the controller FMU declares for e[1..4] (``controller_fmu/build.py``) and what each error is
+E_UNITS = ("rad", "kg m²/s", "N m", "N m/s")
+E_WHAT = ("e1 = ξ1 − ξ1ʳ: pivot angle + F(q_ga), eq. (53)", "e2 = ξ2 − ξ2ʳ: angular momentum about the pivot",
+          "e3 = ξ3 − ξ3ʳ: ξ3 = −M g x_com", "e4 = ξ4 − ξ4ʳ: ξ4 = ξ3'")
+#: a panel switches to a symmetric-log scale when max |e| exceeds this many times the 90th percentile of |e|
+DECADES_RATIO = 1e3
+
+
+def stopped_at(result) -> float | None:
+    """The time a run stopped early (a guard or a failure), None when it reached its stop time."""
+    if getattr(result, "status", 0) == 0 or len(result.time) == 0:
+        return None
+    t_stop = getattr(result, "t_stop", None)
+    return float(t_stop) if t_stop is not None else float(result.time[-1])
+
+
+def symlog_threshold(y) -> float | None:
+    """The linear range of a symmetric-log axis for ``y`` when its values span decades (max |y| above
+    :data:`DECADES_RATIO` times the 90th percentile of |y|, as when a run diverges at its end), else
+    None. The range is that percentile rounded up to 1, 2 or 5 times a power of ten, so that the run
+    before the divergence stays on the linear part of the axis."""
+    a = np.abs(np.asarray(y, dtype=float))
+    a = a[np.isfinite(a)]
+    if a.size == 0 or a.max() == 0.0:
+        return None
+    p90 = float(np.percentile(a, 90))
+    if p90 > 0.0 and a.max() <= DECADES_RATIO * p90:
+        return None
+    base = p90 if p90 > 0.0 else float(a[a > 0].min())
+    k = np.floor(np.log10(base))
+    return float(next(m for m in (1.0, 2.0, 5.0, 10.0) if m * 10.0 ** k >= base * (1 - 1e-12)) * 10.0 ** k)
+
+
+def _symlog_ticks(ax, lt: float, y) -> None:
+    """At most about four decades labelled on each side of a symmetric-log axis, and 0, +-lt."""
+    top = float(np.nanmax(np.abs(y)))
+    lo, hi = np.log10(lt), np.ceil(np.log10(max(top, lt)))
+    step = max(1, int(np.ceil((hi - lo) / 4)))
+    pos = [lt] + [10.0 ** d for d in np.arange(np.ceil(lo) + step, hi + 1, step)]
+    ticks = sorted({0.0, *pos, *(-p for p in pos)})
+    ax.set_yticks(ticks)
+    ax.set_yticklabels(["0" if v == 0 else f"{v:.0e}".replace("e+0", "e").replace("e-0", "e-") if abs(v) >= 1e4
+                        or abs(v) < 1e-2 else f"{v:g}" for v in ticks])
+    ax.minorticks_off()
+
+
 def plot_errors(result, path) -> Path | None:
-    """Fig. 3: 1000 e1, 100 e2, 10 e3, e4 against time (None if e[1..4] were not recorded)."""
+    """Fig. 3 (:func:`errors_figure`) written to ``path`` (None if e[1..4] were not recorded)."""
+    return _save(errors_figure(result), path)
+
+
+def _save(fig, path, **kw) -> Path | None:
+    if fig is None:
+        return None
+    plt = _plt()
+    fig.savefig(path, **kw)
+    plt.close(fig)
+    return Path(path)
+
+
+def errors_figure(result):
+    """Fig. 3: the tracking errors e1..e4 in the linearized coordinates against time, one panel each with
+    its unit (the paper draws 1000 e1, 100 e2, 10 e3, e4 on one axis; here each error keeps its own scale),
+    a symmetric-log scale in a panel whose values span decades, and a red line where a run stopped early
+    (None if e[1..4] were not recorded)."""
     if not all(f"e[{i}]" in result.values for i in range(1, 5)):
         return None
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
-    for i, scale in zip(range(1, 5), (1000, 100, 10, 1)):
-        label = f"{scale} e{i}" if scale != 1 else f"e{i}"
-        ax.plot(result.time, scale * result.values[f"e[{i}]"], label=label)
-    ax.set_xlabel("time [s]")
-    ax.set_ylabel("tracking error (scaled)")
-    ax.set_title("Tracking errors e = xi - xi_ref (paper Fig. 3)")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return Path(path)
+    t = np.asarray(result.time, dtype=float)
+    t_stop = stopped_at(result)
+    planned = (result.info or {}).get("stop_time")
+    fig, axs = plt.subplots(4, 1, figsize=(7.5, 8.2), dpi=100, sharex=True)
+    for i, ax in enumerate(axs, 1):
+        e = np.asarray(result.values[f"e[{i}]"], dtype=float)
+        ax.plot(t, e, color=f"C{i - 1}", lw=1.4)
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_ylabel(f"e{i} [{E_UNITS[i - 1]}]")
+        lt = symlog_threshold(e)
+        note = E_WHAT[i - 1]
+        if lt is not None:
+            ax.set_yscale("symlog", linthresh=lt)
+            _symlog_ticks(ax, lt, e)
+            note += f"   (symmetric log scale: linear within ±{lt:g} {E_UNITS[i - 1]})"
+        ax.set_title(note, fontsize=8.5, loc="left", pad=3)
+        ax.grid(True, alpha=0.3)
+        if t_stop is not None:
+            ax.axvline(t_stop, color="r", ls="--", lw=1.2)
+            ax.plot([t[-1]], [e[-1]], "rx", ms=8, mew=2)
+    title = "Tracking errors in the linearized coordinates, e = ξ − ξʳ (the paper's Fig. 3)"
+    if t_stop is not None:
+        why = "a guard" if result.status == 1 else "a failure"
+        title += f"\nthe run stopped at t = {t_stop:.4g} s ({why}): red dashed line, × the last recorded value"
+    if planned is not None and len(t) and planned > t[0]:
+        axs[-1].set_xlim(float(t[0]), max(float(planned), float(t[-1])))
+    axs[-1].set_xlabel("time [s]")
+    fig.suptitle(title, fontsize=10.5, color="k" if t_stop is None else "darkred")
+    fig.tight_layout(h_pad=0.6)
+    return fig
 
 
 def plot_ground_force(result, path, mu=None) -> Path | None:
@@ -235,11 +320,60 @@ def plot_ground_force(result, path, mu=None) -> Path | None:
 
 
 def _frame_indices(t: np.ndarray, every: float) -> list[int]:
+    """Indices nearest to t0, t0 + every, ... and the last point (the end posture)."""
     if len(t) == 0:
         return []
     marks = np.arange(t[0], t[-1] + 1e-12, every)
-    idx = sorted({int(np.argmin(np.abs(t - m))) for m in marks})
-    return idx
+    idx = {int(np.argmin(np.abs(t - m))) for m in marks}
+    idx.add(len(t) - 1)
+    return sorted(idx)
+
+
+def _joint_paths(result, lengths) -> np.ndarray | None:
+    """``(K, N + 1, 2)``: the actual robot's joints (base first) at every recorded point."""
+    n, v, K = _n_links(result), result.values, len(result.time)
+    if n == 0 or K == 0:
+        return None
+    if all(f"x[{i}]" in v and f"y[{i}]" in v for i in range(1, n + 1)):
+        bx = np.asarray(v["stance_x"], dtype=float) if "stance_x" in v else np.zeros(K)
+        by = np.asarray(v["stance_y"], dtype=float) if "stance_y" in v else np.zeros(K)
+        xs = np.column_stack([bx] + [np.asarray(v[f"x[{i}]"], dtype=float) for i in range(1, n + 1)])
+        ys = np.column_stack([by] + [np.asarray(v[f"y[{i}]"], dtype=float) for i in range(1, n + 1)])
+        return np.stack([xs, ys], axis=-1)
+    pts = [_actual_points(result, k, lengths) for k in range(K)]
+    if pts[0] is None:
+        return None
+    return np.array([np.column_stack(p) for p in pts])
+
+
+def arc_length_indices(result, lengths, count: int = 8) -> list[int]:
+    """``count`` recorded points equally spaced along the motion, the first and the last included.
+
+    The motion's length is the path length of the joint that moves least at each instant (the pivot,
+    which does not move, left out): between consecutive postures every joint moves about the same
+    distance, so postures stay apart where the stance leg turns slowly (mid-step of the default step:
+    two postures in 0.16-0.32 s instead of three at equal times). When some joint stays put all the
+    time, the sum over the joints is used instead. No step counts more than 5 times the median step,
+    so that the flailing of a diverging run's last milliseconds does not take every posture."""
+    K = len(result.time)
+    if K == 0:
+        return []
+    P = _joint_paths(result, lengths)
+    if P is None or K < 2:
+        return sorted({0, K - 1})
+    d = np.linalg.norm(np.diff(P, axis=0), axis=-1)[:, 1:]
+    def path(m):
+        m = np.where(np.isfinite(m), m, 0.0)
+        return np.concatenate([[0.0], np.cumsum(np.minimum(m, 5.0 * np.median(m)))])
+
+    s, total = path(d.min(axis=1)), path(d.sum(axis=1))
+    if not np.isfinite(total[-1]) or total[-1] <= 0.0:
+        return sorted({int(round(x)) for x in np.linspace(0, K - 1, count)})
+    if s[-1] <= 1e-3 * total[-1]:
+        s = total
+    idx = np.searchsorted(s, np.linspace(0.0, s[-1], count), side="left").clip(0, K - 1)
+    idx[0], idx[-1] = 0, K - 1
+    return sorted({int(i) for i in idx})
 
 
 def _limits(result, lengths):
@@ -257,28 +391,55 @@ def _limits(result, lengths):
     return (min(xs) - pad, max(xs) + pad), (min(min(ys), 0.0) - pad, max(ys) + pad)
 
 
-def plot_stick_figures(result, path, every: float = 0.08) -> Path | None:
-    """Fig. 4: stick figures every ``every`` seconds, actual solid, reference dashed (a walking run:
-    every ``T_run / 60`` s at most 60 figures, along the ground line)."""
+def _tight_limits(drawn, reach: float, pad_share: float = 0.04):
+    """Limits around the drawn point sets (and the ground line y = 0), padded by a share of the reach."""
+    xs = np.concatenate([d[0] for d in drawn])
+    ys = np.concatenate([d[1] for d in drawn] + [[0.0]])
+    pad = pad_share * reach
+    return (float(xs.min()) - pad, float(xs.max()) + pad), (float(ys.min()) - pad, float(ys.max()) + pad)
+
+
+def plot_stick_figures(result, path, count: int = 8, every: float | None = None) -> Path | None:
+    """Fig. 4 (:func:`stick_figure`) written to ``path`` with tight margins (None without x[i], y[i])."""
+    return _save(stick_figure(result, count, every), path, bbox_inches="tight", pad_inches=0.08)
+
+
+def stick_figure(result, count: int = 8, every: float | None = None):
+    """Fig. 4: the robot's postures, actual solid, reference dashed, the end posture included.
+
+    A single step: ``count`` postures equally spaced along the motion (:func:`arc_length_indices`), or
+    every ``every`` seconds when given; the limits fit the drawn figures. A walking run: every
+    ``max(0.08, T_run / 60)`` s along the ground line (at most about 60 figures)."""
     lengths = link_lengths(result)
     if _n_links(result) == 0 or _actual_points(result, 0, lengths) is None:
         return None
     plt = _plt()
     walking = is_walking(result)
     t = result.time
+    reach = float(np.sum(lengths)) if lengths is not None else 2.0
     if walking:
-        every = max(every, float(t[-1] - t[0]) / 60.0)
-    xl, yl = _limits(result, lengths)
+        every = max(every or 0.08, float(t[-1] - t[0]) / 60.0)
+        idx = _frame_indices(t, every)
+    elif every is not None:
+        idx = _frame_indices(t, every)
+    else:
+        idx = arc_length_indices(result, lengths, count)
+    frames = [(k, _actual_points(result, k, lengths), _reference_points(result, k, lengths)) for k in idx]
+    has_ref = frames[0][2] is not None
+    if walking:
+        xl, yl = _limits(result, lengths)
+    else:
+        xl, yl = _tight_limits([a for _, a, _ in frames] + [r for _, _, r in frames if r is not None], reach)
     wide = (xl[1] - xl[0]) / max(1e-9, yl[1] - yl[0])
-    fig, ax = plt.subplots(figsize=(min(16, max(7, 2.2 * wide)), 5) if walking else (7, 5), dpi=100)
-    idx = _frame_indices(t, every)
+    size = (min(16, max(7, 2.2 * wide)), 5) if walking else (7.0, float(np.clip(7.0 / wide, 3.0, 9.0)) + 0.9)
+    fig, ax = plt.subplots(figsize=size, dpi=100)
     cmap = plt.get_cmap("viridis")
-    for j, k in enumerate(idx):
-        color = cmap(j / max(1, len(idx) - 1))
-        xa, ya = _actual_points(result, k, lengths)
-        label = f"t = {t[k]:.2f} s" if (not walking or j in (0, len(idx) - 1)) else None
+    for j, (k, (xa, ya), ref) in enumerate(frames):
+        color = cmap(j / max(1, len(frames) - 1))
+        label = f"t = {t[k]:.3f} s" if (not walking or j in (0, len(frames) - 1)) else None
+        if label and j == len(frames) - 1 and stopped_at(result) is not None:
+            label += " (the run stopped)"
         ax.plot(xa, ya, "-o", color=color, lw=2 if not walking else 1.2, ms=3 if not walking else 2, label=label)
-        ref = _reference_points(result, k, lengths)
         if ref is not None:
             ax.plot(ref[0], ref[1], "--", color=color, lw=1)
     _draw_ground(ax, result, xl)
@@ -287,41 +448,73 @@ def plot_stick_figures(result, path, every: float = 0.08) -> Path | None:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
+    key = " (solid: actual" + (", dashed: reference)" if has_ref else ")")
     if walking:
         steps = int(np.max(result.values["steps"])) if "steps" in result.values else None
-        ax.set_title(f"The walker every {every:.2g} s" + (f", {steps} steps" if steps is not None else "")
-                     + " (solid: actual" + (", dashed: reference)" if _reference_points(result, 0, lengths)
-                                            is not None else ")"))
+        ax.set_title(f"The walker every {every:.2g} s" + (f", {steps} steps" if steps is not None else "") + key)
+        ax.legend(fontsize=7, loc="upper right")
     else:
-        ax.set_title(f"Stick figures every {every:g} s (solid: actual, dashed: reference)")
-    ax.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return Path(path)
+        how = f"every {every:g} s and at the end" if every is not None else "equally spaced along the motion"
+        ax.set_title(f"{len(frames)} postures {how}{key}", fontsize=10)
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.085), ncol=4, frameon=False)
+    ax.grid(True, alpha=0.25)
+    return fig
 
 
-def animate_step(result, path, fps: int = 25, max_frames: int = 80) -> Path | None:
-    """An animated GIF of the run (PillowWriter), actual solid, reference dashed."""
+#: playback speeds the GIF picks from (slowest last) and frame rates whose delays are whole centiseconds
+PLAYBACK_SPEEDS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01)
+GIF_FPS = (25, 20, 10, 5, 4, 2, 1)
+
+
+def playback(duration: float, speed: float | None = None, min_seconds: float = 2.5, max_frames: int = 150):
+    """``(speed, fps)`` of the GIF of a run lasting ``duration`` s: ``speed`` (1 = real time) as given or
+    the fastest of :data:`PLAYBACK_SPEEDS` that plays at least ``min_seconds`` (a 0.5 s step: 1/5 of real
+    time), and the highest of :data:`GIF_FPS` within ``max_frames``."""
+    if speed is None:
+        speed = next((v for v in PLAYBACK_SPEEDS if duration / v >= min_seconds), PLAYBACK_SPEEDS[-1])
+    if not (speed > 0 and math.isfinite(speed)):
+        raise ValueError(f"playback speed must be a finite number > 0, got {speed}")
+    play = duration / speed
+    fps = next((f for f in GIF_FPS if play * f + 1 <= max_frames), GIF_FPS[-1])
+    return float(speed), int(fps)
+
+
+def speed_text(speed: float) -> str:
+    """``real time``, ``1/5 of real time`` or ``2x real time``."""
+    if speed == 1.0:
+        return "real time"
+    if speed < 1.0:
+        return f"1/{1.0 / speed:.3g} of real time"
+    return f"{speed:g}x real time"
+
+
+def animate_step(result, path, speed: float | None = None, max_frames: int = 150) -> Path | None:
+    """An animated GIF of the run (PillowWriter), actual solid, reference dashed, axes in metres.
+
+    Frames are equally spaced in simulated time and played at ``speed`` (1 = real time; None: real
+    time when the run lasts 2.5 s or more, else the slow motion of :func:`playback`, 1/5 for a 0.5 s
+    step), stated on every frame; the last frame is the end posture."""
     lengths = link_lengths(result)
     if _n_links(result) == 0 or _actual_points(result, 0, lengths) is None:
         return None
     plt = _plt()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    t = result.time
+    t = np.asarray(result.time, dtype=float)
     walking = is_walking(result)
-    if walking:
-        max_frames = max(max_frames, min(150, int(round(float(t[-1] - t[0]) * fps))))
-    n_frames = min(max_frames, len(t))
-    idx = np.unique(np.linspace(0, len(t) - 1, n_frames).round().astype(int))
-    fig, ax = plt.subplots(figsize=(5, 4), dpi=80)
+    duration = float(t[-1] - t[0])
+    speed, fps = playback(duration, speed, max_frames=max_frames)
+    marks = t[0] + np.arange(int(np.floor(duration * fps / speed + 1e-9)) + 1) * (speed / fps)
+    idx = [int(np.argmin(np.abs(t - m))) for m in marks]
+    if idx[-1] != len(t) - 1:
+        idx.append(len(t) - 1)
     xl, yl = _limits(result, lengths)
     reach = float(np.sum(lengths)) if lengths is not None else 2.0
     if walking:                      # follow the walker: a window of 3 reaches around its stance foot
         half = 1.5 * reach
-        xl_all = xl
-        xl = (-half, half)
+        xl, yl = (-half, half), (-0.3 * reach, 1.3 * reach)
+    aspect = (yl[1] - yl[0]) / max(1e-9, xl[1] - xl[0])
+    fig, ax = plt.subplots(figsize=(5.0, float(np.clip(4.6 * aspect, 2.5, 6.0)) + 0.8), dpi=80)
     ax.set_xlim(*xl)
     ax.set_ylim(*yl)
     ax.set_aspect("equal")
@@ -330,8 +523,13 @@ def animate_step(result, path, fps: int = 25, max_frames: int = 80) -> Path | No
         ground.set_data(list(xl), [0.0, 0.0])
     (act,) = ax.plot([], [], "-o", lw=2, color="C0", label="actual")
     (ref,) = ax.plot([], [], "--", lw=1, color="C1", label="reference")
-    label = ax.text(0.02, 0.95, "", transform=ax.transAxes)
+    label = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(f"playback: {speed_text(speed)}" + ("" if speed == 1.0 else
+                 f" ({duration:.3g} s of motion in {duration / speed:.3g} s)"), fontsize=9)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    fig.tight_layout()
 
     x0g, y0g, slope = _ground(result)
 
@@ -348,16 +546,12 @@ def animate_step(result, path, fps: int = 25, max_frames: int = 80) -> Path | No
             ax.set_ylim(float(ya[0]) - 0.3 * reach, float(ya[0]) + 1.3 * reach)
             ground.set_data([lo, hi], [y0g - (lo - x0g) * np.tan(slope), y0g - (hi - x0g) * np.tan(slope)])
             steps = f", step {int(result.values['steps'][k])}" if "steps" in result.values else ""
-            label.set_text(f"t = {t[k]:.2f} s{steps} (real time x{1.0:g})")
+            label.set_text(f"t = {t[k]:.2f} s{steps}")
         else:
             label.set_text(f"t = {t[k]:.3f} s")
         return act, ref, label, ground
 
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    anim = FuncAnimation(fig, update, frames=list(idx), blit=False)
-    if walking:                     # frames equally spaced in time: play back in real time
-        fps = max(1, int(round((len(idx) - 1) / max(1e-9, float(t[idx[-1]] - t[idx[0]])))))
+    anim = FuncAnimation(fig, update, frames=idx, blit=False)
     anim.save(str(path), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return Path(path)
