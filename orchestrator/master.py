@@ -246,8 +246,10 @@ class _Slave:
         except Exception as e:  # fmpy raises FMICallException (status > warning) or Exception
             self.healthy = False
             log = self.log_tail()
-            where = (f"{str(e).rstrip('.')} at t = {t:.6g} s" if str(e).startswith(what)
-                     else f"{e} ({what} at t = {t:.6g} s)")
+            if str(e).startswith(what):          # fmpy's text names the call already
+                where = f"{str(e).rstrip('.')} at t = {t:.6g} s"
+            else:                                 # name the call, and the time unless the call has it
+                where = f"{str(e).rstrip('.')} ({what}" + ("" if "t = " in what else f" at t = {t:.6g} s") + ")"
             raise FMUFailure(f"{self.name}: {where}" + (f"; FMU log: {log}" if log else ""), t) from None
 
     def set_value(self, var, value, t: float):
