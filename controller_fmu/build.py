@@ -18,6 +18,7 @@ import numpy as np
 from plant_fmu.fmubuild import FmuBuildError, build_fmu
 from plant_fmu.mechanics import ParameterError
 
+from .design_cache import RESOURCE_FILE, code_version, design_key, dumps as dump_design
 from .runtime import default_parameters, design_controller, parameter_kinds
 
 __all__ = ["build_controller_fmu", "controller_start_values", "controller_variable_meta",
@@ -41,8 +42,8 @@ def controller_start_values(n: int, **overrides) -> dict:
 
     Defaults: :func:`controller_fmu.runtime.default_parameters` (the scenario of
     :func:`controller_fmu.scenarios.scenario`).  ``overrides`` are either FMU names given as a
-    dict (``**{"m[2]": 4.5}``) or grouped keywords: ``m, l, lc, J`` (n floats), ``k0, b``
-    (n - 1 floats, joints 2..n), ``pole`` (4 floats), or scalars ``g, ga_joint, T, q1_start,
+    dict (``**{"m[2]": 4.5}``) or grouped keywords: ``m, l, lc, J`` (n floats), ``k0, b,
+    slope_start, slope_end`` (n - 1 floats, joints 2..n), ``pole`` (4 floats), or scalars ``g, ga_joint, T, q1_start,
     q1_end, qga_start, qga_end, theta, theta_from_proof, kp, kd, hold_kp, hold_kd``.
 
     Raises
@@ -55,7 +56,7 @@ def controller_start_values(n: int, **overrides) -> dict:
     kinds = parameter_kinds(n)
     groups = {"m": range(1, n + 1), "l": range(1, n + 1), "lc": range(1, n + 1),
               "J": range(1, n + 1), "k0": range(2, n + 1), "b": range(2, n + 1),
-              "pole": range(1, 5)}
+              "slope_start": range(2, n + 1), "slope_end": range(2, n + 1), "pole": range(1, 5)}
     for key, value in overrides.items():
         if key in kinds:
             p[key] = value
@@ -130,6 +131,14 @@ def controller_variable_meta(n: int) -> dict:
     for j in range(2, n + 1):
         meta[f"b[{j}]"] = ("rad", f"virtual constraint (63) of joint {j}: excursion at mid-step "
                                   f"(ignored for the GA joint)")
+    for j in range(2, n + 1):
+        meta[f"slope_start[{j}]"] = ("1", f"virtual constraint of joint {j}: slope "
+                                                f"d phi/d q_ga at the start of the step (0: the "
+                                                f"paper's (63); ignored for the GA joint)")
+    for j in range(2, n + 1):
+        meta[f"slope_end[{j}]"] = ("1", f"virtual constraint of joint {j}: slope "
+                                              f"d phi/d q_ga at the end of the step (0: the "
+                                              f"paper's (63); ignored for the GA joint)")
     for k in range(1, 5):
         meta[f"pole[{k}]"] = ("1/s", f"pole {k} of A_hat (real, < 0) for K_hat (Theorem 3)")
     meta["theta"] = ("1", "gain scale theta of Theorem 3 (>= 1), K = (K1 th^4, K2 th^3, K3 th^2, "
@@ -201,11 +210,14 @@ def build_controller_fmu(n: int, output, **overrides) -> Path:
                + ["saturated"])
     pars = list(parameter_kinds(n))
     walk = ["steps", "t_impact"]
+    code = code_version()    # keys the design cache (controller_fmu.design_cache); the defaults' design ships
     return build_fmu(
         SLAVE_SOURCE, "ControllerSlave", output,
         bundled_packages=("controller_fmu", "plant_fmu"),
         config={"kind": "controller", "n": n, "parameters": params,
-                "input_start": {"q": [float(v) for v in q0], "qd": [float(v) for v in qd0]}},
+                "input_start": {"q": [float(v) for v in q0], "qd": [float(v) for v in qd0]},
+                "design_code": code},
+        resource_files={RESOURCE_FILE: dump_design(ctrl, design_key(params, n, code))},
         meta=meta,
         # walking: a heel strike (inputs steps, t_impact) restarts the step, so every output depends on them
         output_dependencies={o: (walk if o in refs else inputs + walk) for o in outputs},

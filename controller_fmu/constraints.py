@@ -10,7 +10,9 @@ The built-in family is the paper's (63),
 
     phi(h) = 16 b (h - h0)^2 (h - hT)^2 / (hT - h0)^4 + k0,
 
-with ``phi(h0) = phi(hT) = k0`` and ``phi((h0 + hT)/2) = k0 + b`` (:class:`Poly63`).  Its end angles
+with ``phi(h0) = phi(hT) = k0`` and ``phi((h0 + hT)/2) = k0 + b`` (:class:`Poly63`), optionally with
+prescribed end slopes ``phi'(h0) = s0``, ``phi'(hT) = sT`` (the quartic that also meets those; the paper's
+polynomial has both slopes 0, which walking needs to change: see :mod:`controller_fmu.periodic`).  Its end angles
 ``h0, hT`` are normally those of the step; an unbound ``Poly63(k0, b)`` is bound to the step by
 :func:`bind_constraints` (done by the controller).  ERRATA item 9: the quartic grows fast outside
 ``[h0, hT]``; the library never evaluates it far outside the step.
@@ -59,15 +61,27 @@ class Poly63:
     h0, hT : float, optional
         GA-joint angles at the start and the end of the step [rad].  If omitted, the
         controller binds them to the step (:meth:`bind`).
+    s0, sT : float, optional
+        Slopes ``phi'(h0)``, ``phi'(hT)`` [rad/rad] (default 0: the paper's (63) exactly).  With
+        slopes the constraint is the quartic
+
+            phi(h) = k0 + c u^2 v^2 + u v (u + v) (sT u - s0 v) / (hT - h0)^3,
+            u = h - h0,  v = h - hT,  c = 16 b / (hT - h0)^4,
+
+        whose added term vanishes at both ends and at mid-step, so ``k0`` and ``b`` keep
+        their meaning.  A nonzero start slope lets the joint rates of the reference at the
+        start of a step match the rates a heel strike leaves (walking).
     """
 
     k0: float
     b: float
     h0: Optional[float] = None
     hT: Optional[float] = None
+    s0: float = 0.0
+    sT: float = 0.0
 
     def __post_init__(self):
-        for name in ("k0", "b"):
+        for name in ("k0", "b", "s0", "sT"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v)):
                 raise ConstraintError(f"Poly63.{name} must be a finite number, got {v!r}")
@@ -95,13 +109,26 @@ class Poly63:
             raise ConstraintError("Poly63 is not bound to a step: call bind(h0, hT) first")
         return 16.0 * self.b / (self.hT - self.h0) ** 4
 
+    @property
+    def sloped(self) -> bool:
+        """True if an end slope is nonzero (the added term of the quartic is present)."""
+        return self.s0 != 0.0 or self.sT != 0.0
+
+    def _slope_coef(self):
+        d3 = (self.hT - self.h0) ** 3
+        return self.s0 / d3, self.sT / d3
+
     def __call__(self, h):
         c = self._coef()
         u = h - self.h0
         v = h - self.hT
-        return (c * u * u * v * v + self.k0,
-                2.0 * c * u * v * (u + v),
-                2.0 * c * (u * u + 4.0 * u * v + v * v))
+        out = (c * u * u * v * v + self.k0,
+               2.0 * c * u * v * (u + v),
+               2.0 * c * (u * u + 4.0 * u * v + v * v))
+        if not self.sloped:
+            return out
+        e = _slope_terms(u, v, *self._slope_coef())
+        return out[0] + e[0], out[1] + e[1], out[2] + e[2]
 
     def value(self, h):
         return self(h)[0]
@@ -113,9 +140,25 @@ class Poly63:
         return self(h)[2]
 
     def d3(self, h):
-        """Third derivative ``12 c (2h - h0 - hT)`` (used by the sampled-data design's linearization)."""
+        """Third derivative ``12 c (2h - h0 - hT)`` plus the slope term's (used by the sampled-data
+        design's linearization)."""
         c = self._coef()
-        return 12.0 * c * ((h - self.h0) + (h - self.hT))
+        u, v = h - self.h0, h - self.hT
+        out = 12.0 * c * (u + v)
+        if self.sloped:
+            out += _slope_terms(u, v, *self._slope_coef())[3]
+        return out
+
+
+def _slope_terms(u, v, A, B):
+    """The slope part ``E = f g`` of a sloped :class:`Poly63` and its first three derivatives,
+    ``f = u v (u + v)``, ``g = B u - A v`` (``A = s0 / D^3``, ``B = sT / D^3``; ``u' = v' = 1``)."""
+    f = u * v * (u + v)
+    f1 = u * u + 4.0 * u * v + v * v
+    f2 = 6.0 * (u + v)
+    g = B * u - A * v
+    g1 = B - A
+    return f * g, f1 * g + f * g1, f2 * g + 2.0 * f1 * g1, 12.0 * g + 3.0 * f2 * g1
 
 
 class FunctionConstraint:
@@ -204,7 +247,8 @@ class ConstraintSet:
                     f"constraint of joint {j} must return three finite numbers (phi, dphi, ddphi) "
                     f"at q_ga = {probe}, got {vals!r}")
         # all of the paper's family: evaluate them together (vectorized fast path)
-        self._poly = bool(self.funcs) and all(isinstance(f, Poly63) for f in self.funcs)
+        self._poly = bool(self.funcs) and all(isinstance(f, Poly63) and not f.sloped
+                                              for f in self.funcs)
         if self._poly:
             self._c = np.array([f._coef() for f in self.funcs])
             self._h0 = np.array([f.h0 for f in self.funcs])

@@ -49,6 +49,9 @@ __all__ = ["ControllerCore", "ControllerStepError", "DesignCache", "DesignError"
 _LINK_VECTORS = ("m", "l", "lc", "J")
 _STEP = ("T", "q1_start", "q1_end", "qga_start", "qga_end")
 _GAINS = ("theta", "kp", "kd", "hold_kp", "hold_kd")
+#: per-joint constraint parameters: Poly63's k0, b and its end slopes s0, sT
+_CONSTRAINT = ("k0", "b", "slope_start", "slope_end")
+_CONSTRAINT_ATTR = dict(zip(_CONSTRAINT, ("k0", "b", "s0", "sT")))
 
 
 #: times within this distance [s] of the step duration T are taken as T (see local_time)
@@ -63,7 +66,8 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     """``{FMU parameter name: "Real" | "Integer" | "Boolean"}`` in registration order.
 
     ``m[i], l[i], lc[i], J[i]`` (i = 1..n), ``g``, ``ga_joint``, ``T``, ``q1_start``,
-    ``q1_end``, ``qga_start``, ``qga_end``, ``k0[j], b[j]`` (j = 2..n), ``pole[1..4]``,
+    ``q1_end``, ``qga_start``, ``qga_end``, ``k0[j], b[j], slope_start[j], slope_end[j]``
+    (j = 2..n), ``pole[1..4]``,
     ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``, ``law``,
     ``sample_period``, ``input_delay``, ``lqr_angle[i]``, ``lqr_rate[i]`` (i = 1..n), ``lqr_w``,
     ``lqr_terminal``, ``tau_max[j]`` (j = 2..n).
@@ -76,7 +80,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     kinds["ga_joint"] = "Integer"
     for name in _STEP:
         kinds[name] = "Real"
-    for name in ("k0", "b"):
+    for name in _CONSTRAINT:
         for j in range(2, n + 1):
             kinds[f"{name}[{j}]"] = "Real"
     for k in range(1, 5):
@@ -131,12 +135,10 @@ def default_parameters(n: int) -> dict:
     st = sc.step
     p.update(T=float(st.T), q1_start=float(st.q1_0), q1_end=float(st.q1_T),
              qga_start=float(st.qga_0), qga_end=float(st.qga_T))
-    for j in range(2, n + 1):
-        c = sc.constraints.get(j)
-        p[f"k0[{j}]"] = float(c.k0) if c is not None else 0.0
-    for j in range(2, n + 1):
-        c = sc.constraints.get(j)
-        p[f"b[{j}]"] = float(c.b) if c is not None else 0.0
+    for name in _CONSTRAINT:
+        for j in range(2, n + 1):
+            c = sc.constraints.get(j)
+            p[f"{name}[{j}]"] = float(getattr(c, _CONSTRAINT_ATTR[name])) if c is not None else 0.0
     for k, v in enumerate(sc.poles, 1):
         p[f"pole[{k}]"] = float(v)
     p["theta"] = float(sc.theta)
@@ -212,8 +214,8 @@ def validate_parameters(params: Mapping, n: int) -> dict:
         raise ParameterError(f"parameters qga_start and qga_end must differ (both "
                              f"{p['qga_start']} rad): the GA joint must move during the step")
     for j in range(2, n + 1):
-        for name in ("k0", "b"):
-            p[f"{name}[{j}]"] = _real(p, f"{name}[{j}]", "rad")
+        for name in _CONSTRAINT:
+            p[f"{name}[{j}]"] = _real(p, f"{name}[{j}]", "rad" if name in ("k0", "b") else "")
     for k in range(1, 5):
         v = _real(p, f"pole[{k}]", "1/s")
         if not v < 0:
@@ -261,7 +263,7 @@ def design_controller(params: Mapping, n: int):
     """Design the law described by a flat parameter dict (see :func:`parameter_kinds`): the
     :class:`GAController` (``law = 0``, Theorem 3) or a :class:`~controller_fmu.sampled.SampledLQR`
     around it (``law = 1``, designed for ``sample_period`` and ``input_delay``); the GA joint's
-    ``k0``, ``b`` entries are ignored.  Both have ``reference``, ``evaluate``, ``_evaluate``,
+    constraint entries are ignored.  Both have ``reference``, ``evaluate``, ``_evaluate``,
     ``T``, ``n``.
 
     Raises
@@ -276,7 +278,8 @@ def design_controller(params: Mapping, n: int):
     chain = LinkChain(*[[p[f"{name}[{i}]"] for i in range(1, n + 1)] for name in _LINK_VECTORS],
                       p["g"])
     ga = p["ga_joint"]
-    cons = {j: Poly63(k0=p[f"k0[{j}]"], b=p[f"b[{j}]"]) for j in range(2, n + 1) if j != ga}
+    cons = {j: Poly63(k0=p[f"k0[{j}]"], b=p[f"b[{j}]"], s0=p[f"slope_start[{j}]"],
+                      sT=p[f"slope_end[{j}]"]) for j in range(2, n + 1) if j != ga}
     step = StepSpec(T=p["T"], q1_0=p["q1_start"], q1_T=p["q1_end"], qga_0=p["qga_start"],
                     qga_T=p["qga_end"])
     poles = tuple(p[f"pole[{k}]"] for k in range(1, 5))

@@ -176,37 +176,40 @@ def segmented_scenario(n: int) -> Scenario:
 
 def flat_parameters(sc: Scenario) -> dict:
     """The scenario as flat parameters: per-link ``m, l, lc, J`` (lists of n), ``g``,
-    ``ga_joint``, ``T, q1_0, q1_T, qga_0, qga_T``, per-joint ``k0, b`` (lists of n indexed by
-    joint - 1; entries of joint 1 and of the GA joint are unused and 0), ``poles`` (4),
-    ``theta, kp, kd``."""
+    ``ga_joint``, ``T, q1_0, q1_T, qga_0, qga_T``, per-joint ``k0, b, s0, sT`` (lists of n
+    indexed by joint - 1; entries of joint 1 and of the GA joint are unused and 0), ``poles``
+    (4), ``theta, kp, kd``."""
     ch = sc.chain().parameters()
-    k0 = [0.0] * sc.n
-    b = [0.0] * sc.n
+    per = {name: [0.0] * sc.n for name in ("k0", "b", "s0", "sT")}
     for j, c in sc.constraints.items():
-        k0[j - 1] = float(c.k0)
-        b[j - 1] = float(c.b)
+        for name, arr in per.items():
+            arr[j - 1] = float(getattr(c, name))
     st = sc.step
     return dict(m=ch["m"], l=ch["l"], lc=ch["lc"], J=ch["J"], g=ch["g"], ga_joint=sc.ga_joint,
                 T=st.T, q1_0=st.q1_0, q1_T=st.q1_T, qga_0=st.qga_0, qga_T=st.qga_T,
-                k0=k0, b=b, poles=list(sc.poles), theta=sc.theta, kp=sc.kp, kd=sc.kd)
+                **per, poles=list(sc.poles), theta=sc.theta, kp=sc.kp, kd=sc.kd)
 
 
 def controller_from_parameters(m, l, lc, J, g, ga_joint, T, q1_0, q1_T, qga_0, qga_T, k0, b,
-                               poles, theta, kp, kd, **controller_options) -> GAController:
+                               poles, theta, kp, kd, s0=None, sT=None,
+                               **controller_options) -> GAController:
     """Build a :class:`GAController` from flat parameters (see :func:`flat_parameters`).
 
-    Every actuated joint other than the GA joint gets ``Poly63(k0[j-1], b[j-1])`` bound to the
-    step.  Raises :class:`ValueError` subclasses naming the bad parameter (``ParameterError``
+    Every actuated joint other than the GA joint gets ``Poly63(k0[j-1], b[j-1], s0[j-1],
+    sT[j-1])`` bound to the step (end slopes 0 where ``s0``, ``sT`` are not given).  Raises :class:`ValueError` subclasses naming the bad parameter (``ParameterError``
     for the chain, ``DesignError`` for the step, ...).
     """
     chain = LinkChain(m, l, lc, J, g)
     n = chain.n
     if isinstance(ga_joint, float) and ga_joint.is_integer():
         ga_joint = int(ga_joint)
-    for name, arr in (("k0", k0), ("b", b)):
+    s0 = [0.0] * n if s0 is None else s0
+    sT = [0.0] * n if sT is None else sT
+    for name, arr in (("k0", k0), ("b", b), ("s0", s0), ("sT", sT)):
         if len(arr) != n:
             raise ValueError(f"{name} must have one entry per joint ({n}), got {len(arr)}")
-    cons = {j: Poly63(k0=float(k0[j - 1]), b=float(b[j - 1]))
+    cons = {j: Poly63(k0=float(k0[j - 1]), b=float(b[j - 1]), s0=float(s0[j - 1]),
+                      sT=float(sT[j - 1]))
             for j in range(2, n + 1) if j != ga_joint}
     step = StepSpec(T=T, q1_0=q1_0, q1_T=q1_T, qga_0=qga_0, qga_T=qga_T)
     return GAController(chain, ga_joint, cons, step, poles=tuple(poles), theta=theta, kp=kp,

@@ -1,7 +1,7 @@
 """System configuration of a co-simulation: components, connections, step, initialization.
 
 A configuration is a small TOML file (format 1, documented in
-README.md, "System configuration") or the equivalent mapping. Parsing
+docs/orchestrator.md, "System configuration") or the equivalent mapping. Parsing
 checks the file's own consistency (types, keys, step sizes, times); the check
 against the FMUs' model descriptions is done by :mod:`orchestrator.check`.
 
