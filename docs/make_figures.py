@@ -1,12 +1,19 @@
-"""Figures of README.md, section "Two tracking laws" (run: python docs/make_figures.py).
+"""The figures of README.md and docs/controller.md (run: python docs/make_figures.py).
 
-The library's sample-and-hold loop (controller_fmu.closed_loop.simulate, the same code the FMUs run)
-on the default 4-link step at h = 1 ms from the default perturbation: the paper's Theorem 3 law and the
-sampled-data LQR side by side, with the nominal plant and with a plant 5 % heavier than the controller's
-model (where the paper's law diverges).  Writes docs/laws_side_by_side.png.
+* docs/laws_side_by_side.png (docs/controller.md, "Two tracking laws"): the library's sample-and-hold loop
+  (controller_fmu.closed_loop.simulate, the same code the FMUs run) on the default 4-link step at h = 1 ms
+  from the default perturbation: the paper's Theorem 3 law and the sampled-data LQR side by side, with the
+  nominal plant and with a plant 5 % heavier than the controller's model (where the paper's law diverges).
+* docs/default_step.png and docs/default_errors.png (README.md): the pictures ``ga-walker run`` draws for the
+  default co-simulation (fig4_stick_figures.png, fig3_errors.png), run through the command line in a child
+  process (the FMUs must not share this interpreter, which has imported the project's packages).
 """
 from __future__ import annotations
 
+import shutil
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -63,5 +70,18 @@ def main() -> Path:
     return OUT
 
 
+def default_run_figures() -> list:
+    """``ga-walker run`` (the default co-simulation) in a child process; its Fig. 4 and Fig. 3 copied here."""
+    here = Path(__file__).resolve().parent
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([sys.executable, "-m", "orchestrator", "run", "--out", tmp, "--no-gif", "-q"], check=True)
+        pairs = (("fig4_stick_figures.png", "default_step.png"), ("fig3_errors.png", "default_errors.png"))
+        for src, dst in pairs:
+            shutil.copyfile(Path(tmp) / src, here / dst)
+    return [here / dst for _, dst in pairs]
+
+
 if __name__ == "__main__":
     print(main())
+    for p in default_run_figures():
+        print(p)

@@ -1,6 +1,6 @@
 """Bad input campaign: every kind of bad input gets a clear message naming the problem.
 
-For each kind (``B01`` ... below; the table with outcomes is in README.md, "Bad input campaign"):
+For each kind (``B01`` ... below; the table with outcomes is in docs/bad_input.md):
 
 * the message names the problem (asserted substring: the variable, parameter, file or
   condition, with its value or time where there is one);
@@ -34,7 +34,7 @@ from orchestrator.builtin import builder_available, builtin_fmu
 
 PY = sys.executable
 HERE = Path(__file__).resolve().parent
-DOC = HERE.parent / "README.md"  # its "Bad input campaign" table
+DOC = HERE.parent / "docs" / "bad_input.md"  # the campaign's table
 pytestmark = pytest.mark.skipif(not (builder_available("plant") and builder_available("controller")),
                                 reason="the builtin FMU builders do not exist yet")
 
@@ -517,4 +517,4 @@ def test_campaign_has_25_kinds_and_the_table_lists_them():
     assert len(kinds) >= 25, sorted(kinds)
     table = DOC.read_text(encoding="utf-8")
     missing = [k for k in sorted(kinds) if f"| B{k} " not in table]
-    assert not missing, f"README.md lacks rows for {missing}"
+    assert not missing, f"docs/bad_input.md lacks rows for {missing}"

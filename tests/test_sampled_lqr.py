@@ -365,7 +365,7 @@ def test_fmus_track_under_jacobi_with_model_error(h, scale, tmp_path):
 
 def test_paper_example_configuration_reproduces_the_theorem3_numbers(tmp_path):
     """examples/paper_theorem3.toml (law = 0) through the FMUs is the library's Theorem 3 loop, with the
-    numbers measured before the LQR became the default (README: V(T)/V(0) = 3.76e-3, 0.0207 rad)."""
+    numbers measured before the LQR became the default (docs/controller.md: V(T)/V(0) = 3.76e-3, 0.0207 rad)."""
     from pathlib import Path
     example = Path(__file__).resolve().parents[1] / "examples" / "paper_theorem3.toml"
     r, summary = _run([str(example)], tmp_path, "paper")

@@ -1,0 +1,35 @@
+"""The documentation holds together (issue 15, items 2 and 7): every relative link of README.md, README_fmi.md and
+docs/*.md names a file inside the repository, nothing points outside it, README stays a five-minute read that
+links every page of docs/, and it names the paper's notes."""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", ROOT / "README_fmi.md", *sorted((ROOT / "docs").glob("*.md"))]
+LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_relative_links_resolve_inside_the_repository(page):
+    text = page.read_text(encoding="utf-8")
+    for target in LINK.findall(text):
+        if re.match(r"[a-z]+://", target) or target.startswith("#") or target.startswith("mailto:"):
+            continue
+        path = (page.parent / target.split("#")[0]).resolve()
+        assert path.exists(), f"{page.name}: broken link {target}"
+        assert ROOT in path.parents or path == ROOT, f"{page.name}: {target} points outside the repository"
+    assert "../shared" not in text and "/work/" not in text, f"{page.name} names a path outside the repository"
+
+
+def test_readme_is_short_and_links_every_docs_page():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 120
+    linked = set(LINK.findall(text))
+    for page in (ROOT / "docs").glob("*.md"):
+        assert f"docs/{page.name}" in linked, f"README does not link docs/{page.name}"
+    assert "docs/paper_notes.md" in linked and "## Where to go next" in text
+    assert "python -m pytest" in text and "minutes" in text        # the test command and how long it takes
