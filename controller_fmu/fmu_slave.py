@@ -12,8 +12,9 @@ import numpy as np
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.enums import Fmi2Status
 
-from controller_fmu.runtime import (ControllerCore, ControllerStepError, DesignCache,
+from controller_fmu.runtime import (ControllerCore, ControllerStepError,
                                     DesignError, InputError, ParameterError, parameter_kinds)
+from controller_fmu.design_cache import PersistentDesignCache
 from plant_fmu.fmu_runtime import (STATUS_ERROR, STATUS_WARNING, MasterLog, guard_fatal, install_exit_guard,
                                    read_config)
 
@@ -34,7 +35,8 @@ class ControllerSlave(Fmi2Slave):
         self._params = dict(cfg["parameters"])
         self._q = [float(v) for v in cfg["input_start"]["q"]]
         self._qd = [float(v) for v in cfg["input_start"]["qd"]]
-        self._cache = DesignCache()
+        # the design from memory, the FMU's resources (the built defaults) or the cache folder
+        self._cache = PersistentDesignCache(kwargs["resources"], cfg.get("design_code"), warn=self._cache_warning)
         self._core = None
         self._failed = False
         self._initialized = False
@@ -98,6 +100,11 @@ class ControllerSlave(Fmi2Slave):
         """Warnings reach the master even with logging off, like errors."""
         if not self._master.send(STATUS_WARNING, "logStatusWarning", msg):
             self._master.stderr(STATUS_WARNING, msg)
+
+    def _cache_warning(self, msg):
+        """A corrupt design cache file: to the master's log and to stderr, where a user sees it."""
+        self._master.send(STATUS_WARNING, "logStatusWarning", msg)
+        self._master.stderr(STATUS_WARNING, msg)
 
     def _error(self, msg):
         """Error messages reach the master even with logging off (see plant_fmu.fmu_runtime)."""

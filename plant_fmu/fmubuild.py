@@ -320,8 +320,11 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
               description: str | None = None, model_options: Mapping[str, bool] | None = None,
               default_experiment: Mapping[str, float] | None = None,
               extra_units: Mapping[str, Mapping[str, int]] | None = None,
-              validate: bool = True) -> Path:
+              validate: bool = True, resource_files: Mapping[str, bytes] | None = None) -> Path:
     """Build an isolated, fully described FMI 2.0 CS FMU (see the module docstring).
+
+    ``resource_files`` (``{file name: bytes}``) are written into ``resources/`` beside the
+    configuration (the controller's precomputed default design).
 
     Returns
     -------
@@ -385,6 +388,10 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
         (res / CONFIG_FILE).write_text(json.dumps(config, indent=1, sort_keys=True),
                                        encoding="utf-8")
         (res / "slavemodule.txt").write_text(module_name, encoding="utf-8")
+        for name, data in (resource_files or {}).items():
+            if Path(name).name != name or name in (CONFIG_FILE, "slavemodule.txt"):
+                raise FmuBuildError(f"resource_files: {name!r} must be a plain file name other than the builder's own")
+            (res / name).write_bytes(data)
 
         # instantiate once from the bundled copy to get pythonfmu's XML
         sys.path.insert(0, str(res))
