@@ -1,19 +1,28 @@
-"""The Python API: :func:`simulate` and the writing of a run's files."""
+"""The Python API: :func:`simulate`, the writing of a run's files, the SSP export.
+
+The top layer of the orchestrator: a configuration (:mod:`orchestrator.config`) is checked
+against its FMUs (:mod:`orchestrator.check`), run by the master (:mod:`orchestrator.master`,
+watched by :mod:`orchestrator.supervise`), and its outputs written here (the result object and
+the CSV of :mod:`orchestrator.results`, the pictures of :mod:`orchestrator.plots`).
+"""
 
 from __future__ import annotations
 
 import json
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
 from .check import resolve_system
 from .config import ConfigError, load_config
-from .master import Master
-from .results import SimulationResult, summarize, write_csv
+from .master import FMUFailure, Master
+from .results import TIMING_KEYS, CsvStream, SimulationResult, summarize, write_csv
+from .ssp import check_destination, write_ssp
+from .supervise import GRACE, Supervisor
 
-__all__ = ["simulate", "check_output_dir", "write_outputs", "RESULT_FILES"]
+__all__ = ["simulate", "run_to_folder", "check_output_dir", "write_outputs", "export_ssp", "RESULT_FILES"]
 
 RESULT_FILES = ("results.csv", "summary.json", "timing.json", "fig3_errors.png", "fig3_ground_force.png",
                 "fig4_stick_figures.png", "fig_limit_cycle.png", "step.gif")
@@ -39,45 +48,60 @@ def check_output_dir(out) -> Path:
     return out
 
 
-def write_outputs(result: SimulationResult, out, plots: bool = True, gif: bool = True) -> dict:
+def remove_stale_outputs(out: Path, keep=()) -> None:
+    """Delete a previous run's result files from ``out`` (but ``keep``): they must not pose as this run's."""
+    for name in RESULT_FILES:
+        if name not in keep and (out / name).is_file():
+            (out / name).unlink()
+
+
+def write_outputs(result: SimulationResult, out, plots: bool = True, gif: bool = True,
+                  stream: CsvStream | None = None) -> dict:
     """Write results.csv, summary.json, timing.json and the pictures into ``out``.
 
-    Everything is written to a temporary folder next to ``out`` first and then
-    moved in, so an interrupted write leaves no half-written file in ``out``.
+    Each file is written in a temporary folder inside ``out`` and renamed into place
+    (``os.replace``), so an interrupted write leaves no half-written file; the data files
+    come first (results.csv, summary.json, timing.json), then the pictures. With ``stream``
+    (the run's :class:`~orchestrator.results.CsvStream`), results.csv is the streamed file:
+    it is flushed and closed instead of written again.
     Returns file name -> Path (and ``skipped`` -> reasons for missing pictures).
     """
     out = Path(out)
     check_output_dir(out)
-    parent = out if out.exists() else out.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".ga-walker-out-", dir=parent))
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".ga-walker-out-", dir=out))
+    files: dict = {}
+
+    def publish():
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, out / f.name)
+            files[f.name] = out / f.name
+
     try:
-        files: dict = {}
         skipped = []
-        if len(result.time):
+        if stream is not None:
+            stream.close()
+            if stream.rows:
+                files["results.csv"] = stream.path
+        elif len(result.time):
             write_csv(result, tmp / "results.csv")
-        else:
+        if not len(result.time):
             skipped.append("results.csv: no communication point completed")
         summary = summarize(result)
-        timing_keys = ("wall_time", "real_time_factor")
-        timing = {k: summary.pop(k, None) for k in timing_keys}
-        info = {k: v for k, v in result.info.items() if k not in timing_keys and k != "files"}
+        timing = {k: summary.pop(k, None) for k in TIMING_KEYS}
+        info = {k: v for k, v in result.info.items() if k not in TIMING_KEYS and k != "files"}
         meta = {"status": result.status, "message": result.message, "t_stop": result.t_stop,
                 "summary": summary, "columns": result.columns, "info": info}
         # summary.json is deterministic (reruns give identical files); wall-clock numbers go to timing.json
         (tmp / "summary.json").write_text(json.dumps(meta, indent=2, default=str) + "\n", encoding="utf-8")
         (tmp / "timing.json").write_text(json.dumps(timing, indent=2) + "\n", encoding="utf-8")
+        publish()
         if plots and len(result.time):
             from .plots import make_plots
             made = make_plots(result, tmp, gif=gif)
             skipped += made.pop("skipped", [])
-        out.mkdir(parents=True, exist_ok=True)
-        for f in sorted(tmp.iterdir()):
-            os.replace(f, out / f.name)
-            files[f.name] = out / f.name
-        for name in RESULT_FILES:  # a previous run's pictures must not pose as this run's
-            if name not in files and (out / name).is_file():
-                (out / name).unlink()
+            publish()
+        remove_stale_outputs(out, keep=files)
         if skipped:
             files["skipped"] = skipped
         return files
@@ -85,8 +109,91 @@ def write_outputs(result: SimulationResult, out, plots: bool = True, gif: bool =
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def run_to_folder(system, out, *, plots: bool = True, gif: bool = True, progress=None, stream: bool = True,
+                  timeout: float | None = None, own_process: bool = False, grace: float = GRACE):
+    """Run a checked system and write its files into ``out``; the engine of ``ga-walker run``.
+
+    Parameters
+    ----------
+    system : orchestrator.check.ResolvedSystem
+    out : path
+        Output folder (a previous run's result files in it are removed first).
+    plots, gif : bool
+        Draw the pictures (and the GIF).
+    progress : callable(k, K), optional
+    stream : bool
+        Write results.csv while the run goes, flushed every 0.5 s of wall time (False: at the end).
+    timeout : float, optional
+        Wall-clock limit [s]: past it the run stops at its next communication point, its
+        results kept (status 2, ``info["stopped_by"] == "timeout"``).
+    own_process : bool
+        The caller owns the process (the CLI): SIGINT, SIGTERM and SIGHUP stop the run like the
+        timeout, and a run stuck in an FMU call ``grace`` seconds after a stop request is given
+        up: what is recorded is written (results.csv, summary.json, timing.json) and the process
+        exits with :func:`orchestrator.supervise.exit_code` of the reason.
+
+    Returns
+    -------
+    result : SimulationResult
+    files : dict
+        As :func:`write_outputs` returns.
+
+    Raises
+    ------
+    orchestrator.supervise.RunInterrupted
+        A signal while the pictures were drawn (the data files are written).
+    """
+    out = check_output_dir(out)
+    out.mkdir(parents=True, exist_ok=True)
+    remove_stale_outputs(out)
+    sink = CsvStream(out / "results.csv") if stream else None
+    master = Master(system)
+
+    def abandon(reason, why):    # the supervisor's thread; the main thread is stuck in an FMU call
+        result = master.partial_result(reason, why)
+        write_outputs(result, out, plots=False, stream=sink)
+        kept = f"results up to t = {result.time[-1]:.6g} s written" if len(result.time) else "no results"
+        print(f"ga-walker: error: {result.message} ({kept} to {out})", file=sys.stderr, flush=True)
+
+    with Supervisor(timeout=timeout, grace=grace, signals=own_process, flush=sink.flush if sink else None,
+                    abandon=abandon if own_process else None) as watch:
+        result = master.run(progress=progress, sink=sink, watch=watch)
+        watch.run_ended()
+        files = write_outputs(result, out, plots=plots, gif=gif, stream=sink)
+    return result, files
+
+
+def export_ssp(config, path) -> Path:
+    """Write the system as an SSP archive that libcosim (and ``ga-walker run``) can load.
+
+    The configuration is checked; the plant's start of the initialization sequence is
+    computed (:meth:`orchestrator.master.Master.plant_start`) and written into its parameter
+    set (:func:`orchestrator.ssp.write_ssp`).
+
+    Parameters
+    ----------
+    config : None, path, mapping or SystemConfig
+        The system (None: the embedded default scenario).
+    path : path
+        Destination ``.ssp`` file (written to a temporary file, then moved into place).
+
+    Raises
+    ------
+    ConfigError
+        For any configuration problem, a destination that is not ``.ssp`` or not writable, or a
+        reference component that cannot be initialized.
+    """
+    path = check_destination(path)
+    system = resolve_system(load_config(config))
+    try:
+        starts = Master(system).plant_start()
+    except FMUFailure as e:
+        raise ConfigError(f"export: initializing {system.config.initialization.reference} failed: {e}") from None
+    return write_ssp(system, starts, path)
+
+
 def simulate(config=None, *, step_size=None, stop_time=None, start_time=None, ordering=None, parameters=None,
-             out=None, plots: bool = True, gif: bool = True, progress=None) -> SimulationResult:
+             out=None, plots: bool = True, gif: bool = True, progress=None, timeout=None) -> SimulationResult:
     """Co-simulate a system; the Python twin of ``ga-walker run``.
 
     Parameters
@@ -102,12 +209,17 @@ def simulate(config=None, *, step_size=None, stop_time=None, start_time=None, or
         checked for writability before anything runs.
     progress : callable(k, K), optional
         Progress callback.
+    timeout : float, optional
+        Wall-clock limit [s]: past it the run stops at its next communication point, with
+        its results (status 2). An FMU hung inside a call is not given up in this process
+        (``ga-walker run --timeout`` gives it up by ending its own process).
 
     Returns
     -------
     SimulationResult
         ``time``, named arrays (``result["q[1]"]``), ``status`` (0 done, 1 guard,
-        -1 failure), ``message``; results up to the last good point on failure.
+        2 stopped by the timeout or Ctrl-C, -1 failure), ``message``; results up to the
+        last good point otherwise. With ``out``, results.csv is written as the run goes.
 
     Raises
     ------
@@ -122,9 +234,14 @@ def simulate(config=None, *, step_size=None, stop_time=None, start_time=None, or
                                  ordering=ordering, parameters=parameters)
     if out is not None:
         check_output_dir(out)
+    if timeout is not None and not (isinstance(timeout, (int, float)) and 0 < timeout < float("inf")):
+        raise ConfigError(f"timeout must be a finite number of seconds > 0, got {timeout!r}")
     system = resolve_system(cfg)
-    result = Master(system).run(progress=progress)
-    if out is not None:
-        result.info["files"] = {k: str(v) for k, v in write_outputs(result, out, plots=plots, gif=gif).items()
-                                if k != "skipped"}
+    if out is None and timeout is None:
+        return Master(system).run(progress=progress)
+    if out is None:
+        with Supervisor(timeout=timeout) as watch:
+            return Master(system).run(progress=progress, watch=watch)
+    result, files = run_to_folder(system, out, plots=plots, gif=gif, progress=progress, timeout=timeout)
+    result.info["files"] = {k: str(v) for k, v in files.items() if k != "skipped"}
     return result

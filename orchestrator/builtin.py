@@ -4,10 +4,16 @@ The orchestrator never imports ``plant_fmu`` or ``controller_fmu``: a pythonfmu
 FMU runs inside the host interpreter and shares its ``sys.modules``, so the
 host must not have loaded another copy of the FMU's code. The builders run as
 ``python -m plant_fmu build --links N --output FILE`` (likewise
-``controller_fmu``) in a child process; the FMU is cached under
-``$GA_WALKER_CACHE`` (default ``~/.cache/ga-walker/fmus``) with a key made of
-the kind, N and a hash of the package's source files, the Python and pythonfmu
-versions.
+``controller_fmu``) in a child process; the FMU is cached in ``fmus/`` of the
+cache folder (``$GA_WALKER_CACHE``, default ``~/.cache/ga-walker``; see
+:mod:`orchestrator.cache`) under a key made of the kind, N and a hash of the
+package's source files, the Python and pythonfmu versions.
+
+A cache entry is a folder holding the FMU and ``entry.json`` with its size and
+SHA-256. Both are checked before every use; a damaged entry (a truncated copy,
+a full disk, an entry without its record) is rebuilt, with a warning naming the
+cache folder. A build goes to a temporary folder in the cache and is renamed
+into place whole, so concurrent runs never see a half-written entry.
 """
 
 from __future__ import annotations
@@ -15,14 +21,17 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import importlib.util
-import os
+import json
 import shutil
 import subprocess
 import sys
-import tempfile
+import warnings
 from pathlib import Path
 
-__all__ = ["BuildError", "builtin_fmu", "build_fmu", "cache_dir", "source_hash", "builder_available"]
+from .cache import ENTRY_FILE, cache_folder, make_temp, prune, publish, read_entry
+
+__all__ = ["BuildError", "CacheWarning", "builtin_fmu", "build_fmu", "cache_dir", "check_entry", "source_hash",
+           "builder_available"]
 
 PACKAGES = {"plant": "plant_fmu", "controller": "controller_fmu"}
 #: packages bundled into each kind's FMU (all of them key the cache: the controller bundles the mechanics)
@@ -33,10 +42,13 @@ class BuildError(RuntimeError):
     """A builtin FMU could not be built (builder missing or failed)."""
 
 
+class CacheWarning(UserWarning):
+    """A cached FMU was damaged and is rebuilt."""
+
+
 def cache_dir() -> Path:
-    """Folder of cached FMUs: ``$GA_WALKER_CACHE`` or ``~/.cache/ga-walker/fmus``."""
-    env = os.environ.get("GA_WALKER_CACHE")
-    return Path(env) if env else Path.home() / ".cache" / "ga-walker" / "fmus"
+    """Folder of the cached FMUs: ``fmus/`` of the cache folder (:func:`orchestrator.cache.cache_root`)."""
+    return cache_folder("fmus")
 
 
 def _package_dir(kind: str) -> Path:
@@ -99,39 +111,82 @@ def build_fmu(kind: str, links: int, output: Path, timeout: float = 600.0, nativ
     return output
 
 
-def builtin_fmu(kind: str, links: int) -> Path:
-    """Path of the cached builtin FMU, building it first if needed.
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
-    The build goes to a temporary file in the cache folder, then is moved into
-    place atomically, so concurrent runs never see a half-written FMU.
+
+def check_entry(entry: Path) -> str | None:
+    """None when the cached FMU in the entry folder ``entry`` is intact, else what is wrong with it."""
+    record = read_entry(entry)
+    name = record.get("file")
+    if not isinstance(name, str) or not isinstance(record.get("size"), int) or "sha256" not in record:
+        return f"no readable {ENTRY_FILE} beside the FMU (a half-written entry)"
+    fmu = entry / name
+    if not fmu.is_file():
+        return f"{name} is missing"
+    size = fmu.stat().st_size
+    if size != record["size"]:
+        return f"{name} has {size} bytes, {record['size']} recorded"
+    if _sha256(fmu) != record["sha256"]:
+        return f"the SHA-256 of {name} differs from the one recorded"
+    return None
+
+
+def builtin_fmu(kind: str, links: int, warn=None) -> Path:
+    """Path of the cached builtin FMU, checked; built first when missing or damaged.
+
+    Parameters
+    ----------
+    kind : {"plant", "controller"}
+    links : int
+    warn : callable(str), optional
+        Receives the warning of a damaged entry that is rebuilt (default: ``warnings.warn``
+        with :class:`CacheWarning`).
+
+    Raises
+    ------
+    BuildError
+        When the FMU cannot be built or the cache folder cannot be written.
     """
-    key = f"{kind}-{int(links)}links-{source_hash(kind)}.fmu"
+    stem = f"{kind}-{int(links)}links"
     folder = cache_dir()
-    target = folder / key
-    if target.is_file():
-        return target
+    digest = source_hash(kind)
+    entry = folder / f"{stem}-{digest}"
+    name = f"{stem}.fmu"
+    if entry.exists():
+        problem = check_entry(entry)
+        if problem is None:
+            return entry / name
+        message = (f"the cached {kind} FMU for {links} links is damaged ({problem}): rebuilding it in the cache "
+                   f"folder {folder} (`ga-walker cache` shows the cache, `ga-walker cache clear` empties it)")
+        if warn is None:
+            warnings.warn(message, CacheWarning, stacklevel=2)
+        else:
+            warn(message)
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        tmpdir = Path(tempfile.mkdtemp(prefix=f".build-{kind}-", dir=folder))
+        tmp = make_temp(folder, f"build-{stem}")
     except OSError as e:
-        raise BuildError(f"cannot create the FMU cache folder {str(folder)!r}: {e} (set GA_WALKER_CACHE)") from None
+        raise BuildError(f"cannot write the FMU cache folder {str(folder)!r}: {e} (set GA_WALKER_CACHE to "
+                         "another folder)") from None
     try:
-        built = build_fmu(kind, links, tmpdir / key)
-        os.replace(built, target)
-    finally:
-        shutil.rmtree(tmpdir, ignore_errors=True)
-    _prune(folder, f"{kind}-{int(links)}links-", keep=KEEP_VERSIONS)
-    return target
+        fmu = build_fmu(kind, links, tmp / name)
+        record = {"file": name, "size": fmu.stat().st_size, "sha256": _sha256(fmu), "kind": kind,
+                  "links": int(links), "source_hash": digest}
+        (tmp / ENTRY_FILE).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    try:
+        publish(tmp, entry, lambda e: check_entry(e) is None)
+    except OSError as e:
+        raise BuildError(f"cannot write the FMU cache folder {str(folder)!r}: {e}") from None
+    prune(folder, f"{stem}-", keep=KEEP_VERSIONS)
+    return entry / name
 
 
 #: cached builds kept per kind and N (older source versions are deleted, newest first kept)
 KEEP_VERSIONS = 4
-
-
-def _prune(folder: Path, prefix: str, keep: int) -> None:
-    entries = sorted(folder.glob(prefix + "*.fmu"), key=lambda p: p.stat().st_mtime, reverse=True)
-    for old in entries[keep:]:
-        try:
-            old.unlink()
-        except OSError:
-            pass

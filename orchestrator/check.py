@@ -18,7 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .builtin import BuildError, builtin_fmu
-from .config import ConfigError, ComponentSpec, SystemConfig, _suggest, expand_endpoint, split_endpoint
+from .config import ComponentSpec, SystemConfig
+from .errors import ConfigError, suggest as _suggest
+from .names import expand_endpoint, split_endpoint
 
 __all__ = ["ResolvedComponent", "ResolvedConnection", "ResolvedSystem", "resolve_system", "read_fmu"]
 
@@ -154,10 +156,10 @@ def _normalize_fmi3(md) -> None:
             v.type = _FMI3_TYPES[v.type]
 
 
-def _component_path(spec: ComponentSpec) -> Path:
+def _component_path(spec: ComponentSpec, warnings: list) -> Path:
     if spec.builtin is not None:
         try:
-            return builtin_fmu(spec.builtin, spec.links)
+            return builtin_fmu(spec.builtin, spec.links, warn=warnings.append)
         except BuildError as e:
             raise ConfigError(f"[components.{spec.name}]: {e}") from None
     return Path(spec.fmu)
@@ -240,7 +242,7 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     for name, spec in config.components.items():
         where = f"[components.{name}]"
         try:
-            path = _component_path(spec)
+            path = _component_path(spec, warnings)
             md = read_fmu(path, where)
         except ConfigError as e:
             problems.extend(e.problems)

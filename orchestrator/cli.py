@@ -1,9 +1,13 @@
 """Command line: ``ga-walker`` / ``python -m orchestrator``.
 
-Commands: ``run``, ``build``, ``validate``, ``plot``, ``export-ssp``, ``gait`` (``--help`` on each).
+Commands: ``run``, ``build``, ``validate``, ``plot``, ``export-ssp``, ``cache``, ``gait`` (``--help`` on each).
 Exit codes: 0 success; 1 a run that did not complete (an FMU failure or a
 guard), or a build that failed; 2 bad input (configuration, FMU file, step
-size, stop time, output folder), with nothing written.  ``gait`` runs
+size, stop time, output folder), with nothing written; a run stopped by a
+signal, its results written: 128 + the signal's number (SIGHUP 129, SIGINT
+130, SIGTERM 143); a run stopped by ``--timeout``, its results written: 124
+(the same when a hung FMU call had to be abandoned, see
+:mod:`orchestrator.supervise`).  ``gait`` runs
 ``python -m plant_fmu gait ARGS...`` in a subprocess and returns its exit code
 (0 converged, 1 no periodic gait found, 2 bad arguments).
 """
@@ -68,6 +72,13 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--no-plots", action="store_true", help="write only results.csv and summary.json")
     r.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     r.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary table")
+    r.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="wall-clock limit of the run: past it the run stops at its next communication point "
+                        "with its results written (exit 124); an FMU that hangs inside a call is abandoned 5 s "
+                        "later, with what was recorded written")
+    r.add_argument("--no-stream", action="store_true",
+                   help="keep the results in memory and write results.csv at the end (default: written as the "
+                        "run goes, flushed every 0.5 s, so that a killed run keeps its rows)")
 
     b = sub.add_parser("build", help="build the project's plant and controller FMUs for N links",
                        description="Build the project's FMUs (in a subprocess) into a folder, then validate them "
@@ -104,6 +115,14 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("csv", help="results CSV")
     pl.add_argument("--out", "-o", help="output folder (default: the CSV's folder)")
     pl.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+
+    c = sub.add_parser("cache", help="show or clear the cache (built FMUs, unpacked SSP archives)",
+                       description="Show what the cache folder holds ($GA_WALKER_CACHE, default ~/.cache/ga-walker: "
+                                   "fmus/ the project's FMUs built for N links, ssp/ unpacked SSP archives), each "
+                                   "cached FMU checked against its recorded size and SHA-256; `clear` removes it "
+                                   "all (FMUs are rebuilt when next needed).")
+    c.add_argument("action", nargs="?", choices=["show", "clear"], default="show",
+                   help="show (default) or clear")
 
     # `gait` is dispatched by main() before argparse (every argument, --help included, goes to the plant
     # tool); this entry only lists it in `ga-walker --help`.
@@ -145,16 +164,19 @@ def _progress_bar(quiet: bool):
 
 
 def _cmd_run(args) -> int:
-    from .api import check_output_dir, write_outputs
+    from .api import check_output_dir, run_to_folder
     from .check import resolve_system
     from .config import load_config
-    from .master import Master
     from .results import format_summary, summarize
+    from .supervise import exit_code
 
     for name, val in (("--step", args.step), ("--stop", args.stop), ("--start", args.start)):
         if val is not None and not math.isfinite(val):
             _err(f"{name} must be a finite number, got {val}")
             return EXIT_BAD_INPUT
+    if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
+        _err(f"--timeout must be a finite number of seconds > 0, got {args.timeout}")
+        return EXIT_BAD_INPUT
     overrides = {}
     for item in args.set:
         key, eq, val = item.partition("=")
@@ -186,11 +208,11 @@ def _cmd_run(args) -> int:
         print(f"ga-walker: warning: {w}", file=sys.stderr)
     update, close = _progress_bar(args.quiet)
     try:
-        result = Master(system).run(progress=update)
+        result, files = run_to_folder(system, out, plots=not args.no_plots, gif=not args.no_gif, progress=update,
+                                      stream=not args.no_stream, timeout=args.timeout, own_process=True)
     finally:
         if close:
             close()
-    files = write_outputs(result, out, plots=not args.no_plots, gif=not args.no_gif)
     from .scenarios import foot_warning
     warning = foot_warning(result)
     if warning:
@@ -207,7 +229,8 @@ def _cmd_run(args) -> int:
         kept = (f"results up to t = {result.time[-1]:.6g} s written" if len(result.time)
                 else "no communication point completed: no results.csv")
         print(f"ga-walker: run stopped at t = {result.t_stop:.6g} s: {result.message} ({kept})", file=sys.stderr)
-        return EXIT_RUN_FAILED
+        stopped_by = result.info.get("stopped_by")
+        return exit_code(stopped_by) if stopped_by else EXIT_RUN_FAILED
     return EXIT_OK
 
 
@@ -271,8 +294,8 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_export_ssp(args) -> int:
+    from .api import export_ssp
     from .config import load_config
-    from .ssp import export_ssp
     for name, val in (("--step", args.step), ("--stop", args.stop)):
         if val is not None and not math.isfinite(val):
             _err(f"{name} must be a finite number, got {val}")
@@ -308,6 +331,21 @@ def _cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def _cmd_cache(args) -> int:
+    from .builtin import check_entry
+    from .cache import cache_root, clear, describe
+    if args.action == "clear":
+        try:
+            count, freed = clear()
+        except OSError as e:
+            _err(f"cannot clear the cache folder {cache_root()}: {e}")
+            return EXIT_RUN_FAILED
+        print(f"removed {count} entr{'y' if count == 1 else 'ies'} ({freed / 1e6:.1f} MB) from {cache_root()}")
+        return EXIT_OK
+    print(describe(check_fmu=check_entry))
+    return EXIT_OK
+
+
 def _cmd_gait(argv) -> int:
     """``ga-walker gait ARGS...``: ``python -m plant_fmu gait ARGS...`` in a subprocess (output streamed)."""
     from .builtin import _package_dir
@@ -339,7 +377,7 @@ def main(argv=None) -> int:
         parser.print_help()
         return EXIT_BAD_INPUT
     handler = {"run": _cmd_run, "build": _cmd_build, "validate": _cmd_validate, "plot": _cmd_plot,
-               "export-ssp": _cmd_export_ssp}[args.command]
+               "export-ssp": _cmd_export_ssp, "cache": _cmd_cache}[args.command]
     return _guarded(handler, args)
 
 
@@ -347,6 +385,7 @@ def _guarded(handler, args) -> int:
     """Run a command: a bad configuration exits 2, a failed build 1, Ctrl-C 130 (messages on stderr)."""
     from .builtin import BuildError
     from .config import ConfigError
+    from .supervise import RunInterrupted
     try:
         return handler(args)
     except ConfigError as e:
@@ -356,6 +395,10 @@ def _guarded(handler, args) -> int:
     except BuildError as e:
         _err(str(e))
         return EXIT_RUN_FAILED
+    except RunInterrupted as e:   # a signal after the run, while its files were written
+        _err(f"{e.signame} received while the result files were written: results.csv, summary.json and "
+             "timing.json are written, the pictures may be missing")
+        return e.exit_code
     except KeyboardInterrupt:
         _err("interrupted")
         return 130

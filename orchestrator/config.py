@@ -1,9 +1,10 @@
 """System configuration of a co-simulation: components, connections, step, initialization.
 
 A configuration is a small TOML file (format 1, documented in
-docs/orchestrator.md, "System configuration") or the equivalent mapping. Parsing
-checks the file's own consistency (types, keys, step sizes, times); the check
-against the FMUs' model descriptions is done by :mod:`orchestrator.check`.
+docs/orchestrator.md, "System configuration"), an SSP archive (read into the same mapping
+by :mod:`orchestrator.ssp`) or the equivalent mapping. Parsing checks the
+file's own consistency (types, keys, step sizes, times); the check against the
+FMUs' model descriptions is done by :mod:`orchestrator.check`, one layer up.
 
 The configuration never refers to the project's Python packages: a component
 is an FMU file, or ``builtin = "plant" | "controller"`` with ``links = N``,
@@ -14,7 +15,6 @@ meaning the project's own FMU, built in a subprocess and cached
 from __future__ import annotations
 
 import copy
-import difflib
 import math
 import re
 from dataclasses import dataclass, field
@@ -26,6 +26,10 @@ try:  # Python >= 3.11
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
+
+from .errors import ConfigError, suggest as _suggest
+from .names import NameMap, expand_endpoint, split_endpoint
+from .ssp import read_ssp
 
 __all__ = [
     "ConfigError",
@@ -48,88 +52,10 @@ BUILTIN_KINDS = ("plant", "controller")
 ROLES = ("plant", "controller", "other")
 
 
-class ConfigError(ValueError):
-    """A configuration (or the FMUs it names) cannot be simulated.
-
-    Parameters
-    ----------
-    problems : str or list of str
-        One message per problem; ``str(error)`` joins them, one per line.
-    """
-
-    def __init__(self, problems):
-        if isinstance(problems, str):
-            problems = [problems]
-        self.problems = list(problems)
-        super().__init__("\n".join(self.problems))
-
-
-def _suggest(name: str, candidates, n: int = 3) -> str:
-    """`` (did you mean 'a', 'b'?)`` or an empty string."""
-    close = difflib.get_close_matches(name, list(candidates), n=n, cutoff=0.5)
-    if not close:
-        return ""
-    return " (did you mean " + ", ".join(repr(c) for c in close) + "?)"
-
-
 def _check_keys(table: Mapping, allowed, where: str, problems: list) -> None:
     for key in table:
         if key not in allowed:
             problems.append(f"{where}: unknown key {key!r}{_suggest(key, allowed)}; allowed: {', '.join(allowed)}")
-
-
-class NameMap:
-    """Map the orchestrator's canonical names (``q[3]``) to a component's own names.
-
-    Entries of the ``names`` table are either exact (``"q[1]" = "angle_1"``)
-    or patterns with ``{i}`` standing for an integer index on both sides
-    (``"q[{i}]" = "angle_{i}"``). Exact entries win over patterns.
-
-    Parameters
-    ----------
-    names : mapping of str to str
-        Canonical name (or pattern) -> the component's variable name (or pattern).
-    """
-
-    def __init__(self, names: Mapping[str, str] | None = None):
-        self.exact: dict[str, str] = {}
-        self.patterns: list[tuple[re.Pattern, str, re.Pattern, str]] = []
-        for key, value in (names or {}).items():
-            if "{i}" in key:
-                if "{i}" not in value:
-                    raise ConfigError(f"names: pattern {key!r} maps to {value!r}, which lacks '{{i}}'")
-                self.patterns.append((self._regex(key), value, self._regex(value), key))
-            else:
-                self.exact[key] = value
-        self.reverse_exact = {v: k for k, v in self.exact.items()}
-
-    @staticmethod
-    def _regex(pattern: str) -> re.Pattern:
-        parts = pattern.split("{i}")
-        return re.compile("^" + r"(\d+)".join(re.escape(p) for p in parts) + "$")
-
-    def to_actual(self, canonical: str) -> str:
-        """The component's name for ``canonical`` (``canonical`` itself if unmapped)."""
-        if canonical in self.exact:
-            return self.exact[canonical]
-        for regex, value, _, _ in self.patterns:
-            m = regex.match(canonical)
-            if m:
-                return value.replace("{i}", m.group(1))
-        return canonical
-
-    def to_canonical(self, actual: str) -> str | None:
-        """The canonical name of the component's variable ``actual``, or None if unmapped."""
-        if actual in self.reverse_exact:
-            return self.reverse_exact[actual]
-        for _, _, regex, key in self.patterns:
-            m = regex.match(actual)
-            if m:
-                return key.replace("{i}", m.group(1))
-        return None
-
-    def __bool__(self):
-        return bool(self.exact or self.patterns)
 
 
 @dataclass
@@ -223,9 +149,9 @@ class SimulationSpec:
 
     @property
     def n_steps(self) -> int:
-        """Number of communication steps K; the last point is start_time + K*step_size >= stop_time."""
-        ratio = (self.stop_time - self.start_time) / self.step_size
-        return max(1, int(math.ceil(round(ratio, 9))))
+        """Number of communication steps K = (stop_time - start_time) / step_size, a whole number
+        (a step that does not divide the run is refused: :func:`dividing_steps`)."""
+        return max(1, round((self.stop_time - self.start_time) / self.step_size))
 
 
 @dataclass
@@ -281,7 +207,61 @@ def _number(value, where: str, problems: list) -> float | None:
     return float(value)
 
 
+#: a step divides the run when |K h - (stop_time - start_time)| <= DIVIDES_RTOL * (stop_time - start_time)
+DIVIDES_RTOL = 1e-9
+
+
+def _steps_in(span: float, h: float) -> int | None:
+    """K when ``h`` divides ``span`` into K >= 1 steps (to :data:`DIVIDES_RTOL`), else None."""
+    ratio = span / h
+    k = round(ratio)
+    return k if k >= 1 and abs(ratio - k) <= DIVIDES_RTOL * ratio else None
+
+
+def _shortest(x: float, ok) -> str:
+    """The shortest decimal text of ``x`` whose value still satisfies ``ok``."""
+    for digits in range(1, 18):
+        text = f"{x:.{digits}g}"
+        if ok(float(text)):
+            return text
+    return repr(x)
+
+
+def dividing_steps(span: float, h: float) -> list[float]:
+    """Step sizes near ``h`` that divide a run of ``span`` seconds: the nearest below and above.
+
+    Round values first (two significant digits, a decade either side of ``h``); when none
+    divides, ``span / K`` for the step counts K around ``span / h``. With ``h`` longer than the
+    run, the two longest steps that divide it.
+    """
+    e = math.floor(math.log10(h))
+    round_ones = sorted(c for c in {float(f"{m}e{k}") for k in range(e - 2, e + 1) for m in range(10, 100)}
+                        if c <= span * (1 + DIVIDES_RTOL) and _steps_in(span, c))
+    below, above = [c for c in round_ones if c < h], [c for c in round_ones if c > h]
+    if below or above:
+        return below[-1:] + above[:1] if above else below[-2:][::-1]
+    ratio = span / h
+    counts = sorted({max(1, math.floor(ratio)), max(1, math.ceil(ratio))}, reverse=True)
+    return [float(_shortest(span / k, lambda c, k=k: _steps_in(span, c) == k)) for k in counts]
+
+
+def _step_problem(sim: SimulationSpec) -> str | None:
+    """The refusal of a step that does not divide the run (or exceeds it), with the steps that would."""
+    t0, t1, h = sim.start_time, sim.stop_time, sim.step_size
+    span = t1 - t0
+    if _steps_in(span, h):
+        return None
+    run = f"the {span:g} s run" + (f" (from {t0:g} to {t1:g} s)" if t0 else "")
+    what = f"exceeds {run}" if h > span * (1 + DIVIDES_RTOL) else f"does not divide {run}"
+    steps = [_shortest(c, lambda x: _steps_in(span, x)) for c in dividing_steps(span, h)]
+    k = max(1, math.ceil(span / h - DIVIDES_RTOL * span / h))
+    stop = _shortest(t0 + k * h, lambda x: _steps_in(x - t0, h) == k)
+    return (f"simulation.step_size = {h:g} {what}; use {' or '.join(steps)}, or set stop_time = {stop} "
+            "(the run ends exactly at stop_time)")
+
+
 def _check_simulation(sim: SimulationSpec, problems: list) -> None:
+    n0 = len(problems)
     h = sim.step_size
     if not isinstance(h, (int, float)) or isinstance(h, bool) or not math.isfinite(h) or h <= 0:
         problems.append(f"simulation.step_size must be a finite number > 0, got {h!r}")
@@ -289,49 +269,20 @@ def _check_simulation(sim: SimulationSpec, problems: list) -> None:
         v = getattr(sim, key)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
             problems.append(f"simulation.{key} must be a finite number, got {v!r}")
-    if not problems and sim.stop_time <= sim.start_time:
+    if len(problems) == n0 and sim.stop_time <= sim.start_time:
         problems.append(f"simulation.stop_time ({sim.stop_time!r}) must be after start_time ({sim.start_time!r})")
-    if not problems and (sim.stop_time - sim.start_time) / h > 1e8:
+    if len(problems) == n0 and (sim.stop_time - sim.start_time) / h > 1e8:
         problems.append(f"simulation: {(sim.stop_time - sim.start_time) / h:.3g} communication steps is too many "
                         "(more than 1e8); increase step_size")
+    if len(problems) == n0:
+        problem = _step_problem(sim)
+        if problem:
+            problems.append(problem)
     if sim.ordering not in ORDERINGS:
         problems.append(f"simulation.ordering must be one of {', '.join(ORDERINGS)}, got {sim.ordering!r}"
                         f"{_suggest(str(sim.ordering), ORDERINGS)}")
     if not isinstance(sim.record_every, int) or isinstance(sim.record_every, bool) or sim.record_every < 1:
         problems.append(f"simulation.record_every must be an integer >= 1, got {sim.record_every!r}")
-
-
-_RANGE = re.compile(r"(\[|\{)(\d+)\.\.(\d+)(\]|\})")
-
-
-def split_endpoint(endpoint: str, where: str) -> tuple[str, str]:
-    """``"plant.q[1]"`` -> ``("plant", "q[1]")``; the component is what precedes the first dot."""
-    comp, dot, var = str(endpoint).partition(".")
-    if not dot or not comp or not var:
-        raise ConfigError(f"{where}: {endpoint!r} is not of the form component.variable")
-    return comp, var
-
-
-def expand_endpoint(endpoint: str, where: str = "connection") -> list[tuple[str, str]]:
-    """Expand one index range: ``plant.q[1..3]`` -> ``[(plant, q[1]), (plant, q[2]), (plant, q[3])]``.
-
-    ``x_{1..2}`` expands to ``x_1``, ``x_2`` (braces dropped).
-    """
-    comp, var = split_endpoint(endpoint, where)
-    m = _RANGE.search(var)
-    if not m:
-        return [(comp, var)]
-    if _RANGE.search(var, m.end()):
-        raise ConfigError(f"{where}: {endpoint!r} has more than one index range")
-    a, b = int(m.group(2)), int(m.group(3))
-    if b < a:
-        raise ConfigError(f"{where}: empty index range {a}..{b} in {endpoint!r}")
-    keep = m.group(1) == "["
-    out = []
-    for i in range(a, b + 1):
-        idx = f"[{i}]" if keep else str(i)
-        out.append((comp, var[:m.start()] + idx + var[m.end():]))
-    return out
 
 
 _TOP_KEYS = ("format", "simulation", "components", "connections", "initialization", "guards", "record")
@@ -557,8 +508,9 @@ def load_config(source=None) -> SystemConfig:
     ----------
     source : None, str, Path, mapping or SystemConfig
         None: the embedded default system. A path: a TOML file (``.toml``; relative
-        FMU paths in it are relative to the file's folder). A mapping: the
-        parsed TOML content. A SystemConfig is returned unchanged.
+        FMU paths in it are relative to the file's folder) or an SSP archive
+        (``.ssp``). A mapping: the parsed TOML content. A SystemConfig is returned
+        unchanged.
 
     Raises
     ------
@@ -577,8 +529,8 @@ def load_config(source=None) -> SystemConfig:
     if path.is_dir():
         raise ConfigError(f"configuration {str(path)!r} is a folder, not a file")
     if path.suffix.lower() == ".ssp":
-        from .ssp import config_from_ssp  # noqa: WPS433 - optional format
-        return config_from_ssp(path)
+        data, folder = read_ssp(path)
+        return config_from_mapping(data, base_dir=folder, source=str(path))
     if path.suffix.lower() == ".fmu":
         raise ConfigError(f"{str(path)!r} is an FMU, not a system configuration: write a .toml that names it "
                           "(see `ga-walker run --help`)")

@@ -1,7 +1,7 @@
 """Run a system with libcosim (Open Simulation Platform) through libcosimpy.
 
 A second, independent master for our FMUs: libcosim loads the system's ``.ssp``
-(written by :func:`orchestrator.ssp.export_ssp` when a TOML configuration is
+(written by :func:`orchestrator.api.export_ssp` when a TOML configuration is
 given) and co-simulates it with its fixed-step algorithm; the recorded variables
 come back as an :class:`orchestrator.results.SimulationResult`, the same object
 ``orchestrator.simulate`` returns, so results files, summaries and plots work alike.
@@ -150,7 +150,7 @@ def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None
     ----------
     system : None, path (.ssp or .toml), mapping or SystemConfig
         An ``.ssp`` runs as it is; anything else is exported to a temporary ``.ssp``
-        first (:func:`orchestrator.ssp.export_ssp`, which performs our
+        first (:func:`orchestrator.api.export_ssp`, which performs our
         initialization sequence). None: the embedded 4-link default scenario.
     step_size, stop_time : float, optional
         Overrides (h must be a whole number of nanoseconds).
@@ -178,7 +178,7 @@ def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None
         libcosimpy missing, or libcosim refusing to load the ``.ssp``.
     """
     from .check import resolve_system
-    from .ssp import config_from_ssp, export_ssp
+    from .api import export_ssp
 
     if not libcosim_available():
         raise LibcosimError("libcosimpy is not installed (pip install libcosimpy)")
@@ -195,7 +195,7 @@ def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None
             raise ConfigError("parameter overrides cannot be applied to an .ssp run by libcosim: export the "
                               "configuration with them instead")
         ssp = Path(system)
-        cfg = config_from_ssp(ssp)
+        cfg = load_config(ssp)
         if step_size is not None or stop_time is not None:
             cfg = cfg.with_overrides(step_size=step_size, stop_time=stop_time)
     else:
@@ -207,7 +207,7 @@ def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None
                                  ordering="jacobi")
         tmpdir = tempfile.TemporaryDirectory(prefix="ga-walker-libcosim-")
         ssp = export_ssp(cfg, Path(tmpdir.name) / "system.ssp")
-        cfg = config_from_ssp(ssp)
+        cfg = load_config(ssp)
     try:
         return _run(cfg, ssp, resolve_system, echo_log, log_level, progress, CosimVariableType, CosimExecution,
                     CosimLogLevel, log_output_level, CosimObserver, get_last_error_message)

@@ -2,8 +2,9 @@
 ``FMU3Slave`` (FMI 3.0, scalar Float64/Int32/Boolean/String variables).
 
 Time grid
-    t_k = t0 + k*h for k = 0..K, K = ceil((t_stop - t0)/h); t_k is computed
-    from k, never accumulated.
+    t_k = t0 + k*h for k = 0..K, K = (t_stop - t0)/h, a whole number (the
+    configuration refuses a step that does not divide the run, see
+    :mod:`orchestrator.config`); t_k is computed from k, never accumulated.
 
 Initialization sequence (the names are canonical and mapped through each
 component's ``names`` table, so foreign FMUs take part)
@@ -41,7 +42,15 @@ Stops
     an FMU call returning discard/error/fatal, a non-finite output, or a guard
     (an output leaving [min, max]) stops the run; the result holds every point
     up to the last good one (for a guard: including the point where it fired),
-    with ``status`` and ``message`` as in ``scipy.integrate.solve_ivp``.
+    with ``status`` and ``message`` as in ``scipy.integrate.solve_ivp``. A stop
+    request (``watch`` of :meth:`Master.run`: a signal, the watchdog) stops it
+    at the next communication point, once that point is recorded (status 2).
+
+Structure
+    :meth:`Master.run` loads the FMUs (:class:`_Slave`), plans what is read and
+    set at every point (:class:`_Exchange`, :class:`_Recorder`, :class:`_Guards`),
+    initializes (:meth:`Master._initialize`), steps (:meth:`Master._steps`) and
+    frees; :class:`_Live` is the state of the run a watchdog reads.
 """
 
 from __future__ import annotations
@@ -52,13 +61,14 @@ import shutil
 import tempfile
 import time as _time
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .check import ResolvedSystem, resolve_system
 from .config import SystemConfig, load_config
-from .results import SimulationResult
+from .results import STOPPED, SimulationResult
 
 __all__ = ["Master", "run_system", "FMUFailure"]
 
@@ -300,6 +310,140 @@ class _Slave:
             del _LOG_SINKS[self.name]
 
 
+class _Exchange:
+    """The signal exchange at a communication point, planned once per run.
+
+    Every connection's source output joins its component's read list; each component's inputs
+    are grouped by type (one set call per type) in three plans: the inputs whose source comes
+    earlier in the evaluation order, the others, and all of them.
+    """
+
+    def __init__(self, system: ResolvedSystem, slaves: dict):
+        self.slaves = [slaves[name] for name in system.order]
+        rank = {name: i for i, name in enumerate(system.order)}
+        by_target: dict = {name: [] for name in slaves}
+        for c in system.connections:
+            src = slaves[c.source]
+            by_target[c.target].append((src, src.add_read(c.source_var), c.target_var))
+        self.earlier, self.later, self.every = [], [], []
+        for dst in self.slaves:
+            conns = by_target[dst.name]
+            self.earlier.append((dst, self._plan([c for c in conns if rank[c[0].name] < rank[dst.name]])))
+            self.later.append((dst, self._plan([c for c in conns if rank[c[0].name] >= rank[dst.name]])))
+            self.every.append((dst, self._plan(conns)))
+
+    @staticmethod
+    def _plan(conns: list) -> list:
+        """``[(input type, value references, [(source values, type, index)])]``, one entry per type."""
+        groups: dict = {}
+        for src, (typ, idx), var in conns:
+            vrs, sources = groups.setdefault("Integer" if var.type == "Enumeration" else var.type, ([], []))
+            vrs.append(var.valueReference)
+            sources.append((src.values, typ, idx))
+        return [(vt, vrs, sources) for vt, (vrs, sources) in groups.items()]
+
+    @staticmethod
+    def _set(dst: _Slave, plan: list, t: float) -> None:
+        for vt, vrs, sources in plan:
+            vals = [values[typ][idx] for values, typ, idx in sources]
+            if vt == "Real":
+                dst.call("setting inputs", t, dst.fmu.setReal, vrs, vals)
+            elif vt == "Integer":
+                dst.call("setting inputs", t, dst.fmu.setInteger, vrs, [int(v) for v in vals])
+            else:
+                dst.call("setting inputs", t, dst.fmu.setBoolean, vrs, [bool(v) for v in vals])
+
+    def gauss_seidel(self, t: float) -> None:
+        """In evaluation order: set the inputs driven by earlier components, read the outputs;
+        then set the inputs driven by later ones (with their values at ``t``)."""
+        for dst, plan in self.earlier:
+            self._set(dst, plan, t)
+            dst.read(t)
+        for dst, plan in self.later:
+            self._set(dst, plan, t)
+
+    def jacobi(self, t: float) -> None:
+        """Read every component's outputs, then set every input."""
+        for s in self.slaves:
+            s.read(t)
+        for dst, plan in self.every:
+            self._set(dst, plan, t)
+
+
+class _Recorder:
+    """The recorded communication points, in a table preallocated for the whole run.
+
+    A point is recorded every ``record_every`` steps, at the last point and where a guard
+    fires. ``n`` counts the complete rows: a :class:`~orchestrator.results.CsvStream` reads
+    ``times[:n]`` and ``table[:n]`` from another thread while the run goes.
+    """
+
+    def __init__(self, system: ResolvedSystem, slaves: dict, n_steps: int, every: int):
+        self.columns = [col for col, _, _ in system.record]
+        self.plan = [(slaves[comp], *slaves[comp].add_read(var)) for _, comp, var in system.record]
+        self.table = np.empty((n_steps // every + 2, len(self.plan)), dtype=float)
+        self.times: list = []
+        self.n = 0
+
+    def record(self, t: float) -> None:
+        self.table[self.n] = [s.values[typ][idx] for s, typ, idx in self.plan]
+        self.times.append(t)
+        self.n += 1
+
+    def values(self) -> dict:
+        rows = self.table[:self.n]
+        return {col: rows[:, j].copy() for j, col in enumerate(self.columns)}
+
+
+class _Guards:
+    """The configured guards: an output leaving [min, max] stops the run."""
+
+    def __init__(self, system: ResolvedSystem, slaves: dict):
+        self.plan = [(g, slaves[comp], slaves[comp].add_read(var), var) for g, comp, var in system.guards]
+
+    def check(self, t: float) -> str | None:
+        """The message of the first guard violated at ``t``, or None."""
+        for g, s, (typ, idx), var in self.plan:
+            x = s.values[typ][idx]
+            low, high = g.min is not None and x < g.min, g.max is not None and x > g.max
+            if low or high:
+                bound = f">= {g.min:g}" if low else f"<= {g.max:g}"
+                label = f"{g.description} " if g.description else ""
+                return f"guard {label}({s.name}.{var.name} {bound}) violated at t = {t:.6g} s: {var.name} = {x:.6g}"
+        return None
+
+
+@dataclass
+class _Outcome:
+    """How a run ended: ``status`` and ``message`` of the result, ``stopped_by`` for a stop request."""
+
+    status: int
+    message: str
+    t_stop: float | None = None
+    stopped_by: str | None = None
+
+
+class _Live:
+    """The state of a run in progress, as a watchdog thread reads it (:meth:`Master.partial_result`)."""
+
+    def __init__(self, info: dict, workdir: Path):
+        self.info = info
+        self.workdir = workdir                  # the FMUs unpacked for the run (removed at its end)
+        self.started = _time.perf_counter()
+        self.phase = "loading the FMUs"
+        self.recorder: _Recorder | None = None
+        self.t = None
+        self.calling: _Slave | None = None     # the FMU inside fmi2DoStep, None while exchanging values
+
+    def where(self) -> str:
+        """Where the run is, in words: ``in plant's fmi2DoStep from t = 0.1 s``, ``while ...``."""
+        if self.phase != "stepping":
+            return f"while {self.phase}"
+        if self.calling is not None:
+            return f"in {self.calling.name}'s fmi2DoStep from t = {self.t:.6g} s"
+        return f"while exchanging values at t = {self.t:.6g} s"
+
+
 class Master:
     """Fixed-step master for a checked system.
 
@@ -315,14 +459,21 @@ class Master:
             system = resolve_system(load_config(system))
         self.system = system
         self.config: SystemConfig = system.config
+        self.live: _Live | None = None
 
-    def run(self, progress=None) -> SimulationResult:
-        """Run the co-simulation.
+    def run(self, progress=None, *, sink=None, watch=None) -> SimulationResult:
+        """Run the co-simulation: load the FMUs, initialize them, step, free them.
 
         Parameters
         ----------
         progress : callable(k, K) or None
-            Called every few steps with the step index and the number of steps.
+            Called every 50 steps with the step index and the number of steps.
+        sink : orchestrator.results.CsvStream, optional
+            Attached to the recorded points, which it writes while the run goes; flushed at the
+            end, before the FMUs are freed.
+        watch : object with the attributes ``reason`` and ``why``, optional
+            A stop request (:class:`orchestrator.supervise.Supervisor`): when ``watch.reason`` is
+            not None at a communication point, the run stops there, once it is recorded.
 
         Returns
         -------
@@ -330,195 +481,209 @@ class Master:
             Never raises for failures inside the run: they end up in ``status``
             and ``message``.
         """
-        sys_ = self.system
-        sim = self.config.simulation
-        t0, h, K = sim.start_time, sim.step_size, sim.n_steps
-        jacobi = sim.ordering == "jacobi"
         workdir = Path(tempfile.mkdtemp(prefix="ga-walker-run-"))
+        live = self.live = _Live(self._info(), workdir)
         slaves: dict[str, _Slave] = {}
-        times: list[float] = []
-        table = None
-        n_rec = 0
-        status, message, t_stop = 0, "", None
-        info = {"start_time": t0, "stop_time": sim.stop_time, "step_size": h, "n_steps": K,
-                "ordering": sim.ordering, "order": list(sys_.order), "n_links": sys_.n_links,
-                "warnings": list(sys_.warnings), "fmus": {n: str(c.path) for n, c in sys_.components.items()}}
-        wall0 = _time.perf_counter()
+        sim = self.config.simulation
         try:
-            for name in sys_.order:
-                slaves[name] = _Slave(sys_.components[name], workdir)
-            # What is read at every t_k: connection sources, recorded variables, guards.
-            conn_plan = []  # (src slave, (type, idx), dst slave, dst var)
-            for c in sys_.connections:
-                pos = slaves[c.source].add_read(c.source_var)
-                conn_plan.append((slaves[c.source], pos, slaves[c.target], c.target_var))
-            rec_plan = [(slaves[comp].add_read(var), slaves[comp]) for _, comp, var in sys_.record]
-            guard_plan = [(g, slaves[comp], slaves[comp].add_read(var), var) for g, comp, var in sys_.guards]
-            by_target: dict[str, list] = {n: [] for n in slaves}
-            for entry in conn_plan:
-                by_target[entry[2].name].append(entry)
-            rank = {n: i for i, n in enumerate(sys_.order)}
+            for name in self.system.order:
+                slaves[name] = _Slave(self.system.components[name], workdir)
+            # the read lists, in this order: connection sources, recorded variables, guards
+            exchange = _Exchange(self.system, slaves)
+            live.recorder = _Recorder(self.system, slaves, sim.n_steps, sim.record_every)
+            guards = _Guards(self.system, slaves)
+            if sink is not None:
+                sink.attach(live.recorder)
+            live.phase = "initializing the FMUs"
+            self._initialize(slaves, sim.start_time)
+            live.info["parameters"] = self._read_parameters(slaves)
+            outcome = self._steps(exchange, guards, progress, watch)
+        except FMUFailure as e:  # loading or initialization
+            outcome = _Outcome(-1, f"initialization failed: {e}", e.t)
+        except KeyboardInterrupt:  # Ctrl-C without a supervisor
+            outcome = self._stopped("SIGINT", "interrupted by the user (SIGINT)")
+        finally:
+            if sink is not None:
+                sink.flush()
+            live.phase = "freeing the FMUs"
+            for s in slaves.values():
+                s.free()
+            shutil.rmtree(workdir, ignore_errors=True)
+        return self._result(outcome)
 
-            self._initialize(slaves, t0)
-            info["parameters"] = self._read_parameters(slaves)
+    def partial_result(self, reason: str, why: str) -> SimulationResult:
+        """The result so far of the run in progress, which is stuck (for a watchdog thread).
 
-            plans: dict = {}  # (target, only_before, only_after) -> [(type, vrs, sources)], built once
+        Used when a stop was requested (``reason``, ``why`` as for ``watch`` in :meth:`run`) and
+        the run did not reach the next communication point in time: the recorded points are
+        kept; the FMUs cannot be freed, their unpacked files are removed (a loaded library
+        stays mapped).
+        """
+        if self.live is not None:
+            shutil.rmtree(self.live.workdir, ignore_errors=True)
+        where = self.live.where() if self.live is not None else "before the start"
+        return self._result(self._stopped(reason, f"{why}; the run was abandoned {where}"))
 
-            def plan_of(target: str, only_before: bool, only_after: bool):
-                groups: dict[str, tuple[list, list]] = {}
-                for src, (typ, idx), dst, var in by_target[target]:
-                    earlier = rank[src.name] < rank[target]
-                    if (only_before and not earlier) or (only_after and earlier):
-                        continue
-                    vt = "Integer" if var.type == "Enumeration" else var.type
-                    g = groups.setdefault(vt, ([], []))
-                    g[0].append(var.valueReference)
-                    g[1].append((src.values, typ, idx))
-                return [(vt, vrs, srcs) for vt, (vrs, srcs) in groups.items()]
+    def plant_start(self) -> dict:
+        """The plant's start of the initialization sequence: ``{(plant, variable name): value}``.
 
-            def set_inputs(target: str, only_before: bool, only_after: bool, t: float):
-                key = (target, only_before, only_after)
-                plan = plans.get(key)
-                if plan is None:
-                    plan = plans[key] = plan_of(target, only_before, only_after)
-                dst = slaves[target]
-                for vt, vrs, srcs in plan:
-                    vals = [values[typ][idx] for values, typ, idx in srcs]
-                    if vt == "Real":
-                        dst.call("setting inputs", t, dst.fmu.setReal, vrs, vals)
-                    elif vt == "Integer":
-                        dst.call("setting inputs", t, dst.fmu.setInteger, vrs, [int(v) for v in vals])
-                    else:
-                        dst.call("setting inputs", t, dst.fmu.setBoolean, vrs, [bool(v) for v in vals])
+        Only the reference component is loaded, instantiated and initialized (to read its
+        ``q_ref[i]``, ``qd_ref[i]`` at t0), then freed; without a reference the plant's own start
+        values are used. The perturbation is added. For the SSP export, so that a master that
+        knows nothing of the sequence (libcosim) starts from the same state.
 
-            def exchange_gauss_seidel(t: float):
-                for name in sys_.order:
-                    set_inputs(name, True, False, t)
-                    slaves[name].read(t)
-                for name in sys_.order:
-                    set_inputs(name, False, True, t)
+        Raises
+        ------
+        FMUFailure
+            When the reference cannot be loaded or initialized.
+        """
+        init = self.config.initialization
+        if self.system.start_vars is None or init.plant is None:
+            return {}
+        if init.reference is None or self.system.reference_vars is None:
+            return {(init.plant, var.name): value for var, value in self._plant_starts()}
+        t0 = self.config.simulation.start_time
+        workdir = Path(tempfile.mkdtemp(prefix="ga-walker-start-"))
+        ref = None
+        try:
+            ref = _Slave(self.system.components[init.reference], workdir)
+            self._instantiate(ref, t0)
+            self._enter_and_exit_initialization(ref, t0)
+            return {(init.plant, var.name): value for var, value in self._plant_starts(ref, t0)}
+        finally:
+            if ref is not None:
+                ref.free()
+            shutil.rmtree(workdir, ignore_errors=True)
 
-            def exchange_jacobi(t: float):
-                for name in sys_.order:
-                    slaves[name].read(t)
-                for name in sys_.order:
-                    set_inputs(name, False, False, t)
+    # -- the steps ------------------------------------------------------------------------
 
-            every = sim.record_every
-            n_cols = len(rec_plan)
-            table = np.empty((K // every + 2, n_cols), dtype=float)  # preallocated: no growth per step
-            n_rec = 0
+    def _steps(self, exchange: _Exchange, guards: _Guards, progress, watch) -> _Outcome:
+        """Communication points k = 0..K: exchange at t_k, check the guards, record, then every
+        FMU steps to t_k+1 (unless a stop was requested)."""
+        sim = self.config.simulation
+        t0, h, K, every = sim.start_time, sim.step_size, sim.n_steps, sim.record_every
+        live, rec = self.live, self.live.recorder
+        exchange_at = exchange.jacobi if sim.ordering == "jacobi" else exchange.gauss_seidel
+        live.phase = "stepping"
+        started = _time.perf_counter()
+        try:
             for k in range(K + 1):
-                t = t0 + k * h
+                t = live.t = t0 + k * h
                 try:
-                    if jacobi and k > 0:
-                        exchange_jacobi(t)
+                    if k == 0:
+                        exchange.gauss_seidel(t)    # the consistent initial exchange, under Jacobi too
                     else:
-                        exchange_gauss_seidel(t)
+                        exchange_at(t)
                 except FMUFailure as e:
-                    status, message, t_stop = -1, str(e), e.t
-                    break
-                row = [s.values[typ][idx] for (typ, idx), s in rec_plan]
-                fired = None
-                for g, s, (typ, idx), var in guard_plan:
-                    x = s.values[typ][idx]
-                    if (g.min is not None and x < g.min) or (g.max is not None and x > g.max):
-                        fired = (g, s, var, x)
-                        break
+                    return _Outcome(-1, str(e), e.t)
+                fired = guards.check(t)
                 if fired is not None or k % every == 0 or k == K:
-                    times.append(t)
-                    table[n_rec] = row
-                    n_rec += 1
+                    rec.record(t)
                 if fired is not None:
-                    g, s, var, x = fired
-                    bound = f">= {g.min:g}" if (g.min is not None and x < g.min) else f"<= {g.max:g}"
-                    label = f"{g.description} " if g.description else ""
-                    status, t_stop = 1, t
-                    message = (f"guard {label}({s.name}.{var.name} {bound}) violated at t = {t:.6g} s: "
-                               f"{var.name} = {x:.6g}")
-                    break
+                    return _Outcome(1, fired, t)
                 if progress is not None and (k % 50 == 0 or k == K):
                     progress(k, K)
                 if k == K:
                     break
+                if watch is not None and watch.reason is not None:
+                    return self._stopped(watch.reason, watch.why)
                 try:
-                    for name in sys_.order:
-                        s = slaves[name]
+                    for s in exchange.slaves:
+                        live.calling = s
                         s.call(f"fmi2DoStep from t = {t:.6g} s with h = {h:g} s", t, s.fmu.doStep, t, h)
+                    live.calling = None
                 except FMUFailure as e:
-                    status, message, t_stop = -1, str(e), e.t
-                    break
-            if status == 0:
-                message = f"reached the stop time t = {t0 + K * h:.6g} s ({K} steps of h = {h:g} s)"
-        except FMUFailure as e:  # during initialization
-            status, message, t_stop = -1, f"initialization failed: {e}", e.t
-        except KeyboardInterrupt:
-            t_stop = times[-1] if times else sim.start_time
-            status, message = -1, f"interrupted by the user after t = {t_stop:.6g} s"
+                    return _Outcome(-1, str(e), e.t)
+            return _Outcome(0, f"reached the stop time t = {t0 + K * h:.6g} s ({K} steps of h = {h:g} s)")
         finally:
-            for s in slaves.values():
-                s.free()
-            shutil.rmtree(workdir, ignore_errors=True)
-        wall = _time.perf_counter() - wall0
-        arr = table[:n_rec] if table is not None else np.empty((0, len(sys_.record)))
-        values = {col: arr[:, j].copy() for j, (col, _, _) in enumerate(sys_.record)}
+            live.info["wall_time_stepping"] = _time.perf_counter() - started
+
+    def _stopped(self, reason: str, why: str) -> _Outcome:
+        rec = self.live.recorder if self.live is not None else None
+        last = rec.times[-1] if rec is not None and rec.times else self.config.simulation.start_time
+        return _Outcome(STOPPED, f"{why}: stopped after t = {last:.6g} s (the last good communication point)",
+                        last, reason)
+
+    def _info(self) -> dict:
+        sys_, sim = self.system, self.config.simulation
+        return {"start_time": sim.start_time, "stop_time": sim.stop_time, "step_size": sim.step_size,
+                "n_steps": sim.n_steps, "ordering": sim.ordering, "order": list(sys_.order), "n_links": sys_.n_links,
+                "warnings": list(sys_.warnings), "fmus": {n: str(c.path) for n, c in sys_.components.items()}}
+
+    def _result(self, outcome: _Outcome) -> SimulationResult:
+        live, t0 = self.live, self.config.simulation.start_time
+        info = live.info
+        rec = live.recorder
+        times = np.array(rec.times if rec is not None else [], dtype=float)
+        values = rec.values() if rec is not None else {col: np.empty(0) for col, _, _ in self.system.record}
+        wall = _time.perf_counter() - live.started
         info["wall_time"] = wall
-        simulated = (times[-1] - t0) if times else 0.0
-        info["real_time_factor"] = simulated / wall if wall > 0 else None
-        columns = {col: f"{comp}.{var.name}" for col, comp, var in sys_.record}
-        return SimulationResult(time=np.array(times, dtype=float), values=values, status=status, message=message,
-                                t_stop=t_stop, columns=columns, info=info)
+        info.setdefault("wall_time_stepping", None)
+        info["real_time_factor"] = (times[-1] - t0 if len(times) else 0.0) / wall if wall > 0 else None
+        if outcome.stopped_by is not None:
+            info["stopped_by"] = outcome.stopped_by
+        columns = {col: f"{comp}.{var.name}" for col, comp, var in self.system.record}
+        return SimulationResult(time=times, values=values, status=outcome.status, message=outcome.message,
+                                t_stop=outcome.t_stop, columns=columns, info=info)
 
     # -- initialization ----------------------------------------------------------------------
 
     def _initialize(self, slaves: dict, t0: float):
-        sys_ = self.system
-        init = self.config.initialization
-        stop = self.config.simulation.stop_time
-        for name, s in slaves.items():
-            try:
-                s.fmu.instantiate(callbacks=s._callbacks, loggingOn=True)
-            except Exception as e:
-                raise FMUFailure(f"{name}: fmi2Instantiate failed: {e}; FMU log: {s.log_tail()}", t0) from None
-            s.instantiated = True
-            s.call("fmi2SetupExperiment", t0, s.fmu.setupExperiment, None, t0, None)
-            for var, value in sys_.parameters[name]:
-                s.set_value(var, value, t0)
+        """Steps 1 to 4 of the initialization sequence (see the module's docstring)."""
+        sys_, init = self.system, self.config.initialization
+        for s in slaves.values():
+            self._instantiate(s, t0)
         done = set()
-
-        def initialize(name):
-            s = slaves[name]
-            s.call("fmi2EnterInitializationMode", t0, s.fmu.enterInitializationMode)
-            s.call("fmi2ExitInitializationMode", t0, s.fmu.exitInitializationMode)
-            done.add(name)
-
-        plant = init.plant if sys_.start_vars is not None else None
-        if plant is not None:
-            starts = []
+        if init.plant is not None and sys_.start_vars is not None:
+            ref = None
             if init.reference is not None and sys_.reference_vars is not None:
                 ref = slaves[init.reference]
-                initialize(init.reference)
-                for qv, qdv in sys_.reference_vars:
-                    q, qd = ref.call("reading the reference start", t0, ref.fmu.getReal,
-                                     [qv.valueReference, qdv.valueReference])
-                    starts.append([q, qd])
-            else:
-                overrides = {id(var): val for var, val in sys_.parameters[plant]}
-                for pair in sys_.start_vars:
-                    starts.append([float(overrides.get(id(v), v.start or 0.0)) if v is not None else 0.0
-                                   for v in pair])
-            for i, pair in enumerate(sys_.start_vars):
-                for j, base in enumerate(("q", "qd")):
-                    starts[i][j] += init.perturbation.get(f"{base}[{i + 1}]", 0.0)
-                    if pair[j] is not None:
-                        if not math.isfinite(starts[i][j]):
-                            raise FMUFailure(f"initialization: the start {plant}.{pair[j].name} = {starts[i][j]} "
-                                             "is not finite", t0)
-                        slaves[plant].set_value(pair[j], starts[i][j], t0)
-            initialize(plant)
+                self._enter_and_exit_initialization(ref, t0)
+                done.add(init.reference)
+            for var, value in self._plant_starts(ref, t0):
+                if not math.isfinite(value):
+                    raise FMUFailure(f"initialization: the start {init.plant}.{var.name} = {value} is not finite", t0)
+                slaves[init.plant].set_value(var, value, t0)
+            self._enter_and_exit_initialization(slaves[init.plant], t0)
+            done.add(init.plant)
         for name in sys_.order:
             if name not in done:
-                initialize(name)
+                self._enter_and_exit_initialization(slaves[name], t0)
+
+    def _instantiate(self, s: _Slave, t0: float) -> None:
+        """``fmi2Instantiate``, ``fmi2SetupExperiment(t0)`` and the configured start values."""
+        try:
+            s.fmu.instantiate(callbacks=s._callbacks, loggingOn=True)
+        except Exception as e:
+            raise FMUFailure(f"{s.name}: fmi2Instantiate failed: {e}; FMU log: {s.log_tail()}", t0) from None
+        s.instantiated = True
+        s.call("fmi2SetupExperiment", t0, s.fmu.setupExperiment, None, t0, None)
+        for var, value in self.system.parameters[s.name]:
+            s.set_value(var, value, t0)
+
+    @staticmethod
+    def _enter_and_exit_initialization(s: _Slave, t0: float) -> None:
+        s.call("fmi2EnterInitializationMode", t0, s.fmu.enterInitializationMode)
+        s.call("fmi2ExitInitializationMode", t0, s.fmu.exitInitializationMode)
+
+    def _plant_starts(self, ref: _Slave | None = None, t0: float = 0.0) -> list:
+        """``[(variable, value)]`` for the plant's ``q_start[i]``, ``qd_start[i]``: the initialized
+        reference's ``q_ref[i]``, ``qd_ref[i]`` at t0 (or, without ``ref``, the plant's own start
+        values), plus the perturbation."""
+        sys_, init = self.system, self.config.initialization
+        if ref is not None:
+            starts = [ref.call("reading the reference start", t0, ref.fmu.getReal,
+                               [qv.valueReference, qdv.valueReference]) for qv, qdv in sys_.reference_vars]
+        else:
+            overrides = {id(var): val for var, val in sys_.parameters[init.plant]}
+            starts = [[float(overrides.get(id(v), v.start or 0.0)) if v is not None else 0.0 for v in pair]
+                      for pair in sys_.start_vars]
+        out = []
+        for i, pair in enumerate(sys_.start_vars):
+            for j, base in enumerate(("q", "qd")):
+                if pair[j] is not None:
+                    out.append((pair[j], starts[i][j] + init.perturbation.get(f"{base}[{i + 1}]", 0.0)))
+        return out
 
     def _read_parameters(self, slaves: dict) -> dict:
         """Link lengths l[i] of the plant (for drawing), read from the FMU after initialization."""

@@ -2,23 +2,35 @@
 
 The CSV follows the FMI cross-check format that ``fmpy.util.read_csv`` reads:
 a header of quoted names (``"time","q[1]",...``) and one line per recorded
-communication point, every value printed with 17 significant digits (so a
-float64 survives the round trip exactly).
+communication point, every value printed as Python's ``repr`` of the float (the
+shortest text that reads back to the same float64, so the round trip is exact).
+
+:class:`CsvStream` writes that file while the run goes: whole lines appended at
+every flush (:class:`orchestrator.supervise.Supervisor` flushes every 0.5 s of
+wall time), so a run killed at any moment leaves a CSV of every row up to the
+last flush; :func:`read_results` drops a last line that a kill cut short. Its
+bytes equal those :func:`write_csv` writes for the same result.
 """
 
 from __future__ import annotations
 
 import json
-import math
+import os
+import tempfile
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["SimulationResult", "write_csv", "read_results", "summarize", "format_summary", "STATUS_TEXT",
-           "contact_metrics", "DEFAULT_MU"]
+__all__ = ["SimulationResult", "CsvStream", "write_csv", "read_results", "summarize", "format_summary",
+           "STATUS_TEXT", "STOPPED", "TIMING_KEYS", "contact_metrics", "DEFAULT_MU"]
 
-STATUS_TEXT = {0: "completed", 1: "stopped by a guard", -1: "failed"}
+#: status of a run stopped on request (a signal, the watchdog) at a communication point
+STOPPED = 2
+STATUS_TEXT = {0: "completed", 1: "stopped by a guard", STOPPED: "stopped", -1: "failed"}
+#: the wall-clock figures of a run (timing.json), kept out of summary.json so that reruns give identical files
+TIMING_KEYS = ("wall_time", "wall_time_stepping", "real_time_factor")
 
 #: the plant FMU's default friction coefficient (its parameter ``mu``), used when the run's info has none
 DEFAULT_MU = 0.8
@@ -36,7 +48,9 @@ class SimulationResult:
         Recorded variables by column name (the canonical name such as ``q[1]``,
         or ``component.name`` when two components share it).
     status : int
-        0: reached the stop time; 1: a guard stopped the run; -1: a failure
+        0: reached the stop time; 1: a guard stopped the run; 2: stopped on
+        request (a signal or the watchdog; ``info["stopped_by"]`` says which:
+        ``"SIGINT"``, ``"SIGTERM"``, ``"SIGHUP"``, ``"timeout"``); -1: a failure
         (an FMU returned error or discard, or an output was not finite).
     message : str
         Human-readable reason, with the time.
@@ -46,7 +60,10 @@ class SimulationResult:
         Column name -> ``component.variable`` (the FMU's own name).
     info : dict
         Step size, ordering, number of links, link lengths (from the plant's
-        ``l[i]`` parameters), warnings, wall time, real-time factor.
+        ``l[i]`` parameters), warnings; ``wall_time`` (the whole run: loading and
+        initializing the FMUs, stepping, freeing them), ``wall_time_stepping`` (the
+        stepping loop alone: the exchange at t0 to the last point) and
+        ``real_time_factor`` (simulated time over ``wall_time``).
     """
 
     time: np.ndarray
@@ -88,28 +105,105 @@ class SimulationResult:
         return summarize(self)
 
 
-def _fmt(v: float) -> str:
-    return repr(float(v)) if math.isfinite(v) else ("nan" if math.isnan(v) else ("inf" if v > 0 else "-inf"))
+def _csv_header(names) -> str:
+    return ",".join(f'"{n}"' for n in ["time", *names]) + "\n"
+
+
+def _csv_lines(times, rows) -> str:
+    """Whole lines: ``repr`` of every float (``nan``, ``inf``, ``-inf`` as such), one line a point."""
+    return "".join(",".join(map(repr, (float(t), *row))) + "\n" for t, row in zip(times, rows))
 
 
 def write_csv(result: SimulationResult, path) -> Path:
     """Write ``time`` and every recorded column to ``path`` (readable by ``fmpy.util.read_csv``)."""
     path = Path(path)
     names = list(result.values)
-    cols = [np.asarray(result.time, dtype=float)] + [np.asarray(result.values[n], dtype=float) for n in names]
+    times = np.asarray(result.time, dtype=float).tolist()
+    cols = [np.asarray(result.values[n], dtype=float) for n in names]
+    rows = np.column_stack(cols).tolist() if cols else [[] for _ in times]
     with open(path, "w", encoding="utf-8", newline="\n") as f:
-        f.write(",".join(f'"{n}"' for n in ["time"] + names) + "\n")
-        for row in zip(*cols):
-            f.write(",".join(_fmt(v) for v in row) + "\n")
+        f.write(_csv_header(names))
+        f.write(_csv_lines(times, rows))
     return path
 
 
+class CsvStream:
+    """``results.csv`` written while a run goes: the header and whole lines, appended at each flush.
+
+    :meth:`attach` gives it the run's recorded points (anything with ``columns``, ``times``,
+    ``table`` and ``n``, the number of complete rows: the master's recorder); :meth:`flush`,
+    safe from any thread, appends the rows recorded since the last flush in one ``write``. The
+    file is created at the first flush that has a row (a run that records nothing leaves no
+    file), replacing an earlier one. A kill loses only the rows after the last flush; a kill
+    inside that ``write`` can leave a last line without its newline, which :func:`read_results`
+    drops.
+
+    Parameters
+    ----------
+    path : path
+        The CSV file.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.rows = 0                 # rows on disk
+        self._source = None
+        self._fd = None
+        self._closed = False
+        self._lock = threading.Lock()
+
+    def attach(self, source) -> None:
+        """Write the points of ``source`` (``columns``, ``times``, ``table``, ``n``)."""
+        with self._lock:
+            self._source = source
+
+    def flush(self) -> int:
+        """Append the rows recorded since the last flush; return how many."""
+        with self._lock:
+            src = self._source
+            if src is None or self._closed:
+                return 0
+            n = src.n
+            if n <= self.rows:
+                return 0
+            text = _csv_lines(src.times[self.rows:n], src.table[self.rows:n].tolist())
+            if self._fd is None:
+                self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+                text = _csv_header(src.columns) + text
+            data = memoryview(text.encode("utf-8"))
+            while data:
+                data = data[os.write(self._fd, data):]
+            written, self.rows = n - self.rows, n
+            return written
+
+    def close(self) -> None:
+        """Flush, then close the file (later flushes do nothing)."""
+        self.flush()
+        with self._lock:
+            self._closed = True
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
+
+
 def read_results(csv_path) -> SimulationResult:
-    """Read a results CSV (with ``fmpy.util.read_csv``) and its ``summary.json`` if next to it."""
+    """Read a results CSV (with ``fmpy.util.read_csv``) and its ``summary.json`` if next to it.
+
+    A last line without its newline (the run was killed while that line was written) is
+    dropped: every line :class:`CsvStream` writes ends with one.
+    """
     from fmpy.util import read_csv
 
     csv_path = Path(csv_path)
-    data = read_csv(str(csv_path))
+    with open(csv_path, "rb") as f:
+        raw = f.read()
+    if raw and not raw.endswith(b"\n") and b"\n" in raw:
+        with tempfile.TemporaryDirectory(prefix="ga-walker-csv-") as tmp:
+            whole = Path(tmp) / csv_path.name
+            whole.write_bytes(raw[:raw.rindex(b"\n") + 1])
+            data = read_csv(str(whole))
+    else:
+        data = read_csv(str(csv_path))
     names = [n for n in data.dtype.names if n != "time"]
     res = SimulationResult(time=np.asarray(data["time"], dtype=float),
                            values={n: np.asarray(data[n], dtype=float) for n in names})
@@ -144,8 +238,9 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         ``max_abs_q_err_final`` and ``max_abs_q_err_run`` (max over joints of
         \\|q - q_ref\\| at the end, and over the whole run), ``q_err_final`` (per joint),
         ``min_foot_height`` (lowest y[N] on (t0 + 0.05 T, t0 + 0.95 T), T the
-        planned duration), ``t_final``, ``wall_time``, ``real_time_factor``
-        (simulated time / wall time), ``status``, ``message``; with the plant's ``grf_y`` and
+        planned duration), ``t_final``, ``wall_time`` (the whole run: load, initialize,
+        step, free), ``wall_time_stepping`` (the stepping loop alone), ``real_time_factor``
+        (simulated time / ``wall_time``), ``status``, ``message``; with the plant's ``grf_y`` and
         ``friction_ratio`` recorded, the stance foot's contact figures of :func:`contact_metrics`
         (``min_grf_y``, ``max_friction_ratio``, ``contact_violation_share``, ``contact_mu``).
     """
@@ -192,8 +287,8 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         span_t = float(t[-1] - t[0])
         out["speed"] = out["distance"] / span_t if span_t > 0 else None
     out.update(contact_metrics(result))
-    out["wall_time"] = result.info.get("wall_time")
-    out["real_time_factor"] = result.info.get("real_time_factor")
+    for key in TIMING_KEYS:
+        out[key] = result.info.get(key)
     return out
 
 
@@ -288,8 +383,12 @@ def format_summary(summary: dict) -> str:
         share = summary.get("contact_violation_share")
         rows.append((f"time in lift-off or slip (mu = {summary.get('contact_mu'):g})",
                      "n/a" if share is None else f"{100 * share:.3g} %"))
-    rows.append(("wall time [s]", _num(summary.get("wall_time"), "{:.2f}")))
-    rows.append(("real-time factor (sim/wall)", _num(summary.get("real_time_factor"), "{:.3g}")))
+    rows.append(("wall time, whole run [s]", _num(summary.get("wall_time"), "{:.2f}")
+                 + " (load and initialize the FMUs, step, free)"))
+    if summary.get("wall_time_stepping") is not None:
+        rows.append(("wall time, stepping loop [s]", _num(summary.get("wall_time_stepping"), "{:.2f}")
+                     + " (the exchange at t0 to the last point)"))
+    rows.append(("real-time factor (sim / whole run)", _num(summary.get("real_time_factor"), "{:.3g}")))
     width = max(len(r[0]) for r in rows)
     line = "-" * (width + 3 + max(len(r[1]) for r in rows))
     return "\n".join([line] + [f"{k:<{width}} | {val}" for k, val in rows] + [line])

@@ -1,7 +1,13 @@
-"""SSP (System Structure and Parameterization 1.0) export and import.
+"""SSP (System Structure and Parameterization 1.0): a reader and a writer of configurations, beside TOML.
 
-:func:`export_ssp` writes a system as an ``.ssp`` archive: ``SystemStructure.ssd``
-plus every FMU under ``resources/``. The SSD holds
+:func:`read_ssp` turns an archive into the mapping a TOML configuration parses to (format 1;
+:func:`orchestrator.config.load_config` reads ``.ssp`` files with it, as it reads TOML with
+``tomllib``); :func:`write_ssp` writes a checked system as an archive, and
+:func:`orchestrator.api.export_ssp` (``ga-walker export-ssp``) checks the configuration and
+computes the plant's start first. This module imports no other layer of the orchestrator:
+neither the configuration classes, nor the check, nor the master.
+
+:func:`write_ssp` writes ``SystemStructure.ssd`` plus every FMU under ``resources/``. The SSD holds
 
 * one ``ssd:Component`` per FMU with its inputs and outputs as connectors and a
   parameter binding (``ssv:ParameterSet``) with the configured parameters and the
@@ -16,9 +22,10 @@ plus every FMU under ``resources/``. The SSD holds
   configuration as JSON (ordering, initialization, guards, name mappings,
   recording), so that ``ga-walker run system.ssp`` reproduces ``run system.toml``.
 
-:func:`config_from_ssp` reads such an archive back (or any SSP 1.0 archive of FMI 2.0
+:func:`read_ssp` reads such an archive back (or any SSP 1.0 archive of FMI 2.0
 co-simulation FMUs: then components, parameter values, connections and the step come
-from the SSD alone; roles from component names ``plant`` / ``controller``).
+from the SSD alone; roles from component names ``plant`` / ``controller``). An archive is
+unpacked once into ``ssp/`` of the cache folder (:mod:`orchestrator.cache`).
 
 The SSD uses the literal prefixes ``ssd:``, ``ssc:``, ``ssv:``, ``osp:`` (libcosim's
 parser matches prefixed names, not namespaces).
@@ -29,15 +36,18 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import shutil
 import tempfile
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from .config import ConfigError, SystemConfig, config_from_mapping, load_config
+from .cache import cache_folder, make_temp, prune, publish
+from .errors import ConfigError
+from .names import NameMap
 
-__all__ = ["export_ssp", "config_from_ssp", "config_to_mapping", "GAW_ANNOTATION"]
+__all__ = ["read_ssp", "write_ssp", "check_destination", "config_to_mapping", "GAW_ANNOTATION"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -50,8 +60,8 @@ GAW_ANNOTATION = "org.ga-walker.orchestrator"
 _SSC_TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
 
 
-def config_to_mapping(cfg: SystemConfig, fmu_paths: dict | None = None) -> dict:
-    """The TOML-equivalent mapping of a configuration (format 1).
+def config_to_mapping(cfg, fmu_paths: dict | None = None) -> dict:
+    """The TOML-equivalent mapping of a :class:`~orchestrator.config.SystemConfig` (format 1).
 
     ``fmu_paths`` (component -> path string) replaces each component's FMU (builtin
     components then become ``fmu = ...`` entries).
@@ -100,49 +110,6 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
-def _reference_start(system) -> dict:
-    """Plant start values of the initialization sequence: {(component, variable name): value}."""
-    from .master import FMUFailure, _Slave
-
-    cfg = system.config
-    init = cfg.initialization
-    out: dict = {}
-    if system.start_vars is None or init.plant is None:
-        return out
-    starts = []
-    if init.reference is not None and system.reference_vars is not None:
-        workdir = Path(tempfile.mkdtemp(prefix="ga-walker-ssp-"))
-        s = _Slave(system.components[init.reference], workdir)
-        try:
-            try:
-                s.fmu.instantiate(callbacks=s._callbacks, loggingOn=True)
-            except Exception as e:
-                raise ConfigError(f"export: cannot instantiate {init.reference}: {e}") from None
-            s.instantiated = True
-            t0 = cfg.simulation.start_time
-            s.call("fmi2SetupExperiment", t0, s.fmu.setupExperiment, None, t0, None)
-            for var, value in system.parameters[init.reference]:
-                s.set_value(var, value, t0)
-            s.call("fmi2EnterInitializationMode", t0, s.fmu.enterInitializationMode)
-            s.call("fmi2ExitInitializationMode", t0, s.fmu.exitInitializationMode)
-            for qv, qdv in system.reference_vars:
-                starts.append(list(s.fmu.getReal([qv.valueReference, qdv.valueReference])))
-        except FMUFailure as e:
-            raise ConfigError(f"export: initializing {init.reference} failed: {e}") from None
-        finally:
-            s.free()
-            shutil.rmtree(workdir, ignore_errors=True)
-    else:
-        overrides = {id(var): val for var, val in system.parameters[init.plant]}
-        for pair in system.start_vars:
-            starts.append([float(overrides.get(id(v), v.start or 0.0)) if v is not None else 0.0 for v in pair])
-    for i, pair in enumerate(system.start_vars):
-        for j, base in enumerate(("q", "qd")):
-            if pair[j] is not None:
-                out[(init.plant, pair[j].name)] = starts[i][j] + init.perturbation.get(f"{base}[{i + 1}]", 0.0)
-    return out
-
-
 def _ssd_xml(system, starts: dict, sources: dict) -> bytes:
     for p, uri in NS.items():
         ET.register_namespace(p, uri)
@@ -157,7 +124,7 @@ def _ssd_xml(system, starts: dict, sources: dict) -> bytes:
 
     root = ET.Element(f"{{{NS['ssd']}}}SystemStructureDescription", {"version": "1.0", "name": "ga_walker_system"})
     system_el = el(root, "ssd", "System", name="ga_walker_system",
-                   description="Exported by ga-walker (orchestrator.ssp.export_ssp)")
+                   description="Exported by ga-walker (orchestrator.api.export_ssp)")
     elements = el(system_el, "ssd", "Elements")
     for name in system.order:
         comp = system.components[name]
@@ -203,28 +170,33 @@ def _ssd_xml(system, starts: dict, sources: dict) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def export_ssp(config, path) -> Path:
-    """Write the system as an SSP archive that libcosim (and ``ga-walker run``) can load.
+def check_destination(path) -> Path:
+    """``path`` as a Path; ConfigError unless it ends in ``.ssp``."""
+    path = Path(path)
+    if path.suffix.lower() != ".ssp":
+        raise ConfigError(f"export: the destination must end in .ssp, got {str(path)!r}")
+    return path
+
+
+def write_ssp(system, starts: dict, path) -> Path:
+    """Write a checked system as an SSP archive that libcosim (and ``ga-walker run``) can load.
 
     Parameters
     ----------
-    config : None, path, mapping or SystemConfig
-        The system (None: the embedded default scenario); checked first.
+    system : orchestrator.check.ResolvedSystem
+        The system, checked against its FMUs.
+    starts : dict
+        ``{(component, variable name): value}``: the plant's start of the initialization
+        sequence (:meth:`orchestrator.master.Master.plant_start`), written into its parameter set.
     path : path
         Destination ``.ssp`` file (written to a temporary file, then moved into place).
 
     Raises
     ------
     ConfigError
-        For any configuration problem, a destination that is not ``.ssp`` or not writable.
+        For a destination that is not ``.ssp`` or not writable.
     """
-    from .check import resolve_system
-
-    path = Path(path)
-    if path.suffix.lower() != ".ssp":
-        raise ConfigError(f"export: the destination must end in .ssp, got {str(path)!r}")
-    system = resolve_system(load_config(config))
-    starts = _reference_start(system)
+    path = check_destination(path)
     sources = {name: f"resources/{name}.fmu" for name in system.components}
     xml = _ssd_xml(system, starts, sources)
     try:
@@ -232,7 +204,6 @@ def export_ssp(config, path) -> Path:
         fd, tmp = tempfile.mkstemp(prefix=".ga-walker-", suffix=".ssp.part", dir=path.parent)
     except OSError as e:
         raise ConfigError(f"export: cannot write {str(path)!r}: {e}") from None
-    import os
     os.close(fd)
     try:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
@@ -249,13 +220,26 @@ def export_ssp(config, path) -> Path:
     return path
 
 
+#: unpacked archives kept in the cache (the least recently unpacked are deleted first)
+KEEP_UNPACKED = 8
+
+
+def _has_ssd(folder: Path) -> bool:
+    return (folder / "SystemStructure.ssd").is_file()
+
+
 def _extract(path: Path) -> Path:
-    from .builtin import cache_dir
+    """The archive unpacked in ``ssp/`` of the cache folder (once per content), checked for unsafe paths."""
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
-    target = cache_dir().parent / "ssp" / digest
-    if (target / "SystemStructure.ssd").is_file():
+    folder = cache_folder("ssp")
+    target = folder / digest
+    if _has_ssd(target):
         return target
-    tmp = Path(tempfile.mkdtemp(prefix=".ssp-", dir=_mk(target.parent)))
+    try:
+        tmp = make_temp(folder, "unpack")
+    except OSError as e:
+        raise ConfigError(f"{str(path)!r}: cannot unpack it into the cache folder {str(folder)!r}: {e} "
+                          "(set GA_WALKER_CACHE to another folder)") from None
     try:
         with zipfile.ZipFile(path) as zf:
             for member in zf.namelist():
@@ -263,25 +247,12 @@ def _extract(path: Path) -> Path:
                 if not str(dest).startswith(str(tmp.resolve())):
                     raise ConfigError(f"{str(path)!r}: unsafe path {member!r} in the archive")
             zf.extractall(tmp)
-        try:
-            tmp.replace(target)          # atomic; fails if another process put a folder there first
-        except OSError:
-            if (target / "SystemStructure.ssd").is_file():
-                return target            # a concurrent extraction of the same archive won: use it
-            # a damaged leftover (not made by this function, which only renames complete folders):
-            # move it aside atomically so that no reader sees it half deleted, then take its place
-            trash = Path(tempfile.mkdtemp(prefix=".ssp-trash-", dir=target.parent))
-            target.replace(trash / "old")
-            shutil.rmtree(trash, ignore_errors=True)
-            tmp.replace(target)
-    finally:
+    except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    publish(tmp, target, _has_ssd)
+    prune(folder, "", keep=KEEP_UNPACKED)
     return target
-
-
-def _mk(p: Path) -> Path:
-    p.mkdir(parents=True, exist_ok=True)
-    return p
 
 
 def _value(pe) -> object:
@@ -324,8 +295,6 @@ def _merge_ssd_parameters(root, ns, data: dict) -> None:
     the result of the initialization sequence) is left out when the embedded configuration
     has that sequence, which recomputes it.
     """
-    from .config import NameMap
-
     comps = data.get("components")
     if not isinstance(comps, dict):
         return
@@ -344,8 +313,22 @@ def _merge_ssd_parameters(root, ns, data: dict) -> None:
         comp.setdefault("parameters", {}).update(params)
 
 
-def config_from_ssp(path) -> SystemConfig:
-    """Read an ``.ssp`` archive (or an extracted folder / an ``.ssd`` file) as a configuration."""
+def read_ssp(path) -> tuple[dict, Path]:
+    """Read an ``.ssp`` archive (or an extracted folder / an ``.ssd`` file) as a configuration mapping.
+
+    Returns
+    -------
+    data : dict
+        The mapping a TOML configuration parses to (format 1), for
+        :func:`orchestrator.config.config_from_mapping`.
+    folder : Path
+        The folder that relative FMU paths in ``data`` are relative to.
+
+    Raises
+    ------
+    ConfigError
+        When the file is no SSP archive, its SSD is not valid XML, or its annotation not valid JSON.
+    """
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"SSP file {str(path)!r} does not exist")
@@ -373,8 +356,9 @@ def config_from_ssp(path) -> SystemConfig:
                     data = json.loads(node.text)
                 except ValueError as e:
                     raise ConfigError(f"{str(path)!r}: the ga-walker annotation is not valid JSON: {e}") from None
-                _merge_ssd_parameters(root, ns, data)
-                return config_from_mapping(data, base_dir=folder, source=str(path))
+                if isinstance(data, dict):
+                    _merge_ssd_parameters(root, ns, data)
+                return data, folder
     # a plain SSP: components, parameters, connections, default experiment
     system = root.find("ssd:System", ns)
     if system is None:
@@ -406,4 +390,4 @@ def config_from_ssp(path) -> SystemConfig:
             "initialization": {"reference": "none"}}
     if not math.isfinite(sim.get("step_size", 1e-3)):
         raise ConfigError(f"{str(path)!r}: baseStepSize is not finite")
-    return config_from_mapping(data, base_dir=folder, source=str(path))
+    return data, folder
