@@ -48,6 +48,17 @@ freed, which at process exit costs nothing.  Any other binary, or a layout that 
 is left untouched.  A native host that lets pythonfmu finalize the interpreter runs the handler
 inside that finalization; zeroing the global is safe there too (the static destructor has
 already loaded the control block's address).
+
+In a native host a second fault remains (issue 14, cause B): pythonfmu's worker thread runs ``Py_FinalizeEx``
+from the static destructor, and scipy's bundled ``_uarray`` extension (imported by the controller through
+scipy) releases its ``BackendNotImplementedError`` exception type during that finalization while scipy's Python
+modules still hold it; the garbage collector then frees memory through the dead type (SIGSEGV, or glibc's heap
+checks abort).  The same ``atexit`` handler takes one extra reference to that type first
+(:func:`_keep_uarray_error_type`: only scipy's ``_uarray`` extension, only an exception type, only in an
+interpreter embedded in a non-Python host, once per process), so it outlives the finalization.  Measured with
+``tests/native/host.c`` (20 runs each): controller alone 20 SIGSEGV with neither fix, 20 with only A, 0 with both;
+plant alone 20 SIGABRT with neither, 0 with A; both FMUs 19 with neither, 20 with A only, 0 with both
+(``tests/test_native_exit.py``).
 """
 from __future__ import annotations
 
@@ -286,9 +297,59 @@ def _neutralize_teardown():
             report.append((path, "neutralized"))
     except Exception as exc:  # pragma: no cover - never let the guard itself fail
         report.append(("", f"guard failed: {exc!r}"))
+    try:
+        _keep_uarray_error_type(report)
+    except Exception as exc:  # pragma: no cover - never let the guard itself fail
+        report.append(("", f"uarray guard failed: {exc!r}"))
     if os.environ.get("GA_WALKER_EXIT_GUARD_REPORT"):
         for path, what in report:
             print(f"ga-walker exit guard: {what}: {path}", file=sys.stderr, flush=True)
+
+
+#: scipy's bundled uarray extension (``scipy/_lib/_uarray/_uarray*.so``) and the exception type it frees during
+#: an embedded interpreter's ``Py_FinalizeEx`` while scipy's Python modules still reference it
+_UARRAY_MODULE = "scipy._lib._uarray._uarray"
+_UARRAY_TYPE = "BackendNotImplementedError"
+
+
+def _embedded() -> bool:
+    """True when this interpreter runs inside a program that is not a Python interpreter (a native FMI host in
+    which pythonfmu's binary started Python): the process's executable is not ``sys.executable``."""
+    try:
+        exe = os.path.realpath("/proc/self/exe")
+        return not (sys.executable and os.path.exists(sys.executable) and os.path.samefile(exe, sys.executable))
+    except OSError:
+        return False
+
+
+def _keep_uarray_error_type(report) -> None:
+    """Cause B of the native hosts' exit crashes (issue 14): in an embedded interpreter, scipy's ``_uarray``
+    extension releases its ``BackendNotImplementedError`` type while finalizing although modules still hold it,
+    and the garbage collector later reads the freed type (SIGSEGV, heap corruption).  One extra reference,
+    taken here (during ``Py_FinalizeEx``, before the modules are torn down), keeps the type alive to the end of
+    the process.  Only when the module is scipy's ``_uarray`` extension, the type is an exception class, and the
+    interpreter is embedded in a non-Python host; once per process (a marker on the module)."""
+    mod = sys.modules.get(_UARRAY_MODULE)
+    if mod is None:
+        return                                   # scipy's uarray never imported (e.g. the plant alone)
+    if os.environ.get("GA_WALKER_EXIT_GUARD_UARRAY", "1") == "0":
+        report.append((str(getattr(mod, "__file__", "")), "uarray: switched off (GA_WALKER_EXIT_GUARD_UARRAY=0)"))
+        return
+    path = str(getattr(mod, "__file__", "") or "")
+    parts = Path(path).parts
+    typ = getattr(mod, _UARRAY_TYPE, None)
+    if not (path.endswith(".so") and parts[-2:-1] == ("_uarray",) and "scipy" in parts
+            and isinstance(typ, type) and issubclass(typ, Exception)):
+        report.append((path, "uarray: not scipy's extension as known; left alone"))
+        return
+    if getattr(mod, "_gaw_kept_type", False):
+        return                                   # another FMU's copy of this guard did it
+    if not _embedded():
+        report.append((path, "uarray: Python host; left alone"))
+        return
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(typ))
+    mod._gaw_kept_type = True
+    report.append((path, f"uarray: kept {_UARRAY_TYPE}"))
 
 
 def install_exit_guard() -> bool:
@@ -296,7 +357,8 @@ def install_exit_guard() -> bool:
     0.7.0's second teardown at process exit (see the module docstring).
 
     Returns True if it was registered now. A no-op on platforms other than Linux; set the
-    environment variable ``GA_WALKER_EXIT_GUARD=0`` to disable it, ``GA_WALKER_EXIT_GUARD_REPORT=1``
+    environment variable ``GA_WALKER_EXIT_GUARD=0`` to disable it, ``GA_WALKER_EXIT_GUARD_UARRAY=0`` to
+    disable only its second part (:func:`_keep_uarray_error_type`), ``GA_WALKER_EXIT_GUARD_REPORT=1``
     to have it say on stderr what it did at exit.
     """
     if _EXIT_GUARD["installed"] or not sys.platform.startswith("linux"):

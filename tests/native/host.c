@@ -35,28 +35,42 @@ int main(int argc, char **argv) {
     /* argv: ctrl_dir ctrl_id ctrl_guid plant_dir plant_id plant_guid steps, then value references:
        ctrl q/qd inputs (8), ctrl tau (3), ctrl q_ref/qd_ref (8), plant q/qd (8), plant tau (3), plant starts (8) */
     if (argc < 8 + 38) { fprintf(stderr, "usage\n"); return 2; }
+    /* HOST_ONLY=plant or HOST_ONLY=controller: load and step that FMU alone (the plant with zero torque, the
+       controller fed its own reference), to count exit crashes per FMU */
+    const char *only = getenv("HOST_ONLY");
+    int use_c = !only || strcmp(only, "plant") != 0, use_p = !only || strcmp(only, "controller") != 0;
     FMU c, p;
-    if (load(&c, argv[1], argv[2], argv[3], "controller") || load(&p, argv[4], argv[5], argv[6], "plant")) return 1;
+    if ((use_c && load(&c, argv[1], argv[2], argv[3], "controller")) || (use_p && load(&p, argv[4], argv[5], argv[6], "plant")))
+        return 1;
     int steps = atoi(argv[7]);
     fmi2ValueReference v[38];
     for (int i = 0; i < 38; i++) v[i] = (fmi2ValueReference)atoi(argv[8 + i]);
     fmi2ValueReference *cin = v, *ctau = v + 8, *cref = v + 11, *pq = v + 19, *ptau = v + 27, *pstart = v + 30;
-    double x[8], tau[3], pert[8] = {0.005, 0.005, -0.005, 0.005, 0, 0, 0, 0};
-    if (c.enter(c.c) || c.exit_(c.c)) { fprintf(stderr, "controller init failed\n"); return 1; }
-    c.get(c.c, cref, 8, x);
-    for (int i = 0; i < 8; i++) x[i] += pert[i];
-    p.set(p.c, pstart, 8, x);
-    if (p.enter(p.c) || p.exit_(p.c)) { fprintf(stderr, "plant init failed\n"); return 1; }
+    double x[8] = {0}, tau[3] = {0}, pert[8] = {0.005, 0.005, -0.005, 0.005, 0, 0, 0, 0};
+    if (use_c) {
+        if (c.enter(c.c) || c.exit_(c.c)) { fprintf(stderr, "controller init failed\n"); return 1; }
+        c.get(c.c, cref, 8, x);
+    }
+    if (use_p) {
+        for (int i = 0; i < 8 && use_c; i++) x[i] += pert[i];
+        if (use_c) p.set(p.c, pstart, 8, x);
+        if (p.enter(p.c) || p.exit_(p.c)) { fprintf(stderr, "plant init failed\n"); return 1; }
+    }
     for (int k = 0; k < steps; k++) {
         double t = k * 1e-3;
-        p.get(p.c, pq, 8, x); c.set(c.c, cin, 8, x); c.get(c.c, ctau, 3, tau); p.set(p.c, ptau, 3, tau);
-        if (p.step(p.c, t, 1e-3, fmi2True) != fmi2OK || c.step(c.c, t, 1e-3, fmi2True) != fmi2OK) {
+        if (use_p) p.get(p.c, pq, 8, x); else c.get(c.c, cref, 8, x);
+        if (use_c) { c.set(c.c, cin, 8, x); c.get(c.c, ctau, 3, tau); }
+        if (use_p) p.set(p.c, ptau, 3, tau);
+        if ((use_p && p.step(p.c, t, 1e-3, fmi2True) != fmi2OK) || (use_c && c.step(c.c, t, 1e-3, fmi2True) != fmi2OK)) {
             fprintf(stderr, "step failed at t = %g\n", t); return 1; }
     }
-    p.get(p.c, pq, 8, x);
+    if (use_p) p.get(p.c, pq, 8, x);
     for (int i = 0; i < 8; i++) printf("%.17g\n", x[i]);
     fflush(stdout);
-    c.term(c.c); p.term(p.c); c.free_(c.c); p.free_(p.c);
+    if (use_c) c.term(c.c);
+    if (use_p) p.term(p.c);
+    if (use_c) c.free_(c.c);
+    if (use_p) p.free_(p.c);
     fprintf(stderr, "freed both instances\n");
     if (getenv("HOST_QUICK_EXIT")) _exit(0);
     return 0;
