@@ -1,6 +1,7 @@
 """Command line: ``ga-walker`` / ``python -m orchestrator``.
 
-Commands: ``run``, ``build``, ``validate``, ``plot``, ``export-ssp``, ``cache``, ``gait`` (``--help`` on each).
+Commands: ``run``, ``build``, ``validate``, ``plot``, ``export-ssp``, ``cache``, ``sweep``, ``gait``
+(``--help`` on each).
 Exit codes: 0 success; 1 a run that did not complete (an FMU failure or a
 guard), or a build that failed; 2 bad input (configuration, FMU file, step
 size, stop time, output folder), with nothing written; a run stopped by a
@@ -46,7 +47,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="ga-walker",
         description="Co-simulate the GA-embedding walking controller and the n-link plant FMUs "
                     "(or FMUs from other tools) with fmpy.",
-        epilog="Exit codes: 0 success, 1 run stopped early or build failed, 2 bad input.")
+        epilog="Exit codes: 0 success, 1 run stopped early or build failed, 2 bad input; a run stopped by a signal "
+               "128 + its number (SIGHUP 129, SIGINT 130, SIGTERM 143), by --timeout 124, its results written.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     r = sub.add_parser("run", help="co-simulate a system (default: the 4-link default scenario)",
@@ -123,6 +125,38 @@ def _parser() -> argparse.ArgumentParser:
                                    "all (FMUs are rebuilt when next needed).")
     c.add_argument("action", nargs="?", choices=["show", "clear"], default="show",
                    help="show (default) or clear")
+
+    sw = sub.add_parser("sweep", help="run many co-simulations over parameter grids and random samples (Dask)",
+                        description="Run a sweep file (TOML: a base system, grid and random axes over FMU "
+                                    "parameters such as controller.theta or plant.m[2], simulation settings and the "
+                                    "groups plant_mass_scale, perturbation_scale; see docs/sweeps.md). Every point "
+                                    "is one co-simulation through the FMUs, on a local Dask cluster of worker "
+                                    "processes (or --scheduler). Writes into --out: points.jsonl (each row as it "
+                                    "comes), sweep.parquet and sweep.csv (one row per point: the axes, status, "
+                                    "passed, message, the summary metrics, wall time), sweep.json (the settings) "
+                                    "and sweep_pass.png, sweep_metric.png (heat maps of grids), sweep_hist.png, "
+                                    "sweep_scatter.png (random axes). Exit 0 when every point ran (failed points "
+                                    "are rows), 2 for a bad sweep file, 130 when interrupted (the rows done are "
+                                    "kept: --resume runs the others).")
+    sw.add_argument("sweep", help="sweep file (.toml)")
+    sw.add_argument("--out", "-o", required=True, help="output folder")
+    sw.add_argument("--workers", "-w", type=int,
+                    help="worker processes of the local cluster (default: the machine's cores)")
+    sw.add_argument("--scheduler", metavar="ADDRESS",
+                    help="run on the existing Dask cluster at ADDRESS (tcp://host:8786) instead of a local one; "
+                         "its workers need ga-walker installed")
+    sw.add_argument("--resume", action="store_true",
+                    help="keep the rows already in --out (of the same sweep file) and run only the missing points")
+    sw.add_argument("--no-plots", action="store_true", help="write the table only")
+    sw.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary line")
+
+    en = sub.add_parser("env", help="print the LD_PRELOAD, PYTHONHOME, PYTHONPATH a native FMI host needs",
+                        description="Print the environment a native (C/C++) FMI host (fmusim, fmuCheck, OMSimulator, "
+                                    "libcosim's cosim) needs to run the pythonfmu FMUs with this Python: its shared "
+                                    "libpython to preload, its prefix, its site-packages (numpy, scipy). Copy the "
+                                    "lines into the tool's launcher. The native plant FMU needs none of it. Exit 1 if "
+                                    "this Python cannot serve a native host (no shared libpython).")
+    en.add_argument("--export", action="store_true", help="prefix each line with `export ` (for a shell script)")
 
     # `gait` is dispatched by main() before argparse (every argument, --help included, goes to the plant
     # tool); this entry only lists it in `ga-walker --help`.
@@ -346,6 +380,32 @@ def _cmd_cache(args) -> int:
     return EXIT_OK
 
 
+def _cmd_sweep(args) -> int:
+    from .sweep import SweepInterrupted, run_sweep
+    try:
+        df = run_sweep(args.sweep, args.out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
+                       progress=not args.quiet, plots=not args.no_plots)
+    except SweepInterrupted as e:
+        _err(str(e))
+        return 130
+    if not args.quiet:
+        counts = df["status"].value_counts()
+        print(f"{len(df)} points: {int(df['passed'].sum())} passed, {int(counts.get(0, 0))} completed, "
+              f"{int(counts.get(1, 0))} stopped by a guard, {int(counts.get(-1, 0))} failed; "
+              f"wrote {Path(args.out) / 'sweep.parquet'}")
+    return EXIT_OK
+
+
+def _cmd_env(args) -> int:
+    from .hostenv import HostEnvError, format_environment, host_environment
+    try:
+        print(format_environment(host_environment(), export=args.export))
+    except HostEnvError as e:
+        _err(str(e))
+        return EXIT_RUN_FAILED
+    return EXIT_OK
+
+
 def _cmd_gait(argv) -> int:
     """``ga-walker gait ARGS...``: ``python -m plant_fmu gait ARGS...`` in a subprocess (output streamed)."""
     from .builtin import _package_dir
@@ -376,8 +436,10 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_BAD_INPUT
+    if args.command == "env":
+        return _guarded(_cmd_env, args)
     handler = {"run": _cmd_run, "build": _cmd_build, "validate": _cmd_validate, "plot": _cmd_plot,
-               "export-ssp": _cmd_export_ssp, "cache": _cmd_cache}[args.command]
+               "export-ssp": _cmd_export_ssp, "cache": _cmd_cache, "sweep": _cmd_sweep}[args.command]
     return _guarded(handler, args)
 
 

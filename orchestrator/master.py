@@ -454,12 +454,16 @@ class Master:
         (raising :class:`~orchestrator.config.ConfigError`).
     """
 
-    def __init__(self, system):
+    def __init__(self, system, fmus=None):
         if not isinstance(system, ResolvedSystem):
             system = resolve_system(load_config(system))
         self.system = system
         self.config: SystemConfig = system.config
         self.live: _Live | None = None
+        #: where the FMUs come from: None loads (unpacks) them for every run and frees them at its end;
+        #: a pool (``load(component, workdir) -> _Slave``, ``release(slave)``) keeps them loaded across
+        #: runs and hands them back instantiated after fmi2Reset (:class:`orchestrator.sweep.FMUPool`)
+        self.fmus = fmus
 
     def run(self, progress=None, *, sink=None, watch=None) -> SimulationResult:
         """Run the co-simulation: load the FMUs, initialize them, step, free them.
@@ -487,7 +491,8 @@ class Master:
         sim = self.config.simulation
         try:
             for name in self.system.order:
-                slaves[name] = _Slave(self.system.components[name], workdir)
+                comp = self.system.components[name]
+                slaves[name] = _Slave(comp, workdir) if self.fmus is None else self.fmus.load(comp, workdir)
             # the read lists, in this order: connection sources, recorded variables, guards
             exchange = _Exchange(self.system, slaves)
             live.recorder = _Recorder(self.system, slaves, sim.n_steps, sim.record_every)
@@ -507,7 +512,10 @@ class Master:
                 sink.flush()
             live.phase = "freeing the FMUs"
             for s in slaves.values():
-                s.free()
+                if self.fmus is None:
+                    s.free()
+                else:
+                    self.fmus.release(s)
             shutil.rmtree(workdir, ignore_errors=True)
         return self._result(outcome)
 
@@ -651,12 +659,14 @@ class Master:
                 self._enter_and_exit_initialization(slaves[name], t0)
 
     def _instantiate(self, s: _Slave, t0: float) -> None:
-        """``fmi2Instantiate``, ``fmi2SetupExperiment(t0)`` and the configured start values."""
-        try:
-            s.fmu.instantiate(callbacks=s._callbacks, loggingOn=True)
-        except Exception as e:
-            raise FMUFailure(f"{s.name}: fmi2Instantiate failed: {e}; FMU log: {s.log_tail()}", t0) from None
-        s.instantiated = True
+        """``fmi2Instantiate`` (not for a pooled instance, reset already), ``fmi2SetupExperiment(t0)``
+        and the configured start values."""
+        if not s.instantiated:
+            try:
+                s.fmu.instantiate(callbacks=s._callbacks, loggingOn=True)
+            except Exception as e:
+                raise FMUFailure(f"{s.name}: fmi2Instantiate failed: {e}; FMU log: {s.log_tail()}", t0) from None
+            s.instantiated = True
         s.call("fmi2SetupExperiment", t0, s.fmu.setupExperiment, None, t0, None)
         for var, value in self.system.parameters[s.name]:
             s.set_value(var, value, t0)
