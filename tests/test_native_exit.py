@@ -14,6 +14,7 @@ Python: the host runs it with no preload and no Python paths.
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -64,12 +65,27 @@ def _args(h, plant_key):
             mp.guid, "100"] + [str(v) for v in vrs]
 
 
+def _env_lines():
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "env"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    return dict(shlex.split(line)[0].split("=", 1) for line in p.stdout.splitlines())
+
+
 def _python_env(**extra):
-    """What README_fmi.md says a native host needs for the pythonfmu FMUs (what `ga-walker env` prints)."""
-    libpython = os.path.join(sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY"))
-    site = [p for p in sys.path if p.endswith("site-packages")]
-    return dict(os.environ, LD_PRELOAD=libpython, PYTHONHOME=sys.base_prefix, PYTHONPATH=os.pathsep.join(site),
-                GA_WALKER_EXIT_GUARD_REPORT="1", **extra)
+    """The environment `ga-walker env` prints (what README_fmi.md tells a native host to set), as given."""
+    return dict(os.environ, **_env_lines(), GA_WALKER_EXIT_GUARD_REPORT="1", **extra)
+
+
+def test_ga_walker_env_prints_the_three_lines():
+    _needs_shared_libpython()
+    env = _env_lines()
+    assert list(env) == ["LD_PRELOAD", "PYTHONHOME", "PYTHONPATH"]
+    assert os.path.isfile(env["LD_PRELOAD"]) and "libpython3" in os.path.basename(env["LD_PRELOAD"])
+    assert os.path.isdir(os.path.join(env["PYTHONHOME"], "lib", f"python{sys.version_info[0]}.{sys.version_info[1]}"))
+    numpy_dir = os.path.dirname(os.path.dirname(os.path.realpath(__import__("numpy").__file__)))
+    assert numpy_dir in [os.path.realpath(d) for d in env["PYTHONPATH"].split(os.pathsep)]
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "env", "--export"], capture_output=True, text=True)
+    assert p.returncode == 0 and all(line.startswith("export ") for line in p.stdout.splitlines())
 
 
 def _runs(args, env, count):
