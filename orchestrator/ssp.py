@@ -18,9 +18,12 @@ neither the configuration classes, nor the check, nor the master.
 * the connections;
 * ``ssd:DefaultExperiment`` with start and stop time and the Open Simulation
   Platform annotation ``osp:FixedStepAlgorithm baseStepSize = h`` that libcosim reads;
-* an annotation of type ``org.ga-walker.orchestrator`` holding the orchestrator's
+* the system's annotations: first OMSimulator's (``org.openmodelica``: a weakly coupled system with its
+  fixed-step master ``oms:FixedStepMaster stepSize = h``; OMSimulator needs it to import the system), then
+  ours of type ``org.ga-walker.orchestrator`` holding the orchestrator's
   configuration as JSON (ordering, initialization, guards, name mappings,
-  recording), so that ``ga-walker run system.ssp`` reproduces ``run system.toml``.
+  recording), so that ``ga-walker run system.ssp`` reproduces ``run system.toml`` (OMSimulator refuses
+  top-level annotations; archives written before kept ours there and are still read);
 
 :func:`read_ssp` reads such an archive back (or any SSP 1.0 archive of FMI 2.0
 co-simulation FMUs: then components, parameter values, connections and the step come
@@ -55,6 +58,7 @@ NS = {
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
     "gaw": "https://ga-walker.invalid/ssp/orchestrator",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
 GAW_ANNOTATION = "org.ga-walker.orchestrator"
 _SSC_TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
@@ -157,15 +161,29 @@ def _ssd_xml(system, starts: dict, sources: dict) -> bytes:
     for c in system.connections:
         el(conns_el, "ssd", "Connection", startElement=c.source, startConnector=c.source_var.name,
            endElement=c.target, endConnector=c.target_var.name)
-    exp = el(root, "ssd", "DefaultExperiment", startTime=_fmt(sim.start_time), stopTime=_fmt(sim.stop_time))
-    ann = el(el(exp, "ssd", "Annotations"), "ssc", "Annotation", type="com.opensimulationplatform")
-    el(el(ann, "osp", "Algorithm"), "osp", "FixedStepAlgorithm", baseStepSize=_fmt(sim.step_size))
-    anns = el(root, "ssd", "Annotations")
-    gaw = el(anns, "ssc", "Annotation", type=GAW_ANNOTATION)
+    # the system's annotations (SSP 1.0: ssd:System/ssd:Annotations, after the connections). OMSimulator reads
+    # the first ssc:Annotation there and needs its org.openmodelica one to know the system's kind (without it:
+    # "[NewSystem] internal error"): a weakly coupled system with its fixed-step master at h. Our own annotation
+    # comes second (OMSimulator refuses any top-level element besides System, Enumerations, Units and
+    # DefaultExperiment: "wrong xml schema detected"; it ignores further annotations of a system).
+    sys_anns = el(system_el, "ssd", "Annotations")
+    oms = el(el(el(sys_anns, "ssc", "Annotation", type="org.openmodelica"), "oms", "Annotations"),
+             "oms", "SimulationInformation")
+    el(oms, "oms", "FixedStepMaster", description="oms-ma", stepSize=_fmt(sim.step_size),
+       absoluteTolerance="1e-06", relativeTolerance="1e-06")
+    gaw = el(sys_anns, "ssc", "Annotation", type=GAW_ANNOTATION)
     mapping = config_to_mapping(cfg, fmu_paths=sources)
     cfg_el = el(gaw, "gaw", "Configuration", format="1")
     cfg_el.text = json.dumps(mapping, sort_keys=True)
-    # schema order: System, ..., DefaultExperiment, Annotations
+    # the experiment: start and stop time as attributes (where libcosim and OMSimulator read them); the result
+    # file OMSimulator writes; the fixed step libcosim reads (osp:FixedStepAlgorithm)
+    exp = el(root, "ssd", "DefaultExperiment", startTime=_fmt(sim.start_time), stopTime=_fmt(sim.stop_time))
+    exp_anns = el(exp, "ssd", "Annotations")
+    el(el(el(exp_anns, "ssc", "Annotation", type="org.openmodelica"), "oms", "Annotations"), "oms",
+       "SimulationInformation", resultFile="ga_walker_system_res.mat", loggingInterval="0.0", bufferSize="10")
+    ann = el(exp_anns, "ssc", "Annotation", type="com.opensimulationplatform")
+    el(el(ann, "osp", "Algorithm"), "osp", "FixedStepAlgorithm", baseStepSize=_fmt(sim.step_size))
+    # schema order: System (Elements, Connections, Annotations), DefaultExperiment
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
@@ -348,7 +366,9 @@ def read_ssp(path) -> tuple[dict, Path]:
     except ET.ParseError as e:
         raise ConfigError(f"{str(ssd)!r} is not valid XML: {e}") from None
     ns = {k: v for k, v in NS.items()}
-    for ann in root.findall("ssd:Annotations/ssc:Annotation", ns):
+    # ours is in the system's annotations (older exports: the top-level annotations)
+    for ann in (root.findall("ssd:System/ssd:Annotations/ssc:Annotation", ns)
+                + root.findall("ssd:Annotations/ssc:Annotation", ns)):
         if ann.get("type") == GAW_ANNOTATION:
             node = ann.find("gaw:Configuration", ns)
             if node is not None and node.text:
