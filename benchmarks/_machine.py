@@ -1,9 +1,11 @@
-"""What machine a benchmark ran on (printed at the top of every benchmark's output)."""
+"""What machine a benchmark ran on (printed at the top of every benchmark's output), and its child processes."""
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
+import sys
 
 BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -34,3 +36,13 @@ def machine_info(libraries: bool = True, blas: bool = True) -> str:
     except OSError:
         pass
     return "\n".join(lines)
+
+
+def child_json(*args) -> dict:
+    """Run ``python ARGS`` in a fresh interpreter (one that has not imported the project's FMU packages) and
+    return the JSON of the last line it prints; on failure print its stderr and exit 1."""
+    proc = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        print(proc.stderr, file=sys.stderr)
+        raise SystemExit(1)
+    return json.loads(proc.stdout.strip().splitlines()[-1])

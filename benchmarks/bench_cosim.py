@@ -44,7 +44,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _machine import machine_info
+from _machine import child_json, machine_info
 
 HERE = Path(__file__).resolve().parent
 H = 1e-3
@@ -321,12 +321,7 @@ def main(argv=None):
     from _floor_fmus import build_floor_fmus
     with tempfile.TemporaryDirectory() as floor_dir:
         build_floor_fmus(4, floor_dir)
-        proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--repeat", str(R),
-                               "--fmi-worker", floor_dir], capture_output=True, text=True)
-        if proc.returncode != 0:
-            print(proc.stderr, file=sys.stderr)
-            return 1
-        fmi = json.loads(proc.stdout.strip().splitlines()[-1])
+        fmi = child_json(Path(__file__).resolve(), "--repeat", R, "--fmi-worker", floor_dir)
     med = {k: statistics.median(fmi[k]) for k in ("floor_total", "floor_loop", "cosim_total",
                                                   "cosim_loop")}
     K = fmi["steps"]

@@ -383,8 +383,9 @@ def format_summary(summary: dict) -> str:
         share = summary.get("contact_violation_share")
         rows.append((f"time in lift-off or slip (mu = {summary.get('contact_mu'):g})",
                      "n/a" if share is None else f"{100 * share:.3g} %"))
-    rows.append(("wall time, whole run [s]", _num(summary.get("wall_time"), "{:.2f}")
-                 + " (load and initialize the FMUs, step, free)"))
+    wall = summary.get("wall_time")
+    rows.append(("wall time, whole run [s]", _num(wall, "{:.2f}")
+                 + (" (load and initialize the FMUs, step, free)" if wall is not None else "")))
     if summary.get("wall_time_stepping") is not None:
         rows.append(("wall time, stepping loop [s]", _num(summary.get("wall_time_stepping"), "{:.2f}")
                      + " (the exchange at t0 to the last point)"))
