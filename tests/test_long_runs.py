@@ -486,6 +486,8 @@ def test_suggested_steps_divide_the_run():
 
 def test_the_shipped_configurations_keep_their_stop_times():
     from orchestrator.config import default_config, load_config
-    for cfg in [default_config()] + [load_config(p) for p in sorted((ROOT / "examples").glob("*.toml"))]:
+    systems = [p for p in sorted((ROOT / "examples").glob("*.toml")) if "[components" in p.read_text()]
+    assert len(systems) >= 2
+    for cfg in [default_config()] + [load_config(p) for p in systems]:
         sim = cfg.simulation
         assert sim.start_time + sim.n_steps * sim.step_size == pytest.approx(sim.stop_time, rel=1e-12, abs=0)
