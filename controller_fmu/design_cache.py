@@ -35,6 +35,7 @@ initialization designs; for measurements).
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import io
@@ -253,23 +254,23 @@ class PersistentDesignCache:
         return None
 
     def _store(self, design, key: str) -> None:
-        folder = cache_folder()
+        """Write the design's file into the cache folder (a temporary file renamed into place); a cache
+        that cannot be written is no error (the next run designs again)."""
+        folder, tmp = cache_folder(), None
         try:
             data = dumps(design, key)
             folder.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(prefix=".tmp-design-", dir=folder)
-            try:
-                with os.fdopen(fd, "wb") as f:
-                    f.write(data)
-                umask = os.umask(0)
-                os.umask(umask)
-                os.chmod(tmp, 0o666 & ~umask)      # a new file's mode (mkstemp's is 0600)
-                os.replace(tmp, folder / f"{key[:32]}.pkl")
-            except BaseException:
-                try:
-                    os.unlink(tmp)
-                except OSError:
-                    pass
-                raise
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            mask = os.umask(0o022)
+            os.umask(mask)
+            os.chmod(tmp, 0o666 & ~mask)          # a new file's mode (mkstemp's is 0600)
+            os.replace(tmp, folder / f"{key[:32]}.pkl")
+            tmp = None
         except (OSError, pickle.PicklingError, TypeError, AttributeError):
-            pass        # a cache that cannot be written: the design stands, the next run designs again
+            pass
+        finally:
+            if tmp is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)

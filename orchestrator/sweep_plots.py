@@ -65,13 +65,19 @@ def _panels(df, spec, facets):
         sel = df
         for f, v in zip(facets, combo):
             sel = sel[sel[f] == v]
-        title = ", ".join(f"{f} = {_label(v)}" for f, v in zip(facets, combo))
+        title = ", ".join(f"{_short(f)} = {_label(v)}" for f, v in zip(facets, combo))
         yield title, sel
 
 
+def _short(name: str) -> str:
+    """An axis name without its ``simulation.`` / ``controller.`` prefix (for panel titles)."""
+    return name.split(".", 1)[1] if name.startswith(("simulation.", "controller.")) else name
+
+
 def _grid_shape(n: int, facets, df) -> tuple:
+    """Rows and columns of the panels: the last facet's values across (it varies fastest)."""
     if len(facets) >= 2:
-        cols = len(dict.fromkeys(df[facets[0]]))
+        cols = len(dict.fromkeys(df[facets[-1]]))
         return math.ceil(n / cols), cols
     cols = min(n, 4)
     return math.ceil(n / cols), cols
@@ -99,7 +105,7 @@ def make_sweep_plots(df, spec, out) -> dict:
         log = len(positive) and (positive > 0).all()
         vmin, vmax = (positive.min(), positive.max()) if len(positive) else (0.0, 1.0)
         for kind in ("pass", "metric"):
-            fig, axs = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.2, 3.0 * rows + 0.6), squeeze=False,
+            fig, axs = plt.subplots(rows, cols, figsize=(3.4 * cols + 1.4, 2.6 * rows + 0.8), squeeze=False,
                                     constrained_layout=True)
             image = None
             for ax, (title, sel) in zip(axs.flat, panels):
