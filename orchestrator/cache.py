@@ -8,6 +8,10 @@ Sub-folders
     ``ssp/``
         SSP archives unpacked for ``ga-walker run FILE.ssp`` (:mod:`orchestrator.ssp`): one
         folder per archive content (the first 16 hex digits of its SHA-256).
+    ``designs/``
+        the controller FMU's designs for parameters other than its built defaults, written by the
+        FMU itself (``controller_fmu/design_cache.py``, which finds this folder by the same rule):
+        one file per design, checked against its recorded SHA-256 before use.
 
 Entries are published whole: made in a temporary folder beside them (``.tmp-*``), then renamed
 into place (``os.replace``, atomic on one file system), so that a concurrent run sees an entry
@@ -31,7 +35,8 @@ __all__ = ["cache_root", "cache_folder", "make_temp", "publish", "discard", "pru
            "clear", "SUBFOLDERS", "ENTRY_FILE"]
 
 #: the sub-folders of the cache, what each holds
-SUBFOLDERS = {"fmus": "the project's FMUs, built for N links", "ssp": "SSP archives unpacked for `run FILE.ssp`"}
+SUBFOLDERS = {"fmus": "the project's FMUs, built for N links", "ssp": "SSP archives unpacked for `run FILE.ssp`",
+              "designs": "the controller FMU's designs (controller_fmu.design_cache), one file each"}
 #: the record beside a cached FMU: its size and SHA-256
 ENTRY_FILE = "entry.json"
 _TMP = ".tmp-"

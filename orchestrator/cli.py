@@ -120,7 +120,8 @@ def _parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("cache", help="show or clear the cache (built FMUs, unpacked SSP archives)",
                        description="Show what the cache folder holds ($GA_WALKER_CACHE, default ~/.cache/ga-walker: "
-                                   "fmus/ the project's FMUs built for N links, ssp/ unpacked SSP archives), each "
+                                   "fmus/ the project's FMUs built for N links, ssp/ unpacked SSP archives, designs/ the "
+                                   "controller's designs), each "
                                    "cached FMU checked against its recorded size and SHA-256; `clear` removes it "
                                    "all (FMUs are rebuilt when next needed).")
     c.add_argument("action", nargs="?", choices=["show", "clear"], default="show",

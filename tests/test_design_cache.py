@@ -74,6 +74,11 @@ def test_a_changed_parameter_misses(cache, tmp_path):
     assert len(designs(cache)) == 2
     run(cache, tmp_path / "c", "--set", "controller.law=0", "--set", "controller.theta=21")
     assert len(designs(cache)) == 3
+    # `ga-walker cache` lists them (and `cache clear` would remove them: they are below the one cache folder)
+    shown = subprocess.run([sys.executable, "-m", "orchestrator", "cache"], capture_output=True, text=True,
+                           env=dict(os.environ, GA_WALKER_CACHE=str(cache)), timeout=900)
+    assert shown.returncode == 0 and "designs/: the controller FMU's designs" in shown.stdout
+    assert "3 entries" in shown.stdout.split("designs/:")[1].splitlines()[0]
 
 
 def _damage_and_rerun(cache, tmp_path, damage):
