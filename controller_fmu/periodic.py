@@ -1,0 +1,284 @@
+"""Is the reference step periodic through the heel strike?  The mismatch at the impact and the design
+that minimizes it.
+
+A walking gait repeats when the state just after a heel strike (relabeled: the new stance leg first)
+equals the reference's start.  For a symmetric step (the end posture, relabeled, is the start
+posture) the angles match by construction (:func:`symmetry_error`), so what is left is the joint
+*rates*: the ``n`` entries of ``qd+ - qd_ref(0)`` (:func:`impact_mismatch`), with ``qd+`` the
+plastic impact (:meth:`plant_fmu.walking.Biped.impact`) of the reference's end state.
+
+What the embedding imposes (docs/walking.md, "Periodic through the impact"):
+
+* the pseudo-passive reference (``w_r = 0``) moves the centre of mass horizontally at a constant
+  speed, so a periodic reference needs ``x_com'`` unchanged by the impact: a **vertical** heel-strike
+  impulse (``Lambda_x = 0``);
+* the angular momentum about the new stance foot is conserved through the impact, so
+  ``xi2(0) = xi2(T) - L M y_com'(T)`` (``L`` the step length): the step must gain, between start and
+  end, the momentum the impact takes away, which fixes where the centre of mass is at the start;
+* the constraint joints' rates after the impact lie on the manifold only if the constraints' start
+  slopes are ``phi_j'(h0) = qd_j+ / qd_ga+`` (:func:`consistent_start_slopes`, the hybrid-zero-dynamics
+  condition on the constraints).
+
+:func:`closest_periodic_step` searches the step's free numbers (by least squares, every trial a full
+controller design) for the smallest mismatch; :func:`mismatch_map` tabulates the mismatch over a grid.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from plant_fmu.mechanics import LinkChain
+from plant_fmu.walking import Biped, relabel
+
+from .constraints import Poly63
+from .controller import GAController
+from .reference import DesignError, StepSpec
+
+__all__ = ["ImpactMismatch", "impact_mismatch", "symmetry_error", "biped_of", "symmetric_step",
+           "consistent_start_slopes", "mismatch_map", "closest_periodic_step", "PeriodicSearch"]
+
+
+def biped_of(chain: LinkChain, m_hip: float = 0.0, slope: float = 0.0, mu: float = 0.8) -> Biped:
+    """The walking plant's model of a (symmetric) chain."""
+    p = chain.parameters()
+    return Biped(p["m"], p["l"], p["lc"], p["J"], p["g"], m_hip=m_hip, slope=slope, mu=mu)
+
+
+def symmetric_step(T: float, q1_0: float, hip_half: float, n: int = 4) -> StepSpec:
+    """The step whose end posture, relabeled, is its start posture, for constraint values that are
+    antisymmetric between the legs (``k0`` of joint ``j`` = ``-k0`` of joint ``n + 2 - j``): hip
+    ``pi - a -> pi + a`` and ``q1: q1_0 -> q1_0 - a`` (``a = hip_half``).  Then the relabeled end has
+    ``q1' = theta_n(T) + pi = q1_0`` and the swing foot is at the height of the stance foot at T."""
+    return StepSpec(T=T, q1_0=q1_0, q1_T=q1_0 - hip_half, qga_0=math.pi - hip_half,
+                    qga_T=math.pi + hip_half)
+
+
+def symmetry_error(ctrl: GAController) -> float:
+    """``max |relabel(q_ref(T)) - q_ref(0)|`` [rad] (0 for a symmetric step)."""
+    q0, _ = ctrl.reference(0.0)
+    qT, qdT = ctrl.reference(ctrl.T)
+    qr, _ = relabel(qT, qdT, ctrl.n // 2)
+    return float(np.max(np.abs(qr - q0)))
+
+
+@dataclass
+class ImpactMismatch:
+    """The reference's end state through the heel strike, against its start.
+
+    Attributes
+    ----------
+    dq, dqd : ndarray (n,)
+        ``q+ - q_ref(0)`` [rad] and ``qd+ - qd_ref(0)`` [rad/s].
+    angular_momentum : (float, float)
+        About the stance foot: after the impact (new foot) and at the reference's start [kg m^2/s].
+    com_velocity_x : (float, float)
+        Horizontal centre-of-mass velocity after the impact and at the start [m/s].
+    impulse : ndarray (2,)
+        The ground's impulse on the striking foot [N s] (world frame).
+    manifold_rate_error : ndarray (n - 2,)
+        ``qd_j+ - phi_j'(h0) qd_ga+`` of every constraint joint: how far the post-impact rates are
+        off the constraint manifold [rad/s].
+    step_length : float
+        [m].
+    """
+
+    dq: np.ndarray
+    dqd: np.ndarray
+    angular_momentum: tuple
+    com_velocity_x: tuple
+    impulse: np.ndarray
+    manifold_rate_error: np.ndarray
+    step_length: float
+    impact: object
+
+    @property
+    def rate_residual(self) -> float:
+        """``max |qd+ - qd_ref(0)|`` [rad/s]: 0 on a periodic reference."""
+        return float(np.max(np.abs(self.dqd)))
+
+
+def _com_velocity_x(chain: LinkChain, q, qd) -> float:
+    eps = 1e-6
+    cp = chain.com_positions(np.asarray(q) + eps * np.asarray(qd))
+    cm = chain.com_positions(np.asarray(q) - eps * np.asarray(qd))
+    return float(chain.m @ (cp - cm)[:, 0] / (2 * eps) / chain.total_mass)
+
+
+def impact_mismatch(ctrl: GAController, biped: Biped = None) -> ImpactMismatch:
+    """The heel strike of the reference's end state, compared with the reference's start.
+
+    Raises
+    ------
+    plant_fmu.walking.ImpactError
+        If the impact itself is invalid (the ground would pull, the foot would slip).
+    """
+    biped = biped_of(ctrl.chain) if biped is None else biped
+    q0, qd0 = ctrl.reference(0.0)
+    qT, qdT = ctrl.reference(ctrl.T)
+    imp = biped.impact(qT, qdT)
+    co = ctrl.coords
+    g = co.g
+    dphi = co.cset(float(imp.q_plus[g]))[1]
+    man = imp.qd_plus[co.r] - dphi * imp.qd_plus[g]
+    H = (biped.angular_momentum(imp.q_plus, imp.qd_plus, (0.0, 0.0)),
+         biped.angular_momentum(q0, qd0, (0.0, 0.0)))
+    vx = (_com_velocity_x(biped.chain, imp.q_plus, imp.qd_plus), _com_velocity_x(biped.chain, q0, qd0))
+    return ImpactMismatch(imp.q_plus - q0, imp.qd_plus - qd0, H, vx, np.array(imp.impulse),
+                          np.asarray(man, dtype=float), float(imp.new_stance_foot[0]), imp)
+
+
+def _design(chain, ga_joint, constraints, step, **kw) -> GAController:
+    return GAController(chain, ga_joint, constraints, step, **kw)
+
+
+def consistent_start_slopes(chain: LinkChain, ga_joint: int, constraints: Mapping[int, Poly63],
+                            step: StepSpec, biped: Biped = None, iterations: int = 40,
+                            tol: float = 1e-9, **controller_options):
+    """Start slopes ``phi_j'(h0)`` that put the post-impact rates on the constraint manifold.
+
+    The post-impact rates depend on the slopes (through the reference), so the condition
+    ``phi_j'(h0) = qd_j+ / qd_ga+`` is solved by a damped fixed-point iteration (half steps).
+
+    Returns
+    -------
+    constraints : dict joint -> Poly63 with the slopes set
+    ctrl : GAController of the last design
+    mismatch : ImpactMismatch there
+
+    Raises
+    ------
+    DesignError
+        A design along the way is infeasible, or the iteration does not settle (the message
+        gives the last change).
+    """
+    biped = biped_of(chain) if biped is None else biped
+    cons = {j: c for j, c in constraints.items()}
+    change = math.inf
+    for _ in range(iterations):
+        ctrl = _design(chain, ga_joint, cons, step, **controller_options)
+        mm = impact_mismatch(ctrl, biped)
+        co = ctrl.coords
+        w = mm.impact.qd_plus
+        if abs(w[co.g]) < 1e-9:
+            raise DesignError("the GA joint does not move just after the impact: no start slopes "
+                              "put the constraint joints on the manifold")
+        new = {}
+        change = 0.0
+        for k, j in enumerate(co.r):
+            target = float(w[j] / w[co.g])
+            c = cons[j + 1]
+            change = max(change, abs(target - c.s0))
+            new[j + 1] = replace(c, s0=0.5 * (c.s0 + target))
+        if change < tol:
+            return cons, ctrl, mm
+        cons = new
+    raise DesignError(f"the start slopes did not settle in {iterations} iterations (last change "
+                      f"{change:.3g} rad/rad)")
+
+
+def mismatch_map(chain: LinkChain, ga_joint: int, constraints: Mapping[int, Poly63],
+                 T_values: Sequence[float], q1_values: Sequence[float], hip_half_values: Sequence[float],
+                 biped: Biped = None, **controller_options) -> list:
+    """The impact mismatch over a grid of symmetric steps (:func:`symmetric_step`).
+
+    Returns a list of dicts ``{T, q1_0, hip_half, status, message, rate_residual, dqd,
+    H_plus, H_start, vx_plus, vx_start, impulse, step_length}``; an infeasible design or an invalid
+    impact is a row with ``status`` ``"design"`` / ``"impact"`` and its message, never an exception.
+    """
+    biped = biped_of(chain) if biped is None else biped
+    rows = []
+    for T in T_values:
+        for q10 in q1_values:
+            for a in hip_half_values:
+                row = dict(T=float(T), q1_0=float(q10), hip_half=float(a))
+                try:
+                    ctrl = _design(chain, ga_joint, constraints, symmetric_step(T, q10, a, chain.n),
+                                   **controller_options)
+                    mm = impact_mismatch(ctrl, biped)
+                except (ValueError, ArithmeticError) as exc:
+                    kind = "impact" if type(exc).__name__ == "ImpactError" else "design"
+                    row.update(status=kind, message=str(exc))
+                    rows.append(row)
+                    continue
+                row.update(status="ok", message="", rate_residual=mm.rate_residual,
+                           dqd=mm.dqd.tolist(), H_plus=mm.angular_momentum[0],
+                           H_start=mm.angular_momentum[1], vx_plus=mm.com_velocity_x[0],
+                           vx_start=mm.com_velocity_x[1], impulse=mm.impulse.tolist(),
+                           step_length=mm.step_length)
+                rows.append(row)
+    return rows
+
+
+@dataclass
+class PeriodicSearch:
+    """Outcome of :func:`closest_periodic_step`: the best design found and its mismatch."""
+
+    x: np.ndarray
+    names: tuple
+    residual: np.ndarray
+    step: StepSpec
+    constraints: dict
+    evaluations: int
+    message: str
+
+    @property
+    def rate_residual(self) -> float:
+        return float(np.max(np.abs(self.residual[:-1])))
+
+
+def closest_periodic_step(chain: LinkChain, x0: Mapping[str, float], bounds: Mapping[str, tuple],
+                          fixed: Mapping[str, float] = None, clearance: float = 0.005,
+                          max_evaluations: int = 400, **controller_options) -> PeriodicSearch:
+    """Least squares over the free numbers of a symmetric 4-link step for ``qd+ = qd_ref(0)``.
+
+    The numbers (names): ``T``, ``q1_0``, ``hip_half`` (the step), ``k2`` (stance knee end value;
+    the swing knee's is ``-k2``), ``b2``, ``b4`` (mid-step excursions), ``s2``, ``s4`` (start slopes),
+    ``e2``, ``e4`` (end slopes).  ``x0`` gives the free ones and their start values, ``fixed`` the
+    others (defaults: the default scenario's).  Every trial is a full :class:`GAController` design;
+    an infeasible one costs a large residual.  A swing foot lower than ``clearance`` [m] on
+    ``[0.05 T, 0.95 T]`` is penalized.  The residual is ``(qd+ - qd_ref(0), 10 x clearance
+    shortfall)``.
+    """
+    from scipy.optimize import least_squares
+
+    base = dict(T=0.5, q1_0=0.3, hip_half=0.5, k2=-0.1, b2=0.1, b4=0.2, s2=0.0, s4=0.0, e2=0.0, e4=0.0)
+    base.update(fixed or {})
+    names = tuple(x0)
+    unknown = set(names) - set(base)
+    if unknown:
+        raise ValueError(f"unknown design numbers {sorted(unknown)}; known: {sorted(base)}")
+    biped = biped_of(chain)
+    n = chain.n
+    if n != 4:
+        raise ValueError(f"closest_periodic_step is written for the 4-link knee walker, got n = {n}")
+
+    def build(x):
+        d = dict(base)
+        d.update(zip(names, (float(v) for v in x)))
+        step = symmetric_step(d["T"], d["q1_0"], d["hip_half"], n)
+        cons = {2: Poly63(d["k2"], d["b2"], s0=d["s2"], sT=d["e2"]),
+                4: Poly63(-d["k2"], d["b4"], s0=d["s4"], sT=d["e4"])}
+        return step, cons
+
+    count = [0]
+
+    def resid(x):
+        count[0] += 1
+        try:
+            step, cons = build(x)
+            ctrl = _design(chain, 3, cons, step, **controller_options)
+            mm = impact_mismatch(ctrl, biped)
+            short = max(0.0, clearance - ctrl.report().foot_clearance)
+        except (ValueError, ArithmeticError):
+            return np.full(n + 1, 3.0)
+        return np.concatenate([mm.dqd, [10.0 * short]])
+
+    lo = [bounds[k][0] for k in names]
+    hi = [bounds[k][1] for k in names]
+    sol = least_squares(resid, np.array([x0[k] for k in names], dtype=float), bounds=(lo, hi),
+                        diff_step=1e-6, xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=max_evaluations)
+    step, cons = build(sol.x)
+    return PeriodicSearch(sol.x, names, resid(sol.x), step, cons, count[0], sol.message)
