@@ -57,7 +57,7 @@ def test_run_help_names_ssp_and_every_output(capsys):
 @needs_builders
 def test_validate_fmu_prints_a_result_for_that_file(tmp_path):
     assert cli("build", "--links", "2", "--only", "plant", "--out", tmp_path).returncode == 0
-    good = tmp_path / "plant_2links.fmu"
+    good = tmp_path / "plant_2links.fmu"          # the name README_fmi's examples use (fmus/ by default)
     p = cli("validate", "--fmu", good)
     assert p.returncode == 0, p.stderr
     assert f"--fmu {good} (ga_walker_plant_2link, FMI 2.0 co-simulation): valid" in p.stdout
@@ -75,16 +75,14 @@ def test_export_ssp_takes_out_and_writes_a_normal_file_mode(tmp_path, flag):
 
 
 def test_readme_fmi_uses_the_paths_ga_walker_build_writes():
-    """``ga-walker build --links N`` writes fmus/plant_<N>links.fmu and fmus/controller_<N>links.fmu."""
+    """``ga-walker build --links N`` writes fmus/plant_<N>links.fmu and fmus/controller_<N>links.fmu
+    (``--native``: fmus/plant_native_<N>links.fmu); README_fmi's examples use those paths."""
     text = (ROOT / "README_fmi.md").read_text(encoding="utf-8")
     project_fmus = re.findall(r"[\w./-]*(?:plant|ctrl|controller)\w*\.fmu\b", text)
     built = [f for f in project_fmus if "/" in f and not f.startswith(("tests/", "other_tool"))]
     assert built, "no FMU path in README_fmi.md"
-    for f in built:
-        assert re.fullmatch(r"fmus/(plant|controller)_\d+links\.fmu", f), f
-    import orchestrator.cli as c
-    src = Path(c.__file__).read_text(encoding="utf-8")
-    assert 'out / f"{kind}_{args.links}links.fmu"' in src and 'default="fmus"' in src
+    for f in built:      # the names `ga-walker build` writes (test_validate_fmu_... builds one of them)
+        assert re.fullmatch(r"fmus/(plant|plant_native|controller)_\d+links\.fmu", f), f
 
 
 @needs_builders
