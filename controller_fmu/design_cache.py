@@ -27,8 +27,9 @@ File
     :class:`~plant_fmu.mechanics.LinkChain` caches lazily are left out (they are regenerated on
     first use). A file is used only when its header names the key asked for, its payload has the
     recorded size and SHA-256, and the unpickled object is a design of this code: the unpickler
-    resolves only numpy's, the standard library's containers and this project's classes (the
-    bundled copy's names); anything else is a corrupt file, ignored with a warning and replaced.
+    resolves only this project's classes (under the bundled copy's names) and the few numpy, scipy
+    and standard-library names a design holds, so a forged file calls no function; anything else
+    is a corrupt file, ignored with a warning and replaced.
 
 ``GA_WALKER_DESIGN_CACHE=0`` (or ``off``) turns the resources and folder look-ups off (every
 initialization designs; for measurements).
@@ -65,8 +66,16 @@ _MEMORY: "OrderedDict[str, object]" = OrderedDict()
 #: this module's package prefix: '' here, '_gaw_<hash>_' in an FMU's bundled copy
 _PREFIX = __name__[: -len("controller_fmu.design_cache")]
 _OWN = re.compile(r"^(?:_gaw_[0-9a-f]+_)?(controller_fmu|plant_fmu)(\..*)?$")
-_SAFE_MODULES = ("numpy", "scipy", "collections", "builtins")
-_NUMPY_HELPERS = ("scalar", "_frombuffer", "_reconstruct")
+#: module (or ``prefix.``) -> the names a design's pickle may hold (None: any class of it)
+_FOREIGN = {
+    "numpy": {"dtype", "ndarray"},
+    "numpy._core.multiarray": {"scalar", "_reconstruct"}, "numpy.core.multiarray": {"scalar", "_reconstruct"},
+    "numpy._core.numeric": {"_frombuffer"}, "numpy.core.numeric": {"_frombuffer"},
+    "numpy.polynomial.": None,
+    "scipy.integrate._ivp.": None,
+    "collections": {"OrderedDict"},
+    "builtins": {"set", "frozenset", "complex", "slice", "range", "bytearray"},
+}
 
 
 class CorruptDesign(ValueError):
@@ -132,20 +141,28 @@ class _Pickler(pickle.Pickler):
 
 
 class _Unpickler(pickle.Unpickler):
-    """Resolves classes of this project (under this copy's names), numpy, scipy and the standard
-    containers, and numpy's array helpers; refuses every other name (no function is called)."""
+    """Resolves this project's classes (under this copy's names) and the few names of numpy, scipy and
+    the standard library that a design holds (:data:`_FOREIGN`); refuses every other name, so that no
+    function of a forged file is called."""
 
     def find_class(self, module, name):
         own = _OWN.match(module)
         if own:
-            module = _PREFIX + own.group(1) + (own.group(2) or "")
-        elif module.split(".")[0] not in _SAFE_MODULES:
-            raise CorruptDesign(f"it names {module}.{name}, which no design contains")
-        obj = super().find_class(module, name)
-        if not (isinstance(obj, type) or obj is _rebuild
-                or (module.startswith("numpy") and name in _NUMPY_HELPERS)):
-            raise CorruptDesign(f"it names {module}.{name}, which no design contains")
-        return obj
+            obj = super().find_class(_PREFIX + own.group(1) + (own.group(2) or ""), name)
+            if isinstance(obj, type) or obj is _rebuild:
+                return obj
+        elif _foreign_ok(module, name):
+            obj = super().find_class(module, name)
+            if isinstance(obj, type) or name in _FOREIGN.get(module, ()):
+                return obj
+        raise CorruptDesign(f"it names {module}.{name}, which no design contains")
+
+
+def _foreign_ok(module: str, name: str) -> bool:
+    for prefix, names in _FOREIGN.items():
+        if module == prefix or (prefix.endswith(".") and module.startswith(prefix)):
+            return names is None or name in names
+    return False
 
 
 def dumps(design, key: str) -> bytes:

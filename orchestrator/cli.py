@@ -137,8 +137,8 @@ def _parser() -> argparse.ArgumentParser:
                                     "passed, message, the summary metrics, wall time), sweep.json (the settings) "
                                     "and sweep_pass.png, sweep_metric.png (heat maps of grids), sweep_hist.png, "
                                     "sweep_scatter.png (random axes). Exit 0 when every point ran (failed points "
-                                    "are rows), 2 for a bad sweep file, 130 when interrupted (the rows done are "
-                                    "kept: --resume runs the others).")
+                                    "are rows), 2 for a bad sweep file, 130 when interrupted (143 SIGTERM, 129 "
+                                    "SIGHUP; the rows done are kept: --resume runs the others).")
     sw.add_argument("sweep", help="sweep file (.toml)")
     sw.add_argument("--out", "-o", required=True, help="output folder")
     sw.add_argument("--workers", "-w", type=int,
@@ -388,7 +388,7 @@ def _cmd_sweep(args) -> int:
                        progress=not args.quiet, plots=not args.no_plots)
     except SweepInterrupted as e:
         _err(str(e))
-        return 130
+        return e.exit_code
     if not args.quiet:
         counts = df["status"].value_counts()
         print(f"{len(df)} points: {int(df['passed'].sum())} passed, {int(counts.get(0, 0))} completed, "

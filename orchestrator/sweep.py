@@ -94,9 +94,11 @@ _BOUND_KEYS = ("min", "max")
 class SweepInterrupted(RuntimeError):
     """A sweep stopped by Ctrl-C (or a lost scheduler): the rows done so far are written."""
 
-    def __init__(self, message: str, done: int, total: int):
+    def __init__(self, message: str, done: int, total: int, exit_code: int = 130):
         super().__init__(message)
         self.done, self.total = done, total
+        #: the shell's 128 + the signal's number (SIGINT 130, SIGTERM 143, SIGHUP 129)
+        self.exit_code = exit_code
 
 
 @dataclass
@@ -710,7 +712,7 @@ def _client(workers: int | None, scheduler: str | None):
     from distributed import Client, LocalCluster
     if scheduler:
         try:
-            return Client(scheduler, timeout="30s"), None
+            return Client(scheduler, timeout="15s"), None
         except (OSError, TimeoutError, ValueError) as e:
             raise ConfigError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there: {e}") from None
     n = workers or os.cpu_count() or 1
@@ -791,8 +793,9 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
         from .sweep_plots import make_sweep_plots
         make_sweep_plots(df, spec, out)
     if interrupted:
+        code = 143 if "SIGTERM" in interrupted else 129 if "SIGHUP" in interrupted else 130
         raise SweepInterrupted(f"{interrupted}: {len(done)} of {len(points)} points done, written to {out} "
-                               "(--resume runs the others)", len(done), len(points))
+                               "(--resume runs the others)", len(done), len(points), code)
     return df
 
 
@@ -802,6 +805,7 @@ def _run_points(plan, points, todo, done, journal, bar, workers, scheduler, pool
     client, cluster = _client(workers, scheduler)
     token = hashlib.sha256(f"{time.time()} {os.getpid()}".encode()).hexdigest()[:8]
     futures = {}
+    stopped = _stop_on_signals()
     try:
         remote_plan = client.scatter(plan, broadcast=True)
         for i in todo:
@@ -823,8 +827,9 @@ def _run_points(plan, points, todo, done, journal, bar, workers, scheduler, pool
             fut.release()
         return None
     except KeyboardInterrupt:
-        return "interrupted by the user (SIGINT)"
+        return stopped.get("why", "interrupted by the user (SIGINT)")
     finally:
+        stopped["restore"]()
         try:
             client.cancel(list(futures), force=True)
         except Exception:
@@ -832,6 +837,27 @@ def _run_points(plan, points, todo, done, journal, bar, workers, scheduler, pool
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _stop_on_signals() -> dict:
+    """SIGTERM and SIGHUP stop the sweep as Ctrl-C does (the rows kept, the workers closed); in the main
+    thread only. Returns ``{"why": ..., "restore": callable}`` (``why`` set when a signal came)."""
+    import signal
+    import threading
+    state: dict = {"restore": lambda: None}
+    if threading.current_thread() is not threading.main_thread():
+        return state
+    names = {signal.SIGTERM: "SIGTERM"}
+    if hasattr(signal, "SIGHUP"):
+        names[signal.SIGHUP] = "SIGHUP"
+
+    def handler(signum, frame):  # noqa: ARG001
+        state["why"] = f"stopped by {names[signum]}"
+        raise KeyboardInterrupt
+
+    before = {sig: signal.signal(sig, handler) for sig in names}
+    state["restore"] = lambda: [signal.signal(sig, h) for sig, h in before.items()]
+    return state
 
 
 def sweep(spec, out=None, *, workers: int | None = None, scheduler: str | None = None, resume: bool = False,

@@ -215,19 +215,20 @@ def test_a_killed_worker_loses_no_point(tmp_path):
 
 
 @pytest.mark.slow
-def test_an_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path):
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path, sig, code):
     sweep, out, proc = _start_sweep(tmp_path, points=8, stop=0.5)
     try:
         wait_for(lambda: journal_rows(out), what="the first row")
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=TIMEOUT)
     finally:
         if proc.poll() is None:
             proc.kill()
     kept = journal_rows(out)
     if proc.returncode == 0:      # the sweep was faster than the signal: nothing to resume
-        pytest.skip("the sweep ended before SIGINT reached it")
-    assert proc.returncode == 130, err
+        pytest.skip("the sweep ended before the signal reached it")
+    assert proc.returncode == code, err
     assert "--resume" in err and 1 <= len(kept) < 8
     import pandas as pd
     partial = pd.read_parquet(out / "sweep.parquet")
@@ -254,3 +255,26 @@ def test_the_same_seed_gives_the_same_table(tmp_path):
     cols = [c for c in a.columns if c not in TIMING_COLUMNS]
     assert a[cols].equals(b[cols]) and len(a) == 2
     assert (tmp_path / "a" / "sweep_hist.png").is_file() and (tmp_path / "a" / "sweep_scatter.png").is_file()
+
+
+@pytest.mark.slow
+def test_a_sweep_on_an_existing_scheduler_gives_the_local_table(tmp_path):
+    from distributed import LocalCluster
+    import pandas as pd
+    sweep = write(tmp_path / "s.toml", '[set]\n"simulation.stop_time" = 0.05\n[axes]\nperturbation_scale = [1, 3]\n')
+    local = ga_walker("sweep", sweep, "--out", tmp_path / "local", "--workers", 1, "--no-plots", "--quiet")
+    assert local.returncode == 0, local.stderr
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        remote = ga_walker("sweep", sweep, "--out", tmp_path / "remote", "--scheduler", cluster.scheduler_address,
+                           "--no-plots", "--quiet")
+    assert remote.returncode == 0, remote.stderr
+    a, b = (pd.read_parquet(tmp_path / d / "sweep.parquet") for d in ("local", "remote"))
+    cols = [c for c in a.columns if c not in TIMING_COLUMNS]
+    assert a[cols].equals(b[cols]) and len(a) == 2 and (a["status"] == 0).all()
+
+
+@pytest.mark.slow
+def test_an_unreachable_scheduler_exits_2(tmp_path):
+    sweep = write(tmp_path / "s.toml", '[set]\n"simulation.stop_time" = 0.05\n[axes]\nperturbation_scale = [1]\n')
+    proc = ga_walker("sweep", sweep, "--out", tmp_path / "out", "--scheduler", "tcp://127.0.0.1:9", "--quiet")
+    assert proc.returncode == 2 and "cannot reach a Dask scheduler" in proc.stderr, proc.stderr
