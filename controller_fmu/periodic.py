@@ -38,7 +38,8 @@ from .controller import GAController
 from .reference import DesignError, StepSpec
 
 __all__ = ["ImpactMismatch", "impact_mismatch", "symmetry_error", "biped_of", "symmetric_step",
-           "consistent_start_slopes", "mismatch_map", "closest_periodic_step", "PeriodicSearch"]
+           "consistent_start_slopes", "mismatch_map", "closest_periodic_step", "PeriodicSearch",
+           "symmetric_knee_step", "DEFAULT_NUMBERS"]
 
 
 def biped_of(chain: LinkChain, m_hip: float = 0.0, slope: float = 0.0, mu: float = 0.8) -> Biped:
@@ -212,6 +213,18 @@ def mismatch_map(chain: LinkChain, ga_joint: int, constraints: Mapping[int, Poly
     return rows
 
 
+#: the default scenario's step as the numbers of :func:`symmetric_knee_step`
+DEFAULT_NUMBERS = dict(T=0.5, q1_0=0.3, hip_half=0.5, k2=-0.1, b2=0.1, b4=0.2, s2=0.0, s4=0.0, e2=0.0,
+                       e4=0.0)
+
+
+def symmetric_knee_step(T, q1_0, hip_half, k2, b2, b4, s2=0.0, s4=0.0, e2=0.0, e4=0.0):
+    """``(StepSpec, constraints)`` of a symmetric 4-link knee-walker step: hip ``pi -+ a``, stance knee
+    ``Poly63(k2, b2, s0=s2, sT=e2)``, swing knee ``Poly63(-k2, b4, s0=s4, sT=e4)``."""
+    step = symmetric_step(T, q1_0, hip_half, 4)
+    return step, {2: Poly63(k2, b2, s0=s2, sT=e2), 4: Poly63(-k2, b4, s0=s4, sT=e4)}
+
+
 @dataclass
 class PeriodicSearch:
     """Outcome of :func:`closest_periodic_step`: the best design found and its mismatch."""
@@ -244,7 +257,7 @@ def closest_periodic_step(chain: LinkChain, x0: Mapping[str, float], bounds: Map
     """
     from scipy.optimize import least_squares
 
-    base = dict(T=0.5, q1_0=0.3, hip_half=0.5, k2=-0.1, b2=0.1, b4=0.2, s2=0.0, s4=0.0, e2=0.0, e4=0.0)
+    base = dict(DEFAULT_NUMBERS)
     base.update(fixed or {})
     names = tuple(x0)
     unknown = set(names) - set(base)
@@ -258,10 +271,7 @@ def closest_periodic_step(chain: LinkChain, x0: Mapping[str, float], bounds: Map
     def build(x):
         d = dict(base)
         d.update(zip(names, (float(v) for v in x)))
-        step = symmetric_step(d["T"], d["q1_0"], d["hip_half"], n)
-        cons = {2: Poly63(d["k2"], d["b2"], s0=d["s2"], sT=d["e2"]),
-                4: Poly63(-d["k2"], d["b4"], s0=d["s4"], sT=d["e4"])}
-        return step, cons
+        return symmetric_knee_step(**d)
 
     count = [0]
 
