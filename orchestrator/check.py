@@ -453,8 +453,9 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
         if var is None:
             problems.append(_unknown(comps[comp_name], var_name, where))
             continue
-        if var.type != "Real":
-            problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}, a guard needs a Real")
+        if var.type not in ("Real", "Integer"):
+            problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}, a guard needs a Real "
+                            f"or an Integer")
             continue
         resolved.guards.append((g, comp_name, var))
 

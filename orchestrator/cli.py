@@ -42,6 +42,33 @@ def _parse_value(text: str):
         return text
 
 
+def _add_run_options(p) -> None:
+    """The options of ``run`` (shared by ``walk``)."""
+    p.add_argument("config", nargs="?",
+                   help="system configuration (.toml or .ssp); default: the embedded default system")
+    p.add_argument("--links", "-n", type=int,
+                   help="without CONFIG: the project's scenario for N links (the controller's design for N, "
+                        "link lengths that keep the swing foot above the ground for N = 3, 5, the start "
+                        "perturbation); N = 4 is the default scenario. Prints which scenario ran")
+    p.add_argument("--out", "-o", default="results", help="output folder (default: ./results)")
+    p.add_argument("--step", type=float, help="communication step size h [s] (overrides the configuration)")
+    p.add_argument("--stop", type=float, help="stop time [s]")
+    p.add_argument("--start", type=float, help="start time [s]")
+    p.add_argument("--ordering", choices=["gauss-seidel", "jacobi"], help="signal exchange ordering")
+    p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
+                   help="set a parameter or start value, e.g. --set controller.theta=24 (repeatable)")
+    p.add_argument("--no-plots", action="store_true", help="write only results.csv and summary.json")
+    p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary table")
+    p.add_argument("--timeout", type=float, metavar="SECONDS",
+                   help="wall-clock limit of the run: past it the run stops at its next communication point "
+                        "with its results written (exit 124); an FMU that hangs inside a call is abandoned 5 s "
+                        "later, with what was recorded written")
+    p.add_argument("--no-stream", action="store_true",
+                   help="keep the results in memory and write results.csv at the end (default: written as the "
+                        "run goes, flushed every 0.5 s, so that a killed run keeps its rows)")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ga-walker",
@@ -58,29 +85,17 @@ def _parser() -> argparse.ArgumentParser:
                                    "summary.json, timing.json (wall time, real-time factor), fig3_errors.png, "
                                    "fig3_ground_force.png, fig4_stick_figures.png, step.gif (and "
                                    "fig_limit_cycle.png for a walking plant), as far as the recorded outputs allow.")
-    r.add_argument("config", nargs="?",
-                   help="system configuration (.toml or .ssp); default: the embedded default system")
-    r.add_argument("--links", "-n", type=int,
-                   help="without CONFIG: the project's scenario for N links (the controller's design for N, "
-                        "link lengths that keep the swing foot above the ground for N = 3, 5, the start "
-                        "perturbation); N = 4 is the default scenario. Prints which scenario ran")
-    r.add_argument("--out", "-o", default="results", help="output folder (default: ./results)")
-    r.add_argument("--step", type=float, help="communication step size h [s] (overrides the configuration)")
-    r.add_argument("--stop", type=float, help="stop time [s]")
-    r.add_argument("--start", type=float, help="start time [s]")
-    r.add_argument("--ordering", choices=["gauss-seidel", "jacobi"], help="signal exchange ordering")
-    r.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
-                   help="set a parameter or start value, e.g. --set controller.theta=24 (repeatable)")
-    r.add_argument("--no-plots", action="store_true", help="write only results.csv and summary.json")
-    r.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
-    r.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary table")
-    r.add_argument("--timeout", type=float, metavar="SECONDS",
-                   help="wall-clock limit of the run: past it the run stops at its next communication point "
-                        "with its results written (exit 124); an FMU that hangs inside a call is abandoned 5 s "
-                        "later, with what was recorded written")
-    r.add_argument("--no-stream", action="store_true",
-                   help="keep the results in memory and write results.csv at the end (default: written as the "
-                        "run goes, flushed every 0.5 s, so that a killed run keeps its rows)")
+    _add_run_options(r)
+
+    w = sub.add_parser("walk", help="walk K steps on flat ground (the default walker or CONFIG's)",
+                       description="Walk K heel strikes on flat ground: run with the plant in walking mode and a stop "
+                                   "after K impacts (a guard on the plant's steps output with outcome \"done\"). "
+                                   "Without CONFIG: the default system with plant.walking = true. Takes every option "
+                                   "of run; --stop is the longest the walk may take (default 3 K T). Writes what run "
+                                   "writes; summary.json has steps_taken, mean_speed, peak_torque. Exit 0 when the "
+                                   "K steps were walked, 1 when the walker fell or the time ran out first.")
+    _add_run_options(w)
+    w.add_argument("--steps", type=int, default=10, help="heel strikes to walk (default 10)")
 
     b = sub.add_parser("build", help="build the project's plant and controller FMUs for N links",
                        description="Build the project's FMUs (in a subprocess) into a folder, then validate them "
@@ -237,6 +252,8 @@ def _cmd_run(args) -> int:
         print(textwrap.fill(f"scenario (--links {n}): {links_scenario(n).describe()}", 110, subsequent_indent="  "))
     cfg = cfg.with_overrides(step_size=args.step, stop_time=args.stop, start_time=args.start,
                              ordering=args.ordering, parameters=overrides or None)
+    if getattr(args, "steps", None) is not None:           # ga-walker walk
+        cfg = _walking(cfg, args.steps, explicit_stop=args.stop is not None)
     out = check_output_dir(args.out)
     system = resolve_system(cfg)
     for w in system.warnings:
@@ -267,6 +284,33 @@ def _cmd_run(args) -> int:
         stopped_by = result.info.get("stopped_by")
         return exit_code(stopped_by) if stopped_by else EXIT_RUN_FAILED
     return EXIT_OK
+
+
+def _walking(cfg, steps: int, explicit_stop: bool):
+    """The configuration of ``ga-walker walk``: the plant in walking mode, a guard that ends the run
+    (outcome ``done``) once the plant's ``steps`` output reaches ``steps``, and (unless ``--stop`` was
+    given) a stop time of 3 x steps x the controller's step duration T, on the step grid."""
+    from .config import ConfigError, GuardSpec
+    if isinstance(steps, bool) or steps < 1:
+        raise ConfigError([f"--steps must be an integer >= 1, got {steps}"])
+    plants = [cfg.initialization.plant] if cfg.initialization.plant else cfg.by_role("plant")
+    if not plants:
+        raise ConfigError(["walk needs a plant (initialization.plant or a component with role plant)"])
+    plant = plants[0]
+    comp = cfg.components[plant]
+    if comp.builtin == "plant" and not comp.parameters.get("walking", False):
+        cfg = cfg.with_overrides(parameters={f"{plant}.walking": True})
+    cfg.guards.append(GuardSpec(variable=f"{plant}.steps", max=steps - 0.5, outcome="done",
+                                description=f"{steps} heel strikes walked"))
+    if not explicit_stop:
+        sim = cfg.simulation
+        T = 0.5
+        for c in cfg.components.values():
+            if c.role == "controller" or c.builtin == "controller":
+                T = float(c.parameters.get("T", T))
+        k = math.ceil(3.0 * steps * T / sim.step_size - 1e-9)
+        cfg = cfg.with_overrides(stop_time=sim.start_time + k * sim.step_size)
+    return cfg
 
 
 def _cmd_build(args) -> int:
@@ -439,7 +483,7 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     if args.command == "env":
         return _guarded(_cmd_env, args)
-    handler = {"run": _cmd_run, "build": _cmd_build, "validate": _cmd_validate, "plot": _cmd_plot,
+    handler = {"run": _cmd_run, "walk": _cmd_run, "build": _cmd_build, "validate": _cmd_validate, "plot": _cmd_plot,
                "export-ssp": _cmd_export_ssp, "cache": _cmd_cache, "sweep": _cmd_sweep}[args.command]
     return _guarded(handler, args)
 

@@ -107,12 +107,17 @@ class ConnectionSpec:
 
 @dataclass
 class GuardSpec:
-    """Stop the run when ``variable`` (``component.name``) leaves [min, max]."""
+    """Stop the run when ``variable`` (``component.name``) leaves [min, max].
+
+    ``outcome``: ``"stop"`` (default: the run stops with status 1, a guard event) or ``"done"``
+    (the run has reached its goal: status 0, e.g. ``plant.steps`` past K heel strikes for
+    ``ga-walker walk``)."""
 
     variable: str
     min: float | None = None
     max: float | None = None
     description: str = ""
+    outcome: str = "stop"
 
 
 @dataclass
@@ -289,7 +294,8 @@ _TOP_KEYS = ("format", "simulation", "components", "connections", "initializatio
 _SIM_KEYS = ("start_time", "stop_time", "step_size", "ordering", "order", "record_every")
 _COMP_KEYS = ("fmu", "builtin", "links", "role", "parameters", "names")
 _INIT_KEYS = ("reference", "plant", "perturbation")
-_GUARD_KEYS = ("variable", "min", "max", "description")
+_GUARD_KEYS = ("variable", "min", "max", "description", "outcome")
+_GUARD_OUTCOMES = ("stop", "done")
 
 
 def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str = "<mapping>") -> SystemConfig:
@@ -455,6 +461,12 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
             continue
         _check_keys(gt, _GUARD_KEYS, where, problems)
         g = GuardSpec(variable=str(gt["variable"]), description=str(gt.get("description", "")))
+        outcome = gt.get("outcome", "stop")
+        if outcome not in _GUARD_OUTCOMES:
+            problems.append(f"{where}.outcome = {outcome!r} must be one of {', '.join(map(repr, _GUARD_OUTCOMES))} "
+                            f"(stop: the run stops as a guard event; done: the run has reached its goal)")
+        else:
+            g.outcome = outcome
         for key in ("min", "max"):
             if key in gt:
                 setattr(g, key, _number(gt[key], f"{where}.{key}", problems))

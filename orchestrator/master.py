@@ -401,15 +401,19 @@ class _Guards:
     def __init__(self, system: ResolvedSystem, slaves: dict):
         self.plan = [(g, slaves[comp], slaves[comp].add_read(var), var) for g, comp, var in system.guards]
 
-    def check(self, t: float) -> str | None:
-        """The message of the first guard violated at ``t``, or None."""
+    def check(self, t: float) -> tuple[str, str] | None:
+        """``(outcome, message)`` of the first guard violated at ``t``, or None; ``outcome`` is the
+        guard's: ``"stop"`` (a guard event) or ``"done"`` (the run reached its goal)."""
         for g, s, (typ, idx), var in self.plan:
             x = s.values[typ][idx]
             low, high = g.min is not None and x < g.min, g.max is not None and x > g.max
             if low or high:
+                if g.outcome == "done":
+                    return "done", f"{g.description or f'{s.name}.{var.name} = {x:.6g}'} at t = {t:.6g} s"
                 bound = f">= {g.min:g}" if low else f"<= {g.max:g}"
                 label = f"{g.description} " if g.description else ""
-                return f"guard {label}({s.name}.{var.name} {bound}) violated at t = {t:.6g} s: {var.name} = {x:.6g}"
+                return "stop", (f"guard {label}({s.name}.{var.name} {bound}) violated at t = {t:.6g} s: "
+                                f"{var.name} = {x:.6g}")
         return None
 
 
@@ -588,7 +592,8 @@ class Master:
                 if fired is not None or k % every == 0 or k == K:
                     rec.record(t)
                 if fired is not None:
-                    return _Outcome(1, fired, t)
+                    outcome, why = fired
+                    return _Outcome(0, why) if outcome == "done" else _Outcome(1, why, t)
                 if progress is not None and (k % 50 == 0 or k == K):
                     progress(k, K)
                 if k == K:

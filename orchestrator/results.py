@@ -242,7 +242,9 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         step, free), ``wall_time_stepping`` (the stepping loop alone), ``real_time_factor``
         (simulated time / ``wall_time``), ``status``, ``message``; with the plant's ``grf_y`` and
         ``friction_ratio`` recorded, the stance foot's contact figures of :func:`contact_metrics`
-        (``min_grf_y``, ``max_friction_ratio``, ``contact_violation_share``, ``contact_mu``).
+        (``min_grf_y``, ``max_friction_ratio``, ``contact_violation_share``, ``contact_mu``);
+        for a walking plant ``steps``, ``scuffs``, ``distance`` [m], ``speed`` [m/s] and, as
+        ``ga-walker walk`` names them, ``steps_taken``, ``mean_speed``, ``peak_torque`` [N m].
     """
     t = result.time
     v = result.values
@@ -286,6 +288,12 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         out["distance"] = float(np.hypot(sx[-1] - sx[0], sy[-1] - sy[0]))
         span_t = float(t[-1] - t[0])
         out["speed"] = out["distance"] / span_t if span_t > 0 else None
+        # the keys of ga-walker walk: heel strikes, mean speed [m/s], the largest |tau| [N m]
+        out["steps_taken"] = out["steps"]
+        out["mean_speed"] = out["speed"]
+        taus = [np.asarray(v[k], dtype=float) for k in v if k.split(".")[-1].startswith("tau[")]
+        taus = [a[np.isfinite(a)] for a in taus]
+        out["peak_torque"] = float(max(np.max(np.abs(a)) for a in taus if a.size)) if any(a.size for a in taus) else None
     out.update(contact_metrics(result))
     for key in TIMING_KEYS:
         out[key] = result.info.get(key)

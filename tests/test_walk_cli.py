@@ -1,0 +1,53 @@
+"""ga-walker walk: run with a walking plant and a stop after K heel strikes (a guard with outcome "done")."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _walk(*args, timeout=900):
+    return subprocess.run([sys.executable, "-m", "orchestrator", "walk", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_walk_stops_after_k_heel_strikes(tmp_path):
+    """The passive compass gait walks; walk ends the run right after the third heel strike, exit 0."""
+    out = tmp_path / "w"
+    p = _walk(str(EXAMPLES / "passive_compass_gait.toml"), "--steps", "3", "--out", str(out), "--no-gif", "-q")
+    assert p.returncode == 0, p.stderr
+    d = json.loads((out / "summary.json").read_text())
+    s = d["summary"]
+    assert d["status"] == 0 and d["message"].startswith("3 heel strikes walked at t = ")
+    assert s["steps_taken"] == 3 and s["steps"] == 3
+    # three periods of the limit cycle (0.7345 s each), stopped at the first point after the third strike
+    assert 3 * 0.7345 <= s["t_final"] < 3 * 0.7345 + 0.011
+    assert s["mean_speed"] == pytest.approx(0.73, abs=0.01)
+    rows = (out / "results.csv").read_text().splitlines()
+    assert rows[0].split(",").count('"steps"') == 1 and rows[-1].split(",")[0] == str(s["t_final"])
+
+
+@pytest.mark.slow
+def test_walk_reports_a_fall_with_exit_1_and_keeps_the_results(tmp_path):
+    """The default walker lands once and falls in its second step (docs/walking.md): exit 1, the
+    results up to the fall written, the summary's steps_taken = 1."""
+    out = tmp_path / "d"
+    p = _walk("--steps", "3", "--out", str(out), "--no-plots", "-q")
+    assert p.returncode == 1
+    assert "the walker fell" in p.stderr
+    s = json.loads((out / "summary.json").read_text())["summary"]
+    assert s["steps_taken"] == 1 and s["peak_torque"] > 150
+
+
+def test_walk_bad_input_exit_2(tmp_path):
+    p = _walk("--steps", "0", "--out", str(tmp_path / "x"), "-q")
+    assert p.returncode == 2 and "--steps must be an integer >= 1, got 0" in p.stderr
+    cfg = tmp_path / "bad.toml"
+    text = (EXAMPLES / "passive_compass_gait.toml").read_text()
+    cfg.write_text(text + '\n[[guards]]\nvariable = "plant.steps"\nmax = 2\noutcome = "finish"\n')
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "run", str(cfg), "--out", str(tmp_path / "y"), "-q"],
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "guards[0].outcome = 'finish' must be one of 'stop', 'done'" in p.stderr
