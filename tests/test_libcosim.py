@@ -253,7 +253,7 @@ GUARD_RUN = textwrap.dedent("""
     from orchestrator import simulate
     from orchestrator.libcosim_run import run_libcosim
     out = {}
-    par = {"controller.kp": 1e12, "controller.law": 0}   # the paper's law with an absurd knee gain
+    par = {"controller.theta": 60, "controller.law": 0}   # the paper's law, too stiff for the one-step delay: the hip falls in 3 ms
     for name, fn in (("ours", lambda: simulate(ordering="jacobi", parameters=par, plots=False)),
                      ("cosim", lambda: run_libcosim(None, parameters=par, echo_log=False))):
         r = fn()
