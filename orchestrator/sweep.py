@@ -593,8 +593,10 @@ def result_row(result) -> dict:
     from .results import summarize
     summary = summarize(result)
     row = {"status": int(result.status), "message": str(result.message)}
-    taus = [np.max(np.abs(v)) for k, v in result.values.items() if k.startswith("tau[") and len(v)]
-    summary["peak_torque"] = float(max(taus)) if taus else None
+    if summary.get("peak_torque") is None:       # (summarize gives it for a walking plant)
+        taus = [np.asarray(v, dtype=float) for k, v in result.values.items() if k.startswith("tau[")]
+        taus = [np.max(np.abs(a[np.isfinite(a)])) for a in taus if np.isfinite(a).any()]
+        summary["peak_torque"] = float(max(taus)) if taus else None
     for key in METRICS:
         row[key] = _jsonable(summary.get(key))
     return row
