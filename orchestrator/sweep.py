@@ -629,7 +629,10 @@ def run_point(plan: _Plan, index: int, values: Mapping, pool: str | None = "rese
 # -- the client: the cluster, the journal, the table ---------------------------------------------
 
 def _settings_hash(settings: dict) -> str:
-    return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    """The hash of what makes the points and their rows: the base, seed, samples, [set] and the axes (not
+    the file's path, [pass] or [plots]: a changed criterion is recomputed on resume)."""
+    keep = {k: settings.get(k) for k in ("format", "base", "seed", "samples", "set", "axes")}
+    return hashlib.sha256(json.dumps(keep, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def read_journal(path: Path) -> dict:
