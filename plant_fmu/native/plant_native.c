@@ -1023,87 +1023,60 @@ static int refuse_fixed(Plant *p, const char *name) {
     return 1;
 }
 
-FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+/* Get (set = 0) or set (set = 1) nvr variables of one type (0 Real, 1 Integer, 2 Boolean): Real values in r,
+   Integer and Boolean ones in iv (both int: fmi2TypesPlatform.h); a set never writes to r or iv */
+static fmi2Status access_vars(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, int type, int set,
+                              double *r, int *iv) {
     Plant *p = PLANT(c);
     if (!p) return fmi2Error;
+    State *s = &p->st;
     for (size_t k = 0; k < nvr; k++) {
-        const VarDef *v = lookup(p, vr[k], 0);
+        const VarDef *v = lookup(p, vr[k], type);
         if (!v) return fmi2Error;
-        if (v->kind == K_OUT) { ensure_model(p); value[k] = p->st.flat[v->index]; }
-        else if (v->kind == K_TAU) value[k] = p->st.tau[v->index];
-        else value[k] = p->st.par[v->index];
-    }
-    return fmi2OK;
-}
-
-FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    Plant *p = PLANT(c);
-    if (!p) return fmi2Error;
-    for (size_t k = 0; k < nvr; k++) {
-        const VarDef *v = lookup(p, vr[k], 0);
-        if (!v) return fmi2Error;
-        if (v->kind == K_TAU) p->st.tau[v->index] = value[k];
-        else if (v->kind == K_PAR) {
-            if (refuse_fixed(p, v->name)) return fmi2Error;
-            p->st.par[v->index] = value[k];
-            p->st.model = 0;
-        } else {
+        if (!set) {
+            switch (v->kind) {
+            case K_OUT: ensure_model(p); r[k] = s->flat[v->index]; break;
+            case K_TAU: r[k] = s->tau[v->index]; break;
+            case K_PAR: r[k] = s->par[v->index]; break;
+            case K_WALKING: iv[k] = s->walking ? fmi2True : fmi2False; break;
+            case K_CONTACT: iv[k] = s->contact_check; break;
+            default: ensure_model(p); iv[k] = v->index == 0 ? s->steps : s->scuffs;
+            }
+            continue;
+        }
+        if (v->kind == K_TAU) { s->tau[v->index] = r[k]; continue; }
+        if (v->kind == K_OUT || v->kind == K_COUNT) {
             char msg[200];
             snprintf(msg, sizeof msg, "%s is an output: it cannot be set", v->name);
             error(p, msg);
             return fmi2Error;
         }
+        if (refuse_fixed(p, v->name)) return fmi2Error;
+        if (v->kind == K_PAR) s->par[v->index] = r[k];
+        else if (v->kind == K_WALKING) s->walking = iv[k] ? 1 : 0;
+        else s->contact_check = iv[k];
+        s->model = 0;                                      /* rebuilt from the parameters on demand */
     }
     return fmi2OK;
 }
 
+FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    return access_vars(c, vr, nvr, 0, 0, value, NULL);
+}
+FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+    return access_vars(c, vr, nvr, 0, 1, (double *)value, NULL);
+}
 FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
-    Plant *p = PLANT(c);
-    if (!p) return fmi2Error;
-    for (size_t k = 0; k < nvr; k++) {
-        const VarDef *v = lookup(p, vr[k], 1);
-        if (!v) return fmi2Error;
-        if (v->kind == K_CONTACT) value[k] = p->st.contact_check;
-        else { ensure_model(p); value[k] = v->index == 0 ? p->st.steps : p->st.scuffs; }
-    }
-    return fmi2OK;
+    return access_vars(c, vr, nvr, 1, 0, NULL, value);
 }
-
 FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
-    Plant *p = PLANT(c);
-    if (!p) return fmi2Error;
-    for (size_t k = 0; k < nvr; k++) {
-        const VarDef *v = lookup(p, vr[k], 1);
-        if (!v) return fmi2Error;
-        if (v->kind != K_CONTACT) { error(p, "steps and scuffs are outputs: they cannot be set"); return fmi2Error; }
-        if (refuse_fixed(p, v->name)) return fmi2Error;
-        p->st.contact_check = value[k];
-        p->st.model = 0;
-    }
-    return fmi2OK;
+    return access_vars(c, vr, nvr, 1, 1, NULL, (int *)value);
 }
-
 FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
-    Plant *p = PLANT(c);
-    if (!p) return fmi2Error;
-    for (size_t k = 0; k < nvr; k++) {
-        if (!lookup(p, vr[k], 2)) return fmi2Error;
-        value[k] = p->st.walking ? fmi2True : fmi2False;
-    }
-    return fmi2OK;
+    return access_vars(c, vr, nvr, 2, 0, NULL, value);
 }
-
 FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
-    Plant *p = PLANT(c);
-    if (!p) return fmi2Error;
-    for (size_t k = 0; k < nvr; k++) {
-        const VarDef *v = lookup(p, vr[k], 2);
-        if (!v) return fmi2Error;
-        if (refuse_fixed(p, v->name)) return fmi2Error;
-        p->st.walking = value[k] ? 1 : 0;
-        p->st.model = 0;
-    }
-    return fmi2OK;
+    return access_vars(c, vr, nvr, 2, 1, NULL, (int *)value);
 }
 
 FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
