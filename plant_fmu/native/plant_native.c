@@ -441,36 +441,51 @@ static double error_norm(double acc) {
     return isfinite(e) ? e : INFINITY;
 }
 
+/* One trial substep of the loops of integrate.step and walk_step, from tt toward h: counted, the last one clipped
+   to end at h, taken, its error measured. 1: within the tolerance (xi, k7, *enorm set); 0: rejected, *dt shrunk
+   (try again); -1: failed (err says why) */
+static int trial_substep(const State *s, const double *x, const double *k1, const double *u, double tt, double h,
+                         double *dt, int *last, int *count, double *xi, double *k7, double *enorm, char *err,
+                         size_t size) {
+    double acc;
+    if (++*count > MAX_SUBSTEPS) { snprintf(err, size, "more than %d substeps in one step", MAX_SUBSTEPS); return -1; }
+    *last = tt + *dt >= h * (1 - 1e-12);
+    if (*last) *dt = h - tt;
+    if (gen_dp5(&s->ch, x, k1, u, *dt, s->tol, xi, k7, &acc)) {
+        snprintf(err, size, "the integration failed: mass matrix not positive definite");
+        return -1;
+    }
+    *enorm = error_norm(acc);
+    if (*enorm <= 1.0) return 1;
+    if (shrink_substep(dt, *enorm)) {
+        snprintf(err, size, "substep fell below %s s (state diverging?)", R(MIN_SUBSTEP));
+        return -1;
+    }
+    return 0;
+}
+
 /* integrate.step: x (2n) advanced by h with u held; 0 ok, else err says why */
 static int integrate_pinned(State *s, double *x, const double *u, double h, char *err, size_t size) {
-    double max_substep = s->max_substep, tol = s->tol;
-    double k1[2 * NL], xi[2 * NL], k7[2 * NL], acc;
-    double t = 0.0, dt = max_substep < h ? max_substep : h;
-    int count = 0;
+    double k1[2 * NL], xi[2 * NL], k7[2 * NL], enorm;
+    double t = 0.0, dt = s->max_substep < h ? s->max_substep : h;
+    int count = 0, last;
     if (!finite_all(x, 2 * NL)) { snprintf(err, size, "the state is not finite at the start of the step"); return -1; }
     if (!finite_all(u, NL)) { snprintf(err, size, "the torque is not finite"); return -1; }
-    if (gen_f(&s->ch, x, u, k1)) goto notpd;
+    if (gen_f(&s->ch, x, u, k1)) {
+        snprintf(err, size, "the integration failed: mass matrix not positive definite");
+        return -1;
+    }
     while (t < h) {
-        if (++count > MAX_SUBSTEPS) { snprintf(err, size, "more than %d substeps in one step", MAX_SUBSTEPS); return -1; }
-        int last = t + dt >= h * (1 - 1e-12);
-        if (last) dt = h - t;
-        if (gen_dp5(&s->ch, x, k1, u, dt, tol, xi, k7, &acc)) goto notpd;
-        double enorm = error_norm(acc);
-        if (enorm <= 1.0) {
-            t = last ? h : t + dt;
-            memcpy(x, xi, sizeof xi);
-            memcpy(k1, k7, sizeof k7);
-            if (!last) dt = grow_substep(dt, enorm, max_substep);
-        } else if (shrink_substep(&dt, enorm)) {
-            snprintf(err, size, "substep fell below %s s (state diverging?)", R(MIN_SUBSTEP));
-            return -1;
-        }
+        int rc = trial_substep(s, x, k1, u, t, h, &dt, &last, &count, xi, k7, &enorm, err, size);
+        if (rc < 0) return -1;
+        if (rc == 0) continue;
+        t = last ? h : t + dt;
+        memcpy(x, xi, sizeof xi);
+        memcpy(k1, k7, sizeof k7);
+        if (!last) dt = grow_substep(dt, enorm, s->max_substep);
     }
     if (!finite_all(x, 2 * NL)) { snprintf(err, size, "the state became non-finite during the step"); return -1; }
     return 0;
-notpd:
-    snprintf(err, size, "the integration failed: mass matrix not positive definite");
-    return -1;
 }
 
 /* ---- walking: geometry (Biped.foot, heel_strike_guard, joint_heights) */
@@ -697,26 +712,17 @@ static int impact(State *s, const double *q, const double *qd, Impact *r, char *
 static int integrate_walking(Plant *pl, State *s, double *x, const double *u, double t, double h, double *impulse,
                              char *err, size_t size) {
     double max_substep = s->max_substep, tol = s->tol;
-    double k1[2 * NL], xi[2 * NL], k7[2 * NL], acc;
+    double k1[2 * NL], xi[2 * NL], k7[2 * NL], enorm;
     double min_step = MIN_STEP_FRACTION * s->leg_length;
     double tt = 0.0, dt = max_substep < h ? max_substep : h, d_prev;
-    int count = 0, below;
+    int count = 0, below, last;
     if (gen_f(&s->ch, x, u, k1)) goto notpd;
     guard(s, x, x + NL, &d_prev, NULL, NULL);
     below = d_prev < 0.0;
     while (tt < h) {
-        if (++count > MAX_SUBSTEPS) { snprintf(err, size, "more than %d substeps in one step", MAX_SUBSTEPS); return -1; }
-        int last = tt + dt >= h * (1 - 1e-12);
-        if (last) dt = h - tt;
-        if (gen_dp5(&s->ch, x, k1, u, dt, tol, xi, k7, &acc)) goto notpd;
-        double enorm = error_norm(acc);
-        if (enorm > 1.0) {
-            if (shrink_substep(&dt, enorm)) {
-                snprintf(err, size, "substep fell below %s s (state diverging?)", R(MIN_SUBSTEP));
-                return -1;
-            }
-            continue;
-        }
+        int rc = trial_substep(s, x, k1, u, tt, h, &dt, &last, &count, xi, k7, &enorm, err, size);
+        if (rc < 0) return -1;
+        if (rc == 0) continue;
         if (!finite_all(xi, 2 * NL)) { snprintf(err, size, "the state became non-finite during the step"); return -1; }
         double d1, dd1, s1, hts[NL];
         guard(s, xi, xi + NL, &d1, &dd1, &s1);
