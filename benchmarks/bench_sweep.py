@@ -8,12 +8,12 @@ Prints, from one run on one machine:
    the start perturbation, so the controller's design is the same), the FMUs kept loaded and reset
    between points (``fmi2Reset``), freed and re-instantiated (the library kept loaded), or loaded
    and unpacked anew for every point (what ``ga-walker run`` does, without its process start-up);
-   the first point of each (loading, imports) is left out; then the two calls alone, per FMU
+   interleaved point by point, the first point (loading, imports) left out; then the two calls alone, per FMU
    (fmi2Reset against fmi2FreeInstance + fmi2Instantiate, each followed by the initialization);
-2. the scaling from 1 to 2 workers: a local Dask cluster (worker processes) runs ``N`` points after
+2. the scaling from 1 to 2 workers: a local Dask cluster (worker processes) runs ``4 N`` points after
    one warm-up point per worker; points per second of the whole batch;
-3. the controller FMU's initialization (``fmi2Instantiate`` to ``fmi2ExitInitializationMode``, the
-   design included) on a design cache hit (the FMU's resources, the cache folder, memory after
+3. the controller FMU's initialization (``fmi2SetupExperiment`` to ``fmi2ExitInitializationMode``, the
+   design included; ``fmi2Instantiate``, with the FMU's imports, apart) on a design cache hit (the FMU's resources, the cache folder, memory after
    ``fmi2Reset``) and on a miss (``GA_WALKER_DESIGN_CACHE=0``), through fmpy in a fresh interpreter;
 4. the whole default run against the FMI floor's whole run (``bench_cosim.py``'s "2/1 whole run",
    its child process, median of ``R``).
@@ -46,20 +46,23 @@ def _sweep_file(folder: Path, points: int) -> Path:
 
 # ---------------------------------------------------------------------------- part 1 (child)
 def _pool_worker(sweep: str, points: int) -> dict:
+    """The three ways to get the FMUs, interleaved point by point (the machine's load hits them alike)."""
     assert "plant_fmu" not in sys.modules and "controller_fmu" not in sys.modules
-    from orchestrator.sweep import check_sweep, load_sweep, run_point, sweep_points
+    from orchestrator.sweep import FMUPool, check_sweep, load_sweep, run_point, sweep_points
     spec = load_sweep(sweep)
     plan = check_sweep(spec)
     values = sweep_points(spec)
-    out = {}
-    for mode in ("reset", "reinstantiate", None):
-        run_point(plan, 0, values[0], mode)                 # loads the FMUs (and imports) once
-        t0 = time.perf_counter()
-        rows = [run_point(plan, i, values[i], mode) for i in range(1, points)]
-        elapsed = time.perf_counter() - t0
-        assert all(r["status"] == 0 for r in rows), [r["message"] for r in rows]
-        out[str(mode)] = {"points_per_s": (points - 1) / elapsed, "per_point_s": elapsed / (points - 1)}
-    return out
+    modes = {"reset": FMUPool("reset"), "reinstantiate": FMUPool("reinstantiate"), "None": None}
+    spent = dict.fromkeys(modes, 0.0)
+    for i in range(points):
+        order = list(modes)[i % 3:] + list(modes)[:i % 3]
+        for mode in order:
+            t0 = time.perf_counter()
+            row = run_point(plan, i, values[i], modes[mode])
+            if i:                                    # the first point loads the FMUs (and imports)
+                spent[mode] += time.perf_counter() - t0
+            assert row["status"] == 0, row["message"]
+    return {mode: {"points_per_s": (points - 1) / t, "per_point_s": t / (points - 1)} for mode, t in spent.items()}
 
 
 _RESET_CHILD = r'''
@@ -119,7 +122,8 @@ def _scaling(sweep: Path, points: int) -> dict:
                                   allow_other_workers=False) for w in workers]
             wait(warm)
             t0 = time.perf_counter()
-            futs = [client.submit(run_point, remote, i, values[i], "reset", pure=False) for i in range(points)]
+            futs = [client.submit(run_point, remote, i % len(values), values[i % len(values)], "reset", pure=False)
+                    for i in range(points)]
             rows = client.gather(futs)
             elapsed = time.perf_counter() - t0
             assert all(r["status"] == 0 for r in rows)
@@ -223,8 +227,8 @@ def main(argv=None) -> int:
         for name, (reset, again) in _reset_costs(15).items():
             print(f"   {name:30s} fmi2Reset + initialization {reset * 1e3:6.2f} ms, fmi2FreeInstance + "
                   f"fmi2Instantiate + initialization {again * 1e3:6.2f} ms (median of 15)")
-        scaling = _scaling(sweep, args.points)
-        print(f"\n2. local Dask cluster, {args.points} points after one warm-up point per worker:")
+        scaling = _scaling(sweep, 4 * args.points)
+        print(f"\n2. local Dask cluster, {4 * args.points} points after one warm-up point per worker:")
         print(f"   1 worker  {scaling[1]:6.2f} points/s")
         print(f"   2 workers {scaling[2]:6.2f} points/s   scaling 1 -> 2 workers: {scaling[2] / scaling[1]:.2f}x "
               "(>= 1.7 expected on 2 idle cores)")

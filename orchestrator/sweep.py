@@ -602,10 +602,11 @@ def result_row(result) -> dict:
     return row
 
 
-def run_point(plan: _Plan, index: int, values: Mapping, pool: str | None = "reset") -> dict:
+def run_point(plan: _Plan, index: int, values: Mapping, pool: "str | FMUPool | None" = "reset") -> dict:
     """Run one point (in a worker); never raises: a failure is the row's status -1 and message.
 
-    ``pool``: the :class:`FMUPool` mode of this process, or None to load the FMUs for this run alone.
+    ``pool``: the :class:`FMUPool` mode of this process's pool (or a pool), or None to load the FMUs
+    for this run alone.
     """
     from .check import resolve_system
     from .master import Master
@@ -613,7 +614,8 @@ def run_point(plan: _Plan, index: int, values: Mapping, pool: str | None = "rese
     row: dict = {"point": int(index), **{k: _jsonable(v) for k, v in values.items()}}
     try:
         system = resolve_system(point_config(plan, values))
-        result = Master(system, fmus=_pool(pool) if pool else None).run()
+        fmus = pool if isinstance(pool, FMUPool) else _pool(pool) if pool else None
+        result = Master(system, fmus=fmus).run()
         row.update(result_row(result))
     except ConfigError as e:
         row.update(status=-1, message=f"configuration: {'; '.join(e.problems)}")
