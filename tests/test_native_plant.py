@@ -86,6 +86,8 @@ def test_validation_is_clean_and_the_binary_needs_no_python(fmus, tmp_path):
               "fmi2TypesPlatform.h", "fmi2_LICENSE.txt"):
         assert f"sources/{f}" in names, f
     so = str(tmp_path / "binaries" / "linux64" / "PlantNative.so")
+    if not (shutil.which("readelf") and shutil.which("nm")):
+        pytest.skip("binutils (readelf, nm) not installed")
     needed = subprocess.run(["readelf", "-d", so], capture_output=True, text=True).stdout
     assert "python" not in needed.lower() and "libm.so" in needed
     undefined = subprocess.run(["nm", "-D", "--undefined-only", so], capture_output=True, text=True).stdout.split()
