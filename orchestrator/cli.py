@@ -165,6 +165,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="keep the rows already in --out (of the same sweep file) and run only the missing points")
     sw.add_argument("--no-plots", action="store_true", help="write the table only")
     sw.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary line")
+    sw.add_argument("--point-timeout", type=float, metavar="SECONDS",
+                    help="wall-clock limit of one point: past it the point is a row with status -2 (timeout), its "
+                         "worker is restarted and the sweep goes on (points then run one per worker at a time)")
 
     en = sub.add_parser("env", help="print the LD_PRELOAD, PYTHONHOME, PYTHONPATH a native FMI host needs",
                         description="Print the environment a native (C/C++) FMI host (fmusim, fmuCheck, OMSimulator, "
@@ -429,14 +432,15 @@ def _cmd_sweep(args) -> int:
     from .sweep import SweepInterrupted, run_sweep
     try:
         df = run_sweep(args.sweep, args.out, workers=args.workers, scheduler=args.scheduler, resume=args.resume,
-                       progress=not args.quiet, plots=not args.no_plots)
+                       progress=not args.quiet, plots=not args.no_plots, point_timeout=args.point_timeout)
     except SweepInterrupted as e:
         _err(str(e))
         return e.exit_code
     if not args.quiet:
         counts = df["status"].value_counts()
         print(f"{len(df)} points: {int(df['passed'].sum())} passed, {int(counts.get(0, 0))} completed, "
-              f"{int(counts.get(1, 0))} stopped by a guard, {int(counts.get(-1, 0))} failed; "
+              f"{int(counts.get(1, 0))} stopped by a guard, {int(counts.get(-1, 0))} failed, "
+              f"{int(counts.get(-2, 0))} timed out; "
               f"wrote {Path(args.out) / 'sweep.parquet'}")
     return EXIT_OK
 

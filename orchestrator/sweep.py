@@ -32,7 +32,7 @@ file raises :class:`~orchestrator.config.ConfigError` naming the key, with the c
 Every point is one whole co-simulation through the FMUs (:class:`~orchestrator.master.Master`),
 on Dask workers (processes: pythonfmu FMUs hold the interpreter lock); each worker process loads
 the FMUs once (:class:`FMUPool`) and resets them between its points. Each point gives one row:
-its axis values, ``status`` (0 completed, 1 guard, -1 failed), ``message``, ``passed``, the
+its axis values, ``status`` (0 completed, 1 guard, -1 failed, -2 past ``point_timeout``), ``message``, ``passed``, the
 summary metrics (:data:`METRICS`), ``wall_time`` and ``worker``; a failed point is a row, never
 a crash of the sweep. Rows are appended to ``points.jsonl`` in the output folder as they arrive,
 so an interrupted sweep keeps them and ``resume=True`` runs only the missing points; at the end
@@ -81,6 +81,8 @@ GROUPS = {
 #: the metrics of a row (from orchestrator.results.summarize, plus the peak torque)
 METRICS = ("t_final", "V_ratio", "max_abs_q_err_final", "max_abs_q_err_run", "peak_torque", "min_foot_height",
            "min_grf_y", "max_friction_ratio", "contact_violation_share", "steps", "distance", "speed")
+#: the status of a point that ran past the per-point limit (``point_timeout``)
+STATUS_TIMEOUT = -2
 #: columns that differ between reruns of the same sweep
 TIMING_COLUMNS = ("wall_time", "worker")
 _TOP_KEYS = ("format", "base", "seed", "samples", "set", "axes", "pass", "plots", "description")
@@ -741,7 +743,7 @@ def _failure_row(index: int, values: Mapping, error: BaseException) -> dict:
 
 
 def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-              progress: bool = True, pool: str = "reset", plots: bool = True):
+              progress: bool = True, pool: str = "reset", plots: bool = True, point_timeout: float | None = None):
     """Run a sweep into the folder ``out``; the engine of ``ga-walker sweep`` (see :func:`sweep`).
 
     Returns
@@ -760,6 +762,9 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     spec = load_sweep(spec)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+    if point_timeout is not None and (isinstance(point_timeout, bool) or not isinstance(point_timeout, (int, float))
+                                      or not 0 < point_timeout < math.inf):
+        raise ConfigError(f"point_timeout must be a finite number of seconds > 0, got {point_timeout!r}")
     out = check_output_dir(out)
     plan = check_sweep(spec)
     points = sweep_points(spec)
@@ -789,7 +794,8 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     interrupted = None
     try:
         if todo:
-            interrupted = _run_points(plan, points, todo, done, journal, bar, workers, scheduler, pool)
+            interrupted = _run_points(plan, points, todo, done, journal, bar, workers, scheduler, pool,
+                                      point_timeout)
     finally:
         journal.close()
         if bar is not None:
@@ -806,32 +812,83 @@ def run_sweep(spec, out, *, workers: int | None = None, scheduler: str | None = 
     return df
 
 
-def _run_points(plan, points, todo, done, journal, bar, workers, scheduler, pool) -> str | None:
-    """Submit the points to Dask and record each row as it comes; the reason of a stop, or None."""
-    from distributed import as_completed
+def _timeout_row(index: int, values: Mapping, limit: float) -> dict:
+    row = {"point": index, **{k: _jsonable(v) for k, v in values.items()}, "status": STATUS_TIMEOUT,
+           "message": f"timeout: the point ran longer than the per-point limit of {limit:g} s (wall clock); its "
+                      f"worker was restarted"}
+    row.update({k: None for k in METRICS}, wall_time=float(limit), worker=None)
+    return row
+
+
+def _run_points(plan, points, todo, done, journal, bar, workers, scheduler, pool,
+                point_timeout: float | None = None) -> str | None:
+    """Submit the points to Dask and record each row as it comes; the reason of a stop, or None.
+
+    With ``point_timeout``, at most one point per worker is in flight, so that a point's clock starts when
+    it is submitted; a point past its limit is a row with status ``timeout`` (-2), its future is cancelled
+    and the worker running it is restarted (a hung FMU cannot be interrupted inside its process)."""
+    from distributed import as_completed, wait
     client, cluster = _client(workers, scheduler)
     token = hashlib.sha256(f"{time.time()} {os.getpid()}".encode()).hexdigest()[:8]
     futures = {}
     stopped = _stop_on_signals()
+
+    def record(i, row):
+        if i in done:
+            return
+        done[i] = row
+        journal.write(row)
+        if bar is not None:
+            bar.update(1)
+
+    def result_of(fut, i):
+        try:
+            return fut.result()
+        except Exception as e:    # KilledWorker, a lost worker's error
+            return _failure_row(i, points[i], e)
+
     try:
         remote_plan = client.scatter(plan, broadcast=True)
-        for i in todo:
+
+        def submit(i):
             fut = client.submit(run_point, remote_plan, i, points[i], pool, key=f"sweep-point-{i}-{token}",
                                 pure=False)
             futures[fut] = i
-        for fut in as_completed(list(futures)):
-            i = futures[fut]
+            return fut
+
+        if point_timeout is None:
+            for i in todo:
+                submit(i)
+            for fut in as_completed(list(futures)):
+                record(futures[fut], result_of(fut, futures[fut]))
+                fut.release()
+            return None
+        queue = list(todo)
+        width = max(1, len(client.scheduler_info().get("workers", {})) or (workers or 1))
+        running = {}
+        while queue or running:
+            while queue and len(running) < width:
+                running[submit(queue.pop(0))] = time.monotonic() + point_timeout
             try:
-                row = fut.result()
-            except Exception as e:    # KilledWorker, a lost worker's error
-                row = _failure_row(i, points[i], e)
-            if i in done:              # (as_completed yields each future once; a guard all the same)
-                continue
-            done[i] = row
-            journal.write(row)
-            if bar is not None:
-                bar.update(1)
-            fut.release()
+                finished, _ = wait(list(running), timeout=0.2, return_when="FIRST_COMPLETED")
+            except TimeoutError:            # nothing finished within 0.2 s
+                finished = ()
+            for fut in finished:
+                running.pop(fut)
+                record(futures[fut], result_of(fut, futures[fut]))
+                fut.release()
+            now = time.monotonic()
+            for fut, deadline in list(running.items()):
+                if now < deadline or fut.done():
+                    continue
+                i = futures[fut]
+                running.pop(fut)
+                key = fut.key
+                holders = [w for w, keys in client.processing().items() if key in keys]
+                fut.cancel(force=True)
+                record(i, _timeout_row(i, points[i], point_timeout))
+                if holders:
+                    client.restart_workers(holders)
         return None
     except KeyboardInterrupt:
         return stopped.get("why", "interrupted by the user (SIGINT)")
@@ -868,7 +925,7 @@ def _stop_on_signals() -> dict:
 
 
 def sweep(spec, out=None, *, workers: int | None = None, scheduler: str | None = None, resume: bool = False,
-          progress: bool = False, plots: bool = True):
+          progress: bool = False, plots: bool = True, point_timeout: float | None = None):
     """Run a sweep and return its table; the Python twin of ``ga-walker sweep``.
 
     Parameters
@@ -887,18 +944,24 @@ def sweep(spec, out=None, *, workers: int | None = None, scheduler: str | None =
         Keep the rows already in ``out`` and run only the missing points.
     progress : bool
         A progress bar on stderr.
+    point_timeout : float, optional
+        Wall-clock limit of one point [s]: a point past it is a row with status -2 (timeout), its worker
+        is restarted (an FMU hung inside a call cannot be interrupted in its process) and the sweep goes
+        on; points then run one per worker at a time.
 
     Returns
     -------
     pandas.DataFrame
-        One row per point, in point order: ``point``, the axes, ``status``, ``passed``, ``message``,
+        One row per point, in point order: ``point``, the axes, ``status`` (0 done, 1 stopped by a guard,
+        -1 failed, -2 timeout), ``passed``, ``message``,
         :data:`METRICS`, ``wall_time``, ``worker``.
     """
     if out is not None:
         return run_sweep(spec, out, workers=workers, scheduler=scheduler, resume=resume, progress=progress,
-                         plots=plots)
+                         plots=plots, point_timeout=point_timeout)
     with tempfile.TemporaryDirectory(prefix="ga-walker-sweep-") as tmp:
-        return run_sweep(spec, tmp, workers=workers, scheduler=scheduler, progress=progress, plots=False)
+        return run_sweep(spec, tmp, workers=workers, scheduler=scheduler, progress=progress, plots=False,
+                         point_timeout=point_timeout)
 
 
 def run_points_here(spec, indices=None, pool: str | None = "reset") -> list[dict]:
