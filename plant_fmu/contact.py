@@ -44,8 +44,8 @@ import numpy as np
 from .mechanics import ParameterError
 
 __all__ = ["CONTACT_OFF", "CONTACT_WARN", "CONTACT_ERROR", "CONTACT_CHECK_NAMES", "check_contact_mode",
-           "momentum", "ground_force", "mean_ground_force", "friction_ratio", "contact_violation",
-           "normal_tangent", "violation_message"]
+           "momentum", "ground_force", "ground_force_derivatives", "mean_ground_force", "friction_ratio",
+           "contact_violation", "normal_tangent", "violation_message"]
 
 #: ``contact_check`` values: no check, one warning per stance, fail the step
 CONTACT_OFF, CONTACT_WARN, CONTACT_ERROR = 0, 1, 2
@@ -98,13 +98,36 @@ def ground_force(chain, q, qd, tau) -> np.ndarray:
     dynamics of ``chain`` (a :class:`~plant_fmu.mechanics.LinkChain`)."""
     q = np.asarray(q, dtype=float)
     qd = np.asarray(qd, dtype=float)
-    qdd = chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float))
+    return _force(chain, q, qd, chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float)))[0]
+
+
+def _force(chain, q, qd, qdd):
+    """``(F, (thd, thdd, s, cos th, sin th))``: the force for given accelerations and the terms."""
     th, thd, thdd = np.cumsum(q), np.cumsum(qd), np.cumsum(qdd)
     s = chain._d.s
     c, sn = np.cos(th), np.sin(th)
     ax = (s * (-c * thdd + sn * thd * thd)).sum()
     ay = (s * (-sn * thdd - c * thd * thd)).sum()
-    return np.array([ax, ay + chain.total_mass * chain.g])
+    return np.array([ax, ay + chain.total_mass * chain.g]), (thd, thdd, s, c, sn)
+
+
+def ground_force_derivatives(chain, q, qd, qdd):
+    """The force of :func:`ground_force` as a function of the state and the accelerations,
+    ``F(q, qd, qdd) = M a_com + (0, M g)`` (linear in ``qdd``), and its exact partial derivatives.
+
+    Returns ``(F (2,), dF/dq (2, n), dF/dqd (2, n), dF/dqdd (2, n))``.  With the accelerations of
+    the forward dynamics, ``dqdd/dq = -D^{-1} du/dq`` (:meth:`~plant_fmu.mechanics.LinkChain.
+    inverse_dynamics_derivatives`), ``dqdd/dtau = D^{-1} B``, the chain rule gives the force's
+    linearization in the state and the torques (a contact-aware design needs it).
+    """
+    F, (thd, thdd, s, c, sn) = _force(chain, np.asarray(q, dtype=float), np.asarray(qd, dtype=float),
+                                      np.asarray(qdd, dtype=float))
+    w2 = thd * thd
+    T = chain._d.T                      # theta = T q (lower triangular ones)
+    d_th = np.array([s * (sn * thdd + c * w2), s * (-c * thdd + sn * w2)])
+    d_thd = np.array([2.0 * s * sn * thd, -2.0 * s * c * thd])
+    d_thdd = np.array([-s * c, -s * sn])
+    return F, d_th @ T, d_thd @ T, d_thdd @ T
 
 
 def mean_ground_force(chain, q0, qd0, q1, qd1, h: float, impulse=(0.0, 0.0)) -> np.ndarray:

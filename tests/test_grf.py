@@ -389,3 +389,36 @@ def test_summary_and_picture_from_outputs_only(tmp_path):
             "print([m for m in sys.modules if m.split('.')[0] in ('plant_fmu', 'controller_fmu')])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+@pytest.mark.parametrize("n", [2, 4, 7])
+def test_force_derivatives_against_finite_differences_of_ground_force(n):
+    """ground_force_derivatives (the force in the state and the accelerations) composed with the
+    forward dynamics' derivatives equals central differences of ground_force in q, qd and tau."""
+    from plant_fmu.contact import ground_force_derivatives
+    rng = np.random.default_rng(100 + n)
+    chain = _chain(n, rng)
+    for _ in range(3):
+        q, qd, tau = rng.uniform(-1.5, 1.5, n), rng.uniform(-2, 2, n), rng.uniform(-20, 20, n - 1)
+        qdd = chain.forward_dynamics(q, qd, tau)
+        F, Fq, Fqd, Fqdd = ground_force_derivatives(chain, q, qd, qdd)
+        np.testing.assert_allclose(F, ground_force(chain, q, qd, tau), rtol=1e-12, atol=1e-9)
+        D = chain.mass_matrix(q)
+        IDq, IDqd = chain.inverse_dynamics_derivatives(q, qd, qdd)
+        S = np.vstack([np.zeros((1, n - 1)), np.eye(n - 1)])
+        analytic = {"q": Fq - Fqdd @ np.linalg.solve(D, IDq), "qd": Fqd - Fqdd @ np.linalg.solve(D, IDqd),
+                    "tau": Fqdd @ np.linalg.solve(D, S)}
+        eps = 1e-6
+        for name, x, size in (("q", q, n), ("qd", qd, n), ("tau", tau, n - 1)):
+            fd = np.empty((2, size))
+            for i in range(size):
+                dx = np.zeros(size)
+                dx[i] = eps
+                args = {"q": q, "qd": qd, "tau": tau}
+                args[name] = x + dx
+                up = ground_force(chain, args["q"], args["qd"], args["tau"])
+                args[name] = x - dx
+                dn = ground_force(chain, args["q"], args["qd"], args["tau"])
+                fd[:, i] = (up - dn) / (2 * eps)
+            scale = max(1.0, np.abs(analytic[name]).max())
+            np.testing.assert_allclose(analytic[name], fd, atol=1e-6 * scale, err_msg=name)
