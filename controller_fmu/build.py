@@ -28,7 +28,7 @@ __all__ = ["build_controller_fmu", "controller_start_values", "controller_variab
 SLAVE_SOURCE = Path(__file__).with_name("fmu_slave.py")
 
 EXTRA_UNITS = {"kg.m2/s": {"kg": 1, "m": 2, "s": -1}, "N.m/s": {"kg": 1, "m": 2, "s": -3},
-               "N.m/s2": {"kg": 1, "m": 2, "s": -4}}
+               "N.m/s2": {"kg": 1, "m": 2, "s": -4}, "N": {"kg": 1, "m": 1, "s": -2}}
 
 _XI_UNITS = ("rad", "kg.m2/s", "N.m", "N.m/s")
 _XI_WHAT = ("xi1 = q1 + F(q_ga) of (53) (a pivot angle)",
@@ -166,6 +166,11 @@ def controller_variable_meta(n: int) -> dict:
                                  "error along the step (>= 0)")
     for j in range(2, n + 1):
         meta[f"tau_max[{j}]"] = ("N.m", f"limit of |tau[{j}]| (saturation; 0 = no limit)")
+    meta["lqr_mu"] = ("1", "LQR contact bound: friction ratio |F_x|/F_y the law keeps the controller model's "
+                           "ground force on the stance foot within (level ground), by limiting w; 0 = no bound "
+                           "(default 0.55; law 1 only)")
+    meta["lqr_normal_min"] = ("N", "LQR contact bound: least vertical ground force on the stance foot (>= 0; "
+                                   "default 10)")
     meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")
     meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
                            "step at t_impact (unconnected: one step, as without walking)")

@@ -50,7 +50,7 @@ from .linearization import PartialLinearization
 from .reference import ChebTable, DesignError, StepSpec, design_reference, _rhs
 from .tracking import TrackingGains, design_gains, mu_along, theta_bound
 
-__all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError"]
+__all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError", "cone_limit"]
 
 
 class InputError(ValueError):
@@ -138,6 +138,37 @@ def _finite_positive(name, v):
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"{name} must be finite and > 0, got {v!r}")
     return v
+
+
+def cone_limit(x: float, f0, f1, mu: float, f_min: float) -> float:
+    """``x`` moved as little as possible so that the force ``F = f0 + x f1`` (``(F_x, F_y)`` [N],
+    affine in the scalar ``x``) satisfies ``F_y >= f_min`` and ``|F_x| <= mu F_y`` (a floor that
+    pushes with at least ``f_min`` and Coulomb friction ``mu``).  If no ``x`` satisfies all three,
+    the ``x`` with the smallest largest violation [N]; if that is unbounded, ``x`` unchanged."""
+    rows = ((f_min - f0[1], -f1[1]),
+            (f0[0] - mu * f0[1], f1[0] - mu * f1[1]),
+            (-f0[0] - mu * f0[1], -f1[0] - mu * f1[1]))        # a + b x <= 0
+    lo, hi = -math.inf, math.inf
+    feasible = True
+    for a, b in rows:
+        if b > 0.0:
+            hi = min(hi, -a / b)
+        elif b < 0.0:
+            lo = max(lo, -a / b)
+        elif a > 0.0:
+            feasible = False
+    if feasible and lo <= hi:
+        return hi if x > hi else (lo if x < lo else x)
+    best, arg = math.inf, x
+    for i in range(3):
+        for j in range(i + 1, 3):
+            (ai, bi), (aj, bj) = rows[i], rows[j]
+            if bi != bj:
+                xc = (aj - ai) / (bi - bj)
+                v = max(a + b * xc for a, b in rows)
+                if v < best:
+                    best, arg = v, xc
+    return arg
 
 
 class GAController:
@@ -471,7 +502,10 @@ class GAController:
         ``w = -K[k] . (e, rho, rhod) - kff[k]`` with ``rho_j = q_j - phi_j(q_ga)``,
         ``rhod_j = qd_j - phi_j' qd_ga`` and ``k`` the nearest grid index of ``t`` (inlined: no call per
         step), or neither (default): Theorem 3's ``w = K . (et1, e2, e3, e4)``.  Ignored in the posture
-        hold (``t > T``).
+        hold (``t > T``).  A fifth entry ``(mu, f_min)`` of the table bounds the LQR's ``w``: the model's
+        ground force on the stance foot at the measured state, affine in ``w``
+        (:meth:`_ground_force_affine`), is kept in the cone ``F_y >= f_min``, ``|F_x| <= mu F_y``
+        (:func:`cone_limit`); the output ``w`` is the one applied.
 
         The same law as :meth:`_evaluate_numpy` (the original vectorized formulation, kept as
         the reference); equal to it to rounding (``tests/test_fast_paths.py``: <= 1e-12
@@ -530,8 +564,10 @@ class GAController:
             tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
             return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
                                     qd_ref.copy(), 0.0, "hold")
+        cone = None
         if w is None and gains is not None:
-            rows, kff, inv_h, last = gains
+            rows, kff, inv_h, last = gains[:4]
+            cone = gains[4] if len(gains) > 4 else None
             k = int(t * inv_h + 0.5)
             if k > last:
                 k = last
@@ -581,10 +617,46 @@ class GAController:
         c_1 = -g0 * qdd1_1 - g1 * qa1[g - 1]
         c0 = c_0 - (H00 * q1d * q1d + 2.0 * H01 * q1d * hd + H11 * hd * hd)
         tb2 = (w - c0) / c_1
+        if cone is not None:
+            # the ground force is affine in taubar2 at this state: keep it in the friction cone
+            f0, f1 = self._ground_force_affine(q, qd, qdd1_0, qa0, qdd1_1, qa1)
+            tb2c = cone_limit(tb2, f0, f1, cone[0], cone[1])
+            if tb2c != tb2:
+                tb2 = tb2c
+                w = c0 + c_1 * tb2
         qdd = [qa0[i] + tb2 * qa1[i] for i in range(m)]
         tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
         return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
                                 qd_ref.copy(), w, "step")
+
+    def _ground_force_affine(self, q, qd, qdd1_0, qa0, qdd1_1, qa1):
+        """The model's ground force on the stance foot at ``(q, qd)`` as ``f0 + taubar2 f1`` (each
+        ``(F_x, F_y)`` [N]) for the accelerations ``(qdd1_0 + taubar2 qdd1_1, qa0 + taubar2 qa1)``
+        of the torque map: ``F = M a_com + (0, M g)`` (:func:`plant_fmu.contact.ground_force`), linear
+        in the accelerations at a given state, so exact (plain floats)."""
+        try:
+            s, mg = self._f_s, self._f_mg
+        except AttributeError:
+            self._f_s = s = self.chain._d.s.tolist()
+            self._f_mg = mg = self.chain.total_mass * self.chain.g
+        th = thd = a0 = a1 = 0.0
+        x0 = y0 = x1 = y1 = 0.0
+        for i, sa in enumerate(s):
+            th += q[i]
+            thd += qd[i]
+            if i == 0:
+                a0 += qdd1_0
+                a1 += qdd1_1
+            else:
+                a0 += qa0[i - 1]
+                a1 += qa1[i - 1]
+            c, sn = math.cos(th), math.sin(th)
+            v2 = thd * thd
+            x0 += sa * (sn * v2 - c * a0)
+            y0 -= sa * (sn * a0 + c * v2)
+            x1 -= sa * c * a1
+            y1 -= sa * sn * a1
+        return (x0, y0 + mg), (x1, y1)
 
     def _evaluate_numpy(self, t, q, qd) -> ControllerOutput:
         """The vectorized formulation of the law (reference for :meth:`_evaluate`)."""

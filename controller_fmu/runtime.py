@@ -38,12 +38,12 @@ from plant_fmu.mechanics import LinkChain, ParameterError
 from .constraints import Poly63
 from .controller import ControllerOutput, GAController, InputError
 from .reference import DesignError, StepSpec
-from .sampled import LQRWeights, SampledLQR
+from .sampled import ContactBound, LQRWeights, SampledLQR
 from .scenarios import SCENARIO_LINKS, generic_scenario, scenario
 
 __all__ = ["ControllerCore", "ControllerStepError", "DesignCache", "DesignError",
            "InputError", "LAWS", "LAW_LQR", "LAW_THEOREM3", "ParameterError", "T_SNAP",
-           "default_parameters", "design_controller", "lqr_weights", "parameter_kinds",
+           "contact_bound", "default_parameters", "design_controller", "lqr_weights", "parameter_kinds",
            "validate_parameters"]
 
 _LINK_VECTORS = ("m", "l", "lc", "J")
@@ -70,7 +70,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     (j = 2..n), ``pole[1..4]``,
     ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``, ``law``,
     ``sample_period``, ``input_delay``, ``lqr_angle[i]``, ``lqr_rate[i]`` (i = 1..n), ``lqr_w``,
-    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n).
+    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``.
     """
     kinds = OrderedDict()
     for name in _LINK_VECTORS:
@@ -99,6 +99,8 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     kinds["lqr_terminal"] = "Real"
     for j in range(2, n + 1):
         kinds[f"tau_max[{j}]"] = "Real"
+    kinds["lqr_mu"] = "Real"
+    kinds["lqr_normal_min"] = "Real"
     return kinds
 
 
@@ -152,6 +154,8 @@ def default_parameters(n: int) -> dict:
     p.update(lqr_w=float(w.w_scale), lqr_terminal=float(w.terminal))
     for j in range(2, n + 1):
         p[f"tau_max[{j}]"] = 0.0
+    cb = ContactBound()
+    p.update(lqr_mu=float(cb.mu), lqr_normal_min=float(cb.normal_min))
     assert list(p) == list(parameter_kinds(n))
     return p
 
@@ -249,6 +253,12 @@ def validate_parameters(params: Mapping, n: int) -> dict:
         if v < 0:
             raise ParameterError(f"parameter tau_max[{j}] = {v} N.m must be >= 0 (0: no limit)")
         p[f"tau_max[{j}]"] = v
+    p["lqr_mu"] = _real(p, "lqr_mu", "")
+    if p["lqr_mu"] < 0:
+        raise ParameterError(f"parameter lqr_mu = {p['lqr_mu']} must be >= 0 (0: no contact bound)")
+    p["lqr_normal_min"] = _real(p, "lqr_normal_min", "N")
+    if p["lqr_normal_min"] < 0:
+        raise ParameterError(f"parameter lqr_normal_min = {p['lqr_normal_min']} N must be >= 0")
     return p
 
 
@@ -257,6 +267,14 @@ def lqr_weights(p: Mapping, n: int) -> LQRWeights:
     return LQRWeights(angle=[p[f"lqr_angle[{i}]"] for i in range(1, n + 1)],
                       rate=[p[f"lqr_rate[{i}]"] for i in range(1, n + 1)],
                       w_scale=p["lqr_w"], terminal=p["lqr_terminal"])
+
+
+def contact_bound(p: Mapping):
+    """The :class:`~controller_fmu.sampled.ContactBound` of a validated parameter dict (``None`` for
+    ``lqr_mu = 0``)."""
+    if p["lqr_mu"] == 0:
+        return None
+    return ContactBound(mu=p["lqr_mu"], normal_min=p["lqr_normal_min"])
 
 
 def design_controller(params: Mapping, n: int):
@@ -289,7 +307,8 @@ def design_controller(params: Mapping, n: int):
                             kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"])
         if p["law"] == LAW_THEOREM3:
             return ctrl
-        return SampledLQR(ctrl, p["sample_period"], lqr_weights(p, n), input_delay=p["input_delay"])
+        return SampledLQR(ctrl, p["sample_period"], lqr_weights(p, n), input_delay=p["input_delay"],
+                          contact=contact_bound(p))
     except DesignError:
         raise
     except ParameterError:

@@ -61,6 +61,19 @@ entries), 1/rate^2 (n))``, ``r = 1/w_scale^2``, ``Q_N = terminal Q``.  ``angle``
 time derivative).  The terminal weight stresses the state at the end of the step, where the next
 step (and the posture hold) starts.
 
+Contact bound (:class:`ContactBound`, on by default): the stance foot is pinned in the model, so
+nothing in the cost keeps the ground force physical; from twice the default perturbation the
+unbounded law asks for a friction ratio of 12 (the earlier weights) or for a ground that pulls (the
+default weights) in its first milliseconds.  At every call on ``[0, T]`` the
+model's ground force at the measured state, ``F = M a_com + (0, M g)``, is affine in ``w`` (the
+torque map is affine in ``w`` at a given state), so the ``w`` of the table is moved as little as
+possible into the interval where ``F_y >= normal_min`` and ``|F_x| <= mu F_y``
+(:func:`controller_fmu.controller.cone_limit`; no such ``w``: the smallest largest violation).  The
+gains are unchanged: where the bound is inactive the law is the LQR's.  (A quadratic cost on the
+force in the Riccati recursion, a force cost on the first part of the step only, LQR-owned
+constraint joints and a constrained plan from the measured initial state were measured and
+rejected: ``docs/contact.md``.)
+
 One-step input delay (Jacobi masters, :meth:`SampledLQR.predict`): the torque applied over
 ``[t_k, t_{k+1}]`` is computed at ``t_k`` from ``x_{k-1}``; the controller then evaluates its law
 on the one-step prediction ``x_k^r + Phi_{k-1} dx_{k-1} + Gamma_{k-1} (tau_{k-1} - tau_{k-1}^r) +
@@ -82,8 +95,8 @@ from plant_fmu.integrate import step as plant_step
 from .controller import ControllerOutput, GAController, InputError
 from .reference import DesignError
 
-__all__ = ["LQRWeights", "SampledLQR", "error_jacobian", "inner_linearization", "plant_linearization",
-           "riccati"]
+__all__ = ["ContactBound", "LQRWeights", "SampledLQR", "error_jacobian", "inner_linearization",
+           "plant_linearization", "riccati"]
 
 
 def _positive(name, value, unit):
@@ -105,25 +118,30 @@ class LQRWeights:
     angle : float or sequence of n floats
         Joint-angle error [rad] that costs as much as ``w_scale`` of input (default 0.05).
     rate : float or sequence of n floats
-        Joint-rate error [rad/s] (default 1).
+        Joint-rate error [rad/s] (default 0.45).
     w_scale : float
-        Virtual input ``w`` [N m/s^2] (default 100).
+        Virtual input ``w`` [N m/s^2] (default 200).
     terminal : float
         Factor of the terminal weight ``Q_N = terminal Q`` (>= 0, default 300).
 
     The defaults were chosen on the default 4-link step (twice the default perturbation; plant
     masses and inertias x0.9, x1.1 and two per-link random sets within +-10 %; h = 1, 2, 5 ms;
-    Gauss-Seidel and Jacobi with the delay compensation; and 4 x the perturbation at 1 ms) among
-    seven sets: errors along the step are cheap (0.05 rad, 1 rad/s), the virtual input is
-    expensive (peak torque below 100 N m) and the end of the step dominates (``terminal = 300``:
-    the state at T, where the next step or the posture hold starts, is what walking needs).
-    Worst case of that grid: 2.7 mrad at T, 87 N m, 0.25 rad mid-step; 4 x perturbation 8.8 mrad,
-    156 N m (``benchmarks/bench_robustness.py`` prints the table through the FMUs).
+    Gauss-Seidel and Jacobi with the delay compensation; and 4 x the perturbation at 1 ms):
+    errors along the step are cheap (0.05 rad), the end of the step dominates (``terminal =
+    300``: the state at T, where the next step or the posture hold starts, is what walking
+    needs).  Without a contact bound (0.05 rad, 1 rad/s, 100 N m/s^2, 300; chosen among seven
+    sets) the worst case was 2.7 mrad at T and 87 N m, but the law needs the ground to pull.
+    With the default :class:`ContactBound` the rate weight and the input scale were chosen again
+    on the grid (rate 0.3-1.5 rad/s x w 80-250 N m/s^2, terminal 200-1000, angle 0.04-0.07 rad):
+    a stiffer rate weight damps the excursion after the bounded start, which model error
+    otherwise turns into an error at T; worst 4.2 mrad at T, 65 N m; 4 x perturbation 27-46 mrad
+    (``benchmarks/bench_robustness.py`` prints the table through the FMUs, docs/contact.md why 4 x
+    cannot end within 15 mrad on a floor).
     """
 
     angle: object = 0.05
-    rate: object = 1.0
-    w_scale: float = 100.0
+    rate: object = 0.45
+    w_scale: float = 200.0
     terminal: float = 300.0
 
     def __post_init__(self):
@@ -149,6 +167,34 @@ class LQRWeights:
         qd = np.concatenate([sc[0] ** -2.0, sc[1] ** -2.0])
         Q = np.diag(qd)
         return Q, self.w_scale ** -2, float(self.terminal) * Q
+
+
+@dataclass(frozen=True)
+class ContactBound:
+    """The friction cone the sampled-data LQR keeps the model's ground force in (see the module
+    docstring).
+
+    Parameters
+    ----------
+    mu : float
+        Friction ratio ``|F_x| / F_y`` the law allows (default 0.55: below issue 17's target 0.6 by
+        a margin for the mean over a communication step, which the plant reports, against the value
+        at its start, which the law bounds; 0.5 costs tracking under model error, 0.6 meets the
+        target without margin: ``docs/contact.md``); > 0.
+    normal_min : float
+        Least vertical force [N] (default 10 N, 8.5 % of the default walker's weight); >= 0.
+
+    Level ground in the controller's frame (``F`` of :func:`plant_fmu.contact.ground_force`).
+    """
+
+    mu: float = 0.55
+    normal_min: float = 10.0
+
+    def __post_init__(self):
+        _positive("contact bound friction ratio mu", self.mu, "")
+        v = self.normal_min
+        if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"contact bound normal_min = {v!r} N must be finite and >= 0")
 
 
 def _third_gravity(fast, cset, co, q1, h):
@@ -337,6 +383,9 @@ class SampledLQR:
     input_delay : {0, 1}
         1: the master applies the torque one period late (Jacobi); the law then runs on the
         one-step prediction (:meth:`predict`).
+    contact : ContactBound or None
+        The friction cone the law keeps the model's ground force in (default ``ContactBound()``);
+        ``None``: no bound (the LQR's ``w`` as it is).
 
     Attributes
     ----------
@@ -355,7 +404,7 @@ class SampledLQR:
     law_name = "sampled-data LQR"
 
     def __init__(self, ctrl: GAController, h: float, weights: LQRWeights = None,
-                 input_delay: int = 0):
+                 input_delay: int = 0, contact: "ContactBound | None" = ContactBound()):
         t_start = time.perf_counter()
         if not isinstance(ctrl, GAController):
             raise TypeError(f"ctrl must be a GAController, got {type(ctrl).__name__}")
@@ -365,6 +414,9 @@ class SampledLQR:
         self.weights = weights = LQRWeights() if weights is None else weights
         if not isinstance(weights, LQRWeights):
             raise TypeError(f"weights must be an LQRWeights, got {type(weights).__name__}")
+        if contact is not None and not isinstance(contact, ContactBound):
+            raise TypeError(f"contact must be a ContactBound or None, got {type(contact).__name__}")
+        self.contact = contact
         self.ctrl = ctrl
         self.n = n = ctrl.n
         self.T = T = ctrl.T
@@ -423,8 +475,10 @@ class SampledLQR:
         self.Phi, self.Gamma, self.c = Phi, Gam, c
         self.A_cl_model, self.B_model = Ad, Bd      # one-sample map of the model's closed loop
         self.P0 = P
-        #: the law as the table GAController._evaluate reads inline: (K_z rows, kff, 1/h, N - 1)
-        self._gains = (Kz.tolist(), kff.tolist(), 1.0 / h, N - 1)
+        #: the law as the table GAController._evaluate reads inline: (K_z rows, kff, 1/h, N - 1) and,
+        #: with a contact bound, (mu, normal_min)
+        self._gains = (Kz.tolist(), kff.tolist(), 1.0 / h, N - 1) + (
+            () if contact is None else ((float(contact.mu), float(contact.normal_min)),))
         self.design_time = time.perf_counter() - t_start
 
     # ------------------------------------------------------------------ law
@@ -475,6 +529,7 @@ class SampledLQR:
         """Design figures: sample period, periods, weights, design time, largest gains."""
         return {"law": self.law_name, "sample_period": self.h, "periods": self.N,
                 "input_delay": self.input_delay, "weights": self.weights.__dict__.copy(),
+                "contact": None if self.contact is None else self.contact.__dict__.copy(),
                 "max_abs_K": float(np.max(np.abs(self.K))), "design_time": self.design_time}
 
     # delegation so that SampledLQR can stand where a GAController is expected

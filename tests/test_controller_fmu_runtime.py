@@ -16,7 +16,7 @@ from controller_fmu.build import controller_start_values
 from controller_fmu.runtime import (T_SNAP, ControllerCore, ControllerStepError, DesignCache,
                                     DesignError, InputError, ParameterError, default_parameters,
                                     design_controller, parameter_kinds, validate_parameters)
-from controller_fmu.sampled import LQRWeights, SampledLQR
+from controller_fmu.sampled import ContactBound, LQRWeights, SampledLQR
 from controller_fmu.scenarios import scenario
 
 
@@ -44,6 +44,10 @@ def test_defaults_are_the_scenario(n):
     assert all(p[f"lqr_angle[{i}]"] == w.angle and p[f"lqr_rate[{i}]"] == w.rate for i in range(1, n + 1))
     assert (p["lqr_w"], p["lqr_terminal"]) == (w.w_scale, w.terminal)
     assert all(p[f"tau_max[{j}]"] == 0.0 for j in range(2, n + 1))
+    # the contact bound of the LQR (issue 17): on, friction ratio 0.55, at least 10 N
+    assert (p["lqr_mu"], p["lqr_normal_min"]) == (0.55, 10.0) == (ContactBound().mu, ContactBound().normal_min)
+    assert design_controller(p, n).contact == ContactBound()
+    assert design_controller(dict(p, lqr_mu=0.0), n).contact is None
     # the design from the flat parameters is the scenario's controller, output for output
     a, b = design_controller(p, n), SampledLQR(sc.controller(), 1e-3)
     q, qd = sc.initial_state(b)

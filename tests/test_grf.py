@@ -391,6 +391,120 @@ def test_summary_and_picture_from_outputs_only(tmp_path):
     assert out.strip() == "[]"
 
 
+# --------------------------------------------------------------------------- the default law's contact bound
+def test_cone_limit_moves_into_the_cone_or_to_the_least_violation():
+    from controller_fmu.controller import cone_limit
+    # F(x) = (10 - x, 50 + x / 2), mu = 0.5, F_y >= 10: the cone holds for -12 <= x <= 140 / 3
+    f0, f1 = (10.0, 50.0), (-1.0, 0.5)
+    assert cone_limit(3.0, f0, f1, 0.5, 10.0) == 3.0
+    assert cone_limit(-100.0, f0, f1, 0.5, 10.0) == pytest.approx(-12.0, rel=1e-15)
+    assert cone_limit(100.0, f0, f1, 0.5, 10.0) == pytest.approx(140.0 / 3.0, rel=1e-15)
+    # no x satisfies all three (F_y >= 200 needs x >= 300, where |F_x| > mu F_y): the least largest violation
+    x = cone_limit(0.0, f0, f1, 0.5, 200.0)
+    grid = np.linspace(-1000.0, 1000.0, 200001)
+    fx, fy = f0[0] + grid * f1[0], f0[1] + grid * f1[1]
+    worst = np.maximum.reduce([200.0 - fy, fx - 0.5 * fy, -fx - 0.5 * fy])
+    v = max(200.0 - (f0[1] + x * f1[1]), abs(f0[0] + x * f1[0]) - 0.5 * (f0[1] + x * f1[1]))
+    assert v <= worst.min() + 1e-9 and v > 0
+
+
+def _cone_interval(f0, f1, mu, f_min):
+    """Independent: the x with F = f0 + x f1 in the cone, by brute force on a bracket (the test's own code)."""
+    lo, hi = -1e7, 1e7
+    for a, b in ((f_min - f0[1], -f1[1]), (f0[0] - mu * f0[1], f1[0] - mu * f1[1]),
+                 (-f0[0] - mu * f0[1], -f1[0] - mu * f1[1])):
+        if b > 0:
+            hi = min(hi, -a / b)
+        elif b < 0:
+            lo = max(lo, -a / b)
+        elif a > 0:
+            return None
+    return (lo, hi) if lo <= hi else None
+
+
+def test_default_lqr_keeps_the_model_ground_force_in_its_cone():
+    """The default law (sampled-data LQR with its contact bound) at states around the reference:
+    the force of its torques (plant_fmu.contact.ground_force, the numpy forward dynamics) is the
+    unbounded law's where that is in the cone (friction ratio 0.55, >= 10 N), and otherwise the
+    force of the nearest w in the cone, found here from the torque map's forces at w = 0 and w = 1
+    (affine in w at a state: checked) -- the same w to 1e-9."""
+    from controller_fmu.runtime import default_parameters, design_controller
+    on = design_controller(default_parameters(4), 4)
+    off = design_controller(dict(default_parameters(4), lqr_mu=0.0), 4)
+    assert on.contact is not None and off.contact is None
+    mu, f_min = on.contact.mu, on.contact.normal_min
+    ctrl, chain = on.ctrl, on.ctrl.chain
+    rng = np.random.default_rng(17)
+    counts = {"inside": 0, "bounded": 0}
+    for i, t in enumerate(np.linspace(0.0, on.T, 41)):
+        q, qd = on.reference(t)
+        spread = (0.002, 0.02)[i % 2]
+        q, qd = q + rng.normal(0.0, spread, 4), qd + rng.normal(0.0, 10 * spread, 4)
+        a, b = on._evaluate(t, q, qd), off._evaluate(t, q, qd)
+        force = [ground_force(chain, q, qd, ctrl._evaluate(t, q, qd, w=w).tau) for w in (0.0, 1.0, 2.0)]
+        np.testing.assert_allclose(force[2] - 2 * force[1] + force[0], 0.0, atol=1e-9 * np.abs(force[0]).max())
+        f0, f1 = force[0], force[1] - force[0]
+        # the bounded law is the torque map with the w it reports
+        np.testing.assert_allclose(ctrl._evaluate(t, q, qd, w=a.w).tau, a.tau, rtol=1e-12, atol=1e-9)
+        iv = _cone_interval(f0, f1, mu, f_min)
+        assert iv is not None, (t, f0, f1)
+        fb = ground_force(chain, q, qd, b.tau)
+        if fb[1] >= f_min and abs(fb[0]) <= mu * fb[1]:
+            assert a.w == b.w and np.array_equal(a.tau, b.tau)
+            counts["inside"] += 1
+        else:
+            expect = min(max(b.w, iv[0]), iv[1])
+            assert a.w == pytest.approx(expect, rel=1e-9, abs=1e-9)
+            fa = ground_force(chain, q, qd, a.tau)
+            assert fa[1] >= f_min - 1e-6 and abs(fa[0]) <= mu * fa[1] + 1e-6
+            counts["bounded"] += 1
+    assert counts["inside"] >= 10 and counts["bounded"] >= 10, counts
+
+
+def _pert_config(tmp_path, scale):
+    """The default system with its [initialization.perturbation] scaled (written as a TOML file)."""
+    import re
+    from pathlib import Path
+    src = Path(__file__).resolve().parents[1] / "orchestrator" / "default_system.toml"
+    text, k = re.subn(r'^("q\[\d\]" = )(-?[0-9.]+)', lambda m: f"{m.group(1)}{scale * float(m.group(2))!r}",
+                      src.read_text(), flags=re.M)
+    assert k == 4
+    cfg = tmp_path / f"pert{scale:g}.toml"
+    cfg.write_text(text)
+    return cfg
+
+
+def test_default_law_stays_in_the_cone_from_twice_the_perturbation_through_the_fmus(tmp_path):
+    """Issue 17's target through the FMUs (orchestrator in a subprocess, Gauss-Seidel, h = 1 ms):
+    from twice the default perturbation the default law keeps grf_y > 0 and the friction ratio
+    <= 0.6 over the whole step, with the plant's contact check in error mode (a lift-off or slip
+    at mu = 0.8 would stop the run); without the bound (controller.lqr_mu = 0) the same run
+    stops in its first step (the ground would have to pull)."""
+    import json
+    import subprocess
+    import sys
+    from fmpy.util import read_csv
+    cfg = _pert_config(tmp_path, 2.0)
+    base = [sys.executable, "-m", "orchestrator", "run", str(cfg), "--no-plots", "-q",
+            "--set", "plant.contact_check=2"]
+    p = subprocess.run(base + ["--out", str(tmp_path / "on")], capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = read_csv(str(tmp_path / "on" / "results.csv"))
+    assert r["time"][-1] == pytest.approx(0.5, abs=1e-12)
+    fy, ratio = r["grf_y"][1:], r["friction_ratio"][1:]
+    print(f"bounded: min grf_y = {fy.min():.2f} N, max friction ratio = {ratio.max():.4f}")
+    assert fy.min() > 0 and ratio.min() >= 0 and ratio.max() <= 0.6
+    s = json.loads((tmp_path / "on" / "summary.json").read_text())["summary"]
+    assert s["contact_violation_share"] == 0.0 and s["max_friction_ratio"] <= 0.6
+    err = max(abs(r[f"q[{i}]"][-1] - r[f"q_ref[{i}]"][-1]) for i in range(1, 5))
+    assert err <= 5e-3
+    q = subprocess.run(base + ["--set", "controller.lqr_mu=0", "--out", str(tmp_path / "off")],
+                       capture_output=True, text=True, timeout=900)
+    assert q.returncode != 0
+    text = q.stdout + q.stderr
+    assert ("lift-off at the stance foot" in text or "slip at the stance foot" in text) and "t = 0.0 .. 0.001 s" in text
+
+
 @pytest.mark.parametrize("n", [2, 4, 7])
 def test_force_derivatives_against_finite_differences_of_ground_force(n):
     """ground_force_derivatives (the force in the state and the accelerations) composed with the
