@@ -32,6 +32,10 @@ Groups (targets printed in the header; each row is marked pass / FAIL against it
    as they are unless ``--nlink-perturbation S`` adds S times the scenarios' perturbation pattern
    (+5 mrad on q[1] and every constraint joint, -5 mrad on the GA joint).
 
+Every row also reports the stance foot's ground force (the plant's ``grf_y``, ``friction_ratio``: least
+vertical force, largest friction ratio; issue 17, not targets here).  ``--set COMPONENT.VAR=VALUE`` adds a
+parameter to every row (``--set controller.lqr_mu=0``: the LQR without its contact bound).
+
 The FMUs are built (or taken from the orchestrator's cache) once at the start and copied to a
 temporary folder, so every row runs the same build even if the sources change during the run.
 Nothing is asserted: the figures are printed (the machine is shared; wall times are noisy).
@@ -145,7 +149,8 @@ def _metrics(res, n: int) -> dict:
     import numpy as np
     out = {"status": "ok" if res.status == 0 else ("guard" if res.status == 1 else "failed"),
            "message": " ".join(str(res.message).split()), "t_end": float(res.time[-1]) if len(res.time) else None,
-           "err_T": None, "err_run": None, "tau_peak": None, "saturated": None, "foot_min": None}
+           "err_T": None, "err_run": None, "tau_peak": None, "saturated": None, "foot_min": None,
+           "grf_min": None, "ratio_max": None}
     t = np.asarray(res.time)
     if len(t):
         taus = [np.asarray(res[f"tau[{j}]"], float) for j in range(2, n + 1) if f"tau[{j}]" in res]
@@ -161,17 +166,19 @@ def _metrics(res, n: int) -> dict:
             out["saturated"] = int(np.nanmax(res["saturated"]))
         try:
             from orchestrator.results import summarize
-            out["foot_min"] = summarize(res).get("min_foot_height")
-        except Exception:  # a summary that cannot be made leaves the column empty
+            s = summarize(res)
+            out["foot_min"] = s.get("min_foot_height")
+            out["grf_min"], out["ratio_max"] = s.get("min_grf_y"), s.get("max_friction_ratio")
+        except Exception:  # a summary that cannot be made leaves the columns empty
             pass
     return out
 
 
 def run_row(systems: Systems, n: int, h: float, ordering: str, error: str, law: int, pert_scale: float,
-            seed: int, nlink_pert: float = 0.0) -> dict:
+            seed: int, nlink_pert: float = 0.0, extra: dict = None) -> dict:
     import orchestrator
     cfg = systems.config(n, pert_scale, nlink_pert)
-    params = {"controller.law": law}
+    params = {"controller.law": law, **(extra or {})}
     params.update(systems.plant_parameters(n, error, seed))
     t0 = time.perf_counter()
     try:
@@ -203,7 +210,7 @@ for law in {laws!r}:
     cfg = systems.config(4, 1.0)
     t0 = time.perf_counter()
     try:
-        res = run_libcosim(cfg, step_size={h!r}, stop_time=T_STOP, parameters={{"controller.law": law}},
+        res = run_libcosim(cfg, step_size={h!r}, stop_time=T_STOP, parameters={{"controller.law": law, **{extra!r}}},
                            echo_log=False)
         m = _metrics(res, 4)
     except Exception as e:
@@ -216,7 +223,7 @@ print(json.dumps(out), flush=True)
 """
 
 
-def run_libcosim_rows(systems: Systems, h: float, laws) -> list:
+def run_libcosim_rows(systems: Systems, h: float, laws, extra: dict = None) -> list:
     """The libcosim rows, in a child process (libcosim aborts the process on some FMU failures)."""
     try:
         import libcosimpy  # noqa: F401
@@ -226,7 +233,7 @@ def run_libcosim_rows(systems: Systems, h: float, laws) -> list:
     systems.fmu("controller", 4)
     fmus = json.dumps({json.dumps(list(k)): str(v) for k, v in systems.fmus.items() if k[1] == 4})
     code = _LIBCOSIM_CHILD.format(here=str(Path(__file__).resolve().parent), folder=str(systems.folder),
-                                  fmus=fmus, laws=list(laws), h=h)
+                                  fmus=fmus, laws=list(laws), h=h, extra=dict(extra or {}))
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1800)
     lines = [ln for ln in proc.stdout.strip().splitlines() if ln.startswith(("[", "{"))]
@@ -262,7 +269,8 @@ def _f(x, fmt):
 
 
 HEADER = (f"{'group':<10s} {'master':<12s} {'n':>2s} {'h[ms]':>5s} {'ordering':<12s} {'model':<7s} {'law':>3s} "
-          f"{'status':<10s} {'|q-q_ref|@T':>11s} {'run max':>8s} {'max|tau|':>9s} {'foot':>6s} {'wall[s]':>7s}  target")
+          f"{'status':<10s} {'|q-q_ref|@T':>11s} {'run max':>8s} {'max|tau|':>9s} {'foot':>6s} {'grf_y':>7s} "
+          f"{'ratio':>6s} {'wall[s]':>7s}  target")
 
 
 def fmt_row(row: dict) -> str:
@@ -272,7 +280,16 @@ def fmt_row(row: dict) -> str:
     return (f"{row['group']:<10s} {row['master']:<12s} {row['n']:>2d} {row['h'] * 1e3:>5g} {row['ordering']:<12s} "
             f"{row['error']:<7s} {row['law']:>3d} {status:<10s} {_f(row['err_T'], '{:11.2e}'):>11s} "
             f"{_f(row['err_run'], '{:8.3f}'):>8s} "
-            f"{_tau(row['tau_peak'])} {_f(row.get('foot_min'), '{:+.3f}'):>6s} {row['wall']:7.2f}  {row['verdict']}")
+            f"{_tau(row['tau_peak'])} {_f(row.get('foot_min'), '{:+.3f}'):>6s} {_grf(row.get('grf_min'))} "
+            f"{_ratio(row.get('ratio_max'))} {row['wall']:7.2f}  {row['verdict']}")
+
+
+def _grf(x):
+    return f"{'-':>7s}" if x is None else (f"{x:7.1f}" if abs(x) < 1e5 else f"{x:7.0e}")
+
+
+def _ratio(x):
+    return f"{'-':>6s}" if x is None else (f"{x:6.2f}" if abs(x) < 1e3 else f"{x:6.0e}")
 
 
 def _tau(x):
@@ -303,7 +320,16 @@ def main(argv=None) -> int:
     ap.add_argument("--blas-threads", type=int, help="set OPENBLAS_NUM_THREADS / OMP_NUM_THREADS / "
                     "MKL_NUM_THREADS before numpy is imported (default: leave the environment alone)")
     ap.add_argument("--csv", help="write every row (with the full messages) to this CSV file")
+    ap.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
+                    help="an extra parameter for every row, e.g. --set controller.lqr_mu=0 (the LQR without its "
+                         "contact bound); repeatable")
     args = ap.parse_args(argv)
+    extra = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep or "." not in name:
+            ap.error(f"--set {item!r}: expected COMPONENT.VAR=VALUE")
+        extra[name.strip()] = float(value)
     if args.blas_threads is not None:
         for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ[k] = str(args.blas_threads)
@@ -354,7 +380,11 @@ def main(argv=None) -> int:
     print("columns: |q-q_ref|@T = max over joints at t = 0.5 s [rad]; run max = max over joints and the whole "
           "run [rad]; max|tau| = peak |tau[j]| over the run [N.m]; "
           "foot = lowest swing foot y[N] on (0.05 T, 0.95 T) [m] (the summary's min_foot_height; "
-          "not a target); wall = the whole simulate() call [s] (load, design, stepping)")
+          "not a target); grf_y = least vertical ground force on the stance foot [N], ratio = largest friction "
+          "ratio |grf_x|/grf_y (the plant's means over each step; not targets: docs/contact.md); "
+          "wall = the whole simulate() call [s] (load, design, stepping)")
+    if extra:
+        print(f"every row also sets {extra}")
     print(HEADER)
     sys.stdout.flush()
 
@@ -371,14 +401,14 @@ def main(argv=None) -> int:
         for ordering in ORDERINGS:
             for error in ERRORS:
                 for law in args.laws:
-                    emit(run_row(systems, 4, h, ordering, error, law, 2.0, args.seed), "4-link 2x")
+                    emit(run_row(systems, 4, h, ordering, error, law, 2.0, args.seed, extra=extra), "4-link 2x")
     if not args.no_4x:
         for ordering in ORDERINGS:
             for error in ("nominal", "x1.1"):
                 for law in args.laws:
-                    emit(run_row(systems, 4, 1e-3, ordering, error, law, 4.0, args.seed), "4-link 4x")
+                    emit(run_row(systems, 4, 1e-3, ordering, error, law, 4.0, args.seed, extra=extra), "4-link 4x")
     if not args.no_libcosim:
-        lc = run_libcosim_rows(systems, 1e-3, args.laws)
+        lc = run_libcosim_rows(systems, 1e-3, args.laws, extra)
         if not lc:
             print("libcosim: libcosimpy is not importable; skipped")
         for row in lc:
@@ -389,8 +419,8 @@ def main(argv=None) -> int:
         for h in H_LIST:
             for ordering in ORDERINGS:
                 for error in ERRORS:
-                    emit(run_row(systems, n, h, ordering, error, 1, 2.0, args.seed, args.nlink_perturbation),
-                         "n-link")
+                    emit(run_row(systems, n, h, ordering, error, 1, 2.0, args.seed, args.nlink_perturbation,
+                                 extra), "n-link")
     total = time.perf_counter() - t_all
 
     print()
@@ -424,7 +454,7 @@ def main(argv=None) -> int:
                   f"{r['error']}, law {r['law']}] {r['status']}: {msg}")
     if args.csv:
         fields = ["group", "master", "n", "h", "ordering", "error", "law", "pert", "status", "t_end", "err_T",
-                  "err_run", "tau_peak", "saturated", "foot_min", "wall", "verdict", "message"]
+                  "err_run", "tau_peak", "saturated", "foot_min", "grf_min", "ratio_max", "wall", "verdict", "message"]
         with open(args.csv, "w", newline="", encoding="utf-8") as f:
             w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             w.writeheader()
