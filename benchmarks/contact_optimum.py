@@ -8,7 +8,8 @@ sample and hold) from ``--scale`` times the default perturbation, two motions ar
 * **the default law**: the sampled-data LQR with its contact bound at friction ratio ``mu``
   (``controller_fmu.sampled.ContactBound(mu)``; the library loop equals the FMUs);
 * **the constrained optimum**: the same cost the LQR minimizes (``sum_k (h/T)(dx' Q dx + r w^2) +
-  dx_N' Q_N dx_N``, the default weights) minimized over the virtual input sequence ``w_0..w_{N-1}``
+  dx_N' Q_N dx_N``, the default weights; ``--terminal`` weighs the end more) minimized over the virtual
+  input sequence ``w_0..w_{N-1}``
   of the same torque map on the nonlinear sampled model (``plant_fmu.integrate.step``), subject to
   the same cone at every grid point (``F_y >= normal_min``, ``|F_x| <= mu F_y``, the force at the
   start of each period): sequential quadratic programming, each step the problem linearized along
@@ -16,7 +17,8 @@ sample and hold) from ``--scale`` times the default perturbation, two motions ar
   zero-order hold by ``expm``; the force by ``plant_fmu.contact.ground_force_derivatives``), the
   quadratic program solved by a primal-dual interior point method whose Newton steps are Riccati
   recursions, the new motion rolled out on the nonlinear model with the QP's feedback around the
-  QP's plan, a backtracking line search on cost + 10 x the largest cone violation [N].
+  QP's plan, a backtracking line search on cost + 10 x the largest cone violation [N] (times
+  ``--terminal / 300`` with ``--terminal``).
 
 The optimum starts from the default law's motion and only accepts improvements, so it is a local
 optimum (at least as good as the law): it bounds from above what the cone costs in tracking
@@ -26,6 +28,7 @@ asserted; the figures are printed (mean forces over each period as the plant rep
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 
@@ -112,12 +115,11 @@ def solve_qp(A, B, c, H, HN, G, g0, y0, tol=1e-7, maxit=80):
 
 # ---------------------------------------------------------------------------- the nonlinear problem
 class Problem:
-    def __init__(self, lqr, mu: float, normal_min: float):
-        from controller_fmu.sampled import LQRWeights
+    def __init__(self, lqr, mu: float, normal_min: float, weights=None):
         self.lqr, self.ctrl = lqr, lqr.ctrl
         self.n, self.N, self.tg, self.Xr = lqr.n, lqr.N, lqr.t_grid, lqr.x_ref
         self.mu, self.fmin = mu, normal_min
-        Q, r, QN = (lqr.weights or LQRWeights()).matrices(self.n)
+        Q, r, QN = (weights or lqr.weights).matrices(self.n)
         self.a = np.diff(self.tg) / lqr.T
         self.Q, self.r, self.QN = Q, r, QN
         nx = 2 * self.n
@@ -230,6 +232,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scale", type=float, nargs="+", default=[2.0, 4.0], help="times the default perturbation")
     ap.add_argument("--mu", type=float, nargs="+", default=[0.55, 0.8], help="friction ratios of the cone")
     ap.add_argument("--iters", type=int, default=25, help="SQP iterations at most (default 25)")
+    ap.add_argument("--terminal", type=float, default=None,
+                    help="terminal weight factor of the optimum's cost only (default: the law's, 300); a large "
+                         "one asks for the least error at T the cone allows")
     args = ap.parse_args(argv)
     from controller_fmu.closed_loop import simulate
     from controller_fmu.runtime import default_parameters, design_controller
@@ -237,13 +242,15 @@ def main(argv=None) -> int:
     base = design_controller(default_parameters(4), 4)
     h, ctrl = base.h, base.ctrl
     pert = np.array([0.005, 0.005, -0.005, 0.005])
-    print(f"default 4-link step, h = {h:g} s, the model as the plant; cost = the LQR's (weights {base.weights})")
+    print(f"default 4-link step, h = {h:g} s, the model as the plant; cost = the LQR's (weights {base.weights})"
+          + ("" if args.terminal is None else f"; the optimum's terminal factor {args.terminal:g}"))
     rows = []
     for scale in args.scale:
         for mu in args.mu:
             t0 = time.perf_counter()
             law = SampledLQR(ctrl, h, base.weights, contact=ContactBound(mu=mu, normal_min=base.contact.normal_min))
-            prob = Problem(law, mu, law.contact.normal_min)
+            weights = None if args.terminal is None else dataclasses.replace(base.weights, terminal=args.terminal)
+            prob = Problem(law, mu, law.contact.normal_min, weights)
             q0, qd0 = ctrl.reference(0.0)
             q0 = q0 + scale * pert
             r = simulate(law, ctrl.chain, q0, qd0, ctrl.T, h)
@@ -251,7 +258,9 @@ def main(argv=None) -> int:
             W = np.array([o for o in _ws(law, prob, X)])
             print(f"{scale:g} x perturbation, cone mu = {mu:g}:", flush=True)
             law_fig = (prob.cost(X, W), prob.err_T(X), *mean_figures(ctrl.chain, X, h))
-            Xo, Wo, Fo = prob.optimize(X[0], X, W, args.iters, log=lambda s: print(s, flush=True))
+            # the penalty on the cone violation grows with the cost's scale (the terminal factor)
+            penalty = 10.0 * (1.0 if args.terminal is None else max(1.0, args.terminal / base.weights.terminal))
+            Xo, Wo, Fo = prob.optimize(X[0], X, W, args.iters, penalty, log=lambda s: print(s, flush=True))
             opt_fig = (prob.cost(Xo, Wo), prob.err_T(Xo), *mean_figures(ctrl.chain, Xo, h))
             rows.append((scale, mu, law_fig, opt_fig, float(np.max(np.abs(Xo[:, :4] - prob.Xr[:, :4]))),
                          time.perf_counter() - t0))
