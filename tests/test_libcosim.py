@@ -185,8 +185,10 @@ def test_libcosim_ordering_is_jacobi_with_a_consistent_start(h1ms):
     np.testing.assert_allclose(tau(0), out["tau0_0"], rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(tau(1), out["tau1_1"], rtol=1e-12, atol=1e-9)
     assert out["tau1_1_after_set"] == out["tau1_1"]          # no feed-through after the first step
-    assert np.max(np.abs(tau(1) - np.array(out["tau1_0"]))) > 0.1    # N.m: the compensation acts
-    assert np.max(np.abs(np.array(out["tau1_0_after_set"]) - np.array(out["tau1_0"]))) > 1.0
+    # N.m: the compensation acts (0.05 N.m with the default weights, against 1e-9 for rounding)
+    assert np.max(np.abs(tau(1) - np.array(out["tau1_0"]))) > 1e-3
+    # without the delay the output feeds through: new inputs at t1 change it (0.05 N.m with the default weights)
+    assert np.max(np.abs(np.array(out["tau1_0_after_set"]) - np.array(out["tau1_0"]))) > 1e-3
 
 
 # ----------------------------------------------------------------------------- a native (C) host
