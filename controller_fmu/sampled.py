@@ -76,10 +76,12 @@ rejected: ``docs/contact.md``.)
 
 One-step input delay (Jacobi masters, :meth:`SampledLQR.predict`): the torque applied over
 ``[t_k, t_{k+1}]`` is computed at ``t_k`` from ``x_{k-1}``; the controller then evaluates its law
-on the one-step prediction ``x_k^r + Phi_{k-1} dx_{k-1} + Gamma_{k-1} (tau_{k-1} - tau_{k-1}^r) +
-c_{k-1}`` made from the measured state and the torque it applied itself -- the design augmented
-with the previous input (certainty equivalence: for the linear model the same loop as without the
-delay).
+on the one-step prediction of the model from the measured state with the torque it applied itself
+(a second-order Taylor step with the model's accelerations; certainty equivalence: for an exact
+prediction the same loop as without the delay).  Until issue 17 the prediction was the design's
+one-sample map ``x_k^r + Phi_{k-1} dx_{k-1} + Gamma_{k-1} (tau_{k-1} - tau_{k-1}^r) + c_{k-1}``,
+linear in the error; under the contact bound the motion goes far enough from the reference for that
+to fail (4 x the default perturbation, h = 5 ms: divergence).
 """
 from __future__ import annotations
 
@@ -509,20 +511,20 @@ class SampledLQR:
 
     def predict(self, t: float, q, qd, tau):
         """The model's state one period after ``t`` from ``(q, qd)`` with ``tau`` held (the delay
-        compensation).  On ``[0, T)``: the design's one-sample map
-        ``x_{k+1}^r + Phi_k dx + Gamma_k (tau - tau_k^r) + c_k``; after ``T``: a second-order
-        Taylor step with the model's accelerations."""
-        n = self.n
+        compensation): a second-order Taylor step with the model's accelerations, over the grid's
+        period on ``[0, T)`` and ``h`` after ``T``.
+
+        (Until issue 17 the design's one-sample map ``x_{k+1}^r + Phi_k dx + Gamma_k (tau - tau_k^r)
+        + c_k`` on ``[0, T)``: linear in the error, it is wrong where the contact bound lets the motion
+        go far from the reference; from 4 x the default perturbation at h = 5 ms under Jacobi the loop
+        then diverged, with the Taylor step it ends 28-43 mrad off as under Gauss-Seidel.)"""
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
+        h = self.h
         if t < self.T - 1e-9:
             k = self.index(t)
-            dx = np.concatenate([q, qd]) - self.x_ref[k]
-            x = self.x_ref[k + 1] + self.Phi[k] @ dx + self.Gamma[k] @ (np.asarray(tau) - self.tau_ref[k]) \
-                + self.c[k]
-            return x[:n], x[n:]
+            h = float(self.t_grid[k + 1] - self.t_grid[k])
         qdd = self.ctrl.chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float))
-        h = self.h
         return q + h * qd + 0.5 * h * h * qdd, qd + h * qdd
 
     def report(self) -> dict:

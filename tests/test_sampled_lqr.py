@@ -233,6 +233,40 @@ def test_paper_law_diverges_where_the_lqr_tracks(ctrl4):
     assert lqr.success and np.abs(lqr.q[-1] - lqr.q_ref[-1]).max() <= 5e-3
 
 
+def test_delay_compensation_predicts_the_model_far_from_the_reference(ctrl4):
+    """The one-step prediction of the delay compensation is the model's own step (a second-order
+    Taylor step): 0.3 rad off the reference at h = 5 ms it is within 1e-4 rad and 5e-2 rad/s of the
+    model's integrated step, several times closer than the design's one-sample map (linear in the
+    error), and from 4 x the default perturbation under Jacobi at 5 ms with the plant 10 % heavier --
+    where the contact bound keeps the motion far from the reference -- the loop completes the step
+    (it diverged with the one-sample map)."""
+    law = SampledLQR(ctrl4, 5e-3, input_delay=1)
+    rng = np.random.default_rng(5)
+    for t in (0.0, 0.1, 0.3, 0.45):
+        q, qd = law.reference(t)
+        q, qd = q + rng.uniform(-0.3, 0.3, 4), qd + rng.uniform(-1.0, 1.0, 4)
+        tau = law._evaluate(t, q, qd).tau
+        qp, qdp = law.predict(t, q, qd, tau)
+        exact = np.concatenate(step(ctrl4.chain, q, qd, tau, 5e-3))
+        k = law.index(t)
+        linear = (law.x_ref[k + 1] + law.Phi[k] @ (np.concatenate([q, qd]) - law.x_ref[k])
+                  + law.Gamma[k] @ (tau - law.tau_ref[k]) + law.c[k])
+        taylor_err = np.abs(np.concatenate([qp, qdp]) - exact)
+        assert taylor_err[:4].max() <= 1e-4 and taylor_err[4:].max() <= 5e-2, (t, taylor_err)
+        print(f"t = {t}: Taylor {taylor_err.max():.2e}, one-sample map {np.abs(linear - exact).max():.2e}")
+        assert taylor_err.max() <= 0.25 * np.abs(linear - exact).max(), (t, taylor_err, linear - exact)
+    sc = scenario(4)
+    p = sc.chain().parameters()
+    plant = LinkChain(np.array(p["m"]) * 1.1, p["l"], p["lc"], np.array(p["J"]) * 1.1, p["g"])
+    q0, qd0 = law.reference(0.0)
+    q0 = q0 + 4 * np.array([0.005, 0.005, -0.005, 0.005])
+    r = simulate(law, plant, q0, qd0, 0.5, 5e-3, input_delay=1)
+    assert r.status == 0 and r.t[-1] == pytest.approx(0.5)
+    err = np.abs(r.q[-1] - r.q_ref[-1]).max()
+    print(f"4 x, h = 5 ms, Jacobi, plant x1.1: {err * 1e3:.1f} mrad at T")
+    assert err <= 0.06
+
+
 def test_posture_hold_after_T_stays_put_with_model_error_and_delay(ctrl4):
     """After T the actuated joints hold the end posture (the pivot is free) under h = 5 ms, a Jacobi
     delay and a plant 10 % heavier."""
