@@ -136,7 +136,7 @@ class LQRWeights:
     With the default :class:`ContactBound` the rate weight and the input scale were chosen again
     on the grid (rate 0.3-1.5 rad/s x w 80-250 N m/s^2, terminal 200-1000, angle 0.04-0.07 rad):
     a stiffer rate weight damps the excursion after the bounded start, which model error
-    otherwise turns into an error at T; worst 4.2 mrad at T, 65 N m; 4 x perturbation 27-46 mrad
+    otherwise turns into an error at T; worst 4.3 mrad at T, 65 N m; 4 x perturbation 27-43 mrad
     (``benchmarks/bench_robustness.py`` prints the table through the FMUs; docs/contact.md: from 4 x no
     motion in the cone ends within 15 mrad).
     """
