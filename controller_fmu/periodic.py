@@ -131,10 +131,6 @@ def impact_mismatch(ctrl: GAController, biped: Biped = None) -> ImpactMismatch:
                           np.asarray(man, dtype=float), float(imp.new_stance_foot[0]), imp)
 
 
-def _design(chain, ga_joint, constraints, step, **kw) -> GAController:
-    return GAController(chain, ga_joint, constraints, step, **kw)
-
-
 def consistent_start_slopes(chain: LinkChain, ga_joint: int, constraints: Mapping[int, Poly63],
                             step: StepSpec, biped: Biped = None, iterations: int = 40,
                             tol: float = 1e-9, **controller_options):
@@ -159,7 +155,7 @@ def consistent_start_slopes(chain: LinkChain, ga_joint: int, constraints: Mappin
     cons = {j: c for j, c in constraints.items()}
     change = math.inf
     for _ in range(iterations):
-        ctrl = _design(chain, ga_joint, cons, step, **controller_options)
+        ctrl = GAController(chain, ga_joint, cons, step, **controller_options)
         mm = impact_mismatch(ctrl, biped)
         co = ctrl.coords
         w = mm.impact.qd_plus
@@ -168,7 +164,7 @@ def consistent_start_slopes(chain: LinkChain, ga_joint: int, constraints: Mappin
                               "put the constraint joints on the manifold")
         new = {}
         change = 0.0
-        for k, j in enumerate(co.r):
+        for j in co.r:
             target = float(w[j] / w[co.g])
             c = cons[j + 1]
             change = max(change, abs(target - c.s0))
@@ -196,7 +192,7 @@ def mismatch_map(chain: LinkChain, ga_joint: int, constraints: Mapping[int, Poly
             for a in hip_half_values:
                 row = dict(T=float(T), q1_0=float(q10), hip_half=float(a))
                 try:
-                    ctrl = _design(chain, ga_joint, constraints, symmetric_step(T, q10, a, chain.n),
+                    ctrl = GAController(chain, ga_joint, constraints, symmetric_step(T, q10, a, chain.n),
                                    **controller_options)
                     mm = impact_mismatch(ctrl, biped)
                 except (ValueError, ArithmeticError) as exc:
@@ -279,7 +275,7 @@ def closest_periodic_step(chain: LinkChain, x0: Mapping[str, float], bounds: Map
         count[0] += 1
         try:
             step, cons = build(x)
-            ctrl = _design(chain, 3, cons, step, **controller_options)
+            ctrl = GAController(chain, 3, cons, step, **controller_options)
             mm = impact_mismatch(ctrl, biped)
             short = max(0.0, clearance - ctrl.report().foot_clearance)
         except (ValueError, ArithmeticError):
