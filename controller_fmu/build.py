@@ -150,7 +150,8 @@ def controller_variable_meta(n: int) -> dict:
     meta["hold_kp"] = ("1/s2", "PD gain of the posture hold after the step (> 0)")
     meta["hold_kd"] = ("1/s", "damping gain of the posture hold after the step (> 0)")
     meta["law"] = (None, "outer tracking law: 1 = sampled-data LQR designed for sample_period (default), "
-                         "0 = the paper's Theorem 3 (w = K et, continuous-time design)")
+                         "0 = the paper's Theorem 3 (w = K et, continuous-time design), 2 = the phase-indexed path "
+                         "law (walking: the reference as a path in xi1)")
     meta["sample_period"] = ("s", "sample period the LQR is designed for: set it to the master's "
                                   "communication step (> 0, <= T)")
     meta["input_delay"] = (None, "0: the torque is applied at once (Gauss-Seidel); 1: one communication "
@@ -171,6 +172,11 @@ def controller_variable_meta(n: int) -> dict:
                            "(default 0.55; law 1 only)")
     meta["lqr_normal_min"] = ("N", "LQR contact bound: least vertical ground force on the stance foot (>= 0; "
                                    "default 10)")
+    meta["periodic"] = (None, "walking: design the reference periodic through the heel strike (the "
+                              "step's angles and constraints kept, w_r linear in time; the step must be "
+                              "symmetric) instead of the one-step pseudo-passive reference (w_r = 0)")
+    meta["phase_pole"] = ("1/s", "phase-indexed law (law 2): double pole of the path error y = xi3 - P(xi1) "
+                                 "(> 0; default 20)")
     meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")
     meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
                            "step at t_impact (unconnected: one step, as without walking)")

@@ -47,10 +47,11 @@ from .constraints import bind_constraints
 from .coordinates import GACoordinates
 from .ga import GeneralizedAcrobot
 from .linearization import PartialLinearization
-from .reference import ChebTable, DesignError, StepSpec, design_reference, _rhs
+from .reference import (ChebTable, DesignError, StepSpec, XiProfile, design_reference,
+                        reference_from_profile, _rhs)
 from .tracking import TrackingGains, design_gains, mu_along, theta_bound
 
-__all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError", "cone_limit"]
+__all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError", "cone_limit", "embedding"]
 
 
 class InputError(ValueError):
@@ -171,6 +172,21 @@ def cone_limit(x: float, f0, f1, mu: float, f_min: float) -> float:
     return arg
 
 
+def embedding(chain: LinkChain, ga_joint: int, constraints: Mapping[int, object], step: StepSpec,
+              domain_margin: float = None):
+    """The GA embedding of the chain for a step: ``(coords, gam, lin)``, the coordinate change
+    (25)/(37), the generalized Acrobot of Theorem 2 and the partial linearization (53), whose F has
+    lower limit ``step.qga_0`` and is precomputed on ``[h0, hT]`` widened by ``domain_margin``
+    (default ``0.25 |hT - h0|``) on each side."""
+    h0, hT = float(step.qga_0), float(step.qga_T)
+    cons = bind_constraints(dict(constraints), h0, hT)
+    co = GACoordinates(chain, ga_joint, cons, probe=h0)
+    gam = GeneralizedAcrobot(co)
+    margin = 0.25 * abs(hT - h0) if domain_margin is None else float(domain_margin)
+    lin = PartialLinearization(gam, h0, min(h0, hT) - margin, max(h0, hT) + margin)
+    return co, gam, lin
+
+
 class GAController:
     """The GA-embedding walking controller for one step (design object, built once).
 
@@ -203,6 +219,14 @@ class GAController:
     domain_margin : float
         Extra width [rad] on each side of ``[h0, hT]`` for the precomputed F (default
         ``0.25 |hT - h0|``).
+    profile : XiProfile, optional
+        The reference's ``xi2..xi4`` (and ``w_r``) given instead of designed: the periodic walking
+        step (:func:`controller_fmu.periodic.periodic_profile`).  Default: the pseudo-passive step
+        (55), ``w_r = 0``, with ``xi2(0)`` found by :func:`design_reference`.
+    theorem3 : bool
+        Check Theorem 3's conditions (its denominator N stays away from zero) and build its law
+        (default).  False for a design used only under another outer law (the sampled-data LQR):
+        N is then not checked, ``theta_bound`` and ``M1`` are nan, and Theorem 3's law is refused.
 
     Raises
     ------
@@ -237,7 +261,8 @@ class GAController:
                  step: StepSpec, poles=(-1.0, -1.0, -1.0, -1.0),
                  theta: Union[float, str] = 20.0, kp: float = 1600.0, kd: float = 80.0,
                  hold_kp: float = None, hold_kd: float = None, nodes: int = 192,
-                 degree: int = 128, check_rel_tol: float = 1e-3, domain_margin: float = None):
+                 degree: int = 128, check_rel_tol: float = 1e-3, domain_margin: float = None,
+                 profile: "XiProfile" = None, theorem3: bool = True):
         t_start = time.perf_counter()
         if not isinstance(chain, LinkChain):
             raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
@@ -260,15 +285,15 @@ class GAController:
         self.n = n = chain.n
         self.step = step
         self.T = T = float(step.T)
-        h0, hT = float(step.qga_0), float(step.qga_T)
-        cons = bind_constraints(dict(constraints), h0, hT)
-        self.coords = co = GACoordinates(chain, ga_joint, cons, probe=h0)
+        self.coords, self.gam, self.lin = co, _, lin = embedding(chain, ga_joint, constraints, step,
+                                                                 domain_margin)
         self.ga_joint = co.ga_joint
-        self.gam = GeneralizedAcrobot(co)
-        margin = 0.25 * abs(hT - h0) if domain_margin is None else float(domain_margin)
-        self.lin = lin = PartialLinearization(self.gam, h0, min(h0, hT) - margin,
-                                              max(h0, hT) + margin)
-        self.ref = ref = design_reference(lin, step)
+        if profile is None:
+            self.ref = ref = design_reference(lin, step)
+        else:
+            if not isinstance(profile, XiProfile):
+                raise TypeError(f"profile must be an XiProfile, got {type(profile).__name__}")
+            self.ref = ref = reference_from_profile(lin, step, profile)
 
         # ---- sample the reference at Chebyshev nodes
         tn = ChebTable.nodes(T, nodes)
@@ -279,7 +304,7 @@ class GAController:
         detJ = []
         for k, t in enumerate(tn):
             y = Y[:, k]
-            d = _rhs(t, y, lin, ref.xi2_0, ref.xi3_0, ref.xi4)
+            d = _rhs(t, y, lin, ref.profile)
             q, qd = co.embed(y[0], y[1], d[0], d[1])
             cols.append(np.concatenate([q, qd, [y[2]]]))
             mus.append(mu_along(lin, y[0], y[1], ref.xi2(t)))
@@ -310,9 +335,19 @@ class GAController:
                     check_rel_tol)
         self._check("det J = det d(xi1, xi3)/d(qbar1, qbar2)", t_all,
                     np.concatenate([detJg, detJ])[order], check_rel_tol)
-        self._check("Theorem 3 denominator N = mu1 mu3 - mu3' + mu2", t_all,
-                    np.concatenate([Ng, Nn])[order], check_rel_tol)
-        self.M1 = float(max(np.max(np.abs(mutg)), np.max(np.abs(mut))))
+        self.theorem3 = bool(theorem3)
+        if self.theorem3:
+            self._check("Theorem 3 denominator N = mu1 mu3 - mu3' + mu2", t_all,
+                        np.concatenate([Ng, Nn])[order], check_rel_tol)
+            self.M1 = float(max(np.max(np.abs(mutg)), np.max(np.abs(mut))))
+        else:
+            # the law is not Theorem 3's: its error transform (e1 - mu3 e2) / N is not used (N may
+            # vanish); e is its own coordinate (mu3 = 0, N = 1) for V
+            self.M1 = math.nan
+            mus = mus.copy()
+            mus[:, 2] = 0.0
+            Nn = np.ones_like(Nn)
+            Ng = np.ones_like(Ng)
 
         # ---- run-time table: q_ref (n), qd_ref (n), xi1_r, mu3, N
         run_vals = np.column_stack([np.array(cols), mus[:, 2], Nn])
@@ -332,7 +367,7 @@ class GAController:
         endv = self._table(T)
         self._q_ref_T = endv[:n].copy()
         self._qd_ref_T = endv[n:2 * n].copy()
-        self._xi_r_T = np.array([endv[2 * n], ref.xi2(T), ref.xi3(T), ref.xi4])
+        self._xi_r_T = np.array([endv[2 * n], ref.xi2(T), ref.xi3(T), ref.xi4_at(T)])
         self._end_mu3, self._end_N = endv[2 * n + 1], endv[2 * n + 2]
         tf = np.linspace(0.05 * T, 0.95 * T, 181)
         Sf = state_tab.many(tf)
@@ -343,8 +378,10 @@ class GAController:
         for t in tm[::4]:
             y = ref.sol(t)
             v = self._table(t)
-            fit_err = max(fit_err, abs(v[0] - y[0]), abs(v[g] - y[1]), abs(v[2 * n] - y[2]),
-                          float(np.max(np.abs(mu_tab(t) - mu_along(lin, y[0], y[1], ref.xi2(t))))))
+            fit_err = max(fit_err, abs(v[0] - y[0]), abs(v[g] - y[1]), abs(v[2 * n] - y[2]))
+            if self.theorem3:
+                fit_err = max(fit_err, float(np.max(np.abs(mu_tab(t) - mu_along(lin, y[0], y[1],
+                                                                                 ref.xi2(t))))))
         if not fit_err <= 1e-7:
             raise DesignError(f"design check failed: the Chebyshev fit of the reference on [0, T] "
                               f"is off by {fit_err:.3g} (limit 1e-7) between its nodes; the "
@@ -425,8 +462,8 @@ class GAController:
         t = self._time(t)
         if t > self.T:
             return self._xi_r_T.copy()
-        r = self.ref
-        return np.array([self._table(t)[2 * self.n], r.xi2(t), r.xi3(t), r.xi4])
+        x2, x3, x4, _ = self.ref.profile.values(t)
+        return np.array([self._table(t)[2 * self.n], x2, x3, x4])
 
     def mu(self, t: float):
         """``(mu1, mu2, mu3, mu1', mu2', mu3', mu3'', N, mutilde1)`` at ``t`` in [0, T] (from the fits)."""
@@ -531,8 +568,8 @@ class GAController:
             v = self._table(t)
             q_ref, qd_ref = v[:n], v[n:2 * n]
             vl = v[2 * n:].tolist()
-            xr = [vl[0], ref.xi2_0 + ref.xi3_0 * t + 0.5 * ref.xi4 * t * t,
-                  ref.xi3_0 + ref.xi4 * t, ref.xi4]
+            x2, x3, x4, wr = ref.profile.values(t)
+            xr = [vl[0], x2, x3, x4]
             mu3, Nv = vl[1], vl[2]
         h, hd = q[g], qd[g]
         q1, q1d = q[0], qd[0]
@@ -577,8 +614,11 @@ class GAController:
             for k2, j in enumerate(self._f_r):
                 w -= Kk[4 + k2] * (q[j] - p[k2]) + Kk[4 + m2 + k2] * (qd[j] - dp[k2] * hd)
         if w is None:
+            if not self.theorem3:
+                raise DesignError("this design skipped Theorem 3's checks (theorem3=False): its law "
+                                  "is refused; use the sampled-data LQR")
             K = self._f_K
-            w = K[0] * et[0] + K[1] * et[1] + K[2] * et[2] + K[3] * et[3]
+            w = wr + (K[0] * et[0] + K[1] * et[1] + K[2] * et[2] + K[3] * et[3])
         aperm = self._f_aperm
         rowB = Dred[g - 1]
         # B X = A with B[0] = Dred[g-1, aperm], B[k] = (-dp[k-1] at col 0, 1 at col k), k >= 1;
@@ -673,8 +713,8 @@ class GAController:
         else:
             v = self._table(t)
             q_ref, qd_ref = v[:n], v[n:2 * n]
-            xi_r = np.array([v[2 * n], ref.xi2_0 + ref.xi3_0 * t + 0.5 * ref.xi4 * t * t,
-                             ref.xi3_0 + ref.xi4 * t, ref.xi4])
+            x2, x3, x4, wr = ref.profile.values(t)
+            xi_r = np.array([v[2 * n], x2, x3, x4])
             mu3, Nv = v[2 * n + 1], v[2 * n + 2]
         h, hd = q[g], qd[g]
         q1, q1d = q[0], qd[0]
@@ -697,7 +737,7 @@ class GAController:
             qdd = -self.hold_kp * (q[1:] - q_ref[1:]) - self.hold_kd * qd[1:]
             return ControllerOutput(Dred @ qdd + bred, e, xi, V, q_ref.copy(), qd_ref.copy(),
                                     0.0, "hold")
-        w = float(self._K @ et)
+        w = wr + float(self._K @ et)
         m = n - 1
         B = np.zeros((m, m))
         B[0] = Dred[g - 1, co.aperm]

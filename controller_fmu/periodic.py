@@ -35,11 +35,11 @@ from plant_fmu.walking import Biped, relabel
 
 from .constraints import Poly63
 from .controller import GAController
-from .reference import DesignError, StepSpec
+from .reference import DesignError, StepSpec, XiProfile
 
 __all__ = ["ImpactMismatch", "impact_mismatch", "symmetry_error", "biped_of", "symmetric_step",
            "consistent_start_slopes", "mismatch_map", "closest_periodic_step", "PeriodicSearch",
-           "symmetric_knee_step", "DEFAULT_NUMBERS"]
+           "symmetric_knee_step", "DEFAULT_NUMBERS", "PeriodicProfile", "periodic_profile"]
 
 
 def biped_of(chain: LinkChain, m_hip: float = 0.0, slope: float = 0.0, mu: float = 0.8) -> Biped:
@@ -288,3 +288,155 @@ def closest_periodic_step(chain: LinkChain, x0: Mapping[str, float], bounds: Map
                         diff_step=1e-6, xtol=1e-14, ftol=1e-14, gtol=1e-14, max_nfev=max_evaluations)
     step, cons = build(sol.x)
     return PeriodicSearch(sol.x, names, resid(sol.x), step, cons, count[0], sol.message)
+
+
+# ------------------------------------------------------------------ the periodic walking step
+
+@dataclass
+class PeriodicProfile:
+    """Outcome of :func:`periodic_profile`.
+
+    Attributes
+    ----------
+    profile : XiProfile
+        ``xi3_r(t) = xi3_0 + xi4_0 t + c2 t^2 + c3 t^3`` and ``xi2_r`` from ``xi2_0``: the reference's
+        virtual input ``w_r = 2 c2 + 6 c3 t`` is linear in time.
+    constraints : dict
+        The constraints, with the start slopes that put the post-impact rates on the constraint
+        manifold (when ``match_rates``; else as given).
+    residual : ndarray
+        ``(xi1(T) - xi1_T [rad], xi2+ - xi2(0) [kg m^2/s], xi4+ - xi4(0) [N m/s], rhod_j+ [rad/s]
+        ...)``: the end condition, and the impact of the reference's end state against its start
+        (``rhod_j = qd_j - phi_j' qd_ga``, only with ``match_rates``).
+    dqd : ndarray (n,)
+        ``qd+ - qd_ref(0)`` [rad/s]: the impact of the reference's end state against its start.
+    evaluations : int
+    message : str
+    """
+
+    profile: XiProfile
+    constraints: dict
+    residual: np.ndarray
+    dqd: np.ndarray
+    evaluations: int
+    message: str
+
+    @property
+    def max_residual(self) -> float:
+        return float(np.max(np.abs(self.residual)))
+
+
+def periodic_profile(chain: LinkChain, ga_joint: int, constraints: Mapping[int, Poly63],
+                     step: StepSpec, biped: Biped = None, match_rates: bool = False, guess=None,
+                     rtol: float = 1e-12, tol: float = 1e-9) -> PeriodicProfile:
+    """The reference of a symmetric step that is periodic through the heel strike.
+
+    With ``w_r = 0`` one number (``xi2(0)``) is free and the end condition takes it; the impact then
+    leaves another angular momentum and another centre-of-mass speed than the step starts with.  A
+    virtual input linear in time, ``w_r = 2 c2 + 6 c3 t``, adds what periodicity needs: the unknowns
+    ``(xi2(0), xi4(0), c3)`` (``c2`` follows from ``xi3(T)``, the end posture's gravity torque) and,
+    with ``match_rates``, the constraints' start slopes ``s_j = phi_j'(h0)`` solve, by Powell's hybrid
+    method (``scipy.optimize.root``), the equations
+
+    * ``xi1(T) = xi1_T``: the step ends at its end posture (``xi3(T)`` holds by construction);
+    * ``xi2+ = xi2(0)``: the angular momentum about the new stance foot after the impact of the
+      reference's end state is the reference's start;
+    * ``xi4+ = xi4(0)``: likewise the rate of the gravity torque (the centre of mass's horizontal
+      speed, ``xi4 = -M g x_com'`` on the constraint manifold);
+    * ``qd_j+ = s_j qd_ga+`` for every constraint joint ``j`` (``match_rates``): the post-impact
+      rates are on the constraint manifold (the hybrid-zero-dynamics condition), so that the whole
+      post-impact state is the reference's start.
+
+    The step must be symmetric (:func:`symmetric_step` with antisymmetric constraint values): then
+    the post-impact angles are the start angles, and the reference is a periodic orbit of the
+    walker with the heel strike.
+
+    Parameters
+    ----------
+    chain, ga_joint, constraints, step
+        As for :class:`GAController` (``constraints``: :class:`Poly63` of the other actuated joints).
+    biped : Biped, optional
+        The impact model (default :func:`biped_of` ``(chain)``, flat ground).
+    match_rates : bool
+        Also solve for the start slopes (default True).
+    guess : sequence of floats, optional
+        ``(xi2(0), xi4(0), c3[, s_j ...])``; default the pseudo-passive step's ``xi2(0)``, ``xi4``,
+        0 and the given start slopes.
+
+    Raises
+    ------
+    DesignError
+        No periodic profile found (the message gives the residual reached).
+    """
+    from scipy.optimize import root
+
+    from plant_fmu.walking import ImpactError
+
+    from .controller import embedding
+    from .reference import _rhs, design_reference, integrate_profile
+
+    biped = biped_of(chain) if biped is None else biped
+    cons0 = dict(constraints)
+    joints = sorted(cons0) if match_rates else []
+    for j in joints:
+        if not isinstance(cons0[j], Poly63):
+            raise TypeError(f"match_rates needs Poly63 constraints, joint {j} has "
+                            f"{type(cons0[j]).__name__}")
+    T = float(step.T)
+    co, _, lin = embedding(chain, ga_joint, cons0, step)
+    g = co.g
+    xi3_0 = -lin.fast.gravity1(step.q1_0, step.qga_0)[0]
+    xi3_T = -lin.fast.gravity1(step.q1_T, step.qga_T)[0]
+    if guess is None:
+        ref0 = design_reference(lin, step)
+        guess = [ref0.xi2_0, ref0.xi4, 0.0] + [cons0[j].s0 for j in joints]
+    guess = np.asarray(guess, dtype=float)
+    if guess.shape != (3 + len(joints),) or not np.all(np.isfinite(guess)):
+        raise ValueError(f"guess must be {3 + len(joints)} finite numbers (xi2(0), xi4(0), c3, start "
+                         f"slopes of joints {joints}), got {guess!r}")
+    scale = np.array([1.0, max(1.0, abs(guess[0])), max(1.0, abs(guess[1]))] + [1.0] * len(joints))
+    count = [0]
+
+    def design(x):
+        xi2_0, xi4_0, c3 = (float(v) for v in x[:3])
+        c2 = (xi3_T - xi3_0 - xi4_0 * T - c3 * T ** 3) / T ** 2
+        cons = dict(cons0)
+        for j, sj in zip(joints, x[3:]):
+            cons[j] = replace(cons0[j], s0=float(sj))
+        co_, _, lin_ = embedding(chain, ga_joint, cons, step) if joints else (co, None, lin)
+        return XiProfile(xi2_0, (xi3_0, xi4_0, c2, c3)), cons, co_, lin_
+
+    def impact_of(x):
+        prof, cons, co_, lin_ = design(x)
+        sol = integrate_profile(lin_, step, prof, rtol, dense=False)
+        if sol.status != 0 or sol.t[-1] < T:
+            raise DesignError(f"the reference became singular at t = {sol.t[-1]:.4g} s")
+        y = sol.y[:, -1]
+        d = _rhs(T, y, lin_, prof)
+        q, qd = co_.embed(y[0], y[1], d[0], d[1])
+        return y, biped.impact(q, qd), prof, cons, co_, lin_
+
+    def resid(x):
+        count[0] += 1
+        try:
+            y, imp, prof, cons, co_, lin_ = impact_of(x)
+        except (DesignError, ImpactError, ArithmeticError, ValueError):
+            return np.full(guess.size, 1e3)
+        qp, qdp = imp.q_plus, imp.qd_plus
+        xp = lin_.xi(qp[0], qp[g], qdp[0], qdp[g])
+        r = [y[2] - (step.q1_T + lin_.F(step.qga_T)), xp[1] - prof.xi2_0, xp[3] - prof.xi4(0.0)]
+        if joints:
+            dphi = co_.cset(float(qp[g]))[1]
+            r.extend((qdp[co_.r] - dphi * qdp[g]).tolist())
+        return np.array(r) / scale
+
+    sol = root(resid, guess, method="hybr", tol=1e-14, options={"xtol": 1e-14, "maxfev": 100 * guess.size})
+    r = resid(sol.x) * scale
+    if not np.max(np.abs(r)) <= tol * max(1.0, float(np.max(np.abs(sol.x)))):
+        raise DesignError(f"no periodic reference found for this step: the residual (xi1(T), xi2+, xi4+, "
+                          f"constraint rates) reached {np.round(r, 6).tolist()} after {count[0]} "
+                          f"integrations ({sol.message}); change T, the step angles or the constraints")
+    y, imp, prof, cons, co_, lin_ = impact_of(sol.x)
+    d = _rhs(0.0, np.array([step.q1_0, step.qga_0, 0.0]), lin_, prof)
+    _, qd0 = co_.embed(step.q1_0, step.qga_0, d[0], d[1])
+    return PeriodicProfile(prof, cons, r, imp.qd_plus - qd0, count[0], str(sol.message))

@@ -33,8 +33,8 @@ from scipy.optimize import brentq
 
 from .linearization import PartialLinearization, cheb_coefficients
 
-__all__ = ["DesignError", "NoBracketError", "StepSpec", "ChebTable", "Reference",
-           "design_reference"]
+__all__ = ["DesignError", "NoBracketError", "StepSpec", "ChebTable", "Reference", "XiProfile",
+           "design_reference", "integrate_profile", "reference_from_profile"]
 
 
 class DesignError(ValueError):
@@ -127,13 +127,19 @@ class ChebTable:
 
 
 class Reference:
-    """A designed pseudo-passive step (built by :func:`design_reference`).
+    """A designed reference step (built by :func:`design_reference`, the pseudo-passive step, or
+    :func:`reference_from_profile`).
 
     Attributes
     ----------
     step : StepSpec
+    profile : XiProfile
+        ``xi2..xi4`` and ``w_r`` in closed form.
     xi2_0, xi3_0, xi4 : float
-        Initial angular momentum, initial xi3 and the constant xi4 of the step.
+        Initial angular momentum, initial xi3 and xi4 at the start (constant for the
+        pseudo-passive step).
+    passive : bool
+        ``w_r = 0`` along the step.
     xi1_0, xi1_T : float
         xi1 at the start (0 by the lower limit of F plus q1(0)) and the target at T.
     sol : OdeSolution
@@ -144,11 +150,13 @@ class Reference:
         Number of trajectory integrations used by the design.
     """
 
-    def __init__(self, lin, step, xi2_0, xi3_0, xi4, xi1_0, xi1_T, sol, evaluations):
+    def __init__(self, lin, step, profile, xi1_0, xi1_T, sol, evaluations):
         self.lin = lin
         self.step = step
         self.T = step.T
-        self.xi2_0, self.xi3_0, self.xi4 = xi2_0, xi3_0, xi4
+        self.profile = profile
+        self.xi2_0, self.xi3_0, self.xi4 = profile.xi2_0, profile.c3[0], profile.c4[0]
+        self.passive = profile.passive
         self.xi1_0, self.xi1_T = xi1_0, xi1_T
         self.sol = sol
         self.evaluations = evaluations
@@ -156,28 +164,145 @@ class Reference:
         self.end_error = max(abs(y[0] - step.q1_T), abs(y[1] - step.qga_T))
 
     def xi2(self, t):
-        return self.xi2_0 + self.xi3_0 * t + 0.5 * self.xi4 * t * t
+        return self.profile.xi2(t)
 
     def xi3(self, t):
-        return self.xi3_0 + self.xi4 * t
+        return self.profile.xi3(t)
+
+    def xi4_at(self, t):
+        return self.profile.xi4(t)
+
+    def w(self, t):
+        """``w_r(t)`` [N m/s^2]."""
+        return self.profile.w(t)
 
     def qbar(self, t):
         """``(qbar1, qbar2, qbar1_dot, qbar2_dot)`` of the reference at ``t`` (dense output)."""
         y = self.sol(t)
-        d = _rhs(t, y, self.lin, self.xi2_0, self.xi3_0, self.xi4)
+        d = _rhs(t, y, self.lin, self.profile)
         return y[0], y[1], d[0], d[1]
 
     def xi(self, t):
         """``xi_r(t)`` (4,): xi1 from the integrated state, xi2..xi4 analytic."""
-        return np.array([self.sol(t)[2], self.xi2(t), self.xi3(t), self.xi4])
+        x2, x3, x4, _ = self.profile.values(t)
+        return np.array([self.sol(t)[2], x2, x3, x4])
 
 
-def _rhs(t, y, lin, xi2_0, xi3_0, xi4):
+def _horner(c, t):
+    v = 0.0
+    for a in reversed(c):
+        v = v * t + a
+    return v
+
+
+class XiProfile:
+    """The reference's ``xi2..xi4`` and ``w_r`` in closed form: ``xi3_r(t)`` is a polynomial, ``xi2_r``
+    its integral from ``xi2_0``, ``xi4_r = xi3_r'`` and ``w_r = xi4_r'``.
+
+    Parameters
+    ----------
+    xi2_0 : float
+        Initial angular momentum about the stance foot [kg m^2/s].
+    xi3 : sequence of float
+        Coefficients of ``xi3_r(t)`` in ascending powers of ``t`` [N m, N m/s, ...].  Two entries
+        ``(xi3_0, xi4)`` are the pseudo-passive step (``w_r = 0``).
+    """
+
+    def __init__(self, xi2_0: float, xi3):
+        c3 = [float(v) for v in xi3]
+        if not c3 or not all(map(math.isfinite, c3 + [float(xi2_0)])):
+            raise DesignError(f"XiProfile: xi2_0 = {xi2_0!r} and the xi3 coefficients {xi3!r} must be "
+                              f"finite (at least one coefficient)")
+        if len(c3) == 1:
+            c3.append(0.0)
+        self.xi2_0 = float(xi2_0)
+        self.c3 = c3
+        self.c2 = [self.xi2_0] + [a / (i + 1) for i, a in enumerate(c3)]
+        self.c4 = [i * c3[i] for i in range(1, len(c3))]
+        self.cw = [i * self.c4[i] for i in range(1, len(self.c4))] or [0.0]
+        self.passive = all(v == 0.0 for v in self.cw)
+
+    def xi2(self, t):
+        return _horner(self.c2, t)
+
+    def xi3(self, t):
+        return _horner(self.c3, t)
+
+    def xi4(self, t):
+        return _horner(self.c4, t)
+
+    def w(self, t):
+        """``w_r(t) = xi4_r'(t)`` [N m/s^2] (0 for the pseudo-passive step)."""
+        return _horner(self.cw, t)
+
+    def values(self, t):
+        """``(xi2, xi3, xi4, w)`` at ``t``."""
+        return _horner(self.c2, t), _horner(self.c3, t), _horner(self.c4, t), _horner(self.cw, t)
+
+    def to_dict(self) -> dict:
+        return {"xi2_0": self.xi2_0, "xi3": list(self.c3)}
+
+
+def _rhs(t, y, lin, prof):
     d11, d12, _, grad = lin.fast.first_row(y[0], y[1])
     f = d12 / d11
     det = -grad[1] + f * grad[0]
-    x1d = (xi2_0 + xi3_0 * t + 0.5 * xi4 * t * t) / d11
+    x1d = _horner(prof.c2, t) / d11
+    xi4 = _horner(prof.c4, t)
     return np.array([(-grad[1] * x1d - f * xi4) / det, (grad[0] * x1d + xi4) / det, x1d])
+
+
+def _events(lin):
+    fast = lin.fast
+    h_lo, h_hi = lin.domain
+
+    def det_event(t, y, *a):
+        d11, d12, _, grad = fast.first_row(y[0], y[1])
+        return -grad[1] + d12 / d11 * grad[0]
+    det_event.terminal = True
+
+    def dom_event(t, y, *a):
+        return (y[1] - h_lo) * (h_hi - y[1])
+    dom_event.terminal = True
+    return det_event, dom_event
+
+
+def integrate_profile(lin: PartialLinearization, step: StepSpec, prof: XiProfile,
+                      rtol: float = 1e-12, dense: bool = True):
+    """Integrate ``(qbar1, qbar2, xi1)`` of the reference with the given ``xi2..xi4`` profile from the
+    step's start on ``[0, T]`` (``solve_ivp`` DOP853, ``rtol = atol``): the OdeResult (``status != 0``
+    when it became singular or left the constraints' domain)."""
+    y0 = np.array([step.q1_0, step.qga_0, step.q1_0 + lin.F(step.qga_0)])
+    return solve_ivp(_rhs, (0.0, step.T), y0, method="DOP853", rtol=rtol, atol=rtol,
+                     args=(lin, prof), events=_events(lin), dense_output=dense)
+
+
+def reference_from_profile(lin: PartialLinearization, step: StepSpec, prof: XiProfile,
+                           rtol: float = 1e-12, end_tol: float = 1e-8) -> "Reference":
+    """The reference of a given ``xi`` profile (no search): for a profile designed elsewhere (the
+    periodic walking step, :func:`controller_fmu.periodic.periodic_profile`).
+
+    Raises
+    ------
+    DesignError
+        The integration failed, or the step ends more than ``end_tol`` rad from its end angles.
+    """
+    xi3_0 = -lin.fast.gravity1(step.q1_0, step.qga_0)[0]
+    if abs(prof.xi3(0.0) - xi3_0) > 1e-9 * max(1.0, abs(xi3_0)):
+        raise DesignError(f"the profile's xi3(0) = {prof.xi3(0.0):.9g} N m is not the start posture's "
+                          f"{xi3_0:.9g} N m")
+    sol = integrate_profile(lin, step, prof, rtol)
+    if sol.status != 0 or sol.t[-1] < step.T:
+        raise DesignError(f"the reference of the given xi profile could not be integrated to T = "
+                          f"{step.T} s ({sol.message}; it became singular or left the constraints' "
+                          f"domain at t = {sol.t[-1]:.4g} s)")
+    ref = Reference(lin, step, prof, step.q1_0 + lin.F(step.qga_0), step.q1_T + lin.F(step.qga_T),
+                    sol.sol, 1)
+    if not ref.end_error <= end_tol:
+        raise DesignError(f"reference end condition: the given xi profile ends the step "
+                          f"{ref.end_error:.3g} rad away from (q1(T), q_ga(T)) = ({step.q1_T}, "
+                          f"{step.qga_T}) (limit {end_tol:g} rad)")
+    return ref
 
 
 def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e-12,
@@ -209,7 +334,6 @@ def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e
     """
     T = step.T
     fast = lin.fast
-    h_lo, h_hi = lin.domain
     xi3_0 = -fast.gravity1(step.q1_0, step.qga_0)[0]
     xi3_T = -fast.gravity1(step.q1_T, step.qga_T)[0]
     xi4 = (xi3_T - xi3_0) / T
@@ -218,19 +342,12 @@ def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e
     y0 = np.array([step.q1_0, step.qga_0, xi1_0])
     count = [0]
 
-    def det_event(t, y, *a):
-        d11, d12, _, grad = fast.first_row(y[0], y[1])
-        return -grad[1] + d12 / d11 * grad[0]
-    det_event.terminal = True
-
-    def dom_event(t, y, *a):
-        return (y[1] - h_lo) * (h_hi - y[1])
-    dom_event.terminal = True
+    events = _events(lin)
 
     def run(p, tol, dense=False):
         count[0] += 1
         return solve_ivp(_rhs, (0.0, T), y0, method="DOP853", rtol=tol, atol=tol,
-                         args=(lin, p, xi3_0, xi4), events=(det_event, dom_event),
+                         args=(lin, XiProfile(p, (xi3_0, xi4))), events=events,
                          dense_output=dense)
 
     def resid(p, tol):
@@ -317,7 +434,7 @@ def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e
         sol = run(p, rtol, dense=True)
     if sol.status != 0:
         raise DesignError(f"the reference integration failed for xi2(0) = {p}: {sol.message}")
-    ref = Reference(lin, step, p, xi3_0, xi4, xi1_0, xi1_T, sol.sol, count[0])
+    ref = Reference(lin, step, XiProfile(p, (xi3_0, xi4)), xi1_0, xi1_T, sol.sol, count[0])
     if not ref.end_error <= 1e-8:
         raise DesignError(
             f"reference end condition: the step ends {ref.end_error:.3g} rad away from "

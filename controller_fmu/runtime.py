@@ -37,6 +37,8 @@ from plant_fmu.mechanics import LinkChain, ParameterError
 
 from .constraints import Poly63
 from .controller import ControllerOutput, GAController, InputError
+from .periodic import periodic_profile
+from .phase import PhaseLaw
 from .reference import DesignError, StepSpec
 from .sampled import ContactBound, LQRWeights, SampledLQR
 from .scenarios import SCENARIO_LINKS, generic_scenario, scenario
@@ -70,7 +72,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     (j = 2..n), ``pole[1..4]``,
     ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``, ``law``,
     ``sample_period``, ``input_delay``, ``lqr_angle[i]``, ``lqr_rate[i]`` (i = 1..n), ``lqr_w``,
-    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``.
+    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``periodic``.
     """
     kinds = OrderedDict()
     for name in _LINK_VECTORS:
@@ -101,12 +103,15 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
         kinds[f"tau_max[{j}]"] = "Real"
     kinds["lqr_mu"] = "Real"
     kinds["lqr_normal_min"] = "Real"
+    kinds["periodic"] = "Boolean"
+    kinds["phase_pole"] = "Real"
     return kinds
 
 
 #: values of the ``law`` parameter
-LAW_THEOREM3, LAW_LQR = 0, 1
-LAWS = {LAW_THEOREM3: "Theorem 3 (the paper's continuous-time law)", LAW_LQR: "sampled-data LQR"}
+LAW_THEOREM3, LAW_LQR, LAW_PHASE = 0, 1, 2
+LAWS = {LAW_THEOREM3: "Theorem 3 (the paper's continuous-time law)", LAW_LQR: "sampled-data LQR",
+        LAW_PHASE: "phase-indexed path law"}
 
 
 def default_parameters(n: int) -> dict:
@@ -156,6 +161,8 @@ def default_parameters(n: int) -> dict:
         p[f"tau_max[{j}]"] = 0.0
     cb = ContactBound()
     p.update(lqr_mu=float(cb.mu), lqr_normal_min=float(cb.normal_min))
+    p["periodic"] = False
+    p["phase_pole"] = 20.0
     assert list(p) == list(parameter_kinds(n))
     return p
 
@@ -256,6 +263,7 @@ def validate_parameters(params: Mapping, n: int) -> dict:
     p["lqr_mu"] = _real(p, "lqr_mu", "")
     if p["lqr_mu"] < 0:
         raise ParameterError(f"parameter lqr_mu = {p['lqr_mu']} must be >= 0 (0: no contact bound)")
+    p["phase_pole"] = _real(p, "phase_pole", "1/s", positive=True)
     p["lqr_normal_min"] = _real(p, "lqr_normal_min", "N")
     if p["lqr_normal_min"] < 0:
         raise ParameterError(f"parameter lqr_normal_min = {p['lqr_normal_min']} N must be >= 0")
@@ -303,10 +311,17 @@ def design_controller(params: Mapping, n: int):
     poles = tuple(p[f"pole[{k}]"] for k in range(1, 5))
     theta = "bound" if p["theta_from_proof"] else p["theta"]
     try:
+        profile = None
+        if p["periodic"]:
+            per = periodic_profile(chain, ga, cons, step)
+            profile, cons = per.profile, per.constraints
         ctrl = GAController(chain, ga, cons, step, poles=poles, theta=theta, kp=p["kp"],
-                            kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"])
+                            kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"], profile=profile,
+                            theorem3=not (p["periodic"] and p["law"] != LAW_THEOREM3))
         if p["law"] == LAW_THEOREM3:
             return ctrl
+        if p["law"] == LAW_PHASE:
+            return PhaseLaw(ctrl, p["phase_pole"])
         return SampledLQR(ctrl, p["sample_period"], lqr_weights(p, n), input_delay=p["input_delay"],
                           contact=contact_bound(p))
     except DesignError:

@@ -50,7 +50,9 @@ reference, ``tau_k^r`` the torque of the inner map at the reference with ``w = 0
    with twice the default perturbation diverges with the joint-space law and tracks to ~2 mrad at
    ``T`` with this one).
 
-Law (per call): ``w_k = -K_z[k] . z - kff_k``, then the Theorem 1 torque map
+Law (per call): ``w_k = w_r(t_k) - K_z[k] . z - kff_k`` (``w_r`` the reference's virtual input, 0
+for the pseudo-passive step; the linearization is taken at it, and the table's feedforward holds
+``kff_k - w_r(t_k)``), then the Theorem 1 torque map
 (:meth:`controller_fmu.controller.GAController._evaluate` with the gain table).  After ``T`` the
 posture hold of the controller is unchanged.
 
@@ -434,9 +436,12 @@ class SampledLQR:
         B = np.empty((N + 1, 2 * n, m))
         Kx = np.empty((N + 1, m, 2 * n))
         Kw = np.empty((N + 1, m))
+        # the reference's virtual input w_r(t_k) (0 for the pseudo-passive step): the design's
+        # torque tau_k^r realizes it, and the LQR's w is the deviation from it
+        wr = np.array([ctrl.ref.w(float(t)) for t in tg])
         for k, t in enumerate(tg):
             qr, qdr = ctrl.reference(t)
-            tau, _, dx, dw, pl = inner_linearization(ctrl, t, qr, qdr, 0.0)
+            tau, _, dx, dw, pl = inner_linearization(ctrl, t, qr, qdr, wr[k])
             X[k, :n], X[k, n:] = qr, qdr
             Tn[k] = tau
             A[k], B[k] = plant_linearization(*pl)
@@ -472,6 +477,7 @@ class SampledLQR:
         for k in range(N):
             Pk = error_jacobian(ctrl, X[k, :n], X[k, n:])
             Kz[k] = np.linalg.solve(Pk.T, K[k])
+        kff = kff - wr[:N]              # the law's w is the whole virtual input: w_r + the LQR's
         self.K, self.Kz, self.kff = K, Kz, kff
         self.x_ref, self.tau_ref = X, Tn
         self.Phi, self.Gamma, self.c = Phi, Gam, c

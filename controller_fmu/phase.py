@@ -1,0 +1,171 @@
+"""The phase-indexed outer law: the reference as a path, not a clock (walking across impacts).
+
+The time-indexed laws (Theorem 3, the sampled-data LQR) want the walker at the reference's posture at
+the reference's time.  After a heel strike that is out of reach: the impact changes the angular
+momentum about the new stance foot, and only gravity changes it during the step (``xi2' = xi3``), so a
+momentum error can be corrected only by moving the centre of mass, slowly and within the friction cone
+(docs/walking.md).  This law keeps the GA embedding and its torque map (Theorem 1 realizes
+``xi4' = w`` exactly; the constraint joints follow ``phi_j(q_ga)`` by their PD) and replaces the clock
+by the phase ``xi1``, which is monotone along a step (``xi1' = xi2 / dbar11 != 0``):
+
+* the phase ``tau(xi1)`` inverts the reference's ``xi1_r(t)`` (Newton's method on its Chebyshev
+  table, from the last phase);
+* the reference becomes the path ``xi3 = P(xi1) = xi3_r(tau(xi1))`` in the plane of the
+  configuration (``(xi1, xi3) <-> (q1, q_ga)``), and the output ``y = xi3 - P(xi1)`` is driven to zero:
+  ``y'' = w - P'' xi1'^2 - P' xi1''``, so
+
+      w = P'' xi1'^2 + P' xi1'' - kp_y y - kd_y y',    y' = xi4 - P' xi1',
+
+  with ``P' = xi4_r / xi1_r'``, ``P'' = (w_r xi1_r' - xi4_r xi1_r'') / xi1_r'^3`` at ``tau`` and the
+  measured ``xi1' = xi2 / dbar11(q_ga)``, ``xi1'' = xi3 / dbar11 - xi2 dbar11' q_ga' / dbar11^2``.
+
+What is left is the zero dynamics of the path, ``(xi1, xi2)``: the angular momentum evolves by
+``d(xi2^2 / 2) / d xi1 = xi3 dbar11`` along it, whatever the timing.  Through the heel strike the
+momentum is scaled by the impact, so the step-to-step map of ``xi2^2`` is affine with slope
+``delta^2`` (``delta`` the fraction of angular momentum the impact keeps): the gait is the fixed point
+of that map, and it attracts when ``delta < 1`` (the hybrid zero dynamics of Westervelt, Grizzle and
+Chevallereau, ch. 6, here in the GA's coordinates).  The reference's timing only sets where on the path
+the posture is; a walker that is slower or faster than the reference takes longer or shorter steps in
+time, not in space.
+
+Beyond the path's end (``xi1`` past ``xi1_r(T)`` with no heel strike) the controller holds the end
+posture, as the time-indexed laws do after ``T``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .controller import ControllerOutput, GAController, InputError
+from .reference import ChebTable, DesignError
+
+__all__ = ["PhaseLaw"]
+
+
+def _positive(name, value, unit):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number in {unit}, got {value!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} = {value!r} {unit} must be finite and > 0")
+    return v
+
+
+class PhaseLaw:
+    """The phase-indexed outer law around a :class:`GAController` design.
+
+    Parameters
+    ----------
+    ctrl : GAController
+        The design (its reference is used as a path; ``xi1_r`` must be strictly monotone on
+        ``[0, T]``).
+    pole : float
+        Double pole ``-pole`` [1/s] of the output ``y = xi3 - P(xi1)``: ``kp_y = pole^2``,
+        ``kd_y = 2 pole`` (default 20 1/s: slower than the constraint joints' PD, 40 1/s).
+
+    Raises
+    ------
+    DesignError
+        ``xi1_r`` is not strictly monotone on ``[0, T]`` (the phase would not be unique).
+    """
+
+    law_name = "phase-indexed path law"
+
+    def __init__(self, ctrl: GAController, pole: float = 20.0):
+        if not isinstance(ctrl, GAController):
+            raise TypeError(f"ctrl must be a GAController, got {type(ctrl).__name__}")
+        self.ctrl = ctrl
+        self.pole = _positive("pole", pole, "1/s")
+        self.kp_y, self.kd_y = self.pole ** 2, 2.0 * self.pole
+        self.n, self.T = ctrl.n, ctrl.T
+        T = ctrl.T
+        tn = ChebTable.nodes(T, 160)
+        x1 = np.array([ctrl._table(t)[2 * ctrl.n] for t in tn])
+        self._x1 = ChebTable.fit(T, tn, x1[:, None], 120)
+        self._x1d = self._x1.derivative(1)
+        self._x1dd = self._x1.derivative(2)
+        tg = np.linspace(0.0, T, 801)
+        rate = self._x1d.many(tg)[:, 0]
+        if not (np.all(rate > 0) or np.all(rate < 0)):
+            i = int(np.argmin(np.abs(rate)))
+            raise DesignError(f"phase law: xi1_r is not strictly monotone on [0, T] (its rate is "
+                              f"{rate[i]:.3g} at t = {tg[i]:.4g} s): the phase would not be unique")
+        self._sign = 1.0 if rate[0] > 0 else -1.0
+        self.x1_0, self.x1_T = float(self._x1(0.0)[0]), float(self._x1(T)[0])
+        self._tau = 0.0
+        self.design_time = 0.0
+
+    # ------------------------------------------------------------------ phase
+    def phase(self, xi1: float, guess: float = None) -> float:
+        """``tau`` in ``[0, T]`` with ``xi1_r(tau) = xi1`` (clamped at the ends); Newton's method from
+        ``guess`` (default: linear in ``xi1`` between the ends)."""
+        T = self.T
+        if self._sign * (xi1 - self.x1_0) <= 0.0:
+            return 0.0
+        if self._sign * (xi1 - self.x1_T) >= 0.0:
+            return T
+        # from the linear guess, not from the last phase: the result does not depend on the history
+        # of calls (an FMU and the library loop evaluate the law equally often, but need not)
+        tau = T * (xi1 - self.x1_0) / (self.x1_T - self.x1_0) if guess is None else guess
+        for _ in range(30):
+            r = self._x1(tau)[0] - xi1
+            d = self._x1d(tau)[0]
+            step = r / d
+            tau = min(T, max(0.0, tau - step))
+            if abs(step) < 1e-13 * max(1.0, T):
+                break
+        return tau
+
+    # ------------------------------------------------------------------ law
+    def _evaluate(self, t, q, qd) -> ControllerOutput:
+        """The law for the measured state (``t`` is not used: the phase comes from the state)."""
+        ctrl = self.ctrl
+        fast = ctrl.lin.fast
+        g = ctrl.coords.g
+        q1, h = float(q[0]), float(q[g])
+        q1d, hd = float(qd[0]), float(qd[g])
+        p, dp, ddp, d11, d12, G1, (g0, g1), (H00, H01, H11) = fast.all_terms_list(q1, h)
+        xi1 = q1 + ctrl.lin.F(h)
+        xi2 = d11 * q1d + d12 * hd
+        xi3 = -G1
+        xi4 = -(g0 * q1d + g1 * hd)
+        if self._sign * (xi1 - self.x1_T) >= 0.0:
+            return ctrl._evaluate(self.T + 1.0, q, qd)          # past the path's end: hold
+        tau = self.phase(xi1)
+        self._tau = tau
+        x2r, x3r, x4r, wr = ctrl.ref.profile.values(tau)
+        r1 = self._x1d(tau)[0]
+        r2 = self._x1dd(tau)[0]
+        P1 = x4r / r1
+        P2 = (wr * r1 - x4r * r2) / (r1 * r1 * r1)
+        eps = 1e-6
+        dd11 = (fast.d11_d12(h + eps)[0] - fast.d11_d12(h - eps)[0]) / (2.0 * eps)
+        x1d = xi2 / d11
+        x1dd = xi3 / d11 - xi2 * dd11 * hd / (d11 * d11)
+        y = xi3 - x3r
+        yd = xi4 - P1 * x1d
+        w = P2 * x1d * x1d + P1 * x1dd - self.kp_y * y - self.kd_y * yd
+        out = ctrl._evaluate(tau, q, qd, w=w)
+        # the reference's rates at the walker's own pace along the path
+        scale = x1d / r1
+        return out._replace(qd_ref=out.qd_ref * scale)
+
+    def evaluate(self, t, q, qd) -> ControllerOutput:
+        """The law for the measured state (validated like :meth:`GAController.evaluate`)."""
+        t = self.ctrl._time(t)
+        q, qd = self.ctrl._state(q, qd)
+        return self._evaluate(t, q, qd)
+
+    def reference(self, t):
+        """The reference at the last phase (``t`` is not used once the law has run)."""
+        return self.ctrl.reference(self._tau)
+
+    def report(self) -> dict:
+        return {"law": self.law_name, "pole": self.pole, "xi1_start": self.x1_0, "xi1_end": self.x1_T}
+
+    def __getattr__(self, name):
+        if name in ("ctrl", "__setstate__"):
+            raise AttributeError(name)
+        return getattr(self.ctrl, name)
