@@ -29,6 +29,8 @@ SLAVE_SOURCE = Path(__file__).with_name("fmu_slave.py")
 
 EXTRA_UNITS = {"kg.m2/s": {"kg": 1, "m": 2, "s": -1}, "N.m/s": {"kg": 1, "m": 2, "s": -3},
                "N.m/s2": {"kg": 1, "m": 2, "s": -4}, "N": {"kg": 1, "m": 1, "s": -2}}
+# the reference shape's coefficients xi3_shape[k] (units N.m/s^(k+1))
+EXTRA_UNITS.update({f"N.m/s{k}": {"kg": 1, "m": 2, "s": -2 - k} for k in range(3, 12)})
 
 _XI_UNITS = ("rad", "kg.m2/s", "N.m", "N.m/s")
 _XI_WHAT = ("xi1 = q1 + F(q_ga) of (53) (a pivot angle)",
@@ -172,9 +174,10 @@ def controller_variable_meta(n: int) -> dict:
                            "(default 0.55; law 1 only)")
     meta["lqr_normal_min"] = ("N", "LQR contact bound: least vertical ground force on the stance foot (>= 0; "
                                    "default 10)")
-    meta["periodic"] = (None, "walking: design the reference periodic through the heel strike (the "
-                              "step's angles and constraints kept, w_r linear in time; the step must be "
-                              "symmetric) instead of the one-step pseudo-passive reference (w_r = 0)")
+    for k in range(1, 11):
+        meta[f"xi3_shape[{k}]"] = (f"N.m/s{k + 1}", f"reference shape: coefficient of t^{k - 1} in S(t), xi3_r(t) = "
+                                   f"xi3(0) + (xi3(T) - xi3(0)) t/T + t (T - t) S(t) (all 0: the paper's "
+                                   f"pseudo-passive step, w_r = 0)")
     meta["phase_pole"] = ("1/s", "phase-indexed law (law 2): double pole of the path error y = xi3 - P(xi1) "
                                  "(> 0; default 20)")
     meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")

@@ -223,6 +223,10 @@ class GAController:
         The reference's ``xi2..xi4`` (and ``w_r``) given instead of designed: the periodic walking
         step (:func:`controller_fmu.periodic.periodic_profile`).  Default: the pseudo-passive step
         (55), ``w_r = 0``, with ``xi2(0)`` found by :func:`design_reference`.
+    xi3_shape : sequence of float
+        Coefficients of ``S(t)`` (ascending powers of t) in ``xi3_r(t) = xi3(0) + (xi3(T) - xi3(0)) t / T
+        + t (T - t) S(t)`` of the designed reference (default: none, the pseudo-passive step);
+        ``xi2(0)`` is found as for (55) (:func:`design_reference`).
     theorem3 : bool
         Check Theorem 3's conditions (its denominator N stays away from zero) and build its law
         (default).  False for a design used only under another outer law (the sampled-data LQR):
@@ -262,7 +266,7 @@ class GAController:
                  theta: Union[float, str] = 20.0, kp: float = 1600.0, kd: float = 80.0,
                  hold_kp: float = None, hold_kd: float = None, nodes: int = 192,
                  degree: int = 128, check_rel_tol: float = 1e-3, domain_margin: float = None,
-                 profile: "XiProfile" = None, theorem3: bool = True):
+                 profile: "XiProfile" = None, theorem3: bool = True, xi3_shape=()):
         t_start = time.perf_counter()
         if not isinstance(chain, LinkChain):
             raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
@@ -289,7 +293,7 @@ class GAController:
                                                                  domain_margin)
         self.ga_joint = co.ga_joint
         if profile is None:
-            self.ref = ref = design_reference(lin, step)
+            self.ref = ref = design_reference(lin, step, xi3_shape=xi3_shape)
         else:
             if not isinstance(profile, XiProfile):
                 raise TypeError(f"profile must be an XiProfile, got {type(profile).__name__}")

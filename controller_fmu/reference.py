@@ -305,8 +305,23 @@ def reference_from_profile(lin: PartialLinearization, step: StepSpec, prof: XiPr
     return ref
 
 
+def shape_coefficients(xi3_0: float, xi3_T: float, T: float, shape=()) -> list:
+    """Power-series coefficients of ``xi3_r(t) = xi3_0 + (xi3_T - xi3_0) t / T + t (T - t) S(t)`` with
+    ``S(t) = sum_k shape[k] t^k``: the end values stay those of the postures whatever the shape
+    (``shape = ()``: the pseudo-passive step's linear ``xi3``, ``w_r = 0``)."""
+    c = [float(xi3_0), (float(xi3_T) - float(xi3_0)) / T]
+    shape = [float(v) for v in shape]
+    while shape and shape[-1] == 0.0:
+        shape.pop()
+    c += [0.0] * (len(shape) + 1)
+    for k, a in enumerate(shape):
+        c[k + 1] += T * a
+        c[k + 2] -= a
+    return c
+
+
 def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e-12,
-                     scan_rtol: float = 1e-9, max_scan: int = 40) -> Reference:
+                     scan_rtol: float = 1e-9, max_scan: int = 40, xi3_shape=()) -> Reference:
     """Design the pseudo-passive step (55).
 
     Parameters
@@ -337,6 +352,7 @@ def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e
     xi3_0 = -fast.gravity1(step.q1_0, step.qga_0)[0]
     xi3_T = -fast.gravity1(step.q1_T, step.qga_T)[0]
     xi4 = (xi3_T - xi3_0) / T
+    c3 = shape_coefficients(xi3_0, xi3_T, T, xi3_shape)
     xi1_0 = step.q1_0 + lin.F(step.qga_0)
     xi1_T = step.q1_T + lin.F(step.qga_T)
     y0 = np.array([step.q1_0, step.qga_0, xi1_0])
@@ -347,7 +363,7 @@ def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e
     def run(p, tol, dense=False):
         count[0] += 1
         return solve_ivp(_rhs, (0.0, T), y0, method="DOP853", rtol=tol, atol=tol,
-                         args=(lin, XiProfile(p, (xi3_0, xi4))), events=events,
+                         args=(lin, XiProfile(p, c3)), events=events,
                          dense_output=dense)
 
     def resid(p, tol):
@@ -434,7 +450,7 @@ def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e
         sol = run(p, rtol, dense=True)
     if sol.status != 0:
         raise DesignError(f"the reference integration failed for xi2(0) = {p}: {sol.message}")
-    ref = Reference(lin, step, XiProfile(p, (xi3_0, xi4)), xi1_0, xi1_T, sol.sol, count[0])
+    ref = Reference(lin, step, XiProfile(p, c3), xi1_0, xi1_T, sol.sol, count[0])
     if not ref.end_error <= 1e-8:
         raise DesignError(
             f"reference end condition: the step ends {ref.end_error:.3g} rad away from "

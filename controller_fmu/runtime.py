@@ -37,7 +37,6 @@ from plant_fmu.mechanics import LinkChain, ParameterError
 
 from .constraints import Poly63
 from .controller import ControllerOutput, GAController, InputError
-from .periodic import periodic_profile
 from .phase import PhaseLaw
 from .reference import DesignError, StepSpec
 from .sampled import ContactBound, LQRWeights, SampledLQR
@@ -72,7 +71,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     (j = 2..n), ``pole[1..4]``,
     ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``, ``law``,
     ``sample_period``, ``input_delay``, ``lqr_angle[i]``, ``lqr_rate[i]`` (i = 1..n), ``lqr_w``,
-    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``periodic``.
+    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``xi3_shape[k]`` (k = 1..10), ``phase_pole``.
     """
     kinds = OrderedDict()
     for name in _LINK_VECTORS:
@@ -103,10 +102,14 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
         kinds[f"tau_max[{j}]"] = "Real"
     kinds["lqr_mu"] = "Real"
     kinds["lqr_normal_min"] = "Real"
-    kinds["periodic"] = "Boolean"
+    for k in range(1, N_SHAPE + 1):
+        kinds[f"xi3_shape[{k}]"] = "Real"
     kinds["phase_pole"] = "Real"
     return kinds
 
+
+#: number of ``xi3_shape[k]`` coefficients (the reference's xi3 beyond the pseudo-passive line)
+N_SHAPE = 10
 
 #: values of the ``law`` parameter
 LAW_THEOREM3, LAW_LQR, LAW_PHASE = 0, 1, 2
@@ -161,7 +164,8 @@ def default_parameters(n: int) -> dict:
         p[f"tau_max[{j}]"] = 0.0
     cb = ContactBound()
     p.update(lqr_mu=float(cb.mu), lqr_normal_min=float(cb.normal_min))
-    p["periodic"] = False
+    for k in range(1, N_SHAPE + 1):
+        p[f"xi3_shape[{k}]"] = 0.0
     p["phase_pole"] = 20.0
     assert list(p) == list(parameter_kinds(n))
     return p
@@ -264,6 +268,8 @@ def validate_parameters(params: Mapping, n: int) -> dict:
     if p["lqr_mu"] < 0:
         raise ParameterError(f"parameter lqr_mu = {p['lqr_mu']} must be >= 0 (0: no contact bound)")
     p["phase_pole"] = _real(p, "phase_pole", "1/s", positive=True)
+    for k in range(1, N_SHAPE + 1):
+        p[f"xi3_shape[{k}]"] = _real(p, f"xi3_shape[{k}]", f"N.m/s{k + 1}")
     p["lqr_normal_min"] = _real(p, "lqr_normal_min", "N")
     if p["lqr_normal_min"] < 0:
         raise ParameterError(f"parameter lqr_normal_min = {p['lqr_normal_min']} N must be >= 0")
@@ -310,14 +316,11 @@ def design_controller(params: Mapping, n: int):
                     qga_T=p["qga_end"])
     poles = tuple(p[f"pole[{k}]"] for k in range(1, 5))
     theta = "bound" if p["theta_from_proof"] else p["theta"]
+    shape = [p[f"xi3_shape[{k}]"] for k in range(1, N_SHAPE + 1)]
     try:
-        profile = None
-        if p["periodic"]:
-            per = periodic_profile(chain, ga, cons, step)
-            profile, cons = per.profile, per.constraints
         ctrl = GAController(chain, ga, cons, step, poles=poles, theta=theta, kp=p["kp"],
-                            kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"], profile=profile,
-                            theorem3=not (p["periodic"] and p["law"] != LAW_THEOREM3))
+                            kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"], xi3_shape=shape,
+                            theorem3=p["law"] == LAW_THEOREM3 or not any(shape))
         if p["law"] == LAW_THEOREM3:
             return ctrl
         if p["law"] == LAW_PHASE:
