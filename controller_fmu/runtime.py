@@ -320,7 +320,7 @@ def design_controller(params: Mapping, n: int):
     try:
         ctrl = GAController(chain, ga, cons, step, poles=poles, theta=theta, kp=p["kp"],
                             kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"], xi3_shape=shape,
-                            theorem3=p["law"] == LAW_THEOREM3 or not any(shape))
+                            theorem3=p["law"] == LAW_THEOREM3 or (p["law"] == LAW_LQR and not any(shape)))
         if p["law"] == LAW_THEOREM3:
             return ctrl
         if p["law"] == LAW_PHASE:
