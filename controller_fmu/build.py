@@ -180,6 +180,9 @@ def controller_variable_meta(n: int) -> dict:
                                    f"pseudo-passive step, w_r = 0)")
     meta["phase_pole"] = ("1/s", "phase-indexed law (law 2): double pole of the path error y = xi3 - P(xi1) "
                                  "(> 0; default 20)")
+    meta["blend_rate"] = ("1/s", "phase-indexed law (law 2): after a heel strike the path and constraint errors "
+                                 "are steered to zero along a critically damped decay at this rate from their "
+                                 "post-impact values, not at once (>= 0; 0: off; default 10)")
     meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")
     meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
                            "step at t_impact (unconnected: one step, as without walking)")

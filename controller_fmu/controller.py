@@ -51,7 +51,8 @@ from .reference import (ChebTable, DesignError, StepSpec, XiProfile, design_refe
                         reference_from_profile, _rhs)
 from .tracking import TrackingGains, design_gains, mu_along, theta_bound
 
-__all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError", "cone_limit", "embedding"]
+__all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError", "blend_trajectory",
+           "cone_limit", "embedding"]
 
 
 class InputError(ValueError):
@@ -170,6 +171,14 @@ def cone_limit(x: float, f0, f1, mu: float, f_min: float) -> float:
                 if v < best:
                     best, arg = v, xc
     return arg
+
+
+def blend_trajectory(e0: float, e0d: float, lam: float, t: float):
+    """``(e_d, e_d', e_d'')`` at ``t`` of ``e_d = (e0 + (e0d + lam e0) t) exp(-lam t)``: the critically
+    damped decay from the error ``e0`` and its rate ``e0d`` (both matched at ``t = 0``) to zero."""
+    b = e0d + lam * e0
+    x = math.exp(-lam * t)
+    return ((e0 + b * t) * x, (e0d - lam * b * t) * x, (-2.0 * lam * b + lam * lam * (e0 + b * t)) * x)
 
 
 def embedding(chain: LinkChain, ga_joint: int, constraints: Mapping[int, object], step: StepSpec,
@@ -535,7 +544,7 @@ class GAController:
         self._f_scale = [float(v) for v in self._scale]
         self._f_qrefT = self._q_ref_T.tolist()
 
-    def _evaluate(self, t, q, qd, w=None, gains=None) -> ControllerOutput:
+    def _evaluate(self, t, q, qd, w=None, gains=None, blend=None) -> ControllerOutput:
         """Fast path of :meth:`evaluate` (no validation), on plain floats.
 
         The outer law: ``w`` given (the virtual input of (54) to realize), or ``gains``, the linear
@@ -636,7 +645,14 @@ class GAController:
             bk = rowB[aperm[k]]
             dpk = dp[k - 1]
             j = r[k - 1]
-            a_k = ddp[k - 1] * hd * hd - kp * (q[j] - p[k - 1]) - kd * (qd[j] - dpk * hd)
+            if blend is None:
+                a_k = ddp[k - 1] * hd * hd - kp * (q[j] - p[k - 1]) - kd * (qd[j] - dpk * hd)
+            else:
+                # after a heel strike the constraint error is steered to zero along a decaying
+                # trajectory from its post-impact value (blend_trajectory) instead of at once
+                ed, edd, eddd = blend[k - 1]
+                a_k = (ddp[k - 1] * hd * hd - kp * (q[j] - p[k - 1] - ed)
+                       - kd * (qd[j] - dpk * hd - edd) + eddd)
             Ak.append(a_k)
             den += bk * dpk
             num -= bk * a_k

@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from .controller import ControllerOutput, GAController, InputError
+from .controller import ControllerOutput, GAController, InputError, blend_trajectory
 from .reference import ChebTable, DesignError
 
 __all__ = ["PhaseLaw"]
@@ -73,12 +73,15 @@ class PhaseLaw:
 
     law_name = "phase-indexed path law"
 
-    def __init__(self, ctrl: GAController, pole: float = 20.0):
+    def __init__(self, ctrl: GAController, pole: float = 20.0, blend_rate: float = 0.0):
         if not isinstance(ctrl, GAController):
             raise TypeError(f"ctrl must be a GAController, got {type(ctrl).__name__}")
         self.ctrl = ctrl
         self.pole = _positive("pole", pole, "1/s")
         self.kp_y, self.kd_y = self.pole ** 2, 2.0 * self.pole
+        self.blend_rate = float(blend_rate)
+        if not (math.isfinite(self.blend_rate) and self.blend_rate >= 0):
+            raise ValueError(f"blend_rate = {blend_rate!r} 1/s must be finite and >= 0 (0: no blending)")
         self.n, self.T = ctrl.n, ctrl.T
         T = ctrl.T
         tn = ChebTable.nodes(T, 160)
@@ -119,8 +122,30 @@ class PhaseLaw:
         return tau
 
     # ------------------------------------------------------------------ law
-    def _evaluate(self, t, q, qd) -> ControllerOutput:
-        """The law for the measured state (``t`` is not used: the phase comes from the state)."""
+    def errors(self, q, qd):
+        """The errors the law steers to zero at ``(q, qd)``: ``((y, y'), (rho_j, rhod_j) ...)``, the path
+        error and the constraint joints' errors (for the blend after a heel strike)."""
+        ctrl = self.ctrl
+        fast = ctrl.lin.fast
+        g = ctrl.coords.g
+        q1, h = float(q[0]), float(q[g])
+        q1d, hd = float(qd[0]), float(qd[g])
+        p, dp, _, d11, d12, G1, (g0, g1), _ = fast.all_terms_list(q1, h)
+        xi1 = q1 + ctrl.lin.F(h)
+        tau = self.phase(xi1)
+        x4r = ctrl.ref.profile.xi4(tau)
+        P1 = x4r / self._x1d(tau)[0]
+        y = -G1 - ctrl.ref.profile.xi3(tau)
+        yd = -(g0 * q1d + g1 * hd) - P1 * (d11 * q1d + d12 * hd) / d11
+        out = [(y, yd)]
+        for k, j in enumerate(ctrl.coords.r):
+            out.append((float(q[j]) - p[k], float(qd[j]) - dp[k] * hd))
+        return out
+
+    def _evaluate(self, t, q, qd, blend=None) -> ControllerOutput:
+        """The law for the measured state (the phase comes from the state; ``t``, the time since the
+        step's start, only times the blend).  ``blend``: the post-impact errors of :meth:`errors`, steered
+        to zero along :func:`controller_fmu.controller.blend_trajectory` at ``blend_rate``."""
         ctrl = self.ctrl
         fast = ctrl.lin.fast
         g = ctrl.coords.g
@@ -146,8 +171,18 @@ class PhaseLaw:
         x1dd = xi3 / d11 - xi2 * dd11 * hd / (d11 * d11)
         y = xi3 - x3r
         yd = xi4 - P1 * x1d
-        w = P2 * x1d * x1d + P1 * x1dd - self.kp_y * y - self.kd_y * yd
-        out = ctrl._evaluate(tau, q, qd, w=w)
+        kb = None
+        if blend is not None and self.blend_rate > 0:
+            lam = self.blend_rate
+            kb = [blend_trajectory(e0, e0d, lam, t) for e0, e0d in blend]
+            yd_, ydd_, yddd_ = kb.pop(0)
+            y -= yd_
+            yd -= ydd_
+            w0 = yddd_
+        else:
+            w0 = 0.0
+        w = w0 + P2 * x1d * x1d + P1 * x1dd - self.kp_y * y - self.kd_y * yd
+        out = ctrl._evaluate(tau, q, qd, w=w, blend=kb)
         # the reference's rates at the walker's own pace along the path
         scale = x1d / r1
         return out._replace(qd_ref=out.qd_ref * scale)
@@ -163,7 +198,8 @@ class PhaseLaw:
         return self.ctrl.reference(self._tau)
 
     def report(self) -> dict:
-        return {"law": self.law_name, "pole": self.pole, "xi1_start": self.x1_0, "xi1_end": self.x1_T}
+        return {"law": self.law_name, "pole": self.pole, "blend_rate": self.blend_rate,
+                "xi1_start": self.x1_0, "xi1_end": self.x1_T}
 
     def __getattr__(self, name):
         if name in ("ctrl", "__setstate__"):

@@ -71,7 +71,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     (j = 2..n), ``pole[1..4]``,
     ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``, ``law``,
     ``sample_period``, ``input_delay``, ``lqr_angle[i]``, ``lqr_rate[i]`` (i = 1..n), ``lqr_w``,
-    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``xi3_shape[k]`` (k = 1..10), ``phase_pole``.
+    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``xi3_shape[k]`` (k = 1..10), ``phase_pole``, ``blend_rate``.
     """
     kinds = OrderedDict()
     for name in _LINK_VECTORS:
@@ -105,6 +105,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     for k in range(1, N_SHAPE + 1):
         kinds[f"xi3_shape[{k}]"] = "Real"
     kinds["phase_pole"] = "Real"
+    kinds["blend_rate"] = "Real"
     return kinds
 
 
@@ -167,6 +168,7 @@ def default_parameters(n: int) -> dict:
     for k in range(1, N_SHAPE + 1):
         p[f"xi3_shape[{k}]"] = 0.0
     p["phase_pole"] = 20.0
+    p["blend_rate"] = 10.0
     assert list(p) == list(parameter_kinds(n))
     return p
 
@@ -268,6 +270,9 @@ def validate_parameters(params: Mapping, n: int) -> dict:
     if p["lqr_mu"] < 0:
         raise ParameterError(f"parameter lqr_mu = {p['lqr_mu']} must be >= 0 (0: no contact bound)")
     p["phase_pole"] = _real(p, "phase_pole", "1/s", positive=True)
+    p["blend_rate"] = _real(p, "blend_rate", "1/s")
+    if p["blend_rate"] < 0:
+        raise ParameterError(f"parameter blend_rate = {p['blend_rate']} 1/s must be >= 0 (0: no blending)")
     for k in range(1, N_SHAPE + 1):
         p[f"xi3_shape[{k}]"] = _real(p, f"xi3_shape[{k}]", f"N.m/s{k + 1}")
     p["lqr_normal_min"] = _real(p, "lqr_normal_min", "N")
@@ -324,7 +329,7 @@ def design_controller(params: Mapping, n: int):
         if p["law"] == LAW_THEOREM3:
             return ctrl
         if p["law"] == LAW_PHASE:
-            return PhaseLaw(ctrl, p["phase_pole"])
+            return PhaseLaw(ctrl, p["phase_pole"], p["blend_rate"])
         return SampledLQR(ctrl, p["sample_period"], lqr_weights(p, n), input_delay=p["input_delay"],
                           contact=contact_bound(p))
     except DesignError:
@@ -414,6 +419,10 @@ class ControllerCore:
         self.step_start = self.t0
         self.step_count = 0
         self._steps_in, self._t_impact_in = 0, self.t0
+        # phase-indexed law: the post-impact errors it blends out (taken at the first output of a step)
+        self._blend = None
+        self._blend_pending = False
+        self._uses_blend = self.law == LAW_PHASE and getattr(self.controller, "blend_rate", 0) > 0
         r = self.controller.reference(0.0)
         self.q = np.array(r[0] if q is None else q, dtype=float)
         self.qd = np.array(r[1] if qd is None else qd, dtype=float)
@@ -452,6 +461,8 @@ class ControllerCore:
             if not math.isfinite(self._t_impact_in):
                 raise InputError(f"input t_impact = {self._t_impact_in} is not finite at a heel strike")
             self.step_start = self._t_impact_in
+            self._blend = None
+            self._blend_pending = self._uses_blend
             self._held = None          # a prediction across the impact is void: start from the inputs
             self._out = None
             self._ref = None
@@ -541,7 +552,10 @@ class ControllerCore:
                     else:
                         qp, qdp = taylor_predict(ctrl.chain, self.q, self.qd, applied.tau, h)
                     t_next = self._snap(t + h - self.step_start)
-                    held = self._limit(ctrl._evaluate(t_next, qp, qdp))
+                    if self._uses_blend:
+                        held = self._limit(ctrl._evaluate(t_next, qp, qdp, blend=self._blend))
+                    else:
+                        held = self._limit(ctrl._evaluate(t_next, qp, qdp))
             except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
                 raise ControllerStepError(
                     f"the delay-compensated law failed ({type(exc).__name__}: {exc}) at t = {t + h!r} s "
@@ -574,7 +588,13 @@ class ControllerCore:
                     if 0.0 <= t < math.inf and self.q.shape == self.qd.shape == (self.n,):
                         # q, qd: float arrays of shape (n,), checked finite above, t checked
                         # here: the validation of evaluate() would repeat this
-                        out = self.controller._evaluate(t, self.q, self.qd)
+                        if self._uses_blend:
+                            if self._blend_pending:
+                                self._blend = self.controller.errors(self.q, self.qd)
+                                self._blend_pending = False
+                            out = self.controller._evaluate(t, self.q, self.qd, blend=self._blend)
+                        else:
+                            out = self.controller._evaluate(t, self.q, self.qd)
                     else:
                         out = self.controller.evaluate(t, self.q, self.qd)
             except InputError:
@@ -607,7 +627,8 @@ class ControllerCore:
                 "q": [float(v) for v in self.q], "qd": [float(v) for v in self.qd],
                 "held": _out_to_json(self._held),
                 "warned_period": self._warned_period,
-                "walk": [self.step_start, self.step_count, self._steps_in, self._t_impact_in]}
+                "walk": [self.step_start, self.step_count, self._steps_in, self._t_impact_in],
+                "blend": [self._blend_pending, self._blend]}
 
     @classmethod
     def from_state(cls, state: Mapping, cache: Optional[DesignCache] = None) -> "ControllerCore":
@@ -619,6 +640,10 @@ class ControllerCore:
         if "walk" in state:
             a, b, c, d = state["walk"]
             core.step_start, core.step_count, core._steps_in, core._t_impact_in = float(a), int(b), int(c), float(d)
+        if "blend" in state:
+            pend, bl = state["blend"]
+            core._blend_pending = bool(pend)
+            core._blend = None if bl is None else [tuple(float(v) for v in e) for e in bl]
         if core._held is not None:
             core._limit(core._held)
         return core
