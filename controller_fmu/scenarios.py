@@ -54,7 +54,8 @@ from .reference import StepSpec
 
 __all__ = ["Scenario", "default_scenario", "scenario", "generic_scenario", "segmented_scenario",
            "SCENARIO_LINKS",
-           "flat_parameters", "controller_from_parameters"]
+           "flat_parameters", "controller_from_parameters", "walking_scenario", "walking_parameters",
+           "WALKING_STEP", "WALKING_CONSTRAINTS"]
 
 #: link counts with a predefined scenario
 SCENARIO_LINKS = (2, 3, 4, 5)
@@ -214,3 +215,33 @@ def controller_from_parameters(m, l, lc, J, g, ga_joint, T, q1_0, q1_T, qga_0, q
     step = StepSpec(T=T, q1_0=q1_0, q1_T=q1_T, qga_0=qga_0, qga_T=qga_T)
     return GAController(chain, ga_joint, cons, step, poles=tuple(poles), theta=theta, kp=kp,
                         kd=kd, **controller_options)
+
+
+#: The walking design of the default 4-link knee walker (issue 12; docs/walking.md, "The walking
+#: design"): a symmetric step with the knees bent the other way than the one-step scenario's
+#: (stance knee +0.16 rad, swing knee -0.16 rad), a swing-knee flexion of 0.6 rad at mid-step that
+#: returns with slope -1.5 rad/rad (the foot comes down before the heel strike), hip
+#: pi - 0.4 -> pi + 0.4, q1 0.12 -> -0.28 (both feet on the ground at both ends: step length
+#: 0.396 m), T = 0.45 s, the pseudo-passive reference (w_r = 0), tracked as a path by the
+#: phase-indexed law (law 2) with post-impact blending.
+WALKING_STEP = StepSpec(T=0.45, q1_0=0.12, q1_T=-0.28, qga_0=math.pi - 0.4, qga_T=math.pi + 0.4)
+WALKING_CONSTRAINTS = {2: Poly63(k0=0.16, b=0.0), 4: Poly63(k0=-0.16, b=0.6, sT=-1.5)}
+
+
+def walking_scenario() -> Scenario:
+    """The walking design of the 4-link knee walker (:data:`WALKING_STEP`,
+    :data:`WALKING_CONSTRAINTS`; the default chain, GA joint 3 (the hip), the default
+    perturbation)."""
+    return Scenario("4-link knee walker, walking design", 4, 3, dict(WALKING_CONSTRAINTS), WALKING_STEP)
+
+
+def walking_parameters() -> dict:
+    """The controller FMU parameters of the walking design that differ from the FMU's defaults
+    (``law = 2``, the step, the constraints); ``orchestrator/walking_system.toml`` holds the same
+    numbers (tested)."""
+    st = WALKING_STEP
+    p = {"law": 2, "T": st.T, "q1_start": st.q1_0, "q1_end": st.q1_T, "qga_start": st.qga_0,
+         "qga_end": st.qga_T}
+    for j, c in WALKING_CONSTRAINTS.items():
+        p.update({f"k0[{j}]": c.k0, f"b[{j}]": c.b, f"slope_start[{j}]": c.s0, f"slope_end[{j}]": c.sT})
+    return p

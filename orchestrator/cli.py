@@ -246,9 +246,16 @@ def _cmd_run(args) -> int:
             return EXIT_BAD_INPUT
         from .scenarios import scenario_config
         cfg = scenario_config(args.links)
+    elif args.config is None and getattr(args, "steps", None) is not None:     # ga-walker walk
+        from .config import walking_config
+        cfg = walking_config()
     else:
         cfg = load_config(args.config)
-    if args.config is None and not args.quiet:
+    if args.config is None and getattr(args, "steps", None) is not None:
+        if not args.quiet:
+            print("walking design (no CONFIG): the 4-link knee walker, phase-indexed law, flat ground "
+                  "(docs/walking.md)")
+    elif args.config is None and not args.quiet:
         from .scenarios import links_scenario
         import textwrap
         n = args.links or 4
