@@ -544,7 +544,7 @@ class GAController:
         self._f_scale = [float(v) for v in self._scale]
         self._f_qrefT = self._q_ref_T.tolist()
 
-    def _evaluate(self, t, q, qd, w=None, gains=None, blend=None) -> ControllerOutput:
+    def _evaluate(self, t, q, qd, w=None, gains=None, blend=None, cone=None) -> ControllerOutput:
         """Fast path of :meth:`evaluate` (no validation), on plain floats.
 
         The outer law: ``w`` given (the virtual input of (54) to realize), or ``gains``, the linear
@@ -614,10 +614,9 @@ class GAController:
             tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
             return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
                                     qd_ref.copy(), 0.0, "hold")
-        cone = None
         if w is None and gains is not None:
             rows, kff, inv_h, last = gains[:4]
-            cone = gains[4] if len(gains) > 4 else None
+            cone = gains[4] if len(gains) > 4 else cone
             k = int(t * inv_h + 0.5)
             if k > last:
                 k = last

@@ -61,6 +61,9 @@ class PhaseLaw:
     ctrl : GAController
         The design (its reference is used as a path; ``xi1_r`` must be strictly monotone on
         ``[0, T]``).
+    contact : ContactBound, optional
+        Keep the model's ground force on the stance foot in the friction cone by limiting ``w``, as
+        the sampled-data LQR does (:class:`controller_fmu.sampled.ContactBound`; None: no bound).
     pole : float
         Double pole ``-pole`` [1/s] of the output ``y = xi3 - P(xi1)``: ``kp_y = pole^2``,
         ``kd_y = 2 pole`` (default 20 1/s: slower than the constraint joints' PD, 40 1/s).
@@ -73,12 +76,14 @@ class PhaseLaw:
 
     law_name = "phase-indexed path law"
 
-    def __init__(self, ctrl: GAController, pole: float = 20.0, blend_rate: float = 0.0):
+    def __init__(self, ctrl: GAController, pole: float = 20.0, blend_rate: float = 0.0, contact=None):
         if not isinstance(ctrl, GAController):
             raise TypeError(f"ctrl must be a GAController, got {type(ctrl).__name__}")
         self.ctrl = ctrl
         self.pole = _positive("pole", pole, "1/s")
         self.kp_y, self.kd_y = self.pole ** 2, 2.0 * self.pole
+        self.contact = contact
+        self._cone = None if contact is None else (float(contact.mu), float(contact.normal_min))
         self.blend_rate = float(blend_rate)
         if not (math.isfinite(self.blend_rate) and self.blend_rate >= 0):
             raise ValueError(f"blend_rate = {blend_rate!r} 1/s must be finite and >= 0 (0: no blending)")
@@ -182,7 +187,7 @@ class PhaseLaw:
         else:
             w0 = 0.0
         w = w0 + P2 * x1d * x1d + P1 * x1dd - self.kp_y * y - self.kd_y * yd
-        out = ctrl._evaluate(tau, q, qd, w=w, blend=kb)
+        out = ctrl._evaluate(tau, q, qd, w=w, blend=kb, cone=self._cone)
         # the reference's rates at the walker's own pace along the path
         scale = x1d / r1
         return out._replace(qd_ref=out.qd_ref * scale)
@@ -199,6 +204,7 @@ class PhaseLaw:
 
     def report(self) -> dict:
         return {"law": self.law_name, "pole": self.pole, "blend_rate": self.blend_rate,
+                "contact": None if self.contact is None else self.contact.__dict__.copy(),
                 "xi1_start": self.x1_0, "xi1_end": self.x1_T}
 
     def __getattr__(self, name):

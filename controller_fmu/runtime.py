@@ -329,7 +329,7 @@ def design_controller(params: Mapping, n: int):
         if p["law"] == LAW_THEOREM3:
             return ctrl
         if p["law"] == LAW_PHASE:
-            return PhaseLaw(ctrl, p["phase_pole"], p["blend_rate"])
+            return PhaseLaw(ctrl, p["phase_pole"], p["blend_rate"], contact_bound(p))
         return SampledLQR(ctrl, p["sample_period"], lqr_weights(p, n), input_delay=p["input_delay"],
                           contact=contact_bound(p))
     except DesignError:
