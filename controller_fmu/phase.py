@@ -8,6 +8,11 @@ momentum error can be corrected only by moving the centre of mass, slowly and wi
 ``xi4' = w`` exactly; the constraint joints follow ``phi_j(q_ga)`` by their PD) and replaces the clock
 by the phase ``xi1``, which is monotone along a step (``xi1' = xi2 / dbar11 != 0``):
 
+* after a heel strike the path error and the swing-side constraint joints' errors are steered to zero
+  along a critically damped decay from their post-impact values (``blend_rate``), not at once: the
+  impact sets the knees moving at 1-3 rad/s against the constraints, and correcting that at once
+  costs 460 N m of hip torque (157 N m with the blend, 70-130 N m with the contact bound too); the
+  stance-side joints are corrected at once (they carry the walker);
 * the phase ``tau(xi1)`` inverts the reference's ``xi1_r(t)`` (Newton's method on its Chebyshev
   table, from the last phase);
 * the reference becomes the path ``xi3 = P(xi1) = xi3_r(tau(xi1))`` in the plane of the
@@ -82,6 +87,10 @@ class PhaseLaw:
         self.ctrl = ctrl
         self.pole = _positive("pole", pole, "1/s")
         self.kp_y, self.kd_y = self.pole ** 2, 2.0 * self.pole
+        # blended after a heel strike: the path error and the swing-side constraint joints (chain
+        # joints past the GA joint); the stance-side joints carry the walker and are corrected at
+        # once (blended, the stance knee sags and the swing foot dips 13 mm below the ground)
+        self._blend_mask = [True] + [int(j) + 1 > ctrl.coords.ga_joint for j in ctrl.coords.r]
         self.contact = contact
         self._cone = None if contact is None else (float(contact.mu), float(contact.normal_min))
         self.blend_rate = float(blend_rate)
@@ -179,7 +188,8 @@ class PhaseLaw:
         kb = None
         if blend is not None and self.blend_rate > 0:
             lam = self.blend_rate
-            kb = [blend_trajectory(e0, e0d, lam, t) for e0, e0d in blend]
+            kb = [blend_trajectory(e0, e0d, lam, t) if on else (0.0, 0.0, 0.0)
+                  for on, (e0, e0d) in zip(self._blend_mask, blend)]
             yd_, ydd_, yddd_ = kb.pop(0)
             y -= yd_
             yd -= ydd_
