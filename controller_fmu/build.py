@@ -183,6 +183,9 @@ def controller_variable_meta(n: int) -> dict:
     meta["blend_rate"] = ("1/s", "phase-indexed law (law 2): after a heel strike the path and constraint errors "
                                  "are steered to zero along a critically damped decay at this rate from their "
                                  "post-impact values, not at once (>= 0; 0: off; default 10)")
+    meta["stride_gain"] = ("1", "phase-indexed law (law 2): step-to-step speed control; at each heel strike a bump "
+                               "on the path moves the post-impact xi2^2/2 this fraction of the way to the zero "
+                               "dynamics' fixed point (0: off, 1: dead-beat; default 0.8)")
     meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")
     meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
                            "step at t_impact (unconnected: one step, as without walking)")

@@ -39,7 +39,8 @@ from .reference import DesignError, StepSpec, XiProfile
 
 __all__ = ["ImpactMismatch", "impact_mismatch", "symmetry_error", "biped_of", "symmetric_step",
            "consistent_start_slopes", "mismatch_map", "closest_periodic_step", "PeriodicSearch",
-           "symmetric_knee_step", "DEFAULT_NUMBERS", "PeriodicProfile", "periodic_profile"]
+           "symmetric_knee_step", "DEFAULT_NUMBERS", "PeriodicProfile", "periodic_profile",
+           "ZeroDynamicsGait", "zero_dynamics_gait"]
 
 
 def biped_of(chain: LinkChain, m_hip: float = 0.0, slope: float = 0.0, mu: float = 0.8) -> Biped:
@@ -440,3 +441,68 @@ def periodic_profile(chain: LinkChain, ga_joint: int, constraints: Mapping[int, 
     d = _rhs(0.0, np.array([step.q1_0, step.qga_0, 0.0]), lin_, prof)
     _, qd0 = co_.embed(step.q1_0, step.qga_0, d[0], d[1])
     return PeriodicProfile(prof, cons, r, imp.qd_plus - qd0, count[0], str(sol.message))
+
+
+# ------------------------------------------------------------------ the path's own gait
+
+@dataclass
+class ZeroDynamicsGait:
+    """The gait a path-following law walks (:func:`zero_dynamics_gait`).
+
+    Attributes
+    ----------
+    delta : float
+        ``H+ / H-``: the fraction of the angular momentum about the stance foot that the heel strike
+        at the path's end keeps (about the new stance foot; the knees' post-impact rates included).
+    gain : float
+        ``Delta V = (xi2(T)^2 - xi2(0)^2) / 2`` along the path [kg^2 m^4/s^2]: what a step adds to
+        ``xi2^2 / 2``, the same for every speed.
+    dip : float
+        ``min (xi2(t)^2 - xi2(0)^2) / 2`` along the path (<= 0).
+    xi2_plus : float
+        The fixed point's post-impact angular momentum [kg m^2/s] (nan if there is none).
+    margin : float
+        ``xi2_plus^2 + 2 dip``: > 0 when the walker at the fixed point passes over its stance foot.
+    eigenvalue : float
+        ``delta^2``: the step-to-step map of ``xi2+^2 / 2`` is affine with this slope.
+    """
+
+    delta: float
+    gain: float
+    dip: float
+    xi2_plus: float
+    margin: float
+    eigenvalue: float
+
+    @property
+    def exists(self) -> bool:
+        return math.isfinite(self.xi2_plus) and self.margin > 0
+
+
+def zero_dynamics_gait(ctrl: GAController, biped: Biped = None, samples: int = 401) -> ZeroDynamicsGait:
+    """The periodic gait of the reference's path under a path-following law (the phase-indexed law).
+
+    Along the path the angular momentum about the stance foot obeys ``d(xi2^2/2)/d xi1 = xi3 dbar11``,
+    a function of the path alone, so a step changes ``xi2^2 / 2`` by the same ``Delta V`` at any
+    speed; the heel strike then scales ``xi2`` by ``delta``.  The post-impact values repeat when
+    ``xi2+^2 = delta^2 (xi2+^2 + 2 Delta V)``, i.e. ``xi2+^2 = 2 Delta V delta^2 / (1 - delta^2)``, and
+    the map's slope is ``delta^2`` (the hybrid zero dynamics; Westervelt, Grizzle and Chevallereau,
+    ch. 6).  An independent prediction of what the closed loop does (tests/test_walk_design.py)."""
+    biped = biped_of(ctrl.chain) if biped is None else biped
+    T = ctrl.T
+    t = np.linspace(0.0, T, samples)
+    x2 = np.array([ctrl.ref.xi2(v) for v in t])
+    V = 0.5 * x2 ** 2 - 0.5 * x2[0] ** 2
+    qT, qdT = ctrl.reference(T)
+    imp = biped.impact(qT, qdT)
+    Hp = biped.angular_momentum(imp.q_plus, imp.qd_plus, (0.0, 0.0))
+    delta = float(Hp / x2[-1])
+    gain = float(V[-1])
+    dip = float(V.min())
+    if 0.0 < delta < 1.0 and gain > 0.0:
+        h2 = 2.0 * gain * delta ** 2 / (1.0 - delta ** 2)
+        xs = math.copysign(math.sqrt(h2), x2[0])
+        margin = h2 + 2.0 * dip
+    else:
+        xs, margin = math.nan, -math.inf
+    return ZeroDynamicsGait(delta, gain, dip, xs, margin, delta ** 2)

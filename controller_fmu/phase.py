@@ -81,7 +81,8 @@ class PhaseLaw:
 
     law_name = "phase-indexed path law"
 
-    def __init__(self, ctrl: GAController, pole: float = 20.0, blend_rate: float = 0.0, contact=None):
+    def __init__(self, ctrl: GAController, pole: float = 20.0, blend_rate: float = 0.0, contact=None,
+                 stride_gain: float = 0.0):
         if not isinstance(ctrl, GAController):
             raise TypeError(f"ctrl must be a GAController, got {type(ctrl).__name__}")
         self.ctrl = ctrl
@@ -111,6 +112,27 @@ class PhaseLaw:
                               f"{rate[i]:.3g} at t = {tg[i]:.4g} s): the phase would not be unique")
         self._sign = 1.0 if rate[0] > 0 else -1.0
         self.x1_0, self.x1_T = float(self._x1(0.0)[0]), float(self._x1(T)[0])
+        # step-to-step control of the speed: a bump eps sin(pi tau / T) on the path changes what a step
+        # adds to xi2^2 / 2 by eps * Gamma (first order); eps is set at each heel strike from the
+        # measured post-impact angular momentum, towards the zero dynamics' fixed point
+        self.stride_gain = float(stride_gain)
+        if not (math.isfinite(self.stride_gain) and 0.0 <= self.stride_gain <= 1.0):
+            raise ValueError(f"stride_gain = {stride_gain!r} must be in [0, 1] (0: off, 1: dead-beat)")
+        tq = np.linspace(0.0, T, 801)
+        dens = []
+        for tt in tq:
+            y = ctrl.ref.sol(tt)
+            d11 = ctrl.lin.fast.d11_d12(float(y[1]))[0]
+            dens.append(math.sin(math.pi * tt / T) * d11 * self._x1d(tt)[0])
+        self.stride_sensitivity = float(np.trapezoid(dens, tq))
+        from .periodic import zero_dynamics_gait
+        try:
+            zd = zero_dynamics_gait(ctrl)
+            self.zero_dynamics = zd
+            self.zeta_target = 0.5 * zd.xi2_plus ** 2 if zd.exists else math.nan
+        except (ArithmeticError, ValueError):
+            self.zero_dynamics = None
+            self.zeta_target = math.nan
         self._tau = 0.0
         self.design_time = 0.0
 
@@ -136,6 +158,19 @@ class PhaseLaw:
         return tau
 
     # ------------------------------------------------------------------ law
+    def step_start(self, q, qd):
+        """At a heel strike (the first output of a step): ``(eps, errors)``, the path bump of the
+        step-to-step control (0 when off or without a fixed point) and the post-impact errors to blend
+        (:meth:`errors`)."""
+        eps = 0.0
+        if self.stride_gain > 0 and math.isfinite(self.zeta_target) and self.stride_sensitivity != 0:
+            D = self.ctrl.chain._mass_matrix(np.asarray(q, dtype=float))
+            H = float(D[0] @ np.asarray(qd, dtype=float))         # angular momentum about the foot
+            eps = -self.stride_gain * (0.5 * H * H - self.zeta_target) / self.stride_sensitivity
+            lim = 0.05 * abs(self.ctrl.ref.xi3(0.0))   # bounded: large early errors are corrected over a few steps
+            eps = max(-lim, min(lim, eps))
+        return eps, self.errors(q, qd)
+
     def errors(self, q, qd):
         """The errors the law steers to zero at ``(q, qd)``: ``((y, y'), (rho_j, rhod_j) ...)``, the path
         error and the constraint joints' errors (for the blend after a heel strike)."""
@@ -186,16 +221,26 @@ class PhaseLaw:
         y = xi3 - x3r
         yd = xi4 - P1 * x1d
         kb = None
-        if blend is not None and self.blend_rate > 0:
+        w0 = 0.0
+        eps, errs = (0.0, None) if blend is None else blend
+        if eps != 0.0:
+            # the path bump eps sin(pi tau / T), tau the phase: y is measured from the bumped path
+            T = self.T
+            a = math.pi / T
+            s_, c_ = math.sin(a * tau), math.cos(a * tau)
+            taud = x1d / r1
+            taudd = (x1dd - r2 * taud * taud) / r1
+            y -= eps * s_
+            yd -= eps * a * c_ * taud
+            w0 += eps * (-a * a * s_ * taud * taud + a * c_ * taudd)
+        if errs is not None and self.blend_rate > 0:
             lam = self.blend_rate
             kb = [blend_trajectory(e0, e0d, lam, t) if on else (0.0, 0.0, 0.0)
-                  for on, (e0, e0d) in zip(self._blend_mask, blend)]
+                  for on, (e0, e0d) in zip(self._blend_mask, errs)]
             yd_, ydd_, yddd_ = kb.pop(0)
             y -= yd_
             yd -= ydd_
-            w0 = yddd_
-        else:
-            w0 = 0.0
+            w0 += yddd_
         w = w0 + P2 * x1d * x1d + P1 * x1dd - self.kp_y * y - self.kd_y * yd
         out = ctrl._evaluate(tau, q, qd, w=w, blend=kb, cone=self._cone)
         # the reference's rates at the walker's own pace along the path
@@ -214,6 +259,8 @@ class PhaseLaw:
 
     def report(self) -> dict:
         return {"law": self.law_name, "pole": self.pole, "blend_rate": self.blend_rate,
+                "stride_gain": self.stride_gain, "stride_sensitivity": self.stride_sensitivity,
+                "zeta_target": self.zeta_target,
                 "contact": None if self.contact is None else self.contact.__dict__.copy(),
                 "xi1_start": self.x1_0, "xi1_end": self.x1_T}
 

@@ -71,7 +71,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     (j = 2..n), ``pole[1..4]``,
     ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``, ``law``,
     ``sample_period``, ``input_delay``, ``lqr_angle[i]``, ``lqr_rate[i]`` (i = 1..n), ``lqr_w``,
-    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``xi3_shape[k]`` (k = 1..10), ``phase_pole``, ``blend_rate``.
+    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``xi3_shape[k]`` (k = 1..10), ``phase_pole``, ``blend_rate``, ``stride_gain``.
     """
     kinds = OrderedDict()
     for name in _LINK_VECTORS:
@@ -106,6 +106,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
         kinds[f"xi3_shape[{k}]"] = "Real"
     kinds["phase_pole"] = "Real"
     kinds["blend_rate"] = "Real"
+    kinds["stride_gain"] = "Real"
     return kinds
 
 
@@ -169,6 +170,7 @@ def default_parameters(n: int) -> dict:
         p[f"xi3_shape[{k}]"] = 0.0
     p["phase_pole"] = 20.0
     p["blend_rate"] = 10.0
+    p["stride_gain"] = 0.8
     assert list(p) == list(parameter_kinds(n))
     return p
 
@@ -273,6 +275,9 @@ def validate_parameters(params: Mapping, n: int) -> dict:
     p["blend_rate"] = _real(p, "blend_rate", "1/s")
     if p["blend_rate"] < 0:
         raise ParameterError(f"parameter blend_rate = {p['blend_rate']} 1/s must be >= 0 (0: no blending)")
+    p["stride_gain"] = _real(p, "stride_gain", "")
+    if not 0.0 <= p["stride_gain"] <= 1.0:
+        raise ParameterError(f"parameter stride_gain = {p['stride_gain']} must be in [0, 1] (0: off, 1: dead-beat)")
     for k in range(1, N_SHAPE + 1):
         p[f"xi3_shape[{k}]"] = _real(p, f"xi3_shape[{k}]", f"N.m/s{k + 1}")
     p["lqr_normal_min"] = _real(p, "lqr_normal_min", "N")
@@ -329,7 +334,7 @@ def design_controller(params: Mapping, n: int):
         if p["law"] == LAW_THEOREM3:
             return ctrl
         if p["law"] == LAW_PHASE:
-            return PhaseLaw(ctrl, p["phase_pole"], p["blend_rate"], contact_bound(p))
+            return PhaseLaw(ctrl, p["phase_pole"], p["blend_rate"], contact_bound(p), p["stride_gain"])
         return SampledLQR(ctrl, p["sample_period"], lqr_weights(p, n), input_delay=p["input_delay"],
                           contact=contact_bound(p))
     except DesignError:
@@ -422,7 +427,7 @@ class ControllerCore:
         # phase-indexed law: the post-impact errors it blends out (taken at the first output of a step)
         self._blend = None
         self._blend_pending = False
-        self._uses_blend = self.law == LAW_PHASE and getattr(self.controller, "blend_rate", 0) > 0
+        self._uses_blend = self.law == LAW_PHASE
         r = self.controller.reference(0.0)
         self.q = np.array(r[0] if q is None else q, dtype=float)
         self.qd = np.array(r[1] if qd is None else qd, dtype=float)
@@ -454,6 +459,16 @@ class ControllerCore:
         if steps is not None:
             self._steps_in = int(steps)
         self._out = None
+
+    def restart_step(self) -> None:
+        """Treat the current time as a heel strike: the step restarts here (local time 0) and the
+        phase-indexed law takes its post-impact errors from the next inputs (as after an impact)."""
+        self.step_start = self.time
+        self._blend = None
+        self._blend_pending = self._uses_blend
+        self._held = None
+        self._out = None
+        self._ref = None
 
     def _sync_walk(self) -> None:
         if self._steps_in > self.step_count:
@@ -590,7 +605,7 @@ class ControllerCore:
                         # here: the validation of evaluate() would repeat this
                         if self._uses_blend:
                             if self._blend_pending:
-                                self._blend = self.controller.errors(self.q, self.qd)
+                                self._blend = self.controller.step_start(self.q, self.qd)
                                 self._blend_pending = False
                             out = self.controller._evaluate(t, self.q, self.qd, blend=self._blend)
                         else:
@@ -643,7 +658,7 @@ class ControllerCore:
         if "blend" in state:
             pend, bl = state["blend"]
             core._blend_pending = bool(pend)
-            core._blend = None if bl is None else [tuple(float(v) for v in e) for e in bl]
+            core._blend = None if bl is None else (float(bl[0]), [tuple(float(v) for v in e) for e in bl[1]])
         if core._held is not None:
             core._limit(core._held)
         return core

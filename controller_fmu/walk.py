@@ -99,7 +99,8 @@ def _exchange(core: ControllerCore, plant: PlantModel):
 
 
 def walk(params: Mapping, n: int, biped: Biped, steps: int = 10, h: float = 1e-3, q0=None,
-         qd0=None, t_max: Optional[float] = None, cache: Optional[DesignCache] = None) -> WalkResult:
+         qd0=None, t_max: Optional[float] = None, cache: Optional[DesignCache] = None,
+         post_impact: bool = False) -> WalkResult:
     """Walk ``steps`` heel strikes on the fixed grid ``t_k = k h`` (Gauss-Seidel exchange).
 
     Parameters
@@ -117,12 +118,18 @@ def walk(params: Mapping, n: int, biped: Biped, steps: int = 10, h: float = 1e-3
         Start state (default: the controller's reference at t = 0).
     t_max : float, optional
         Give up after this time [s] (default ``steps * T * 3``).
+    post_impact : bool
+        Treat the start as just after a heel strike (the phase-indexed law then blends the start's
+        errors out and sets its step-to-step control, as after every impact); default False, as the
+        FMUs at their start time.
     """
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
     if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
         raise ValueError(f"h must be finite and > 0, got {h!r}")
     core = ControllerCore(params, n, cache=cache)
+    if post_impact:
+        core.restart_step()
     if q0 is None or qd0 is None:
         r0, r1 = core.reference()
         q0 = r0 if q0 is None else q0
@@ -181,7 +188,8 @@ def closed_loop_step_map(params: Mapping, n: int, biped: Biped, z, h: float = 1e
                          cache: Optional[DesignCache] = None) -> StepMapResult:
     """From the post-impact state ``z = (q+, qd+)`` to the next post-impact state.
 
-    The controller's step starts at ``z`` on a communication point; the loop runs on the grid
+    The controller's step starts at ``z`` on a communication point, as after a heel strike
+    (``walk(post_impact=True)``); the loop runs on the grid
     ``k h`` until the first heel strike, whose post-impact state (relabeled) is returned.
 
     Raises
@@ -192,7 +200,7 @@ def closed_loop_step_map(params: Mapping, n: int, biped: Biped, z, h: float = 1e
     """
     z = np.asarray(z, dtype=float)
     r = walk(params, n, biped, steps=1, h=h, q0=z[:n], qd0=z[n:],
-             t_max=t_max, cache=cache)
+             t_max=t_max, cache=cache, post_impact=True)
     if r.status != 0:
         raise RuntimeError(f"the closed-loop step from z did not end in a heel strike: {r.message}")
     te, imp = r.impacts[0]
