@@ -328,9 +328,21 @@ def design_controller(params: Mapping, n: int):
     theta = "bound" if p["theta_from_proof"] else p["theta"]
     shape = [p[f"xi3_shape[{k}]"] for k in range(1, N_SHAPE + 1)]
     try:
-        ctrl = GAController(chain, ga, cons, step, poles=poles, theta=theta, kp=p["kp"],
-                            kd=p["kd"], hold_kp=p["hold_kp"], hold_kd=p["hold_kd"], xi3_shape=shape,
-                            theorem3=p["law"] == LAW_THEOREM3 or (p["law"] == LAW_LQR and not any(shape)))
+        kw = dict(poles=poles, theta=theta, kp=p["kp"], kd=p["kd"], hold_kp=p["hold_kp"],
+                  hold_kd=p["hold_kd"], xi3_shape=shape)
+        if p["law"] == LAW_PHASE:
+            ctrl = GAController(chain, ga, cons, step, theorem3=False, **kw)
+        elif p["law"] == LAW_LQR:
+            # Theorem 3's error transform gives the output V where its conditions hold; the LQR does
+            # not need them (a step whose Theorem 3 denominator vanishes is designed without it)
+            try:
+                ctrl = GAController(chain, ga, cons, step, **kw)
+            except DesignError as exc:
+                if "Theorem 3 denominator" not in str(exc):
+                    raise
+                ctrl = GAController(chain, ga, cons, step, theorem3=False, **kw)
+        else:
+            ctrl = GAController(chain, ga, cons, step, **kw)
         if p["law"] == LAW_THEOREM3:
             return ctrl
         if p["law"] == LAW_PHASE:
