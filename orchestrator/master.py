@@ -712,6 +712,14 @@ class Master:
             out["link_lengths"] = list(s.fmu.getReal([v.valueReference for v in lengths]))
         except Exception:
             pass
+        comp = self.system.components[plant]
+        masses = [comp.find(f"m[{i}]") for i in range(1, len(lengths) + 1)] + [comp.find("m_hip")]
+        if all(m is not None and m.type == "Real" for m in masses[:-1]):
+            try:          # the walker's mass, for the cost of transport
+                vals = s.fmu.getReal([m.valueReference for m in masses if m is not None and m.type == "Real"])
+                out["total_mass"] = float(sum(vals))
+            except Exception:
+                pass
         mu = self.system.components[plant].find("mu")    # the friction coefficient of the contact check
         if mu is not None and mu.type == "Real" and mu.causality == "parameter":
             try:

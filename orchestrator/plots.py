@@ -583,6 +583,47 @@ def plot_limit_cycle(result, path) -> Path | None:
     return Path(path)
 
 
+def plot_step_errors(result, path) -> Path | None:
+    """Walking runs: the tracking error of every step against the time since its heel strike, overlaid
+    (the paper's Fig. 3 per step): ``max_i |q[i] - q_ref[i]|`` [rad] and the path error ``|e[3]|``
+    [N m] (None if not walking or the columns are missing)."""
+    v = result.values
+    n = 0
+    while f"q[{n + 1}]" in v and f"q_ref[{n + 1}]" in v:
+        n += 1
+    if not is_walking(result) or not n or "steps" not in v:
+        return None
+    plt = _plt()
+    t = np.asarray(result.time, dtype=float)
+    err = np.max(np.abs(np.array([np.asarray(v[f"q[{i}]"]) - np.asarray(v[f"q_ref[{i}]"])
+                                  for i in range(1, n + 1)])), axis=0)
+    steps = np.asarray(v["steps"])
+    jumps = np.nonzero(np.diff(steps))[0] + 1
+    segs = np.split(np.arange(len(t)), jumps)
+    cmap = plt.get_cmap("viridis")
+    panels = 2 if "e[3]" in v else 1
+    fig, axes = plt.subplots(panels, 1, figsize=(7, 2.6 * panels + 0.6), dpi=100, sharex=True, squeeze=False)
+    for j, sidx in enumerate(segs):
+        if len(sidx) < 2:
+            continue
+        tl = t[sidx] - t[sidx[0]]
+        c = cmap(j / max(1, len(segs) - 1))
+        axes[0, 0].semilogy(tl, np.maximum(err[sidx], 1e-9), color=c, lw=1.0)
+        if panels == 2:
+            axes[1, 0].semilogy(tl, np.maximum(np.abs(np.asarray(v["e[3]"])[sidx]), 1e-9), color=c, lw=1.0)
+    axes[0, 0].set_ylabel("max |q - q_ref| [rad]")
+    if panels == 2:
+        axes[1, 0].set_ylabel("|e[3]| [N m]")
+    axes[-1, 0].set_xlabel("time since the heel strike [s]")
+    axes[0, 0].set_title(f"Tracking error per step ({len(segs)} steps; colour: step number)")
+    for ax in axes[:, 0]:
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
 def make_plots(result, out_dir, gif: bool = True) -> dict:
     """Write fig3_errors.png, fig3_ground_force.png, fig4_stick_figures.png and step.gif (what the
     recorded data allow).
@@ -613,6 +654,9 @@ def make_plots(result, out_dir, gif: bool = True) -> dict:
         p = plot_limit_cycle(result, out_dir / "fig_limit_cycle.png")
         if p:
             written["fig_limit_cycle.png"] = p
+        p = plot_step_errors(result, out_dir / "fig3_errors_per_step.png")
+        if p:
+            written["fig3_errors_per_step.png"] = p
     if gif:
         p = animate_step(result, out_dir / "step.gif")
         if p:

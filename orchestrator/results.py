@@ -294,10 +294,89 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         taus = [np.asarray(v[k], dtype=float) for k in v if k.split(".")[-1].startswith("tau[")]
         taus = [a[np.isfinite(a)] for a in taus]
         out["peak_torque"] = float(max(np.max(np.abs(a)) for a in taus if a.size)) if any(a.size for a in taus) else None
+        out.update(walking_steps(result))
     out.update(contact_metrics(result))
     for key in TIMING_KEYS:
         out[key] = result.info.get(key)
     return out
+
+
+def walking_steps(result) -> dict:
+    """Per-step figures of a walking run (from the recorded outputs, no model).
+
+    Returns
+    -------
+    dict
+        ``per_step``: one entry per step that ended in a heel strike, with ``start`` [s],
+        ``duration`` [s], ``length`` [m] (how far the stance foot moved), ``end_error`` [rad]
+        (``max |q - q_ref|`` at the last point before the heel strike; None without ``q_ref``),
+        ``min_clearance`` [m] (the swing foot's lowest height above the stance foot's level on the
+        middle 90 % of the step; on a slope, above that level, not the ground) and ``peak_torque``
+        [N m]; ``step_length`` (mean) [m]; ``cost_of_transport`` (the positive and negative joint work
+        ``sum |tau_j qd_j| dt`` over ``M g distance``; None without the plant's masses);
+        ``max_abs_eigenvalue``: the dominant eigenvalue of the step-to-step map estimated from the run
+        (the median ratio of successive changes of the post-impact state, where they exceed 1e-6;
+        None with fewer than four usable steps); ``post_impact_error``: ``max |z_k - z_last|`` of the
+        post-impact states (rad, rad/s) against the last one.
+    """
+    v = result.values
+    t = np.asarray(result.time, dtype=float)
+    n = _n_links_of(v)
+    out = {"per_step": [], "step_length": None, "cost_of_transport": None, "max_abs_eigenvalue": None,
+           "post_impact_error": None}
+    if not n or "steps" not in v or len(t) < 3:
+        return out
+    steps = np.asarray(v["steps"], dtype=float)
+    sx = np.asarray(v["stance_x"], dtype=float)
+    sy = np.asarray(v["stance_y"], dtype=float)
+    foot = np.asarray(v[f"y[{n}]"], dtype=float) if f"y[{n}]" in v else None
+    q = np.array([np.asarray(v[f"q[{i}]"], dtype=float) for i in range(1, n + 1)]).T
+    qd = np.array([np.asarray(v[f"qd[{i}]"], dtype=float) for i in range(1, n + 1)]).T
+    has_ref = all(f"q_ref[{i}]" in v for i in range(1, n + 1))
+    qr = np.array([np.asarray(v[f"q_ref[{i}]"], dtype=float) for i in range(1, n + 1)]).T if has_ref else None
+    taus = {k.split(".")[-1]: np.asarray(v[k], dtype=float) for k in v if k.split(".")[-1].startswith("tau[")}
+    jumps = np.nonzero(np.diff(steps) > 0)[0] + 1          # first point of each new step
+    starts = np.concatenate([[0], jumps])
+    for a, b in zip(starts[:-1], jumps):
+        seg = slice(a, b)
+        dur = float(t[b] - t[a])
+        row = {"start": float(t[a]), "duration": dur, "length": float(np.hypot(sx[b] - sx[a], sy[b] - sy[a])),
+               "end_error": float(np.max(np.abs(q[b - 1] - qr[b - 1]))) if has_ref else None,
+               "min_clearance": None, "peak_torque": None}
+        if foot is not None:
+            tt = t[seg]
+            mid = (tt > t[a] + 0.05 * dur) & (tt < t[a] + 0.95 * dur)
+            if mid.any():
+                row["min_clearance"] = float(np.min((foot[seg] - sy[seg])[mid]))
+        pk = [np.nanmax(np.abs(x[seg])) for x in taus.values() if np.isfinite(x[seg]).any()]
+        row["peak_torque"] = float(max(pk)) if pk else None
+        out["per_step"].append(row)
+    if out["per_step"]:
+        out["step_length"] = float(np.mean([r["length"] for r in out["per_step"]]))
+    mass = result.info.get("parameters", {}).get("total_mass")
+    dist = float(np.hypot(sx[-1] - sx[0], sy[-1] - sy[0]))
+    if mass and dist > 0 and taus:
+        power = np.zeros(len(t))
+        for k, x in taus.items():
+            j = int(k[4:-1])
+            power += np.abs(np.nan_to_num(x) * qd[:, j - 1])
+        work = float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
+        out["cost_of_transport"] = work / (mass * 9.81 * dist)
+    if len(jumps) >= 2:
+        z = np.hstack([q[jumps], qd[jumps]])
+        out["post_impact_error"] = [float(x) for x in np.max(np.abs(z - z[-1]), axis=1)]
+        dz = np.max(np.abs(np.diff(z, axis=0)), axis=1)
+        ratios = [dz[k + 1] / dz[k] for k in range(len(dz) - 1) if dz[k] > 1e-6 and dz[k + 1] > 1e-6]
+        if len(ratios) >= 3:
+            out["max_abs_eigenvalue"] = float(np.median(ratios))
+    return out
+
+
+def _n_links_of(v) -> int:
+    n = 0
+    while f"q[{n + 1}]" in v and f"qd[{n + 1}]" in v:
+        n += 1
+    return n
 
 
 def _column(result, name):
@@ -383,6 +462,18 @@ def format_summary(summary: dict) -> str:
         rows.append(("scuffs (swing foot below the ground)", str(summary.get("scuffs"))))
         rows.append(("distance walked (stance feet) [m]", _num(summary.get("distance"), "{:.4g}")))
         rows.append(("mean speed [m/s]", _num(summary.get("speed"), "{:.4g}")))
+        if summary.get("step_length") is not None:
+            rows.append(("mean step length [m]", _num(summary.get("step_length"), "{:.4g}")))
+        if summary.get("cost_of_transport") is not None:
+            rows.append(("cost of transport (joint work / M g d)", _num(summary.get("cost_of_transport"), "{:.3g}")))
+        if summary.get("peak_torque") is not None:
+            rows.append(("peak torque [N m]", _num(summary.get("peak_torque"), "{:.4g}")))
+        if summary.get("max_abs_eigenvalue") is not None:
+            rows.append(("step-to-step contraction (from the run)", _num(summary.get("max_abs_eigenvalue"), "{:.3g}")))
+        for k, r in enumerate(summary.get("per_step") or [], 1):
+            ee = "" if r.get("end_error") is None else f", |q - q_ref| at the strike {r['end_error']:.2e} rad"
+            cl = "" if r.get("min_clearance") is None else f", clearance >= {1000 * r['min_clearance']:.1f} mm"
+            rows.append((f"  step {k}", f"{r['duration']:.3f} s, {r['length']:.3f} m{ee}{cl}"))
     else:
         rows.append(("lowest swing foot (0.05T..0.95T) [m]", _num(summary.get("min_foot_height"), "{:+.4f}")))
     if summary.get("min_grf_y") is not None:
