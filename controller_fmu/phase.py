@@ -243,9 +243,8 @@ class PhaseLaw:
             w0 += yddd_
         w = w0 + P2 * x1d * x1d + P1 * x1dd - self.kp_y * y - self.kd_y * yd
         out = ctrl._evaluate(tau, q, qd, w=w, blend=kb, cone=self._cone)
-        # the reference's rates at the walker's own pace along the path
-        scale = x1d / r1
-        return out._replace(qd_ref=out.qd_ref * scale)
+        # the reference's rates at the gait's pace (the zero dynamics' fixed point, :meth:`pace`)
+        return out._replace(qd_ref=out.qd_ref * self.pace(tau))
 
     def evaluate(self, t, q, qd) -> ControllerOutput:
         """The law for the measured state (validated like :meth:`GAController.evaluate`)."""
@@ -253,9 +252,23 @@ class PhaseLaw:
         q, qd = self.ctrl._state(q, qd)
         return self._evaluate(t, q, qd)
 
+    def pace(self, tau: float) -> float:
+        """The gait's pace against the reference's at the phase ``tau``: ``xi2`` of the zero dynamics'
+        fixed point over the reference's ``xi2_r(tau)`` (1 when there is no fixed point).  Along the path
+        ``xi2^2 / 2`` changes by the same amount at any speed, so the gait's ``xi2`` at ``tau`` is
+        ``sqrt(xi2+^2 + xi2_r(tau)^2 - xi2_r(0)^2)``."""
+        zd = self.zero_dynamics
+        if zd is None or not zd.exists:
+            return 1.0
+        x0, x = self.ctrl.ref.xi2(0.0), self.ctrl.ref.xi2(tau)
+        v = zd.xi2_plus ** 2 + x * x - x0 * x0
+        return math.sqrt(max(v, 0.0)) / abs(x)
+
     def reference(self, t):
-        """The reference at the last phase (``t`` is not used once the law has run)."""
-        return self.ctrl.reference(self._tau)
+        """``(q_ref, qd_ref)`` at the last phase (``t`` is not used once the law has run), the rates at
+        the gait's own pace (:meth:`pace`): where the walker starts, it starts on its periodic gait."""
+        q, qd = self.ctrl.reference(self._tau)
+        return q, qd * self.pace(self._tau)
 
     def report(self) -> dict:
         return {"law": self.law_name, "pole": self.pole, "blend_rate": self.blend_rate,
