@@ -219,14 +219,15 @@ def controller_from_parameters(m, l, lc, J, g, ga_joint, T, q1_0, q1_T, qga_0, q
 
 #: The walking design of the default 4-link knee walker (issue 12; docs/walking.md, "The walking
 #: design"): a symmetric step with the knees bent the other way than the one-step scenario's
-#: (stance knee +0.16 rad, swing knee -0.16 rad), a swing knee that starts flexing at once (slope
-#: 2.5 rad/rad: the swing foot clears the ground), flexes by 0.6 rad at mid-step and returns with
+#: (stance knee +0.16 rad, straightening by 0.1 rad at mid-step; swing knee -0.16 rad), a swing knee
+#: that starts flexing at once (slope 3 rad/rad: the swing foot clears the ground by 2.8 mm at its
+#: lowest), flexes by 0.6 rad at mid-step and returns with
 #: slope -0.5 rad/rad, hip pi - 0.4 -> pi + 0.4, q1 0.12 -> -0.28 (= (a - k)/2: both feet on the
 #: ground at both ends; step length 0.396 m), T = 0.45 s, the pseudo-passive reference (w_r = 0),
 #: tracked as a path by the phase-indexed law (law 2) with post-impact blending and the contact
 #: bound.
 WALKING_STEP = StepSpec(T=0.45, q1_0=0.12, q1_T=-0.28, qga_0=math.pi - 0.4, qga_T=math.pi + 0.4)
-WALKING_CONSTRAINTS = {2: Poly63(k0=0.16, b=0.0), 4: Poly63(k0=-0.16, b=0.6, s0=2.5, sT=-0.5)}
+WALKING_CONSTRAINTS = {2: Poly63(k0=0.16, b=-0.1), 4: Poly63(k0=-0.16, b=0.6, s0=3.0, sT=-0.5)}
 
 
 def walking_scenario() -> Scenario:
