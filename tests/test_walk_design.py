@@ -61,23 +61,27 @@ def test_the_walking_reference_is_symmetric_lands_at_T_and_clears_the_ground(law
 
 def test_the_zero_dynamics_predict_the_gait_the_closed_loop_walks(law):
     """The path's zero dynamics (an analysis of the reference and one impact) predict the fixed point
-    of the walking closed loop (plant, two laws, impacts, blending) and its rate of convergence; the
-    step-to-step control (stride_gain) makes it converge faster."""
+    of the walking closed loop (plant, law, impacts, blending) and its rate of convergence; the
+    step-to-step control (stride_gain) makes it converge faster.  The walks start at the reference's
+    own pace (xi2(0) = -7.55 kg m2/s), far from the gait's."""
     zd = zero_dynamics_gait(law.ctrl)
     assert zd.exists and 0.0 < zd.delta < 1.0 and zd.gain > 0
     bp = biped_of(law.ctrl.chain)
+    q0, qd0 = law.ctrl.reference(0.0)
+    assert law.ctrl.ref.xi2_0 < 1.3 * zd.xi2_plus          # a start far from the gait
     H = {}
     for gain in (0.0, 0.8):
-        r = walk(_params(stride_gain=gain), 4, bp, steps=12, h=1e-3, t_max=20.0)
+        r = walk(_params(stride_gain=gain), 4, bp, steps=12, h=1e-3, q0=q0, qd0=qd0, t_max=20.0)
         assert r.status == 0, r.message
         H[gain] = np.array([bp.angular_momentum(i.q_plus, i.qd_plus, (0.0, 0.0)) for _, i in r.impacts])
     for h in H.values():
         assert h[-1] == pytest.approx(zd.xi2_plus, rel=0.01)           # the predicted fixed point
     d0 = np.abs(np.diff(H[0.0]))
-    ratio = d0[4:9] / d0[3:8]
-    assert np.all(np.abs(ratio - zd.eigenvalue) < 0.1), (ratio, zd.eigenvalue)
-    e0, e1 = np.abs(H[0.0] - H[0.0][-1]), np.abs(H[0.8] - H[0.8][-1])
-    assert e1[6] < 0.5 * e0[6]
+    use = [k for k in range(len(d0) - 1) if d0[k] > 0.05]              # above the grid's noise floor
+    ratio = d0[[k + 1 for k in use]] / d0[use]
+    assert len(use) >= 3 and np.all(np.abs(ratio - zd.eigenvalue) < 0.1), (ratio, zd.eigenvalue)
+    e0, e1 = np.abs(H[0.0] - zd.xi2_plus), np.abs(H[0.8] - zd.xi2_plus)
+    assert e1[5] < 0.5 * e0[5], (e0, e1)
 
 
 @pytest.mark.slow
@@ -93,14 +97,15 @@ def test_step_map_fixed_point_and_eigenvalues(law):
     assert gait.residual < 1e-7, gait.message
     assert gait.stable and gait.max_abs_eigenvalue <= 0.5
     J2 = np.empty_like(gait.jacobian)
-    s = 1e-4
+    s = 3e-6
     for j in range(8):
         e = np.zeros(8)
         e[j] = s
         J2[:, j] = (closed_loop_step_map(p, 4, bp, gait.z + e, cache=cache).z
                     - closed_loop_step_map(p, 4, bp, gait.z - e, cache=cache).z) / (2 * s)
-    # the map is piecewise smooth (the controller samples on the grid k h): at 1e-5 and 1e-4 the
-    # differences agree to 1 % of the Jacobian's size, and so do the dominant eigenvalues
+    # the map is piecewise smooth (the controller samples on the grid k h; at 1e-4 an impact time can
+    # cross a grid point): at 1e-5 and 3e-6 the differences agree to 1 % of the Jacobian's size, and
+    # so do the dominant eigenvalues
     np.testing.assert_allclose(gait.jacobian, J2, atol=0.01 * np.max(np.abs(J2)))
     lam2 = np.max(np.abs(np.linalg.eigvals(J2)))
     assert abs(lam2 - gait.max_abs_eigenvalue) < 0.02
@@ -133,8 +138,15 @@ def test_five_steps_through_the_fmus_equal_the_librarys_loop(tmp_path):
     np.testing.assert_array_equal(r.steps, steps)
 
 
-def test_the_time_indexed_lqr_does_not_walk_the_design():
-    """The walking design needs the phase-indexed law: the sampled-data LQR on the same reference falls
-    in the second step (the walker arrives with 8 % less angular momentum than the reference's start)."""
-    r = walk(_params(law=1), 4, biped_of(walking_scenario().chain()), steps=3, h=1e-3, t_max=3.0)
-    assert r.status == -1 and len(r.impacts) == 1
+def test_the_time_indexed_lqr_walks_the_design_too():
+    """The sampled-data LQR (time-indexed) on the same reference walks it too, at the reference's own
+    pace (T = 0.45 s a step): 20 heel strikes, the post-impact angular momentum alternating around
+    its own fixed point with a shrinking amplitude."""
+    p = _params(law=1)
+    bp = biped_of(walking_scenario().chain())
+    r = walk(p, 4, bp, steps=20, h=1e-3, t_max=30.0)
+    assert r.status == 0 and len(r.impacts) == 20, r.message
+    H = np.array([bp.angular_momentum(i.q_plus, i.qd_plus, (0.0, 0.0)) for _, i in r.impacts])
+    swing = np.abs(np.diff(H))
+    assert swing[-1] < 0.5 * swing[1]
+    assert np.mean(np.diff([t for t, _ in r.impacts])) == pytest.approx(0.46, abs=0.02)
