@@ -13,7 +13,8 @@ phase-indexed law) on flat ground:
   post-impact error to the fixed point step by step (its shrink over the first five steps);
 * the fixed point of the closed-loop step map, its residual and eigenvalues (max |lambda|), with and
   without the step-to-step control;
-* the same walk with the time-indexed sampled-data LQR on the same reference (it falls).
+* the same walk with the time-indexed sampled-data LQR on the same reference, from the reference's own
+  pace (it walks too, at T a step).
 
 Timings are not the point here; the figures are deterministic.
 """
@@ -85,8 +86,17 @@ def main(argv=None):
     print(f"step map without step-to-step control: max |lambda| = {g0.max_abs_eigenvalue:.4f} "
           f"(delta^2 = {zd.eigenvalue:.4f}), residual {g0.residual:.2e}")
 
-    rl = walk(params(law=1), 4, bp, steps=3, h=args.h, q0=q0 + dq, qd0=qd0, t_max=5.0, cache=cache)
-    print(f"sampled-data LQR (time-indexed) on the same reference: {rl.message}")
+    lq = design_controller(params(law=1), 4)
+    a0, b0 = lq.reference(0.0)                  # the reference's own pace: the LQR is time-indexed
+    rl = walk(params(law=1), 4, bp, steps=args.steps, h=args.h, q0=a0 + dq, qd0=b0, t_max=3.0 * args.steps,
+              cache=cache)
+    okl = np.isfinite(rl.tau).all(axis=1)
+    Ll = [float(i.new_stance_foot[0]) for _, i in rl.impacts]
+    Hl = [bp.angular_momentum(i.q_plus, i.qd_plus, (0.0, 0.0)) for _, i in rl.impacts]
+    print(f"sampled-data LQR (time-indexed) on the same reference: {rl.message}; "
+          f"mean speed {np.sum(Ll) / rl.t[-1]:.3f} m/s, peak torque {np.abs(rl.tau[okl]).max():.1f} N m; "
+          f"post-impact xi2: " + " ".join(f"{h:.3f}" for h in Hl[:6]) + " ... " + " ".join(f"{h:.3f}" for h in Hl[-2:]))
+    print("the step map from the run's post-impact states (see also ga-walker walk's summary)")
 
 
 if __name__ == "__main__":
