@@ -90,9 +90,11 @@ def _parser() -> argparse.ArgumentParser:
     w = sub.add_parser("walk", help="walk K steps on flat ground (the default walker or CONFIG's)",
                        description="Walk K heel strikes on flat ground: run with the plant in walking mode and a stop "
                                    "after K impacts (a guard on the plant's steps output with outcome \"done\"). "
-                                   "Without CONFIG: the default system with plant.walking = true. Takes every option "
+                                   "Without CONFIG: the walking design of the 4-link knee walker (the phase-indexed law; "
+                                   "docs/walking.md). Takes every option "
                                    "of run; --stop is the longest the walk may take (default 3 K T). Writes what run "
-                                   "writes; summary.json has steps_taken, mean_speed, peak_torque. Exit 0 when the "
+                                   "writes; summary.json has steps_taken, mean_speed, peak_torque, per_step, "
+                                   "step_length, cost_of_transport, max_abs_eigenvalue. Exit 0 when the "
                                    "K steps were walked, 1 when the walker fell or the time ran out first.")
     _add_run_options(w)
     w.add_argument("--steps", type=int, default=10, help="heel strikes to walk (default 10)")
