@@ -615,7 +615,7 @@ def plot_step_errors(result, path) -> Path | None:
     if panels == 2:
         axes[1, 0].set_ylabel("|e[3]| [N m]")
     axes[-1, 0].set_xlabel("time since the heel strike [s]")
-    axes[0, 0].set_title(f"Tracking error per step ({len(segs)} steps; colour: step number)")
+    axes[0, 0].set_title(f"Tracking error per step ({len(jumps)} heel strikes; colour: step number)")
     for ax in axes[:, 0]:
         ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
