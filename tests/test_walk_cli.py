@@ -26,6 +26,12 @@ def test_walk_stops_after_k_heel_strikes(tmp_path):
     # three periods of the limit cycle (0.7345 s each), stopped at the first point after the third strike
     assert 3 * 0.7345 <= s["t_final"] < 3 * 0.7345 + 0.011
     assert s["mean_speed"] == pytest.approx(0.73, abs=0.01)
+    # the per-step figures: the limit cycle's period and step length (docs/walking.md), every step
+    assert len(s["per_step"]) == 3
+    for r in s["per_step"]:
+        assert r["duration"] == pytest.approx(0.7345, abs=0.011) and r["length"] == pytest.approx(0.5359, abs=1e-3)
+    assert s["step_length"] == pytest.approx(0.5359, abs=1e-3)
+    assert s["cost_of_transport"] is None          # no controller: no joint torque recorded
     rows = (out / "results.csv").read_text().splitlines()
     assert rows[0].split(",").count('"steps"') == 1 and rows[-1].split(",")[0] == str(s["t_final"])
 

@@ -136,6 +136,17 @@ def test_five_steps_through_the_fmus_equal_the_librarys_loop(tmp_path):
     np.testing.assert_allclose(r.q, q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(r.qd, qd, rtol=0, atol=1e-11)
     np.testing.assert_array_equal(r.steps, steps)
+    # the summary's cost of transport: joint work over M g d, with the library's mass (12 kg) and the
+    # library loop's torques and rates (the FMU run read the masses from the plant FMU)
+    import json
+    s = json.loads((out / "summary.json").read_text())["summary"]
+    ok = np.isfinite(r.tau).all(axis=1)
+    power = np.where(ok, np.sum(np.abs(np.nan_to_num(r.tau) * r.qd[:, 1:]), axis=1), 0.0)
+    work = float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(r.t)))
+    dist = float(np.sum([i.new_stance_foot[0] for _, i in r.impacts]))
+    M = walking_scenario().chain().total_mass
+    assert s["cost_of_transport"] == pytest.approx(work / (M * 9.81 * dist), rel=2e-3)
+    assert len(s["per_step"]) == 5 and s["steps_taken"] == 5
 
 
 def test_the_time_indexed_lqr_walks_the_design_too():
