@@ -106,8 +106,13 @@ def test_defaults_beyond_five_links_are_the_generic_scenario(n, ga):
     ({"theta": 0.9}, ParameterError, "theta = 0.9 must be >= 1"),
     ({"kp": 0.0}, ParameterError, "kp = 0.0 1/s2 must be > 0"),
     ({"hold_kd": float("nan")}, ParameterError, "hold_kd = nan 1/s must be finite"),
-    ({"T": 1e-3}, DesignError, "Theorem 3 denominator"),
+    ({"T": 1e-3, "law": 0}, DesignError, "Theorem 3 denominator"),      # the LQR does not need N
     ({"b[2]": 1.5}, DesignError, "reference end condition"),
+    ({"stride_gain": 1.5}, ParameterError, "stride_gain = 1.5 must be in [0, 1]"),
+    ({"blend_rate": -1.0}, ParameterError, "blend_rate = -1.0 1/s must be >= 0"),
+    ({"phase_pole": 0.0}, ParameterError, "phase_pole = 0.0 1/s must be > 0"),
+    ({"xi3_shape[3]": float("nan")}, ParameterError, "xi3_shape[3] = nan N.m/s4 must be finite"),
+    ({"law": 3}, ParameterError, "2 (phase-indexed path law)"),
 ])
 def test_invalid_parameters_are_named(change, exc, words):
     p = default_parameters(4)
