@@ -253,7 +253,7 @@ def test_B13_huge_controller_input(fmus, tmp_path):
     ({"ga_joint": 7}, "ga_joint = 7 must be an actuated chain joint in 2..4"),
     ({"ga_joint": 1}, "ga_joint = 1 must be an actuated chain joint in 2..4"),
     ({"T": 3.0}, "no initial angular momentum xi2(0) brackets the end condition"),
-    ({"T": 0.3}, "Theorem 3 denominator N = mu1 mu3 - mu3' + mu2 changes sign on [0, T]"),
+    ({"T": 0.3, "law": 0}, "Theorem 3 denominator N = mu1 mu3 - mu3' + mu2 changes sign on [0, T]"),
     ({"k0[2]": 1.0}, "became singular (det d(xi1,xi3)/dqbar = 0)"),
     ({"theta": 0.5}, "theta = 0.5 must be >= 1"),
     ({"pole[2]": 1.0}, "pole[2] = 1.0 1/s must be < 0"),

@@ -315,7 +315,7 @@ def test_controller_fmu_drives_plant_fmu(n, fmus, tmp_path):
     ({"T": 0.0}, ["T = 0.0 s", "> 0"]),
     ({"qga_start": 1.0, "qga_end": 1.0}, ["qga_start and qga_end must differ"]),
     ({"T": 1e-3, "law": 0}, ["infeasible controller design", "Theorem 3 denominator"]),   # the LQR does not need N
-    ({"qga_start": math.pi + 0.5, "qga_end": math.pi - 0.5}, ["infeasible controller design"]),
+    ({"qga_start": math.pi + 0.5, "qga_end": math.pi - 0.5, "law": 0}, ["infeasible controller design"]),
     ({"T": 5.0}, ["infeasible controller design", "brackets the end condition"]),
 ])
 def test_bad_parameters_refused_at_initialization(fmus, tmp_path, params, words):
