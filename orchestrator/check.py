@@ -291,7 +291,7 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             pairs += [(f"{ctrl.name}.tau[{i}]", f"{plant.name}.tau[{i}]") for i in range(2, n + 1)]
             # walking: the plant's heel strikes restart the controller's step (when both FMUs have them)
             for name in ("steps", "t_impact"):
-                pv, cv = plant.variables.get(name), ctrl.variables.get(name)
+                pv, cv = plant.find(name), ctrl.find(name)         # through each one's names table
                 if (pv is not None and cv is not None and pv.causality == "output"
                         and cv.causality == "input"):
                     pairs.append((f"{plant.name}.{name}", f"{ctrl.name}.{name}"))
