@@ -624,6 +624,35 @@ def plot_step_errors(result, path) -> Path | None:
     return Path(path)
 
 
+def plot_post_impact_error(result, path) -> Path | None:
+    """Walking runs: the post-impact state after every heel strike against the last one,
+    ``max |z_k - z_last|`` of ``z = (q, qd)`` (rad, rad/s), on a log scale: how the walk settles onto its
+    gait (None with fewer than three heel strikes)."""
+    v = result.values
+    n = 0
+    while f"q[{n + 1}]" in v and f"qd[{n + 1}]" in v:
+        n += 1
+    if not is_walking(result) or not n or "steps" not in v:
+        return None
+    steps = np.asarray(v["steps"])
+    jumps = np.nonzero(np.diff(steps) > 0)[0] + 1
+    if len(jumps) < 3:
+        return None
+    z = np.array([[np.asarray(v[f"{k}[{i}]"])[j] for k in ("q", "qd") for i in range(1, n + 1)] for j in jumps])
+    err = np.max(np.abs(z[:-1] - z[-1]), axis=1)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=100)
+    ax.semilogy(np.arange(1, len(err) + 1), np.maximum(err, 1e-12), "o-", ms=4)
+    ax.set_xlabel("heel strike k")
+    ax.set_ylabel("max |z_k - z_last|  [rad, rad/s]")
+    ax.set_title(f"Post-impact state against the last of {len(jumps)} heel strikes")
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
 def make_plots(result, out_dir, gif: bool = True) -> dict:
     """Write fig3_errors.png, fig3_ground_force.png, fig4_stick_figures.png and step.gif (what the
     recorded data allow).
@@ -657,6 +686,9 @@ def make_plots(result, out_dir, gif: bool = True) -> dict:
         p = plot_step_errors(result, out_dir / "fig3_errors_per_step.png")
         if p:
             written["fig3_errors_per_step.png"] = p
+        p = plot_post_impact_error(result, out_dir / "fig_post_impact_error.png")
+        if p:
+            written["fig_post_impact_error.png"] = p
     if gif:
         p = animate_step(result, out_dir / "step.gif")
         if p:
