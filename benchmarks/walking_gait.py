@@ -75,8 +75,10 @@ def main(argv=None):
                                  cache=cache)
     err = np.max(np.abs(z - gait.z), axis=1)
     print("  post-impact error to the fixed point, step by step:", " ".join(f"{e:.2e}" for e in err[:10]))
-    if len(err) > 5:
-        print(f"  shrink over the first five steps (step 1 -> step 6): {err[0] / err[5]:.1f}x")
+    if len(err) > 6:
+        # the first step starts at the start time, not at an impact (no blend, no speed control): the
+        # shrink counts from the second heel strike, the end of the first step that starts at an impact
+        print(f"  shrink over five steps from the second heel strike (2 -> 7): {err[1] / err[6]:.1f}x")
     print(f"step map (stride_gain = 0.8): {gait.message}, residual {gait.residual:.2e}, period {gait.period:.4f} s, "
           f"length {gait.length:.4f} m, peak torque {gait.peak_torque:.1f} N m")
     print("  eigenvalues:", " ".join(f"{abs(v):.4f}" for v in gait.eigenvalues[:4]),
@@ -96,7 +98,6 @@ def main(argv=None):
     print(f"sampled-data LQR (time-indexed) on the same reference: {rl.message}; "
           f"mean speed {np.sum(Ll) / rl.t[-1]:.3f} m/s, peak torque {np.abs(rl.tau[okl]).max():.1f} N m; "
           f"post-impact xi2: " + " ".join(f"{h:.3f}" for h in Hl[:6]) + " ... " + " ".join(f"{h:.3f}" for h in Hl[-2:]))
-    print("the step map from the run's post-impact states (see also ga-walker walk's summary)")
 
 
 if __name__ == "__main__":
