@@ -161,3 +161,16 @@ def test_the_time_indexed_lqr_walks_the_design_too():
     swing = np.abs(np.diff(H))
     assert swing[-1] < 0.5 * swing[1]
     assert np.mean(np.diff([t for t, _ in r.impacts])) == pytest.approx(0.46, abs=0.02)
+
+
+@pytest.mark.parametrize("T", [0.45, 0.4, 0.5])
+def test_the_papers_law_does_not_walk_where_the_lqr_does(T):
+    """Theorem 3 on the walking step (and at T = 0.4, 0.5 s) fails within 0.1 s of the first heel strike
+    (a fall or an impact that would slip), where the LQR walks on (docs/walking.md)."""
+    bp = biped_of(walking_scenario().chain())
+    r0 = walk(_params(law=0, T=T), 4, bp, steps=3, h=1e-3, t_max=3.0)
+    assert r0.status == -1 and len(r0.impacts) == 1, r0.message
+    assert "fell" in r0.message or "slip" in r0.message
+    assert r0.t[-1] < r0.impacts[0][0] + 0.1
+    r1 = walk(_params(law=1, T=T), 4, bp, steps=3, h=1e-3, t_max=3.0)
+    assert r1.status == 0 and len(r1.impacts) == 3
