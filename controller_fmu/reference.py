@@ -1,4 +1,10 @@
-"""The pseudo-passive reference step (55) (issue 3, item 5).
+"""The reference step: the pseudo-passive step (55) (issue 3, item 5) and steps with a virtual input.
+
+A reference is ``xi2..xi4`` in closed form (:class:`XiProfile`: ``xi3_r(t)`` a polynomial, ``xi2_r`` its
+integral, ``w_r = xi3_r''``) and ``(qbar1, qbar2, xi1)`` integrated along it.  :func:`design_reference`
+finds ``xi2(0)`` for a given ``xi3`` shape (:func:`shape_coefficients`; none: the paper's (55) below);
+:func:`reference_from_profile` takes a whole profile designed elsewhere
+(:func:`controller_fmu.periodic.periodic_profile`).
 
 With ``w_r = 0`` (ERRATA item 5):
 
@@ -34,7 +40,7 @@ from scipy.optimize import brentq
 from .linearization import PartialLinearization, cheb_coefficients
 
 __all__ = ["DesignError", "NoBracketError", "StepSpec", "ChebTable", "Reference", "XiProfile",
-           "design_reference", "integrate_profile", "reference_from_profile"]
+           "design_reference", "integrate_profile", "reference_from_profile", "shape_coefficients"]
 
 
 class DesignError(ValueError):
