@@ -319,7 +319,8 @@ def shape_coefficients(xi3_0: float, xi3_T: float, T: float, shape=()) -> list:
     shape = [float(v) for v in shape]
     while shape and shape[-1] == 0.0:
         shape.pop()
-    c += [0.0] * (len(shape) + 1)
+    if shape:
+        c += [0.0] * (len(shape) + 1)
     for k, a in enumerate(shape):
         c[k + 1] += T * a
         c[k + 2] -= a

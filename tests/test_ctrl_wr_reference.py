@@ -144,3 +144,27 @@ def test_theorem3_law_is_refused_on_a_design_without_its_checks(periodic):
     with pytest.raises(DesignError, match="Theorem 3"):
         ctrl.evaluate(0.0, q0, qd0)
     SampledLQR(ctrl, 1e-3).evaluate(0.0, q0, qd0)       # the LQR runs on it
+
+
+def test_xi3_shape_keeps_the_end_values_and_is_what_the_fmu_parameters_give():
+    """xi3_r(t) = xi3(0) + (xi3(T) - xi3(0)) t/T + t (T - t) S(t): the shape moves the middle of the
+    step, not its ends; the controller's xi3_shape[k] parameters design that reference (xi2(0) found
+    again), and all zeros are the pseudo-passive step."""
+    from controller_fmu.reference import shape_coefficients
+    from controller_fmu.runtime import default_parameters, design_controller
+    T, a, b, S = 0.5, 30.0, -28.0, (40.0, -90.0)
+    c = shape_coefficients(a, b, T, S)
+    p = XiProfile(-9.0, c)
+    for t in np.linspace(0.0, T, 6):
+        assert p.xi3(t) == pytest.approx(a + (b - a) * t / T + t * (T - t) * (S[0] + S[1] * t), abs=1e-12)
+    assert shape_coefficients(a, b, T, (0.0, 0.0)) == shape_coefficients(a, b, T) == [a, (b - a) / T]
+    params = default_parameters(4)
+    base = design_controller(params, 4)
+    params["xi3_shape[1]"] = 20.0
+    shaped = design_controller(params, 4)
+    for t in (0.0, SC.step.T):
+        assert shaped.ctrl.ref.xi3(t) == pytest.approx(base.ctrl.ref.xi3(t), abs=1e-9)
+    mid = 0.5 * SC.step.T
+    assert shaped.ctrl.ref.xi3(mid) - base.ctrl.ref.xi3(mid) == pytest.approx(20.0 * mid * mid, abs=1e-9)
+    assert shaped.ctrl.ref.end_error < 1e-8 and shaped.ctrl.ref.xi2_0 != base.ctrl.ref.xi2_0
+    assert base.ctrl.ref.passive and not shaped.ctrl.ref.passive
