@@ -303,14 +303,13 @@ class PeriodicProfile:
         ``xi3_r(t) = xi3_0 + xi4_0 t + c2 t^2 + c3 t^3`` and ``xi2_r`` from ``xi2_0``: the reference's
         virtual input ``w_r = 2 c2 + 6 c3 t`` is linear in time.
     constraints : dict
-        The constraints, with the start slopes that put the post-impact rates on the constraint
-        manifold (when ``match_rates``; else as given).
-    residual : ndarray
-        ``(xi1(T) - xi1_T [rad], xi2+ - xi2(0) [kg m^2/s], xi4+ - xi4(0) [N m/s], rhod_j+ [rad/s]
-        ...)``: the end condition, and the impact of the reference's end state against its start
-        (``rhod_j = qd_j - phi_j' qd_ga``, only with ``match_rates``).
+        The constraints (as given).
+    residual : ndarray (3,)
+        ``(xi1(T) - xi1_T [rad], xi2+ - xi2(0) [kg m^2/s], xi4+ - xi4(0) [N m/s])``: the end condition,
+        and the impact of the reference's end state against its start.
     dqd : ndarray (n,)
-        ``qd+ - qd_ref(0)`` [rad/s]: the impact of the reference's end state against its start.
+        ``qd+ - qd_ref(0)`` [rad/s]: the impact of the reference's end state against its start (the
+        constraint joints' rates are not matched: docs/walking.md).
     evaluations : int
     message : str
     """
@@ -327,42 +326,35 @@ class PeriodicProfile:
         return float(np.max(np.abs(self.residual)))
 
 
-def periodic_profile(chain: LinkChain, ga_joint: int, constraints: Mapping[int, Poly63],
-                     step: StepSpec, biped: Biped = None, match_rates: bool = False, guess=None,
-                     rtol: float = 1e-12, tol: float = 1e-9) -> PeriodicProfile:
-    """The reference of a symmetric step that is periodic through the heel strike.
+def periodic_profile(chain: LinkChain, ga_joint: int, constraints: Mapping[int, object],
+                     step: StepSpec, biped: Biped = None, guess=None, rtol: float = 1e-12,
+                     tol: float = 1e-9) -> PeriodicProfile:
+    """The reference of a symmetric step that is periodic through the heel strike in the GA's ``xi``.
 
     With ``w_r = 0`` one number (``xi2(0)``) is free and the end condition takes it; the impact then
     leaves another angular momentum and another centre-of-mass speed than the step starts with.  A
     virtual input linear in time, ``w_r = 2 c2 + 6 c3 t``, adds what periodicity needs: the unknowns
-    ``(xi2(0), xi4(0), c3)`` (``c2`` follows from ``xi3(T)``, the end posture's gravity torque) and,
-    with ``match_rates``, the constraints' start slopes ``s_j = phi_j'(h0)`` solve, by Powell's hybrid
-    method (``scipy.optimize.root``), the equations
+    ``(xi2(0), xi4(0), c3)`` (``c2`` follows from ``xi3(T)``, the end posture's gravity torque) solve,
+    by Powell's hybrid method (``scipy.optimize.root``), the three equations
 
     * ``xi1(T) = xi1_T``: the step ends at its end posture (``xi3(T)`` holds by construction);
-    * ``xi2+ = xi2(0)``: the angular momentum about the new stance foot after the impact of the
-      reference's end state is the reference's start;
-    * ``xi4+ = xi4(0)``: likewise the rate of the gravity torque (the centre of mass's horizontal
-      speed, ``xi4 = -M g x_com'`` on the constraint manifold);
-    * ``qd_j+ = s_j qd_ga+`` for every constraint joint ``j`` (``match_rates``): the post-impact
-      rates are on the constraint manifold (the hybrid-zero-dynamics condition), so that the whole
-      post-impact state is the reference's start.
+    * ``xi2+ = xi2(0)``: the angular momentum about the new stance foot (on the constraint manifold)
+      after the impact of the reference's end state is the reference's start;
+    * ``xi4+ = xi4(0)``: likewise the rate of the gravity torque (``xi4 = -M g x_com'``).
 
     The step must be symmetric (:func:`symmetric_step` with antisymmetric constraint values): then
-    the post-impact angles are the start angles, and the reference is a periodic orbit of the
-    walker with the heel strike.
+    the post-impact angles are the start angles.  The constraint joints' post-impact rates are left
+    off the manifold (start slopes cannot match them here: docs/walking.md), so this reference is
+    periodic for the GA's ``xi`` but not for the walker, whose real angular momentum the knees carry.
 
     Parameters
     ----------
     chain, ga_joint, constraints, step
-        As for :class:`GAController` (``constraints``: :class:`Poly63` of the other actuated joints).
+        As for :class:`GAController`.
     biped : Biped, optional
         The impact model (default :func:`biped_of` ``(chain)``, flat ground).
-    match_rates : bool
-        Also solve for the start slopes (default True).
-    guess : sequence of floats, optional
-        ``(xi2(0), xi4(0), c3[, s_j ...])``; default the pseudo-passive step's ``xi2(0)``, ``xi4``,
-        0 and the given start slopes.
+    guess : sequence of 3 floats, optional
+        ``(xi2(0), xi4(0), c3)``; default the pseudo-passive step's ``xi2(0)``, ``xi4`` and 0.
 
     Raises
     ------
@@ -377,70 +369,55 @@ def periodic_profile(chain: LinkChain, ga_joint: int, constraints: Mapping[int, 
     from .reference import _rhs, design_reference, integrate_profile
 
     biped = biped_of(chain) if biped is None else biped
-    cons0 = dict(constraints)
-    joints = sorted(cons0) if match_rates else []
-    for j in joints:
-        if not isinstance(cons0[j], Poly63):
-            raise TypeError(f"match_rates needs Poly63 constraints, joint {j} has "
-                            f"{type(cons0[j]).__name__}")
-    T = float(step.T)
-    co, _, lin = embedding(chain, ga_joint, cons0, step)
+    co, _, lin = embedding(chain, ga_joint, constraints, step)
     g = co.g
+    T = float(step.T)
     xi3_0 = -lin.fast.gravity1(step.q1_0, step.qga_0)[0]
     xi3_T = -lin.fast.gravity1(step.q1_T, step.qga_T)[0]
+    xi1_T = step.q1_T + lin.F(step.qga_T)
     if guess is None:
         ref0 = design_reference(lin, step)
-        guess = [ref0.xi2_0, ref0.xi4, 0.0] + [cons0[j].s0 for j in joints]
+        guess = (ref0.xi2_0, ref0.xi4, 0.0)
     guess = np.asarray(guess, dtype=float)
-    if guess.shape != (3 + len(joints),) or not np.all(np.isfinite(guess)):
-        raise ValueError(f"guess must be {3 + len(joints)} finite numbers (xi2(0), xi4(0), c3, start "
-                         f"slopes of joints {joints}), got {guess!r}")
-    scale = np.array([1.0, max(1.0, abs(guess[0])), max(1.0, abs(guess[1]))] + [1.0] * len(joints))
+    if guess.shape != (3,) or not np.all(np.isfinite(guess)):
+        raise ValueError(f"guess must be 3 finite numbers (xi2(0), xi4(0), c3), got {guess!r}")
+    scale = np.array([1.0, max(1.0, abs(guess[0])), max(1.0, abs(guess[1]))])
     count = [0]
 
-    def design(x):
-        xi2_0, xi4_0, c3 = (float(v) for v in x[:3])
+    def profile(x):
+        xi2_0, xi4_0, c3 = (float(v) for v in x)
         c2 = (xi3_T - xi3_0 - xi4_0 * T - c3 * T ** 3) / T ** 2
-        cons = dict(cons0)
-        for j, sj in zip(joints, x[3:]):
-            cons[j] = replace(cons0[j], s0=float(sj))
-        co_, _, lin_ = embedding(chain, ga_joint, cons, step) if joints else (co, None, lin)
-        return XiProfile(xi2_0, (xi3_0, xi4_0, c2, c3)), cons, co_, lin_
+        return XiProfile(xi2_0, (xi3_0, xi4_0, c2, c3))
 
     def impact_of(x):
-        prof, cons, co_, lin_ = design(x)
-        sol = integrate_profile(lin_, step, prof, rtol, dense=False)
+        prof = profile(x)
+        sol = integrate_profile(lin, step, prof, rtol, dense=False)
         if sol.status != 0 or sol.t[-1] < T:
             raise DesignError(f"the reference became singular at t = {sol.t[-1]:.4g} s")
         y = sol.y[:, -1]
-        d = _rhs(T, y, lin_, prof)
-        q, qd = co_.embed(y[0], y[1], d[0], d[1])
-        return y, biped.impact(q, qd), prof, cons, co_, lin_
+        d = _rhs(T, y, lin, prof)
+        q, qd = co.embed(y[0], y[1], d[0], d[1])
+        return y, biped.impact(q, qd), prof
 
     def resid(x):
         count[0] += 1
         try:
-            y, imp, prof, cons, co_, lin_ = impact_of(x)
+            y, imp, prof = impact_of(x)
         except (DesignError, ImpactError, ArithmeticError, ValueError):
-            return np.full(guess.size, 1e3)
-        qp, qdp = imp.q_plus, imp.qd_plus
-        xp = lin_.xi(qp[0], qp[g], qdp[0], qdp[g])
-        r = [y[2] - (step.q1_T + lin_.F(step.qga_T)), xp[1] - prof.xi2_0, xp[3] - prof.xi4(0.0)]
-        if joints:
-            dphi = co_.cset(float(qp[g]))[1]
-            r.extend((qdp[co_.r] - dphi * qdp[g]).tolist())
-        return np.array(r) / scale
+            return np.full(3, 1e3)
+        xp = lin.xi(imp.q_plus[0], imp.q_plus[g], imp.qd_plus[0], imp.qd_plus[g])
+        return np.array([y[2] - xi1_T, xp[1] - prof.xi2_0, xp[3] - prof.xi4(0.0)]) / scale
 
-    sol = root(resid, guess, method="hybr", tol=1e-14, options={"xtol": 1e-14, "maxfev": 100 * guess.size})
+    sol = root(resid, guess, method="hybr", tol=1e-14, options={"xtol": 1e-14, "maxfev": 400})
     r = resid(sol.x) * scale
     if not np.max(np.abs(r)) <= tol * max(1.0, float(np.max(np.abs(sol.x)))):
-        raise DesignError(f"no periodic reference found for this step: the residual (xi1(T), xi2+, xi4+, "
-                          f"constraint rates) reached {np.round(r, 6).tolist()} after {count[0]} "
-                          f"integrations ({sol.message}); change T, the step angles or the constraints")
-    y, imp, prof, cons, co_, lin_ = impact_of(sol.x)
-    d = _rhs(0.0, np.array([step.q1_0, step.qga_0, 0.0]), lin_, prof)
-    _, qd0 = co_.embed(step.q1_0, step.qga_0, d[0], d[1])
-    return PeriodicProfile(prof, cons, r, imp.qd_plus - qd0, count[0], str(sol.message))
+        raise DesignError(f"no periodic reference found for this step: the residual (xi1(T), xi2+, xi4+) "
+                          f"reached {np.round(r, 6).tolist()} after {count[0]} integrations ({sol.message}); "
+                          f"change T, the step angles or the constraints")
+    y, imp, prof = impact_of(sol.x)
+    d = _rhs(0.0, np.array([step.q1_0, step.qga_0, 0.0]), lin, prof)
+    _, qd0 = co.embed(step.q1_0, step.qga_0, d[0], d[1])
+    return PeriodicProfile(prof, dict(constraints), r, imp.qd_plus - qd0, count[0], str(sol.message))
 
 
 # ------------------------------------------------------------------ the path's own gait

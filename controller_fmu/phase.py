@@ -42,20 +42,11 @@ import math
 
 import numpy as np
 
-from .controller import ControllerOutput, GAController, InputError, blend_trajectory
+from .controller import ControllerOutput, GAController, blend_trajectory
 from .reference import ChebTable, DesignError
+from .sampled import _positive
 
 __all__ = ["PhaseLaw"]
-
-
-def _positive(name, value, unit):
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number in {unit}, got {value!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"{name} = {value!r} {unit} must be finite and > 0")
-    return v
 
 
 class PhaseLaw:

@@ -588,10 +588,8 @@ def plot_step_errors(result, path) -> Path | None:
     (the paper's Fig. 3 per step): ``max_i |q[i] - q_ref[i]|`` [rad] and the path error ``|e[3]|``
     [N m] (None if not walking or the columns are missing)."""
     v = result.values
-    n = 0
-    while f"q[{n + 1}]" in v and f"q_ref[{n + 1}]" in v:
-        n += 1
-    if not is_walking(result) or not n or "steps" not in v:
+    n = _n_links(result)
+    if not is_walking(result) or not n or "steps" not in v or any(f"q_ref[{i}]" not in v for i in range(1, n + 1)):
         return None
     plt = _plt()
     t = np.asarray(result.time, dtype=float)
@@ -629,10 +627,8 @@ def plot_post_impact_error(result, path) -> Path | None:
     ``max |z_k - z_last|`` of ``z = (q, qd)`` (rad, rad/s), on a log scale: how the walk settles onto its
     gait (None with fewer than three heel strikes)."""
     v = result.values
-    n = 0
-    while f"q[{n + 1}]" in v and f"qd[{n + 1}]" in v:
-        n += 1
-    if not is_walking(result) or not n or "steps" not in v:
+    n = _n_links(result)
+    if not is_walking(result) or not n or "steps" not in v or any(f"qd[{i}]" not in v for i in range(1, n + 1)):
         return None
     steps = np.asarray(v["steps"])
     jumps = np.nonzero(np.diff(steps) > 0)[0] + 1

@@ -321,10 +321,10 @@ def walking_steps(result) -> dict:
     """
     v = result.values
     t = np.asarray(result.time, dtype=float)
-    n = _n_links_of(v)
+    n = _links(result)
     out = {"per_step": [], "step_length": None, "cost_of_transport": None, "max_abs_eigenvalue": None,
            "post_impact_error": None}
-    if not n or "steps" not in v or len(t) < 3:
+    if not n or "steps" not in v or len(t) < 3 or any(f"qd[{i}]" not in v for i in range(1, n + 1)):
         return out
     steps = np.asarray(v["steps"], dtype=float)
     sx = np.asarray(v["stance_x"], dtype=float)
@@ -370,13 +370,6 @@ def walking_steps(result) -> dict:
         if len(ratios) >= 3:
             out["max_abs_eigenvalue"] = float(np.median(ratios))
     return out
-
-
-def _n_links_of(v) -> int:
-    n = 0
-    while f"q[{n + 1}]" in v and f"qd[{n + 1}]" in v:
-        n += 1
-    return n
 
 
 def _column(result, name):
