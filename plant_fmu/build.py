@@ -94,6 +94,12 @@ def plant_variable_meta(n: int) -> dict:
                                    "|grf_x| / grf_y; walking: along / normal to the slope); the friction "
                                    "coefficient the motion needs; negative: the ground would have to pull")
     for i in range(1, n + 1):
+        meta[f"q_plus[{i}]"] = ("rad", f"walking: q[{i}] just after the last heel strike (the exact post-impact "
+                                       f"state, relabeled; the start value before the first heel strike)")
+    for i in range(1, n + 1):
+        meta[f"qd_plus[{i}]"] = ("rad/s", f"walking: qd[{i}] just after the last heel strike (exact, relabeled; "
+                                          f"the start value before the first heel strike)")
+    for i in range(1, n + 1):
         meta[f"m[{i}]"] = ("kg", f"mass of link {i} (> 0)")
         meta[f"l[{i}]"] = ("m", f"length of link {i} (> 0)")
         meta[f"lc[{i}]"] = ("m", f"distance of the centre of mass of link {i} from its proximal "
@@ -140,6 +146,9 @@ def _initial_dependencies(n: int) -> dict:
     deps["grf_x"] = list(grf)
     deps["grf_y"] = list(grf)
     deps["friction_ratio"] = grf + ["walking", "slope"]
+    for i in range(1, n + 1):
+        deps[f"q_plus[{i}]"] = [f"q_start[{i}]", "walking"]
+        deps[f"qd_plus[{i}]"] = [f"qd_start[{i}]", "walking"]
     return deps
 
 
@@ -182,7 +191,7 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
     start = plant_start_values(n, **param_overrides)
     n = int(n)
     meta = plant_variable_meta(n)
-    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy") or k in _WALK_OUTPUTS
+    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy", "q_plus", "qd_plus") or k in _WALK_OUTPUTS
                or k in _CONTACT_OUTPUTS]
     return build_fmu(
         SLAVE_SOURCE, "PlantSlave", output,

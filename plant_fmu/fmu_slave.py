@@ -61,6 +61,12 @@ class PlantSlave(Fmi2Slave):
             self.register_variable(Real(name, causality=Fmi2Causality.output,
                                         variability=Fmi2Variability.continuous,
                                         getter=lambda k=k: self._current().flat[4 * n + 1 + k]))
+        base = 4 * n + 1 + len(self._WALK_OUTPUTS + self._CONTACT_OUTPUTS)
+        for k, name in enumerate(("q_plus", "qd_plus")):
+            for i in range(1, n + 1):
+                self.register_variable(Real(
+                    f"{name}[{i}]", causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
+                    getter=lambda j=base + k * n + i - 1: self._current().flat[j]))
         # value reference of each output -> its slot in PlantModel.flat (same order as registered)
         outputs = [v for v in self.vars.values() if v.causality == Fmi2Causality.output]
         self._slot = {v.value_reference: k for k, v in enumerate(outputs)}

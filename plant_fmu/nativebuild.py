@@ -215,6 +215,9 @@ def _variable_table(n: int, variables) -> list:
             flat[f"{name}[{i}]"] = k * n + i - 1
     for k, name in enumerate(_OUTPUTS_AFTER_Y):
         flat[name] = 4 * n + k
+    for k, name in enumerate(("q_plus", "qd_plus")):
+        for i in range(1, n + 1):
+            flat[f"{name}[{i}]"] = 4 * n + len(_OUTPUTS_AFTER_Y) + k * n + i - 1
     rows = []
     for name, vr, typ in variables:
         t = {"Real": 0, "Integer": 1, "Boolean": 2}[typ]

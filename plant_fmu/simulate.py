@@ -126,7 +126,7 @@ class PlantModel:
     flat : list of float
         The Real outputs as one plain list in FMU order: q[1..n], qd[1..n], x[1..n], y[1..n],
         energy, t_impact, stance_x, stance_y, impact_loss, impact_friction_ratio, grf_x, grf_y,
-        friction_ratio.
+        friction_ratio, q_plus[1..n], qd_plus[1..n].
     """
 
     def __init__(self, chain: LinkChain, q0, qd0, max_substep: float = DEFAULT_MAX_SUBSTEP,
@@ -200,12 +200,12 @@ class PlantModel:
         x, y, e = self.chain._outputs(ql, qdl)   # = link_ends, energy
         w = self.walk
         if w is None:
-            return x, y, e, [0.0, 0.0, 0.0, 0.0, 0.0]
+            return x, y, e, [0.0, 0.0, 0.0, 0.0, 0.0], [0.0] * (2 * len(ql))
         sx, sy = float(w.stance[0]), float(w.stance[1])
         x = [v + sx for v in x]
         y = [v + sy for v in y]
         e = e + self.chain.total_mass * self.chain.g * sy
-        return x, y, e, [w.t_impact, sx, sy, w.impact_loss, w.friction_ratio]
+        return x, y, e, [w.t_impact, sx, sy, w.impact_loss, w.friction_ratio], w.q_plus.tolist() + w.qd_plus.tolist()
 
     def _set_grf(self, force, f_n=None, f_t=None):
         self.grf = np.array(force, dtype=float)
@@ -219,9 +219,9 @@ class PlantModel:
     def _commit(self, q, qd):
         ql, qdl = q.tolist(), qd.tolist()
         self._mom = _momentum(self._s, ql, qdl)     # the start of the next step's mean force
-        x, y, e, extra = self._outputs(ql, qdl)
+        x, y, e, extra, plus = self._outputs(ql, qdl)
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
-        self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs()
+        self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs() + plus
 
     def advance(self, t: float, h: float, tau) -> None:
         """Advance from ``t`` by ``h`` with the torques ``tau`` (joints 2..n) held.
@@ -283,7 +283,7 @@ class PlantModel:
         old_walk = self.walk
         if walk_new is not None:
             self.walk = walk_new
-        x, y, e, extra = self._outputs(ql, qdl)
+        x, y, e, extra, plus = self._outputs(ql, qdl)
         if not math.isfinite(e):
             self.walk = old_walk
             raise PlantStepError(f"output energy = {e} J is not finite at t = {t + h!r} s; "
@@ -296,7 +296,7 @@ class PlantModel:
         self._set_grf(grf, f_n, f_t)
         self._mom = mom
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
-        self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs()
+        self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs() + plus
         self.time = t + h
 
     def _nonfinite_names(self, q, qd) -> str:
@@ -328,7 +328,8 @@ class PlantModel:
             out["walking"] = _floats(bp)
             out["walk"] = {"stance": [float(v) for v in w.stance], "steps": int(w.steps),
                            "t_impact": float(w.t_impact), "impact_loss": float(w.impact_loss),
-                           "scuffs": int(w.scuffs), "friction_ratio": float(w.friction_ratio)}
+                           "scuffs": int(w.scuffs), "friction_ratio": float(w.friction_ratio),
+                           "q_plus": [float(v) for v in w.q_plus], "qd_plus": [float(v) for v in w.qd_plus]}
         return out
 
     @classmethod
@@ -343,7 +344,9 @@ class PlantModel:
             w = state["walk"]
             model.walk = WalkState(np.array(state["q"], dtype=float), np.array(state["qd"], dtype=float),
                                    np.array(w["stance"], dtype=float), int(w["steps"]), float(w["t_impact"]),
-                                   float(w["impact_loss"]), int(w["scuffs"]), float(w["friction_ratio"]))
+                                   float(w["impact_loss"]), int(w["scuffs"]), float(w["friction_ratio"]),
+                                   np.array(w.get("q_plus", state["q"]), dtype=float),
+                                   np.array(w.get("qd_plus", state["qd"]), dtype=float))
         else:
             c = state["chain"]
             model = cls(LinkChain(c["m"], c["l"], c["lc"], c["J"], c["g"]), state["q"], state["qd"],

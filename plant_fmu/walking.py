@@ -65,7 +65,7 @@ from .integrate import (DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, MAX_SUBSTEPS, Integrat
 from .mechanics import LinkChain, ParameterError
 
 __all__ = ["Biped", "FallError", "ImpactError", "ImpactResult", "WalkState", "WalkStepResult",
-           "relabel", "walk_step", "MIN_STEP_FRACTION"]
+           "relabel", "relabel_torques", "walk_step", "MIN_STEP_FRACTION"]
 
 #: a heel strike needs the swing foot in front of the stance foot by this fraction of the leg length
 MIN_STEP_FRACTION = 0.1
@@ -87,6 +87,14 @@ def _wrap(v: float, lo: float) -> float:
     two_pi = 2.0 * math.pi
     w = lo + two_pi - ((lo + two_pi - v) % two_pi)
     return w
+
+
+def relabel_torques(u):
+    """The generalized forces ``u = (0, tau_2, ..., tau_n)`` (a list) of the physical actuators in the relabeled
+    chain: new joint ``j`` is old joint ``n + 2 - j`` seen from the other side, so ``tau'_j = -tau_{n+2-j}``
+    (the motor at a joint keeps its torque; in the new labels it acts the other way round)."""
+    n = len(u)
+    return [0.0] + [-u[n - i] for i in range(1, n)]
 
 
 def relabel(q, qd, k: int):
@@ -233,6 +241,26 @@ class Biped:
         self.normal = np.array([s, c])
         self.tangent = np.array([c, -s])
 
+    @classmethod
+    def from_chain(cls, chain: LinkChain, slope: float = 0.0, mu: float = 0.8) -> "Biped":
+        """A biped around an existing chain (a controller's model, a hip mass already lumped in): the
+        same impact, relabeling and geometry, without the symmetry check of the constructor (the chain
+        is taken as the stance chain as it is)."""
+        if not isinstance(chain, LinkChain):
+            raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
+        if chain.n % 2:
+            raise ParameterError(f"a walking biped needs an even number of links (two legs), got n = {chain.n}")
+        cls.check_extras(0.0, slope, mu)
+        b = cls.__new__(cls)
+        b.n, b.k = chain.n, chain.n // 2
+        b.m_hip, b.slope, b.mu = 0.0, float(slope), float(mu)
+        b.base = b.chain = chain
+        b.leg_length = float(np.asarray(chain.l)[:b.k].sum())
+        s, c = math.sin(b.slope), math.cos(b.slope)
+        b.normal = np.array([s, c])
+        b.tangent = np.array([c, -s])
+        return b
+
     # ------------------------------------------------------------------ geometry
     def parameters(self) -> dict:
         p = self.base.parameters()
@@ -314,6 +342,32 @@ class Biped:
         return float(np.sum(ch.m * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])) + np.sum(ch.J * thd))
 
     # ------------------------------------------------------------------ the impact
+    def impact_map(self, q):
+        """The heel strike at the posture ``q`` as linear maps of the pre-impact rates ``qd-``.
+
+        The impact (:meth:`impact`) is linear in the rates at a given posture.  Returns
+        ``(Delta, Lam, V)``: ``qd+ = Delta qd-`` in the relabeled chain (n, n), the ground's impulse on
+        the striking foot ``Lambda = Lam qd-`` (2, n) and the trailing foot's velocity just after the
+        impact ``V qd-`` (2, n), world frame.  No validity check (that is :meth:`impact`'s); a gait
+        designer evaluates the map for many postures and constrains the impulse itself.
+        """
+        n = self.n
+        q = np.asarray(q, dtype=float)
+        De = self.extended_mass_matrix(q)
+        E = np.hstack([self._foot_jacobian(q), np.eye(2)])
+        K = np.zeros((n + 4, n + 4))
+        K[:n + 2, :n + 2] = De
+        K[:n + 2, n + 2:] = -E.T
+        K[n + 2:, :n + 2] = E
+        rhs = np.zeros((n + 4, n))
+        rhs[:n + 2, :] = De[:, :n]
+        sol = np.linalg.solve(K, rhs)
+        R = np.zeros((n, n))              # the relabeling of the rates: qd'_1 = sum qd, qd'_j = -qd_{n+2-j}
+        R[0, :] = 1.0
+        for j in range(1, n):
+            R[j, n - j] = -1.0
+        return R @ sol[:n], sol[n + 2:], sol[n:n + 2]
+
     def impact(self, q, qd) -> ImpactResult:
         """The heel strike at ``(q, qd)`` (pre-impact, stance foot at rest) and the leg swap.
 
@@ -373,6 +427,15 @@ class WalkState:
     impact_loss: float = 0.0
     scuffs: int = 0
     friction_ratio: float = 0.0
+    #: the last heel strike's exact post-impact state (relabeled chain); the start state before the first
+    q_plus: Optional[np.ndarray] = None
+    qd_plus: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        if self.q_plus is None:
+            self.q_plus = np.array(self.q, dtype=float)
+        if self.qd_plus is None:
+            self.qd_plus = np.array(self.qd, dtype=float)
 
 
 @dataclass
@@ -410,7 +473,8 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
     u = [0.0] + [float(v) for v in tau]
     x = np.concatenate([state.q, state.qd]).tolist()
     st = WalkState(np.array(state.q), np.array(state.qd), np.array(state.stance), state.steps,
-                   state.t_impact, state.impact_loss, state.scuffs, state.friction_ratio)
+                   state.t_impact, state.impact_loss, state.scuffs, state.friction_ratio,
+                   np.array(state.q_plus), np.array(state.qd_plus))
     impacts, scuffs = [], []
     min_step = MIN_STEP_FRACTION * biped.leg_length
     inv_m = 1.0 / (2 * n)
@@ -477,7 +541,10 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
             st.t_impact = t + tt + te
             st.impact_loss = res.energy_loss
             st.friction_ratio = res.friction_ratio
+            st.q_plus, st.qd_plus = res.q_plus.copy(), res.qd_plus.copy()
             x = res.q_plus.tolist() + res.qd_plus.tolist()
+            # the held torques stay with the physical actuators: relabeled with the state (tau'_j = -tau_{n+2-j})
+            u = relabel_torques(u)
             k1 = f(x, u)
             tt = tt + te
             d_prev = biped.heel_strike_guard(x[:n], x[n:])[0]

@@ -33,7 +33,7 @@ typedef struct { int type; int kind; int index; const char *name; } VarDef;  /* 
 
 #include "plant_config.h"
 
-#define NFLAT (4 * NL + 9)
+#define NFLAT (6 * NL + 9)   /* q, qd, x, y, energy, 8 walking/contact, q_plus, qd_plus */
 #define NPAR (6 * NL + 6)
 #define P_M 0
 #define P_L NL
@@ -75,6 +75,7 @@ typedef struct {
     double total_mass, weight, leg_length, normal[2], tangent[2], mu, max_substep, tol;
     double time, q[NL], qd[NL];
     double stance[2], t_impact, impact_loss, impact_ratio;
+    double q_plus[NL], qd_plus[NL];   /* the last heel strike's post-impact state (the start before one) */
     int steps, scuffs;
     double grf[2], fr, mom[2];
     int contact_warned;
@@ -308,6 +309,10 @@ static void outputs(State *s, const double *q, const double *qd, double *flat) {
         for (int k = 1; k <= 5; k++) flat[4 * NL + k] = 0.0;
     }
     flat[4 * NL + 6] = s->grf[0]; flat[4 * NL + 7] = s->grf[1]; flat[4 * NL + 8] = s->fr;
+    for (int i = 0; i < NL; i++) {
+        flat[4 * NL + 9 + i] = s->walking ? s->q_plus[i] : 0.0;
+        flat[5 * NL + 9 + i] = s->walking ? s->qd_plus[i] : 0.0;
+    }
 }
 
 static void set_grf(State *s, double fx, double fy) {
@@ -409,6 +414,7 @@ static int build_model(State *s, char *err, size_t size) {
     s->leg_length = np_sum(l, NL / 2);
     s->time = s->start_time;
     for (int i = 0; i < NL; i++) { s->q[i] = par[P_Q0 + i]; s->qd[i] = par[P_QD0 + i]; }
+    for (int i = 0; i < NL; i++) { s->q_plus[i] = s->q[i]; s->qd_plus[i] = s->qd[i]; }
     s->stance[0] = s->stance[1] = 0.0;
     s->steps = s->scuffs = 0;
     s->t_impact = s->start_time;
@@ -709,8 +715,10 @@ static int impact(State *s, const double *q, const double *qd, Impact *r, char *
 
 /* walking.walk_step: x (2n) advanced by h from t; the walking state of s updated; impulse summed.
    0 ok, -1 failed (err says why; s unchanged except through the caller's copy) */
-static int integrate_walking(Plant *pl, State *s, double *x, const double *u, double t, double h, double *impulse,
+static int integrate_walking(Plant *pl, State *s, double *x, const double *u_in, double t, double h, double *impulse,
                              char *err, size_t size) {
+    double u[NL];               /* the held torques; relabeled with the state at a heel strike (walking.relabel_torques) */
+    memcpy(u, u_in, sizeof u);
     double max_substep = s->max_substep, tol = s->tol;
     double k1[2 * NL], xi[2 * NL], k7[2 * NL], enorm;
     double min_step = MIN_STEP_FRACTION * s->leg_length;
@@ -771,6 +779,14 @@ static int integrate_walking(Plant *pl, State *s, double *x, const double *u, do
                   "friction ratio %.4g", s->steps, ti, r.loss, r.fn, r.ratio);
             memcpy(x, r.q, sizeof r.q);
             memcpy(x + NL, r.qd, sizeof r.qd);
+            memcpy(s->q_plus, r.q, sizeof r.q);
+            memcpy(s->qd_plus, r.qd, sizeof r.qd);
+            {   /* the motors keep their torques: tau'_j = -tau_{n+2-j} */
+                double v[NL];
+                v[0] = 0.0;
+                for (int i = 1; i < NL; i++) v[i] = -u[NL - i];
+                memcpy(u, v, sizeof v);
+            }
             if (gen_f(&s->ch, x, u, k1)) goto notpd;
             tt = tt + te;
             guard(s, x, x + NL, &d_prev, NULL, NULL);
