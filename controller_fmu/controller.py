@@ -49,6 +49,7 @@ from .ga import GeneralizedAcrobot
 from .linearization import PartialLinearization
 from .reference import (ChebTable, DesignError, StepSpec, XiProfile, design_reference,
                         reference_from_profile, _rhs)
+from .torque_map import TorqueMap, blend_trajectory, cone_limit
 from .tracking import TrackingGains, design_gains, mu_along, theta_bound
 
 __all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError", "blend_trajectory",
@@ -140,45 +141,6 @@ def _finite_positive(name, v):
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"{name} must be finite and > 0, got {v!r}")
     return v
-
-
-def cone_limit(x: float, f0, f1, mu: float, f_min: float) -> float:
-    """``x`` moved as little as possible so that the force ``F = f0 + x f1`` (``(F_x, F_y)`` [N],
-    affine in the scalar ``x``) satisfies ``F_y >= f_min`` and ``|F_x| <= mu F_y`` (a floor that
-    pushes with at least ``f_min`` and Coulomb friction ``mu``).  If no ``x`` satisfies all three,
-    the ``x`` with the smallest largest violation [N]; if that is unbounded, ``x`` unchanged."""
-    rows = ((f_min - f0[1], -f1[1]),
-            (f0[0] - mu * f0[1], f1[0] - mu * f1[1]),
-            (-f0[0] - mu * f0[1], -f1[0] - mu * f1[1]))        # a + b x <= 0
-    lo, hi = -math.inf, math.inf
-    feasible = True
-    for a, b in rows:
-        if b > 0.0:
-            hi = min(hi, -a / b)
-        elif b < 0.0:
-            lo = max(lo, -a / b)
-        elif a > 0.0:
-            feasible = False
-    if feasible and lo <= hi:
-        return hi if x > hi else (lo if x < lo else x)
-    best, arg = math.inf, x
-    for i in range(3):
-        for j in range(i + 1, 3):
-            (ai, bi), (aj, bj) = rows[i], rows[j]
-            if bi != bj:
-                xc = (aj - ai) / (bi - bj)
-                v = max(a + b * xc for a, b in rows)
-                if v < best:
-                    best, arg = v, xc
-    return arg
-
-
-def blend_trajectory(e0: float, e0d: float, lam: float, t: float):
-    """``(e_d, e_d', e_d'')`` at ``t`` of ``e_d = (e0 + (e0d + lam e0) t) exp(-lam t)``: the critically
-    damped decay from the error ``e0`` and its rate ``e0d`` (both matched at ``t = 0``) to zero."""
-    b = e0d + lam * e0
-    x = math.exp(-lam * t)
-    return ((e0 + b * t) * x, (e0d - lam * b * t) * x, (-2.0 * lam * b + lam * lam * (e0 + b * t)) * x)
 
 
 def embedding(chain: LinkChain, ga_joint: int, constraints: Mapping[int, object], step: StepSpec,
@@ -535,7 +497,7 @@ class GAController:
     def _setup_fast(self):
         """Per-step constants of :meth:`_evaluate` (plain Python: no numpy per step)."""
         co = self.coords
-        self._f_mb = self.chain._mass_bias
+        self._f_tmap = TorqueMap(self.chain, co, self.kp, self.kd)
         self._f_g = int(co.g)
         self._f_r = [int(j) for j in co.r]
         self._f_aperm = [int(j) for j in co.aperm]
@@ -563,10 +525,10 @@ class GAController:
         so ``B X = A`` is solved in closed form (arrow matrix) instead of by LU.
         """
         try:
-            mb = self._f_mb
+            tmap = self._f_tmap
         except AttributeError:
             self._setup_fast()
-            mb = self._f_mb
+            tmap = self._f_tmap
         n = self.n
         g = self._f_g
         ref = self.ref
@@ -598,20 +560,9 @@ class GAController:
             Si = S[i]
             V += eh[i] * (Si[0] * eh[0] + Si[1] * eh[1] + Si[2] * eh[2] + Si[3] * eh[3])
 
-        # Spong's reduced model at the measured state (generated D, b)
-        D, b = mb(q, qd)
-        D0 = D[0]
-        d11 = D0[0]
-        b0 = b[0]
-        m = n - 1
-        D12 = D0[1:]
-        Dred = [[D[i + 1][j + 1] - D12[i] * D12[j] / d11 for j in range(m)] for i in range(m)]
-        bred = [b[i + 1] - D12[i] * (b0 / d11) for i in range(m)]
+        red = tmap.reduced(q, qd)
         if hold:
-            qr = self._f_qrefT
-            hk, hd_ = self.hold_kp, self.hold_kd
-            qdd = [-hk * (q[i + 1] - qr[i + 1]) - hd_ * qd[i + 1] for i in range(m)]
-            tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
+            tau = tmap.hold(q, qd, self._f_qrefT, self.hold_kp, self.hold_kd)
             return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
                                     qd_ref.copy(), 0.0, "hold")
         if w is None and gains is not None:
@@ -631,91 +582,18 @@ class GAController:
                                   "is refused; use the sampled-data LQR")
             K = self._f_K
             w = wr + (K[0] * et[0] + K[1] * et[1] + K[2] * et[2] + K[3] * et[3])
-        aperm = self._f_aperm
-        rowB = Dred[g - 1]
-        # B X = A with B[0] = Dred[g-1, aperm], B[k] = (-dp[k-1] at col 0, 1 at col k), k >= 1;
-        # A[:, 0] = (-bred[g-1], ddp hd^2 - kp qbar_r - kd qbar_r'), A[:, 1] = (1, 0, ..., 0)
-        kp, kd = self.kp, self.kd
-        r = self._f_r
-        den = rowB[aperm[0]]
-        num = -bred[g - 1]
-        Ak = []
-        for k in range(1, m):
-            bk = rowB[aperm[k]]
-            dpk = dp[k - 1]
-            j = r[k - 1]
-            if blend is None:
-                a_k = ddp[k - 1] * hd * hd - kp * (q[j] - p[k - 1]) - kd * (qd[j] - dpk * hd)
-            else:
-                # after a heel strike the constraint error is steered to zero along a decaying
-                # trajectory from its post-impact value (blend_trajectory) instead of at once
-                ed, edd, eddd = blend[k - 1]
-                a_k = (ddp[k - 1] * hd * hd - kp * (q[j] - p[k - 1] - ed)
-                       - kd * (qd[j] - dpk * hd - edd) + eddd)
-            Ak.append(a_k)
-            den += bk * dpk
-            num -= bk * a_k
-        x00 = num / den
-        x01 = 1.0 / den
-        qa0 = [0.0] * m
-        qa1 = [0.0] * m
-        qa0[aperm[0]] = x00
-        qa1[aperm[0]] = x01
-        for k in range(1, m):
-            dpk = dp[k - 1]
-            qa0[aperm[k]] = Ak[k - 1] + dpk * x00
-            qa1[aperm[k]] = dpk * x01
-        s0 = b0
-        s1 = 0.0
-        for i in range(m):
-            s0 += D12[i] * qa0[i]
-            s1 += D12[i] * qa1[i]
-        qdd1_0 = -s0 / d11
-        qdd1_1 = -s1 / d11
-        c_0 = -g0 * qdd1_0 - g1 * qa0[g - 1]
-        c_1 = -g0 * qdd1_1 - g1 * qa1[g - 1]
-        c0 = c_0 - (H00 * q1d * q1d + 2.0 * H01 * q1d * hd + H11 * hd * hd)
-        tb2 = (w - c0) / c_1
-        if cone is not None:
-            # the ground force is affine in taubar2 at this state: keep it in the friction cone
-            f0, f1 = self._ground_force_affine(q, qd, qdd1_0, qa0, qdd1_1, qa1)
-            tb2c = cone_limit(tb2, f0, f1, cone[0], cone[1])
-            if tb2c != tb2:
-                tb2 = tb2c
-                w = c0 + c_1 * tb2
-        qdd = [qa0[i] + tb2 * qa1[i] for i in range(m)]
-        tau = [sum(Dr[j] * qdd[j] for j in range(m)) + bred[i] for i, Dr in enumerate(Dred)]
+        tau, w = tmap(q, qd, p, dp, ddp, (g0, g1), (H00, H01, H11), w, blend=blend, cone=cone, reduced=red)
         return ControllerOutput(np.array(tau), np.array(e), np.array(xi), V, q_ref.copy(),
                                 qd_ref.copy(), w, "step")
 
     def _ground_force_affine(self, q, qd, qdd1_0, qa0, qdd1_1, qa1):
-        """The model's ground force on the stance foot at ``(q, qd)`` as ``f0 + taubar2 f1`` (each
-        ``(F_x, F_y)`` [N]) for the accelerations ``(qdd1_0 + taubar2 qdd1_1, qa0 + taubar2 qa1)``
-        of the torque map: ``F = M a_com + (0, M g)`` (:func:`plant_fmu.contact.ground_force`), linear
-        in the accelerations at a given state, so exact (plain floats)."""
+        """The model's ground force as ``f0 + taubar2 f1`` (:meth:`TorqueMap.ground_force_affine`)."""
         try:
-            s, mg = self._f_s, self._f_mg
+            tmap = self._f_tmap
         except AttributeError:
-            self._f_s = s = self.chain._d.s.tolist()
-            self._f_mg = mg = self.chain.total_mass * self.chain.g
-        th = thd = a0 = a1 = 0.0
-        x0 = y0 = x1 = y1 = 0.0
-        for i, sa in enumerate(s):
-            th += q[i]
-            thd += qd[i]
-            if i == 0:
-                a0 += qdd1_0
-                a1 += qdd1_1
-            else:
-                a0 += qa0[i - 1]
-                a1 += qa1[i - 1]
-            c, sn = math.cos(th), math.sin(th)
-            v2 = thd * thd
-            x0 += sa * (sn * v2 - c * a0)
-            y0 -= sa * (sn * a0 + c * v2)
-            x1 -= sa * c * a1
-            y1 -= sa * sn * a1
-        return (x0, y0 + mg), (x1, y1)
+            self._setup_fast()
+            tmap = self._f_tmap
+        return tmap.ground_force_affine(q, qd, qdd1_0, qa0, qdd1_1, qa1)
 
     def _evaluate_numpy(self, t, q, qd) -> ControllerOutput:
         """The vectorized formulation of the law (reference for :meth:`_evaluate`)."""
