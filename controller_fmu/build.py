@@ -19,7 +19,7 @@ from plant_fmu.fmubuild import FmuBuildError, build_fmu
 from plant_fmu.mechanics import ParameterError
 
 from .design_cache import RESOURCE_FILE, code_version, design_key, dumps as dump_design
-from .runtime import default_parameters, design_controller, parameter_kinds
+from .runtime import GAIT_COEFFS, default_parameters, design_controller, parameter_kinds
 
 __all__ = ["build_controller_fmu", "controller_start_values", "controller_variable_meta",
            "SLAVE_SOURCE", "FmuBuildError"]
@@ -186,6 +186,18 @@ def controller_variable_meta(n: int) -> dict:
     meta["stride_gain"] = ("1", "phase-indexed law (law 2): step-to-step speed control; at each heel strike a bump "
                                "on the path moves the post-impact xi2^2/2 this fraction of the way to the zero "
                                "dynamics' fixed point (0: off, 1: dead-beat; default 0.8)")
+    K = GAIT_COEFFS
+    for k in range(1, K + 1):
+        meta[f"gait_q1[{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the pivot angle q1(s) "
+                                        f"along the step's phase s in [0, 1] (first: the start, last: the end)")
+    for k in range(1, K + 1):
+        meta[f"gait_qga[{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the GA joint's angle "
+                                         f"q_ga(s) (first: h0 at the start, last: hT at the end)")
+    for j in range(2, n + 1):
+        for k in range(1, K + 1):
+            meta[f"gait_phi[{j},{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the virtual "
+                                                 f"constraint q[{j}] = phi_{j}(u), u = (q_ga - h0)/(hT - h0) (unused for "
+                                                 f"the GA joint)")
     meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")
     meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
                            "step at t_impact (unconnected: one step, as without walking)")

@@ -177,7 +177,7 @@ def dumps(design, key: str) -> bytes:
 def loads(data: bytes, key: str):
     """The design in the bytes of a cache file; :class:`CorruptDesign` (saying why) unless it is the
     intact design stored under ``key``."""
-    from .runtime import GAController, PhaseLaw, SampledLQR
+    from .runtime import GAController, GaitLaw, PhaseLaw, SampledLQR
     if not data.startswith(MAGIC):
         raise CorruptDesign("it does not start as a design cache file")
     line_end = data.find(b"\n", len(MAGIC))
@@ -200,7 +200,7 @@ def loads(data: bytes, key: str):
         raise
     except Exception as e:
         raise CorruptDesign(f"its design cannot be read ({type(e).__name__}: {e})") from None
-    if type(design) not in (GAController, SampledLQR, PhaseLaw):
+    if type(design) not in (GAController, SampledLQR, PhaseLaw, GaitLaw):
         raise CorruptDesign(f"it holds a {type(design).__name__}, not a controller design")
     return design
 

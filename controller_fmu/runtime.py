@@ -37,13 +37,16 @@ from plant_fmu.mechanics import LinkChain, ParameterError
 
 from .constraints import Poly63
 from .controller import ControllerOutput, GAController, InputError
+from .gait import GAIT_DEGREE, Gait
+from .gait_law import GaitLaw
+from .gait_library import default_gait_parameters
 from .phase import PhaseLaw
 from .reference import DesignError, StepSpec
 from .sampled import ContactBound, LQRWeights, SampledLQR
 from .scenarios import SCENARIO_LINKS, generic_scenario, scenario
 
 __all__ = ["ControllerCore", "ControllerStepError", "DesignCache", "DesignError",
-           "InputError", "LAWS", "LAW_LQR", "LAW_THEOREM3", "ParameterError", "T_SNAP",
+           "InputError", "LAWS", "LAW_GAIT", "LAW_LQR", "LAW_PHASE", "LAW_THEOREM3", "GAIT_COEFFS", "ParameterError", "T_SNAP",
            "contact_bound", "default_parameters", "design_controller", "lqr_weights", "parameter_kinds",
            "validate_parameters"]
 
@@ -107,6 +110,12 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     kinds["phase_pole"] = "Real"
     kinds["blend_rate"] = "Real"
     kinds["stride_gain"] = "Real"
+    for name in ("gait_q1", "gait_qga"):
+        for k in range(1, GAIT_COEFFS + 1):
+            kinds[f"{name}[{k}]"] = "Real"
+    for j in range(2, n + 1):
+        for k in range(1, GAIT_COEFFS + 1):
+            kinds[f"gait_phi[{j},{k}]"] = "Real"
     return kinds
 
 
@@ -114,9 +123,11 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
 N_SHAPE = 10
 
 #: values of the ``law`` parameter
-LAW_THEOREM3, LAW_LQR, LAW_PHASE = 0, 1, 2
+LAW_THEOREM3, LAW_LQR, LAW_PHASE, LAW_GAIT = 0, 1, 2, 3
 LAWS = {LAW_THEOREM3: "Theorem 3 (the paper's continuous-time law)", LAW_LQR: "sampled-data LQR",
-        LAW_PHASE: "phase-indexed path law"}
+        LAW_PHASE: "phase-indexed path law", LAW_GAIT: "designed-gait law (hybrid zero dynamics)"}
+#: Bezier coefficients per curve of a designed gait (``gait_q1[k]``, ``gait_qga[k]``, ``gait_phi[j,k]``)
+GAIT_COEFFS = GAIT_DEGREE + 1
 
 
 def default_parameters(n: int) -> dict:
@@ -171,6 +182,7 @@ def default_parameters(n: int) -> dict:
     p["phase_pole"] = 20.0
     p["blend_rate"] = 10.0
     p["stride_gain"] = 0.8
+    p.update(default_gait_parameters(n))
     assert list(p) == list(parameter_kinds(n))
     return p
 
@@ -283,6 +295,17 @@ def validate_parameters(params: Mapping, n: int) -> dict:
     p["lqr_normal_min"] = _real(p, "lqr_normal_min", "N")
     if p["lqr_normal_min"] < 0:
         raise ParameterError(f"parameter lqr_normal_min = {p['lqr_normal_min']} N must be >= 0")
+    for name in kinds:
+        if name.startswith("gait_"):
+            p[name] = _real(p, name, "rad")
+    if p["law"] == LAW_GAIT:
+        if n % 2:
+            raise ParameterError(f"parameter law = 3 (designed gait) needs a walker: an even number of links, "
+                                 f"got n = {n}")
+        if p[f"gait_qga[1]"] == p[f"gait_qga[{GAIT_COEFFS}]"]:
+            raise ParameterError(f"parameter law = 3 needs a gait: gait_qga[1] = gait_qga[{GAIT_COEFFS}] = "
+                                 f"{p['gait_qga[1]']} rad (the GA joint does not move); design one with "
+                                 f"`ga-walker design-gait --links {n}` and use its gait.toml")
     return p
 
 
@@ -327,6 +350,15 @@ def design_controller(params: Mapping, n: int):
     poles = tuple(p[f"pole[{k}]"] for k in range(1, 5))
     theta = "bound" if p["theta_from_proof"] else p["theta"]
     shape = [p[f"xi3_shape[{k}]"] for k in range(1, N_SHAPE + 1)]
+    if p["law"] == LAW_GAIT:
+        try:
+            gait = Gait.from_parameters(p, n, ga)
+            return GaitLaw(chain, gait, kp=p["kp"], kd=p["kd"], pole=p["phase_pole"], blend_rate=p["blend_rate"],
+                           contact=contact_bound(p), stride_gain=p["stride_gain"], hold=p["sample_period"])
+        except (DesignError, ParameterError):
+            raise
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise DesignError(f"designed gait (law = 3): {type(exc).__name__}: {exc}") from exc
     try:
         kw = dict(poles=poles, theta=theta, kp=p["kp"], kd=p["kd"], hold_kp=p["hold_kp"],
                   hold_kd=p["hold_kd"], xi3_shape=shape)
@@ -439,7 +471,9 @@ class ControllerCore:
         # phase-indexed law: the post-impact errors it blends out (taken at the first output of a step)
         self._blend = None
         self._blend_pending = False
-        self._uses_blend = self.law == LAW_PHASE
+        self._uses_blend = self.law in (LAW_PHASE, LAW_GAIT)
+        # the designed-gait law sets its speed control at the start too (a start is a step's start)
+        self._blend_pending = self.law == LAW_GAIT
         r = self.controller.reference(0.0)
         self.q = np.array(r[0] if q is None else q, dtype=float)
         self.qd = np.array(r[1] if qd is None else qd, dtype=float)

@@ -112,7 +112,9 @@ def test_defaults_beyond_five_links_are_the_generic_scenario(n, ga):
     ({"blend_rate": -1.0}, ParameterError, "blend_rate = -1.0 1/s must be >= 0"),
     ({"phase_pole": 0.0}, ParameterError, "phase_pole = 0.0 1/s must be > 0"),
     ({"xi3_shape[3]": float("nan")}, ParameterError, "xi3_shape[3] = nan N.m/s4 must be finite"),
-    ({"law": 3}, ParameterError, "2 (phase-indexed path law)"),
+    ({"law": 4}, ParameterError, "3 (designed-gait law (hybrid zero dynamics))"),
+    ({"law": 3, "gait_qga[8]": 2.7, "gait_qga[1]": 2.7}, ParameterError, "law = 3 needs a gait"),
+    ({"gait_phi[2,3]": float("inf")}, ParameterError, "gait_phi[2,3] = inf rad must be finite"),
 ])
 def test_invalid_parameters_are_named(change, exc, words):
     p = default_parameters(4)

@@ -1,0 +1,435 @@
+"""The designed-gait law (controller FMU ``law = 3``): a :class:`~controller_fmu.gait.Gait` tracked as the GA's
+path, with the hybrid zero dynamics' step-to-step speed control.
+
+The gait's virtual constraints ``phi_j(q_ga)`` are the GA embedding's (Theorem 2); the curve ``(q1, q_ga)(s)``
+is, in the coordinates of the partial linearization (53), the path ``xi3 = P(xi1)``.  The law drives the
+output ``y = xi3 - P(xi1)`` to zero through the GA's virtual input (``y'' = w - P'' xi1'^2 - P' xi1''``):
+
+    w = P'' xi1'^2 + P' xi1'' - kp_y y - kd_y y',    kp_y = pole^2, kd_y = 2 pole,
+
+with ``xi1' = xi2 / dbar11`` and ``xi1'' = xi3 / dbar11 - xi2 dbar11' q_ga' / dbar11^2`` measured, and
+Theorem 1's torque map (:class:`~controller_fmu.torque_map.TorqueMap`) realizes ``w`` and the constraints.
+What is left is the gait's hybrid zero dynamics (:mod:`controller_fmu.gait`): the phase ``xi1`` runs at the
+speed the momentum gives it.  A hybrid-invariant gait needs no post-impact blending: at its fixed point the
+heel strike lands on the path (``blend_rate`` is available for a walker off its design).
+
+**Speed control.**  The zero dynamics' step-to-step map of ``zeta = H^2/2`` has the slope ``delta^2``.  At
+each step's start (the first output after a heel strike, and at the start time) the law measures the
+angular momentum ``H = D[0, :] qd`` about the stance foot (which internal torques cannot change) and puts a
+bump ``eps b(sigma)``, ``b = 16 sigma^2 (1 - sigma)^2`` (zero value and slope at both ends, so the path's
+ends and the hybrid invariance are kept), ``sigma = (xi1 - xi1_0) / (xi1_T - xi1_0)``, on the path.  To first
+order the bump changes the ``zeta`` the step ends with by ``eps Gamma``,
+
+    Gamma(xi1) = int_xi1^xi1_T b (dbar11 + xi3 dbar11' / det J) dxi1,   det J = d(xi1, xi3)/d(q1, q_ga),
+
+(the second term: at a given phase a higher ``xi3`` moves ``q_ga``, hence ``dbar11``), and ``eps`` is chosen
+so that the step ends a fraction ``stride_gain`` of the way to the fixed point's ``zeta-*``.  The step map's
+slope becomes about ``delta^2 (1 - stride_gain)``.
+
+Beyond the path's ends (a heel strike late or early) ``P`` is continued by its second-order Taylor
+polynomial; the constraints are polynomials of ``q_ga`` and extend by themselves.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.polynomial import chebyshev as C
+
+from plant_fmu.mechanics import LinkChain
+from plant_fmu.walking import Biped
+
+from .controller import ControllerOutput, InputError, embedding
+from .gait import Gait, GaitError, chebyshev_grid, gait_profile
+from .reference import DesignError, StepSpec
+from .torque_map import TorqueMap, blend_trajectory
+
+__all__ = ["GaitLaw", "OUTPUTS"]
+
+#: the law's outputs for the GA's remaining degree of freedom: the GA joint's path q_ga = H(xi1) (the GA's
+#: collocated linearization; needs det B != 0) or the paper's xi3 = P(xi1) (needs det J != 0 too)
+OUTPUTS = ("qga", "xi3")
+
+
+class _Fit:
+    """Chebyshev fits of several columns on ``[a, b]`` (the argument clamped), evaluated together."""
+
+    def __init__(self, a: float, b: float, x, Y, degree: int):
+        self.a, self.b = float(min(a, b)), float(max(a, b))
+        self.mid, self.half = 0.5 * (self.a + self.b), 0.5 * (self.b - self.a)
+        z = (np.asarray(x, dtype=float) - self.mid) / self.half
+        Y = np.asarray(Y, dtype=float)
+        self.coef = np.column_stack([C.chebfit(z, Y[:, i], degree) for i in range(Y.shape[1])])
+        self.k = np.arange(self.coef.shape[0], dtype=float)
+
+    def __call__(self, x: float) -> np.ndarray:
+        z = (x - self.mid) / self.half
+        z = 1.0 if z > 1.0 else (-1.0 if z < -1.0 else z)
+        return np.cos(self.k * math.acos(z)) @ self.coef
+
+    def many(self, x) -> np.ndarray:
+        z = np.clip((np.asarray(x, dtype=float) - self.mid) / self.half, -1.0, 1.0)
+        return C.chebval(z, self.coef).T
+
+    def derivative_coef(self, col: int, m: int):
+        return C.chebder(self.coef[:, col], m, scl=1.0 / self.half)
+
+
+def _bump(sig: float):
+    """``(b, b', b'')`` of ``b = 16 sig^2 (1 - sig)^2`` (0 outside [0, 1])."""
+    if sig <= 0.0 or sig >= 1.0:
+        return 0.0, 0.0, 0.0
+    r = 1.0 - sig
+    return 16.0 * sig * sig * r * r, 32.0 * sig * r * (r - sig), 32.0 * (r * r - 4.0 * sig * r + sig * sig)
+
+
+class GaitLaw:
+    """The designed-gait law for one chain (the controller's model) and gait.
+
+    Parameters
+    ----------
+    chain : LinkChain
+        The controller's model (a hip mass lumped into its link ``n/2``, as the plant does).
+    gait : Gait
+    kp, kd : float
+        PD gains of the constraint joints [1/s^2], [1/s] (default 1600, 80).
+    pole : float
+        Double pole [1/s] of the path output ``y`` (default 20).
+    blend_rate : float
+        Post-impact blending of the path and swing-side constraint errors [1/s] (0: none, the default).
+    contact : ContactBound, optional
+        Keep the model's ground force in the friction cone by limiting ``w``.
+    stride_gain : float
+        Fraction of the way to the fixed point that each step's speed control aims for (0: off; default 0.8).
+    samples : int
+        Chebyshev-Lobatto points of the gait for the path tables (default 241).
+
+    Raises
+    ------
+    DesignError
+        The gait's phase ``xi1`` is not strictly monotone on this model, or the path tables cannot be fitted
+        to 1e-8.
+    """
+
+    law_name = "designed-gait path law"
+
+    def __init__(self, chain: LinkChain, gait: Gait, kp: float = 1600.0, kd: float = 80.0, pole: float = 20.0,
+                 blend_rate: float = 0.0, contact=None, stride_gain: float = 0.8, samples: int = 241,
+                 output: str = "qga", hold: float = 0.0):
+        if not isinstance(chain, LinkChain):
+            raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
+        if not isinstance(gait, Gait):
+            raise TypeError(f"gait must be a Gait, got {type(gait).__name__}")
+        if gait.n != chain.n:
+            raise GaitError(f"the gait is for {gait.n} links, the chain has {chain.n}")
+        for name, v in (("kp", kp), ("kd", kd), ("pole", pole)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r} must be finite and > 0")
+        if not (math.isfinite(blend_rate) and blend_rate >= 0):
+            raise ValueError(f"blend_rate = {blend_rate!r} 1/s must be finite and >= 0 (0: no blending)")
+        if not (math.isfinite(stride_gain) and 0.0 <= stride_gain <= 1.0):
+            raise ValueError(f"stride_gain = {stride_gain!r} must be in [0, 1] (0: off, 1: dead-beat)")
+        if not (math.isfinite(hold) and hold >= 0):
+            raise ValueError(f"hold = {hold!r} s must be finite and >= 0 (0: no hold compensation)")
+        self.hold = float(hold)
+        if output not in OUTPUTS:
+            raise ValueError(f"output = {output!r} must be one of {OUTPUTS}")
+        self.output = output
+        self.chain, self.gait = chain, gait
+        self.n = n = chain.n
+        self.ga_joint = gait.ga_joint
+        self.kp, self.kd = float(kp), float(kd)
+        self.pole = float(pole)
+        self.kp_y, self.kd_y = self.pole ** 2, 2.0 * self.pole
+        self.blend_rate = float(blend_rate)
+        self.stride_gain = float(stride_gain)
+        self.contact = contact
+        self._cone = None if contact is None else (float(contact.mu), float(contact.normal_min))
+        # the embedding on the range of q_ga the gait visits (with room for a walker off the gait)
+        h0, hT = gait.h0, gait.hT
+        sg = np.linspace(0.0, 1.0, 201)
+        u = gait.curve(sg)[3]
+        ext = max(0.05, float(-u.min()) + 0.05, float(u.max() - 1.0) + 0.05)
+        step = StepSpec(T=1.0, q1_0=gait.q1[0], q1_T=gait.q1[-1], qga_0=h0, qga_T=hT)
+        self.coords, self.gam, self.lin = embedding(chain, gait.ga_joint, gait.constraints(), step,
+                                                    ext * abs(hT - h0))
+        self.fast = self.lin.fast
+        self.tmap = TorqueMap(chain, self.coords, self.kp, self.kd)
+        g = self.coords.g
+        self._g = g
+        self._blend_mask = [True] + [int(j) + 1 > gait.ga_joint for j in self.coords.r]
+        # the hybrid zero dynamics on the model (its slope does not matter: gravity is vertical)
+        self.model = Biped.from_chain(chain)
+        prof = gait_profile(gait, self.model, samples=samples)
+        self.profile = prof
+        self.fixed_point = prof.exists
+        s = prof.s
+        q = prof.q
+        xi1 = np.array([q[i, 0] + self.lin.F(q[i, g]) for i in range(s.size)])
+        rate = np.diff(xi1)
+        if not (np.all(rate > 0) or np.all(rate < 0)):
+            i = int(np.argmin(np.abs(rate)))
+            raise DesignError(f"gait law: the phase xi1 is not strictly monotone along the gait (it turns near "
+                              f"s = {s[i]:.3g}): the path xi3 = P(xi1) does not exist on this model")
+        self.x1_0, self.x1_T = float(xi1[0]), float(xi1[-1])
+        self._sign = 1.0 if self.x1_T > self.x1_0 else -1.0
+        self._dx = self.x1_T - self.x1_0
+        xi3 = -np.array([self.fast.first_row(q[i, 0], q[i, g])[2] for i in range(s.size)])
+        d11 = np.array([self.fast.d11_d12(q[i, g])[0] for i in range(s.size)])
+        # the stride sensitivity, integrated from xi1 to the end: a bump eps b on the path at fixed xi1 moves
+        # q_ga by eps b (output "qga"), so xi3 by det J eps b and dbar11 by dbar11' eps b; or xi3 by eps b
+        # (output "xi3"), so q_ga by eps b / det J
+        d11p = np.array([self.fast.inertia_row(q[i, g])[2] for i in range(s.size)])
+        detJ = np.array([np.linalg.det(self.lin.jacobian(q[i, 0], q[i, g])) for i in range(s.size)])
+        self.detJ_range = (float(detJ.min()), float(detJ.max()))
+        if output == "xi3" and not (np.all(detJ > 0) or np.all(detJ < 0)):
+            i = int(np.argmin(np.abs(detJ)))
+            raise DesignError(f"gait law (output xi3): det J = det d(xi1, xi3)/d(q1, q_ga) changes sign along the "
+                              f"gait (near s = {s[i]:.3g}): the GA joint cannot move xi3 there; use the output "
+                              f"qga (the GA joint's path)")
+        sig = (xi1 - self.x1_0) / self._dx
+        bb = np.array([_bump(v)[0] for v in sig])
+        _, Q, Dm = chebyshev_grid(s.size)
+        if output == "xi3":
+            dens = bb * (d11 + xi3 * d11p / detJ) * (Dm @ xi1)   # per unit s
+        else:
+            dens = bb * (detJ * d11 + xi3 * d11p) * (Dm @ xi1)
+        cum = Q @ dens
+        gamma_rem = cum[-1] - cum
+        if prof.exists:
+            zeta = prof.zeta
+            sdot = prof.sdot
+        else:
+            zeta = np.full(s.size, np.nan)
+            sdot = np.full(s.size, np.nan)
+        # tables in xi1 at its Chebyshev points: the gait's phase there by Newton's method on xi1(s), the rest
+        # interpolated from the profile's grid (polynomial interpolation on the Chebyshev-Lobatto points)
+        Kx = s.size
+        zc = -np.cos(np.pi * (np.arange(Kx) + 0.5) / Kx)
+        mid, half = 0.5 * (self.x1_0 + self.x1_T), 0.5 * (max(self.x1_0, self.x1_T) - min(self.x1_0, self.x1_T))
+        target = mid + half * zc
+        sk = np.interp(target, xi1 if self._sign > 0 else xi1[::-1], s if self._sign > 0 else s[::-1])
+        for _ in range(30):
+            qq, d1, _, _ = gait.curve(sk)
+            x1 = qq[:, 0] + np.array([self.lin.F(v) for v in qq[:, g]])
+            dx1 = d1[:, 0] + np.array([self.lin.ratio(v) for v in qq[:, g]]) * d1[:, g]
+            step_ = (x1 - target) / dx1
+            sk = np.clip(sk - step_, 0.0, 1.0)
+            if np.max(np.abs(step_)) < 1e-14:
+                break
+        qq = gait.curve(sk)[0]
+        x3k = -np.array([self.fast.first_row(qq[i, 0], qq[i, g])[2] for i in range(Kx)])
+        xs = 2.0 * s - 1.0
+
+        def interp(v):
+            return C.chebval(2.0 * sk - 1.0, C.chebfit(xs, v, s.size - 1))
+
+        # the gait's torques' rate per unit phase (the sample-and-hold compensation)
+        if prof.exists:
+            dtau = (Dm @ prof.tau) / (Dm @ xi1)[:, None]
+            dtau_k = np.column_stack([interp(dtau[:, i]) for i in range(n - 1)])
+        else:
+            dtau_k = np.zeros((Kx, n - 1))
+        cols = np.column_stack([x3k, qq[:, g], sk, interp(zeta) if prof.exists else np.zeros(Kx),
+                                interp(gamma_rem), interp(sdot) if prof.exists else np.zeros(Kx), dtau_k])
+        from .linearization import cheb_coefficients
+        deg = Kx - 1
+        self._tab = _Fit.__new__(_Fit)
+        self._tab.a, self._tab.b = mid - half, mid + half
+        self._tab.mid, self._tab.half = mid, half
+        coef = cheb_coefficients(zc, cols, deg)
+        # keep the significant coefficients (the series converges; the tail is rounding)
+        mag = np.abs(coef).max(axis=1)
+        keep = int(np.nonzero(mag > 1e-15 * mag.max())[0].max()) + 1
+        self._tab.coef = np.ascontiguousarray(coef[:max(keep, 8)])
+        self._tab.k = np.arange(self._tab.coef.shape[0], dtype=float)
+        dcols = []
+        for col in (0, 1):
+            dcols.append(np.append(self._tab.derivative_coef(col, 1), [0.0]))
+            dcols.append(np.append(self._tab.derivative_coef(col, 2), [0.0, 0.0]))
+        self._Pd = np.column_stack(dcols)            # P', P'', H', H
+        # fit check between the samples
+        sm = 0.5 * (s[1:] + s[:-1])
+        qm = gait.curve(sm)[0]
+        xm = np.array([qm[i, 0] + self.lin.F(qm[i, g]) for i in range(sm.size)])
+        x3m = -np.array([self.fast.first_row(qm[i, 0], qm[i, g])[2] for i in range(sm.size)])
+        err = np.abs(self._tab.many(xm)[:, 0] - x3m).max() / max(1.0, np.abs(xi3).max())
+        serr = np.abs(self._tab.many(xm)[:, 2] - sm).max()
+        self.fit_error = float(max(err, serr))
+        if not self.fit_error <= 1e-8:
+            raise DesignError(f"gait law: the path P(xi1) is fitted to {self.fit_error:.3g} only (limit 1e-8): "
+                              f"the gait is not smooth enough on this model")
+        # the h table of dbar11 and its derivative (measured q_ga)
+        lo, hi = self.lin.domain
+        hh = 0.5 * (lo + hi) - 0.5 * (hi - lo) * np.cos(np.pi * (np.arange(97) + 0.5) / 97)
+        rows = np.array([self.fast.inertia_row(v) for v in hh])
+        self._d11 = _Fit(lo, hi, hh, rows[:, [0, 2]], 80)
+        self.T = float(prof.period) if prof.exists else 1.0
+        self.zeta_minus = float(prof.zeta_minus) if prof.exists else math.nan
+        self.zeta_plus = float(prof.zeta_plus) if prof.exists else math.nan
+        self.xi3_scale = float(np.abs(xi3).max())
+        self.eps_max = 0.1 * self.xi3_scale
+        self.stride_sensitivity = float(gamma_rem[0])
+        self._phase = 0.0
+        self._eps = 0.0
+        self.design_time = 0.0
+
+    # ------------------------------------------------------------------ path
+    def path(self, xi1: float):
+        """``(P, P', P'', H, H', H'', s*, zeta*, Gamma)`` at the phase ``xi1``: the path ``xi3 = P(xi1)`` and the
+        GA joint's ``q_ga = H(xi1)`` with their derivatives (continued by their Taylor polynomials outside the
+        ends), the gait's phase ``s``, the fixed point's ``zeta`` and the stride sensitivity from here on."""
+        v = self._tab(xi1)
+        z = (xi1 - self._tab.mid) / self._tab.half
+        zc = 1.0 if z > 1.0 else (-1.0 if z < -1.0 else z)
+        d = np.cos(self._tab.k * math.acos(zc)) @ self._Pd
+        P, P1, P2, H, H1, H2 = float(v[0]), float(d[0]), float(d[1]), float(v[1]), float(d[2]), float(d[3])
+        if z != zc:
+            e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
+            P, P1 = P + P1 * e + 0.5 * P2 * e * e, P1 + P2 * e
+            H, H1 = H + H1 * e + 0.5 * H2 * e * e, H1 + H2 * e
+        return P, P1, P2, H, H1, H2, float(v[2]), float(v[3]), float(v[4])
+
+    def _hold_correction(self, xi1: float, x1d: float):
+        """``(hold / 2) d tau_gait / dt`` at the phase: the sample-and-hold compensation of the gait's torques
+        (a torque held over ``[t, t + hold]`` equals the gait's mean over the interval to second order)."""
+        v = self._tab(xi1)
+        c = 0.5 * self.hold * x1d
+        return [c * float(x) for x in v[6:]]
+
+    def phase_of(self, q) -> float:
+        """``xi1`` at the configuration ``q`` (on its manifold projection)."""
+        return float(q[0]) + self.lin.F(float(q[self._g]))
+
+    # ------------------------------------------------------------------ law
+    def step_start(self, q, qd):
+        """At a step's start (the first output after a heel strike, and at the start time): ``(eps, errors)``,
+        the path bump of the speed control and the errors to blend (:meth:`errors`)."""
+        eps = 0.0
+        if self.stride_gain > 0 and self.fixed_point:
+            q = np.asarray(q, dtype=float)
+            H = float(self.chain._mass_matrix(q)[0] @ np.asarray(qd, dtype=float))
+            x1 = self.phase_of(q)
+            zeta_here, gam = self.path(x1)[7:]
+            if abs(gam) > 1e-9 * self.xi3_scale * abs(self._dx):
+                rem = self.zeta_minus - zeta_here          # what the rest of the step adds at the fixed point
+                eps = self.stride_gain * (self.zeta_minus - 0.5 * H * H - rem) / gam
+                eps = max(-self.eps_max, min(self.eps_max, eps))
+        self._eps = eps
+        return eps, self.errors(q, qd)
+
+    def errors(self, q, qd):
+        """``((y, y'), (rho_j, rhod_j) ...)``: the path error and the constraint errors at ``(q, qd)``."""
+        g = self._g
+        q1, h = float(q[0]), float(q[g])
+        q1d, hd = float(qd[0]), float(qd[g])
+        p, dp, _, d11, d12, G1, (g0, g1), _ = self.fast.all_terms_list(q1, h)
+        xi1 = q1 + self.lin.F(h)
+        P, P1, _, H, H1, _, _, _, _ = self.path(xi1)
+        x1d = (d11 * q1d + d12 * hd) / d11
+        if self.output == "xi3":
+            y, yd = -G1 - P, -(g0 * q1d + g1 * hd) - P1 * x1d
+        else:
+            y, yd = h - H, hd - H1 * x1d
+        out = [(y, yd)]
+        for k, j in enumerate(self.coords.r):
+            out.append((float(q[j]) - p[k], float(qd[j]) - dp[k] * hd))
+        return out
+
+    def _evaluate(self, t, q, qd, blend=None) -> ControllerOutput:
+        """The law at the measured state (``t``, the time since the step's start, only times the blend;
+        ``blend``: :meth:`step_start`'s ``(eps, errors)``)."""
+        g = self._g
+        q = q.tolist() if hasattr(q, "tolist") else list(q)
+        qd = qd.tolist() if hasattr(qd, "tolist") else list(qd)
+        q1, h = q[0], q[g]
+        q1d, hd = qd[0], qd[g]
+        p, dp, ddp, d11, d12, G1, (g0, g1), hess = self.fast.all_terms_list(q1, h)
+        xi1 = q1 + self.lin.F(h)
+        xi2 = d11 * q1d + d12 * hd
+        xi3 = -G1
+        xi4 = -(g0 * q1d + g1 * hd)
+        P, P1, P2, H, H1, H2, s_, zeta_, _ = self.path(xi1)
+        self._phase = s_
+        dd11 = float(self._d11(h)[1])
+        x1d = xi2 / d11
+        x1dd = xi3 / d11 - xi2 * dd11 * hd / (d11 * d11)
+        # the output: y = q_ga - H(xi1) (collocated) or y = xi3 - P(xi1) (the paper's linearization)
+        if self.output == "xi3":
+            y, yd, A1, A2 = xi3 - P, xi4 - P1 * x1d, P1, P2
+        else:
+            y, yd, A1, A2 = h - H, hd - H1 * x1d, H1, H2
+        v0 = 0.0
+        eps, errs = (0.0, None) if blend is None else blend
+        if eps != 0.0:
+            sig = (xi1 - self.x1_0) / self._dx
+            b0, b1, b2 = _bump(sig)
+            inv = 1.0 / self._dx
+            y -= eps * b0
+            yd -= eps * b1 * inv * x1d
+            v0 += eps * (b2 * inv * inv * x1d * x1d + b1 * inv * x1dd)
+        kb = None
+        if errs is not None and self.blend_rate > 0:
+            lam = self.blend_rate
+            kb = [blend_trajectory(e0, e0d, lam, t) if on else (0.0, 0.0, 0.0)
+                  for on, (e0, e0d) in zip(self._blend_mask, errs)]
+            ya, yb, yc = kb.pop(0)
+            y -= ya
+            yd -= yb
+            v0 += yc
+        v = v0 + A2 * x1d * x1d + A1 * x1dd - self.kp_y * y - self.kd_y * yd
+        if self.output == "xi3":
+            tau, w = self.tmap(q, qd, p, dp, ddp, (g0, g1), hess, v, blend=kb, cone=self._cone)
+        else:
+            tau, w = self.tmap(q, qd, p, dp, ddp, (g0, g1), hess, 0.0, blend=kb, cone=self._cone, qdd_ga=v)
+        if self.hold > 0.0 and self.fixed_point:
+            tau = [a + b for a, b in zip(tau, self._hold_correction(xi1, x1d))]
+        x2s = -math.sqrt(max(2.0 * zeta_, 0.0)) if self.fixed_point else xi2
+        e3, e4 = xi3 - P, xi4 - P1 * x1d
+        e = np.array([0.0, xi2 - x2s, e3, e4])
+        V = y * y + (yd / self.pole) ** 2
+        q_ref, qd_ref = self._reference_at(s_)
+        return ControllerOutput(np.array(tau), e, np.array([xi1, xi2, xi3, xi4]), V, q_ref, qd_ref, w, "step")
+
+    def _reference_at(self, s_: float):
+        qq, d1, _, _ = self.gait.curve([min(1.0, max(0.0, s_))])
+        return qq[0], d1[0] * self._tab_sdot(s_)
+
+    def _tab_sdot(self, s_: float) -> float:
+        if not self.fixed_point:
+            return 0.0
+        s, sd = self.profile.s, self.profile.sdot
+        return float(np.interp(min(1.0, max(0.0, s_)), s, sd))
+
+    def evaluate(self, t, q, qd) -> ControllerOutput:
+        """The law for the measured state (validated; ``t`` >= 0 the time since the step's start)."""
+        try:
+            t = float(t)
+        except (TypeError, ValueError):
+            raise InputError(f"t must be a number, got {t!r}") from None
+        if not math.isfinite(t) or t < 0:
+            raise InputError(f"t = {t} s must be finite and >= 0")
+        out = []
+        for name, v in (("q", q), ("qd", qd)):
+            a = np.asarray(v, dtype=float)
+            if a.shape != (self.n,):
+                raise InputError(f"{name} must have shape ({self.n},), got shape {a.shape}")
+            bad = np.nonzero(~np.isfinite(a))[0]
+            if bad.size:
+                raise InputError(f"{name}[{bad[0] + 1}] = {a[bad[0]]} is not finite")
+            out.append(a)
+        return self._evaluate(t, out[0], out[1])
+
+    def reference(self, t=None):
+        """``(q_ref, qd_ref)`` at the last phase (at the fixed point's pace; ``t`` is not used)."""
+        return self._reference_at(self._phase)
+
+    def report(self) -> dict:
+        pr = self.profile
+        return {"law": self.law_name, "pole": self.pole, "blend_rate": self.blend_rate,
+                "stride_gain": self.stride_gain, "stride_sensitivity": self.stride_sensitivity,
+                "fixed_point": self.fixed_point, "output": self.output, "detJ_range": self.detJ_range, "period": pr.period if pr.exists else None,
+                "speed": pr.speed if pr.exists else None, "delta": pr.delta,
+                "zeta_plus": self.zeta_plus, "xi1_start": self.x1_0, "xi1_end": self.x1_T,
+                "fit_error": self.fit_error,
+                "contact": None if self.contact is None else self.contact.__dict__.copy()}
