@@ -1,4 +1,5 @@
-"""Command line: ``python -m controller_fmu build --links N --output FILE.fmu``.
+"""Command line: ``python -m controller_fmu build --links N --output FILE.fmu`` and
+``python -m controller_fmu design-gait ...`` (:mod:`controller_fmu.gait_cli`).
 
 Exit status 0 on success (the FMU path is printed), 2 for bad arguments (argparse), 1 when the
 FMU cannot be built (N < 2, invalid parameter, infeasible design, unwritable output); the
@@ -21,6 +22,10 @@ def _load():
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["design-gait"]:
+        from .gait_cli import main as design_gait_main
+        return design_gait_main(argv[1:])
     return build_command(argv, prog="python -m controller_fmu",
                          what="the GA-embedding controller FMU",
                          links_help="number of links, N >= 2 (defaults: controller_fmu.scenarios)",

@@ -43,8 +43,8 @@ from plant_fmu.walking import Biped
 from .gait import (Gait, GaitError, chebyshev_grid, gait_profile, hybrid_invariance_error,
                    symmetric_posture)
 
-__all__ = ["GaitRequest", "GaitDesign", "GaitDesignError", "design_gait", "speed_range", "SLOPE_LIMIT",
-           "DESIGN_VERSION"]
+__all__ = ["GaitRequest", "GaitDesign", "GaitDesignError", "design_gait", "store_design", "speed_range",
+           "SLOPE_LIMIT", "DESIGN_VERSION"]
 
 #: bumped when the design problem changes (part of the cache key)
 DESIGN_VERSION = 1
@@ -289,12 +289,14 @@ class _Problem:
         out["momentum margin"] = (pr.zeta - 0.25 * pr.zeta_plus) / pr.zeta_plus
         out["phase monotone"] = -pr.m / self.mscale - 0.02
         tf = pr.t / pr.period
-        # the clearance from 18 % to 82 % of the step (the 20-80 % of the request with room for the grid), rising
-        # linearly from the strikes (the trailing foot lifts off at once)
-        ramp = np.clip(tf / 0.18, 0.0, 1.0) * np.clip((1.0 - tf) / 0.18, 0.0, 1.0)
+        # the clearance from 19 % to 81 % of the step (the 20-80 % of the request with room for the grid), and a
+        # quarter of it from 12 % to 88 %, rising linearly from the strikes (the trailing foot lifts off at once)
+        ramp = np.maximum(np.clip((tf - 0.12) / 0.07, 0.0, 1.0) * np.clip((0.88 - tf) / 0.07, 0.0, 1.0),
+                          0.25 * np.clip(tf / 0.12, 0.0, 1.0) * np.clip((1.0 - tf) / 0.12, 0.0, 1.0))
         if self.n >= 4:
             cl = max(req.clearance, 1e-3)
-            out["clearance"] = (pr.foot_height[1:-1] - req.clearance * ramp[1:-1]) / cl
+            # 0.5 mm above the request: a walk through the FMUs reproduces the design to about 0.1 mm
+            out["clearance"] = (pr.foot_height[1:-1] - (req.clearance + 5e-4) * ramp[1:-1]) / cl
             out["knee"] = (pr.knee_offset - req.knee_margin).ravel() / 0.05
         out["lift-off"] = np.array([pr.foot_velocity[0] / 0.1])
         out["torque"] = (self.tau_lim - np.abs(pr.tau)).ravel() / req.tau_max
@@ -510,6 +512,15 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
     say = progress or (lambda msg: None)
     key = req.key()
     path = _cache_dir() / f"gait-{key}.json"
+    if cache:
+        from .gait_library import library_gaits
+        for name, d in library_gaits().items():
+            try:
+                if GaitRequest(**d["request"]).key() == key:
+                    say(f"gait design: the shipped gait {name!r} (controller_fmu/gaits/{name}.json)")
+                    return GaitDesign.from_summary(d, cached=True)
+            except (GaitDesignError, KeyError, TypeError):
+                continue
     if cache and _cache_enabled() and path.is_file():
         try:
             d = json.loads(path.read_text())
@@ -577,13 +588,23 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
                f"{figs['peak_torque']:.1f} N m" + (f"; binding: {', '.join(binding)}" if binding else ""))
     d = GaitDesign(status, msg, req, gait, figs, binding, viol, elapsed, iters, prob.evaluations)
     say(f"gait design: {msg} ({elapsed:.1f} s)")
-    if cache and _cache_enabled():
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".gait-", suffix=".json")
-            with os.fdopen(fd, "w") as f:
-                json.dump({"key": key, "design": d.summary()}, f, indent=1)
-            os.replace(tmp, path)
-        except OSError:
-            pass
+    if cache:
+        store_design(d)
     return d
+
+
+def store_design(design: GaitDesign) -> Optional[Path]:
+    """Write ``design`` into the cache folder (``gaits/gait-<key>.json``; atomic) unless the cache is off."""
+    if not _cache_enabled():
+        return None
+    key = design.request.key()
+    path = _cache_dir() / f"gait-{key}.json"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".gait-", suffix=".json")
+        with os.fdopen(fd, "w") as f:
+            json.dump({"key": key, "design": design.summary()}, f, indent=1)
+        os.replace(tmp, path)
+        return path
+    except OSError:
+        return None

@@ -268,7 +268,10 @@ class GaitLaw:
         self.zeta_minus = float(prof.zeta_minus) if prof.exists else math.nan
         self.zeta_plus = float(prof.zeta_plus) if prof.exists else math.nan
         self.xi3_scale = float(np.abs(xi3).max())
-        self.eps_max = 0.1 * self.xi3_scale
+        # the bump's largest amplitude: a tenth of the output's range along the gait (the speed control corrects
+        # a large error over a few steps rather than deforming the path)
+        out_range = float(np.ptp(xi3)) if output == "xi3" else float(np.ptp(q[:, g]))
+        self.eps_max = 0.1 * out_range
         self.stride_sensitivity = float(gamma_rem[0])
         self._phase = 0.0
         self._eps = 0.0
@@ -311,7 +314,7 @@ class GaitLaw:
             H = float(self.chain._mass_matrix(q)[0] @ np.asarray(qd, dtype=float))
             x1 = self.phase_of(q)
             zeta_here, gam = self.path(x1)[7:]
-            if abs(gam) > 1e-9 * self.xi3_scale * abs(self._dx):
+            if abs(gam) > 1e-12 * self.xi3_scale * abs(self._dx):
                 rem = self.zeta_minus - zeta_here          # what the rest of the step adds at the fixed point
                 eps = self.stride_gain * (self.zeta_minus - 0.5 * H * H - rem) / gam
                 eps = max(-self.eps_max, min(self.eps_max, eps))

@@ -36,7 +36,8 @@ __all__ = ["cache_root", "cache_folder", "make_temp", "publish", "discard", "pru
 
 #: the sub-folders of the cache, what each holds
 SUBFOLDERS = {"fmus": "the project's FMUs, built for N links", "ssp": "SSP archives unpacked for `run FILE.ssp`",
-              "designs": "the controller FMU's designs (controller_fmu.design_cache), one file each"}
+              "designs": "the controller FMU's designs (controller_fmu.design_cache), one file each",
+              "gaits": "designed gaits (ga-walker design-gait): gait-<key>.json per request, walk-* folders"}
 #: the record beside a cached FMU: its size and SHA-256
 ENTRY_FILE = "entry.json"
 _TMP = ".tmp-"

@@ -87,17 +87,26 @@ def _parser() -> argparse.ArgumentParser:
                                    "fig_limit_cycle.png for a walking plant), as far as the recorded outputs allow.")
     _add_run_options(r)
 
-    w = sub.add_parser("walk", help="walk K steps on flat ground (the default walker or CONFIG's)",
-                       description="Walk K heel strikes on flat ground: run with the plant in walking mode and a stop "
-                                   "after K impacts (a guard on the plant's steps output with outcome \"done\"). "
-                                   "Without CONFIG: the walking design of the 4-link knee walker (the phase-indexed law; "
-                                   "docs/walking.md). Takes every option "
-                                   "of run; --stop is the longest the walk may take (default 3 K T). Writes what run "
-                                   "writes; summary.json has steps_taken, mean_speed, peak_torque, per_step, "
-                                   "step_length, cost_of_transport, max_abs_eigenvalue. Exit 0 when the "
-                                   "K steps were walked, 1 when the walker fell or the time ran out first.")
+    w = sub.add_parser("walk", help="walk K steps (a designed gait, or CONFIG's walker)",
+                       description="Walk K heel strikes: run with the plant in walking mode and a stop after K impacts "
+                                   "(a guard on the plant's steps output with outcome \"done\"). Without CONFIG: a "
+                                   "designed gait (docs/gait_design.md) of the N-link walker (--links, even; default "
+                                   "4) at --speed (default 0.8 m/s; 0.6 for N = 2), designed by `ga-walker design-gait` "
+                                   "or taken from the shipped gaits and the cache. Takes every option of run; --stop is "
+                                   "the longest the walk may take (default 3 K T). Writes what run writes; "
+                                   "summary.json has steps_taken, mean_speed, steady_speed, peak_torque, per_step, "
+                                   "step_length, cost_of_transport, max_abs_eigenvalue (with the reason when it cannot "
+                                   "be estimated). Exit 0 when the K steps were walked, 1 when the walker fell or the "
+                                   "time ran out first, 2 for bad input (odd N).")
     _add_run_options(w)
     w.add_argument("--steps", type=int, default=10, help="heel strikes to walk (default 10)")
+    w.add_argument("--speed", type=float, metavar="V",
+                   help="without CONFIG: walk the gait designed for V m/s (designed now, or from the cache)")
+
+    dg = sub.add_parser("design-gait", add_help=False,
+                        help="design a periodic, hybrid-invariant gait at a speed and slope (passes its arguments "
+                             "to `python -m controller_fmu design-gait`; `ga-walker design-gait --help`)",
+                        description=DESIGN_DESCRIPTION)
 
     b = sub.add_parser("build", help="build the project's plant and controller FMUs for N links",
                        description="Build the project's FMUs (in a subprocess) into a folder, then validate them "
@@ -188,6 +197,11 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+DESIGN_DESCRIPTION = ("Design a walking gait of the GA embedding: runs `python -m controller_fmu design-gait ARGS...` "
+                      "in a subprocess and returns its exit code: 0 a gait inside every limit, 1 the best gait breaks a "
+                      "limit (named), 2 bad arguments. Writes DIR/gait.toml (`ga-walker walk DIR/gait.toml` walks it) "
+                      "and DIR/design.json.")
+
 GAIT_DESCRIPTION = ("Find a periodic gait of a passive biped and its stability: runs `python -m plant_fmu gait "
                     "ARGS...` in a subprocess (the orchestrator never imports the FMUs' packages) and returns "
                     "its exit code: 0 converged (stable or unstable), 1 no periodic gait found, 2 bad "
@@ -239,7 +253,18 @@ def _cmd_run(args) -> int:
             _err(f"--set {item!r}: expected COMPONENT.VARIABLE=VALUE")
             return EXIT_BAD_INPUT
         overrides[key.strip()] = _parse_value(val)
-    if args.links is not None:
+    walking = getattr(args, "steps", None) is not None                          # ga-walker walk
+    if walking and args.config is not None and (args.links is not None or args.speed is not None):
+        _err("give either CONFIG or --links/--speed, not both")
+        return EXIT_BAD_INPUT
+    if walking and args.config is None:
+        n = 4 if args.links is None else args.links
+        step = args.step if args.step is not None else 1e-3
+        cfg = designed_gait_config(n, args.speed, step, quiet=args.quiet)
+        if not args.quiet:
+            print(f"designed gait (no CONFIG): the {n}-link walker" + (f" at {args.speed:g} m/s" if args.speed else "")
+                  + ", the designed-gait law (law 3), flat ground (docs/gait_design.md)")
+    elif args.links is not None:
         if args.config is not None:
             _err("give either CONFIG or --links, not both")
             return EXIT_BAD_INPUT
@@ -248,15 +273,10 @@ def _cmd_run(args) -> int:
             return EXIT_BAD_INPUT
         from .scenarios import scenario_config
         cfg = scenario_config(args.links)
-    elif args.config is None and getattr(args, "steps", None) is not None:     # ga-walker walk
-        from .config import walking_config
-        cfg = walking_config()
     else:
         cfg = load_config(args.config)
-    if args.config is None and getattr(args, "steps", None) is not None:
-        if not args.quiet:
-            print("walking design (no CONFIG): the 4-link knee walker, phase-indexed law, flat ground "
-                  "(docs/walking.md)")
+    if walking:
+        pass
     elif args.config is None and not args.quiet:
         from .scenarios import links_scenario
         import textwrap
@@ -464,6 +484,58 @@ def _cmd_env(args) -> int:
     return EXIT_OK
 
 
+def _child(pkg_kind: str, cmd: list) -> int:
+    """Run a package's command line in a child process (output streamed); its exit code."""
+    from .builtin import _package_dir
+    _package_dir(pkg_kind)     # BuildError if the package is not installed (located, not imported)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        proc = subprocess.run([sys.executable, "-m", *cmd])
+    except OSError as e:
+        _err(f"cannot run {' '.join(cmd)}: {e}")
+        return EXIT_RUN_FAILED
+    rc = proc.returncode
+    return 128 - rc if rc < 0 else rc
+
+
+def _cmd_design_gait(argv) -> int:
+    """``ga-walker design-gait ARGS...``: ``python -m controller_fmu design-gait ARGS...`` in a subprocess."""
+    return _child("controller", ["controller_fmu", "design-gait", *argv])
+
+
+def designed_gait_config(n: int, speed=None, step_size: float = 1e-3, quiet: bool = False):
+    """The system of a designed gait for ``n`` links at ``speed`` (None: the default speed for n): the
+    designer's ``gait.toml`` (from the shipped gaits or the cache when it has been designed before; else
+    designed now, with its progress on stderr).  ConfigError (exit 2) for odd n or a bad speed."""
+    from .cache import cache_folder
+    from .config import ConfigError, load_config
+    if n < 2 or n % 2:
+        raise ConfigError([f"--links {n}: walking needs a walker with two legs of equal length, so an even number "
+                           f"of links >= 2 (2: the compass gait with the hip actuated, 4: the knee walker, 6, ...); "
+                           f"for another chain give a CONFIG"])
+    if speed is not None and not (math.isfinite(speed) and speed > 0):
+        raise ConfigError([f"--speed must be a finite number > 0 m/s, got {speed}"])
+    tag = f"walk-{n}links-" + ("default" if speed is None else f"{speed:.6g}ms") + f"-h{step_size:g}"
+    out = cache_folder("gaits") / tag
+    cmd = ["controller_fmu", "design-gait", "--links", str(n), "--out", str(out), "--step", repr(step_size)]
+    if speed is not None:
+        cmd += ["--speed", repr(float(speed))]
+    if quiet:
+        cmd.append("--quiet")
+    rc = _child("controller", cmd)
+    if rc == 2:
+        raise ConfigError([f"the gait for {n} links" + ("" if speed is None else f" at {speed:g} m/s")
+                           + " cannot be designed (see above)"])
+    toml = out / "gait.toml"
+    if not toml.is_file():
+        raise ConfigError([f"the gait designer wrote no {toml} (exit {rc}; see above)"])
+    if rc != 0:
+        print(f"ga-walker: warning: the designed gait breaks a limit (exit {rc}; {out / 'design.json'} says which)",
+              file=sys.stderr)
+    return load_config(toml)
+
+
 def _cmd_gait(argv) -> int:
     """``ga-walker gait ARGS...``: ``python -m plant_fmu gait ARGS...`` in a subprocess (output streamed)."""
     from .builtin import _package_dir
@@ -486,6 +558,8 @@ def main(argv=None) -> int:
     if argv[:1] == ["gait"]:
         # before argparse: its REMAINDER cannot pass an option (or --help) as the first argument
         return _guarded(_cmd_gait, argv[1:])
+    if argv[:1] == ["design-gait"]:
+        return _guarded(_cmd_design_gait, argv[1:])
     parser = _parser()
     try:
         args = parser.parse_args(argv)

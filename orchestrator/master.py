@@ -726,6 +726,12 @@ class Master:
                 out["mu"] = float(s.fmu.getReal([mu.valueReference])[0])
             except Exception:
                 pass
+        slope = self.system.components[plant].find("slope")   # the ground, for the swing foot's height
+        if slope is not None and slope.type == "Real" and slope.causality == "parameter":
+            try:
+                out["slope"] = float(s.fmu.getReal([slope.valueReference])[0])
+            except Exception:
+                pass
         return out
 
 

@@ -15,6 +15,7 @@ bytes equal those :func:`write_csv` writes for the same result.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import threading
@@ -307,29 +308,44 @@ def walking_steps(result) -> dict:
     Returns
     -------
     dict
-        ``per_step``: one entry per step that ended in a heel strike, with ``start`` [s],
-        ``duration`` [s], ``length`` [m] (how far the stance foot moved), ``end_error`` [rad]
-        (``max |q - q_ref|`` at the last point before the heel strike; None without ``q_ref``),
-        ``min_clearance`` [m] (the swing foot's lowest height above the stance foot's level on the
-        middle 90 % of the step; on a slope, above that level, not the ground) and ``peak_torque``
-        [N m]; ``step_length`` (mean) [m]; ``cost_of_transport`` (the positive and negative joint work
-        ``sum |tau_j qd_j| dt`` over ``M g distance``; None without the plant's masses);
-        ``max_abs_eigenvalue``: the dominant eigenvalue of the step-to-step map estimated from the run
-        (the median ratio of successive changes of the post-impact state, where they exceed 1e-6;
-        None with fewer than four usable steps); ``post_impact_error``: ``max |z_k - z_last|`` of the
-        post-impact states (rad, rad/s) against the last one.
+        ``per_step``: one entry per step that ended in a heel strike, with ``start`` [s], ``duration`` [s],
+        ``length`` [m] (how far the stance foot moved), ``end_error`` [rad] (``max |q - q_ref|`` at the last
+        point before the heel strike; None without ``q_ref``), ``min_clearance`` [m] (the swing foot's lowest
+        height above the ground -- the line through the stance foot with the plant's slope -- from 20 % to
+        80 % of the step), ``min_height`` [m] (its lowest height over the whole step but the communication
+        steps that hold a heel strike), ``knee_behind`` [m] (how far a knee, any interior joint of a leg,
+        went behind the line from its leg's hip to its foot, 0 when never) and ``peak_torque`` [N m];
+        ``step_length`` (mean) [m]; ``steady_speed`` [m/s], ``steady_step_period`` [s] and
+        ``steady_cost_of_transport`` from the 4th heel strike on (steps 5 to the last; None with fewer than 6
+        steps); ``max_knee_behind`` [m]; ``cost_of_transport`` (the positive
+        and negative joint work ``sum |tau_j qd_j| dt`` over ``M g distance``; None without the plant's
+        masses); the step-to-step map's dominant eigenvalue estimated from the run (:func:`step_map_estimate`:
+        ``max_abs_eigenvalue``, None with ``max_abs_eigenvalue_reason`` when the run cannot estimate it);
+        ``post_impact_error``: ``max |z_k - z_last|`` of the post-impact states (rad, rad/s) against the last one
+        (the plant's exact ``q_plus``, ``qd_plus`` when recorded).
     """
     v = result.values
     t = np.asarray(result.time, dtype=float)
     n = _links(result)
     out = {"per_step": [], "step_length": None, "cost_of_transport": None, "max_abs_eigenvalue": None,
-           "post_impact_error": None}
+           "max_abs_eigenvalue_reason": "not a walking run", "post_impact_error": None, "steady_speed": None,
+           "steady_step_period": None, "steady_cost_of_transport": None, "max_knee_behind": None}
     if not n or "steps" not in v or len(t) < 3 or any(f"qd[{i}]" not in v for i in range(1, n + 1)):
         return out
     steps = np.asarray(v["steps"], dtype=float)
     sx = np.asarray(v["stance_x"], dtype=float)
     sy = np.asarray(v["stance_y"], dtype=float)
-    foot = np.asarray(v[f"y[{n}]"], dtype=float) if f"y[{n}]" in v else None
+    params = result.info.get("parameters", {}) or {}
+    slope = float(params.get("slope", 0.0) or 0.0)
+    nrm = np.array([math.sin(slope), math.cos(slope)])
+    have_xy = all(f"x[{i}]" in v and f"y[{i}]" in v for i in range(1, n + 1))
+    if have_xy:
+        X = np.array([np.asarray(v[f"x[{i}]"], dtype=float) for i in range(1, n + 1)]).T - sx[:, None]
+        Y = np.array([np.asarray(v[f"y[{i}]"], dtype=float) for i in range(1, n + 1)]).T - sy[:, None]
+        height = X[:, -1] * nrm[0] + Y[:, -1] * nrm[1]          # swing foot above the ground line
+        knee = _knee_offsets(X, Y, n)
+    else:
+        height = knee = None
     q = np.array([np.asarray(v[f"q[{i}]"], dtype=float) for i in range(1, n + 1)]).T
     qd = np.array([np.asarray(v[f"qd[{i}]"], dtype=float) for i in range(1, n + 1)]).T
     has_ref = all(f"q_ref[{i}]" in v for i in range(1, n + 1))
@@ -342,33 +358,111 @@ def walking_steps(result) -> dict:
         dur = float(t[b] - t[a])
         row = {"start": float(t[a]), "duration": dur, "length": float(np.hypot(sx[b] - sx[a], sy[b] - sy[a])),
                "end_error": float(np.max(np.abs(q[b - 1] - qr[b - 1]))) if has_ref else None,
-               "min_clearance": None, "peak_torque": None}
-        if foot is not None:
+               "min_clearance": None, "min_height": None, "knee_behind": None, "peak_torque": None}
+        if height is not None:
             tt = t[seg]
-            mid = (tt > t[a] + 0.05 * dur) & (tt < t[a] + 0.95 * dur)
+            mid = (tt >= t[a] + 0.2 * dur) & (tt <= t[a] + 0.8 * dur)
             if mid.any():
-                row["min_clearance"] = float(np.min((foot[seg] - sy[seg])[mid]))
+                row["min_clearance"] = float(np.min(height[seg][mid]))
+            inner = slice(a + 1, b)                 # not the points of the steps that hold a heel strike
+            if b - a > 2:
+                row["min_height"] = float(np.min(height[inner]))
+            row["knee_behind"] = float(max(0.0, -np.min(knee[seg]))) if knee is not None and knee.size else 0.0
         pk = [np.nanmax(np.abs(x[seg])) for x in taus.values() if np.isfinite(x[seg]).any()]
         row["peak_torque"] = float(max(pk)) if pk else None
         out["per_step"].append(row)
     if out["per_step"]:
         out["step_length"] = float(np.mean([r["length"] for r in out["per_step"]]))
-    mass = result.info.get("parameters", {}).get("total_mass")
+        kb = [r["knee_behind"] for r in out["per_step"] if r["knee_behind"] is not None]
+        out["max_knee_behind"] = float(max(kb)) if kb else None
+    if len(jumps) >= 6:
+        a, b = jumps[3], jumps[-1]        # from the 4th heel strike (the start of step 5) to the last
+        out["steady_speed"] = float((sx[b] - sx[a]) / (t[b] - t[a])) if t[b] > t[a] else None
+        out["steady_step_period"] = float(np.mean(np.diff(t[jumps[3:]])))
+    mass = params.get("total_mass")
     dist = float(np.hypot(sx[-1] - sx[0], sy[-1] - sy[0]))
     if mass and dist > 0 and taus:
         power = np.zeros(len(t))
         for k, x in taus.items():
             j = int(k[4:-1])
             power += np.abs(np.nan_to_num(x) * qd[:, j - 1])
-        work = float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
+        seg_work = 0.5 * (power[1:] + power[:-1]) * np.diff(t)
+        work = float(np.sum(seg_work))
         out["cost_of_transport"] = work / (mass * 9.81 * dist)
-    if len(jumps) >= 2:
-        z = np.hstack([q[jumps], qd[jumps]])
+        if len(jumps) >= 6:
+            a, b = jumps[3], jumps[-1]
+            d5 = float(np.hypot(sx[b] - sx[a], sy[b] - sy[a]))
+            if d5 > 0:
+                out["steady_cost_of_transport"] = float(np.sum(seg_work[a:b])) / (mass * 9.81 * d5)
+    exact = all(f"q_plus[{i}]" in v and f"qd_plus[{i}]" in v for i in range(1, n + 1))
+    if exact:
+        zq = np.array([np.asarray(v[f"q_plus[{i}]"], dtype=float) for i in range(1, n + 1)]).T
+        zv = np.array([np.asarray(v[f"qd_plus[{i}]"], dtype=float) for i in range(1, n + 1)]).T
+        # the start (q_plus holds it before the first heel strike) and every post-impact state
+        z = np.hstack([zq, zv])[np.concatenate([[0], jumps])]
+    else:
+        z = np.hstack([q[jumps], qd[jumps]]) if len(jumps) else np.zeros((0, 2 * n))
+    out["post_impact_source"] = "the plant's q_plus, qd_plus (exact)" if exact else "the sampled state after each heel strike"
+    if len(z) >= 2:
         out["post_impact_error"] = [float(x) for x in np.max(np.abs(z - z[-1]), axis=1)]
-        dz = np.max(np.abs(np.diff(z, axis=0)), axis=1)
-        ratios = [dz[k + 1] / dz[k] for k in range(len(dz) - 1) if dz[k] > 1e-6 and dz[k + 1] > 1e-6]
-        if len(ratios) >= 3:
-            out["max_abs_eigenvalue"] = float(np.median(ratios))
+    est = step_map_estimate(z)
+    out.update(est)
+    return out
+
+
+def _knee_offsets(X, Y, n):
+    """``(K, n - 2)``: how far every interior joint of a leg is in front of the line from the leg's hip to its
+    foot (in the walking direction) [m]; joint positions relative to the stance foot (X, Y: link ends)."""
+    k = n // 2
+    K = X.shape[0]
+    P = np.concatenate([np.zeros((K, 1, 2)), np.stack([X, Y], axis=2)], axis=1)   # joints 1..n+1
+    cols = []
+    for foot, inner in ((0, range(1, k)), (n, range(k + 1, n))):
+        d = P[:, k] - P[:, foot]
+        dn = np.linalg.norm(d, axis=1)
+        for i in inner:
+            r = P[:, i] - P[:, foot]
+            cols.append((r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0]) / np.where(dn > 0, dn, 1.0))
+    return np.array(cols).T if cols else np.zeros((K, 0))
+
+
+def step_map_estimate(z, floor_factor: float = 10.0) -> dict:
+    """The dominant eigenvalue of the step-to-step map from a run's post-impact states ``z`` (K, 2n).
+
+    The differences ``d_k = z_{k+1} - z_k`` of successive post-impact states remove the unknown fixed point;
+    near it ``d_{k+1} = lambda d_k`` along the dominant direction.  The scatter floor is the median ``|d_k|``
+    of the last third of the run (where a contracting walk has settled); only pairs with ``|d_k|`` at least
+    ``floor_factor`` times the floor are used, and ``lambda`` is their least-squares ratio
+    ``sum d_{k+1} . d_k / sum |d_k|^2``.  With fewer than two such pairs the estimate is None and the reason
+    says why (never a ratio of noise).
+
+    Returns ``{"max_abs_eigenvalue", "max_abs_eigenvalue_reason", "eigenvalue_pairs", "scatter_floor"}``.
+    """
+    z = np.asarray(z, dtype=float)
+    out = {"max_abs_eigenvalue": None, "max_abs_eigenvalue_reason": None, "eigenvalue_pairs": 0,
+           "scatter_floor": None}
+    if z.ndim != 2 or len(z) < 5 or not np.isfinite(z).all():
+        out["max_abs_eigenvalue_reason"] = (f"too few post-impact states ({len(z)}; needs at least 5) to estimate "
+                                            f"the step-to-step map")
+        return out
+    d = np.diff(z, axis=0)
+    mag = np.max(np.abs(d), axis=1)
+    tail = mag[-max(3, len(mag) // 3):]
+    floor = float(np.median(tail))
+    out["scatter_floor"] = floor
+    use = [k for k in range(len(d) - 1) if mag[k] >= floor_factor * max(floor, 1e-15)]
+    out["eigenvalue_pairs"] = len(use)
+    if len(use) < 2:
+        out["max_abs_eigenvalue_reason"] = (
+            f"the post-impact changes are at most {mag.max():.2g} and the scatter floor {floor:.2g}: fewer than "
+            f"two steps change the state by {floor_factor:g} x the floor, too few to estimate the contraction "
+            f"(start the walk further from its gait, or walk more steps)")
+        return out
+    num = sum(float(d[k + 1] @ d[k]) for k in use)
+    den = sum(float(d[k] @ d[k]) for k in use)
+    out["max_abs_eigenvalue"] = abs(num / den)
+    out["max_abs_eigenvalue_reason"] = (f"least-squares ratio of {len(use)} successive post-impact changes above "
+                                        f"{floor_factor:g} x the scatter floor {floor:.2g}")
     return out
 
 
@@ -461,12 +555,24 @@ def format_summary(summary: dict) -> str:
             rows.append(("cost of transport (joint work / M g d)", _num(summary.get("cost_of_transport"), "{:.3g}")))
         if summary.get("peak_torque") is not None:
             rows.append(("peak torque [N m]", _num(summary.get("peak_torque"), "{:.4g}")))
-        if summary.get("max_abs_eigenvalue") is not None:
-            rows.append(("step-to-step contraction (from the run)", _num(summary.get("max_abs_eigenvalue"), "{:.3g}")))
+        if summary.get("steady_speed") is not None:
+            cot5 = summary.get("steady_cost_of_transport")
+            rows.append(("from step 5 on: speed, step time, CoT", f"{summary['steady_speed']:.4g} m/s, "
+                                                                  f"{summary['steady_step_period']:.4g} s"
+                                                                  + ("" if cot5 is None else f", {cot5:.3g}")))
+        if "max_abs_eigenvalue" in summary:
+            lam = summary.get("max_abs_eigenvalue")
+            rows.append(("step map |lambda| (from the run)", "n/a: " + str(summary.get("max_abs_eigenvalue_reason"))
+                         if lam is None else f"{lam:.3g} ({summary.get('eigenvalue_pairs')} steps above the "
+                                             f"scatter floor {summary.get('scatter_floor'):.2g})"))
+        if summary.get("max_knee_behind") is not None:
+            kb = summary["max_knee_behind"]
+            rows.append(("knees behind their hip-foot line", "never" if kb == 0 else f"up to {1000 * kb:.1f} mm"))
         for k, r in enumerate(summary.get("per_step") or [], 1):
             ee = "" if r.get("end_error") is None else f", |q - q_ref| at the strike {r['end_error']:.2e} rad"
-            cl = "" if r.get("min_clearance") is None else f", clearance >= {1000 * r['min_clearance']:.1f} mm"
-            rows.append((f"  step {k}", f"{r['duration']:.3f} s, {r['length']:.3f} m{ee}{cl}"))
+            cl = "" if r.get("min_clearance") is None else f", clearance (20-80 %) >= {1000 * r['min_clearance']:.1f} mm"
+            lo = "" if r.get("min_height") is None else f", lowest {1000 * r['min_height']:+.1f} mm"
+            rows.append((f"  step {k}", f"{r['duration']:.3f} s, {r['length']:.3f} m{ee}{cl}{lo}"))
     else:
         rows.append(("lowest swing foot (0.05T..0.95T) [m]", _num(summary.get("min_foot_height"), "{:+.4f}")))
     if summary.get("min_grf_y") is not None:

@@ -1,0 +1,255 @@
+"""``python -m controller_fmu design-gait``: design a gait and write ``gait.toml`` and ``design.json``.
+
+``ga-walker design-gait`` runs this in a child process (the orchestrator talks to FMUs only).  Exit
+status 0 when the gait meets every limit, 1 when the best gait found breaks one (both files are written,
+``design.json`` names the limit and how close the design came), 2 for bad input (odd N, a speed or slope
+out of range, an unknown ``--set`` name, an output that is not a folder); the reason goes to stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+__all__ = ["main", "gait_system", "system_toml", "closed_loop_figures", "DEFAULT_SPEEDS"]
+
+EXIT_OK, EXIT_LIMITS, EXIT_BAD_INPUT = 0, 1, 2
+
+#: the speed [m/s] ``--speed`` defaults to (a natural walking pace of the default walker for N links)
+DEFAULT_SPEEDS = {2: 0.6, 4: 0.8, 6: 0.8}
+
+#: the start perturbation of a designed walk: this fraction of the gait's stance-pivot rate added (2 % slower; the
+#: run then shows the step-to-step map's contraction)
+START_PERTURBATION = -0.02
+
+_PLANT_VECTORS = ("m", "l", "lc", "J")
+_PLANT_SCALARS = ("g", "m_hip")
+
+
+def gait_system(design, step_size: float = 1e-3) -> dict:
+    """``{"controller": {...}, "plant": {...}, "perturbation": {...}, "n": n}``: the FMU parameters that walk
+    the designed gait (the controller's model: the plant's chain with its hip mass lumped in)."""
+    from plant_fmu.mechanics import LinkChain
+    from plant_fmu.walking import Biped
+
+    req = design.request
+    n = req.n
+    pl = req.plant
+    chain = Biped.lump_hip_mass(LinkChain(pl["m"], pl["l"], pl["lc"], pl["J"], pl["g"]), pl["m_hip"])
+    ctrl = {"law": 3, "T": float(design.figures["step_period"]), "sample_period": float(step_size),
+            "ga_joint": design.gait.ga_joint, "blend_rate": 0.0, "stride_gain": 0.8, "lqr_mu": 0.0}
+    cp = chain.parameters()
+    for name in _PLANT_VECTORS:
+        for i, v in enumerate(cp[name], 1):
+            ctrl[f"{name}[{i}]"] = float(v)
+    ctrl["g"] = float(cp["g"])
+    ctrl.update(design.gait.to_parameters())
+    plant = {"walking": True, "slope": float(req.slope), "mu": max(0.8, float(req.mu))}
+    for name in _PLANT_VECTORS:
+        for i, v in enumerate(pl[name], 1):
+            plant[f"{name}[{i}]"] = float(v)
+    plant["g"] = float(pl["g"])
+    plant["m_hip"] = float(pl["m_hip"])
+    qd1 = float(design.figures["start_rates"][0])
+    return {"n": n, "controller": ctrl, "plant": plant,
+            "perturbation": {"qd[1]": START_PERTURBATION * qd1}, "step_size": float(step_size)}
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    return repr(float(v))
+
+
+def system_toml(design, step_size: float = 1e-3) -> str:
+    """``gait.toml``: the system configuration that ``ga-walker walk`` walks (format 1)."""
+    sysd = gait_system(design, step_size)
+    req = design.request
+    f = design.figures
+    n = sysd["n"]
+    lines = [
+        f"# A designed gait of the GA embedding (ga-walker design-gait): n = {n}, {f['speed']:.4g} m/s, slope "
+        f"{req.slope:g} rad.",
+        f"# Step {f['step_length']:.4g} m in {f['step_period']:.4g} s, cost of transport {f['cost_of_transport']:.4g}, "
+        f"peak torque {f['peak_torque']:.4g} N m; design.json has every figure.",
+        f"# Walk it: ga-walker walk {'<this file>'} --steps 20",
+        "format = 1", "",
+        "[simulation]", "start_time = 0.0",
+        f"stop_time = {_toml_value(math.ceil(30.0 * f['step_period'] / step_size) * step_size)}   # 10 steps x 3",
+        f"step_size = {_toml_value(step_size)}", 'ordering = "gauss-seidel"', "",
+        "[components.controller]", 'builtin = "controller"', f"links = {n}", "",
+        "[components.controller.parameters]"]
+    for k, v in sysd["controller"].items():
+        lines.append(f'"{k}" = {_toml_value(v)}' if "[" in k else f"{k} = {_toml_value(v)}")
+    lines += ["", "[components.plant]", 'builtin = "plant"', f"links = {n}", "", "[components.plant.parameters]"]
+    for k, v in sysd["plant"].items():
+        lines.append(f'"{k}" = {_toml_value(v)}' if "[" in k else f"{k} = {_toml_value(v)}")
+    lines += ["", "[initialization]", 'reference = "controller"', 'plant = "plant"', "",
+              "[initialization.perturbation]   # the walk starts off its gait: 2 % slower than the gait"]
+    for k, v in sysd["perturbation"].items():
+        lines.append(f'"{k}" = {_toml_value(v)}')
+    hip = n // 2
+    lines += ["", "[[guards]]", f'variable = "plant.y[{hip}]"', "min = 0.0", 'description = "hip above the ground"', ""]
+    return "\n".join(lines)
+
+
+def closed_loop_figures(design, step_size: float = 1e-3) -> dict:
+    """The closed loop's step-to-step map at its fixed point (the library's Gauss-Seidel loop of the two FMUs'
+    cores at ``step_size``): ``max_abs_eigenvalue``, the eigenvalues, the fixed point's period and length."""
+    import numpy as np
+
+    from plant_fmu.walking import Biped
+
+    from .runtime import default_parameters
+    from .walk import find_closed_loop_gait
+
+    sysd = gait_system(design, step_size)
+    n = sysd["n"]
+    p = default_parameters(n)
+    p.update(sysd["controller"])
+    pl = sysd["plant"]
+    biped = Biped([pl[f"m[{i}]"] for i in range(1, n + 1)], [pl[f"l[{i}]"] for i in range(1, n + 1)],
+                  [pl[f"lc[{i}]"] for i in range(1, n + 1)], [pl[f"J[{i}]"] for i in range(1, n + 1)], pl["g"],
+                  m_hip=pl["m_hip"], slope=pl["slope"], mu=pl["mu"])
+    z0 = np.array(design.figures["start_posture"] + design.figures["start_rates"])
+    gl = find_closed_loop_gait(p, n, biped, z0, h=step_size, tol=1e-10, max_iter=12, fd_step=1e-5)
+    lam = gl.eigenvalues
+    return {"max_abs_eigenvalue": gl.max_abs_eigenvalue,
+            "closed_loop_eigenvalues": [[float(v.real), float(v.imag)] for v in lam[:6]],
+            "closed_loop_period": gl.period, "closed_loop_step_length": gl.length,
+            "closed_loop_peak_torque": gl.peak_torque, "closed_loop_fixed_point_residual": gl.residual,
+            "closed_loop_speed": gl.length / gl.period,
+            "closed_loop_fixed_point": [float(v) for v in gl.z]}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m controller_fmu design-gait",
+        description="Design a periodic, hybrid-invariant walking gait of the GA embedding for an N-link walker at a "
+                    "commanded speed and slope, inside the body's limits, at the least cost of transport "
+                    "(docs/gait_design.md). Writes DIR/gait.toml (ga-walker walk walks it) and DIR/design.json. "
+                    "Cached by its inputs.")
+    p.add_argument("--links", "-n", type=int, default=4, metavar="N", help="links, even (default 4)")
+    p.add_argument("--speed", type=float, default=None, metavar="V",
+                   help="commanded speed [m/s] (default: 0.6 for N = 2, else 0.8)")
+    p.add_argument("--slope", type=float, default=0.0, metavar="RAD", help="ground slope [rad], + downhill (default 0)")
+    p.add_argument("--clearance", type=float, default=0.02, metavar="M",
+                   help="swing-foot clearance [m] from 20 %% to 80 %% of the step (default 0.02; not for N = 2)")
+    p.add_argument("--tau-max", type=float, default=60.0, metavar="NM", help="torque limit [N m] (default 60)")
+    p.add_argument("--mu", type=float, default=0.6, metavar="MU", help="friction coefficient (default 0.6)")
+    p.add_argument("--set", action="append", default=[], metavar="plant.VAR=VALUE",
+                   help="a plant parameter the gait is designed for: plant.m[i], plant.l[i], plant.lc[i], "
+                        "plant.J[i], plant.g, plant.m_hip (repeatable)")
+    p.add_argument("--step", type=float, default=1e-3, metavar="H",
+                   help="communication step [s] of the walk (the controller's sample period; default 1e-3)")
+    p.add_argument("--out", "-o", default="gait", metavar="DIR", help="output folder (default ./gait)")
+    p.add_argument("--no-cache", action="store_true", help="design anew (do not read the cache)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress on stderr")
+    return p
+
+
+def _err(msg: str) -> None:
+    print(f"design-gait: error: {msg}", file=sys.stderr)
+
+
+def _plant_parameters(n: int, sets: Sequence[str]):
+    from plant_fmu.mechanics import default_parameters
+    plant = dict(default_parameters(n), m_hip=0.0)
+    plant = {k: (list(v) if isinstance(v, list) else v) for k, v in plant.items()}
+    names = [f"{k}[{i}]" for k in _PLANT_VECTORS for i in range(1, n + 1)] + list(_PLANT_SCALARS)
+    for item in sets:
+        key, eq, val = item.partition("=")
+        key = key.strip()
+        if not eq or not key.startswith("plant."):
+            raise ValueError(f"--set {item!r}: expected plant.VAR=VALUE (e.g. plant.m_hip=2.0)")
+        var = key[len("plant."):]
+        if var not in names:
+            hint = difflib.get_close_matches(var, names, n=3, cutoff=0.5)
+            extra = f" (did you mean {', '.join(repr('plant.' + h) for h in hint)}?)" if hint else ""
+            if var in ("slope", "mu"):
+                extra = f" (use --{var})"
+            raise ValueError(f"--set {item!r}: the plant has no design parameter {var!r}{extra}; it takes "
+                             f"m[i], l[i], lc[i], J[i] (i = 1..{n}), g, m_hip")
+        try:
+            x = float(val)
+        except ValueError:
+            raise ValueError(f"--set {item!r}: {val!r} is not a number") from None
+        if "[" in var:
+            name, i = var[:-1].split("[")
+            plant[name][int(i) - 1] = x
+        else:
+            plant[var] = x
+    return plant
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}-")
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from .gait_design import GaitDesignError, GaitRequest, design_gait, store_design
+
+    n = args.links
+    if n < 2 or n % 2:
+        _err(f"--links {n}: a walker has two legs of equal length, so an even number of links >= 2 "
+             f"(2: the compass gait with the hip actuated, 4: the knee walker, 6, ...)")
+        return EXIT_BAD_INPUT
+    speed = DEFAULT_SPEEDS.get(n, 0.8) if args.speed is None else args.speed
+    if not (math.isfinite(args.step) and 0 < args.step <= 0.01):
+        _err(f"--step {args.step!r} s must be in (0, 0.01]")
+        return EXIT_BAD_INPUT
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        _err(f"--out {str(out)!r} is not a folder")
+        return EXIT_BAD_INPUT
+    try:
+        plant = _plant_parameters(n, args.set)
+        req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, tau_max=args.tau_max,
+                          mu=args.mu, plant=plant)
+    except (GaitDesignError, ValueError) as exc:
+        _err(str(exc))
+        return EXIT_BAD_INPUT
+    say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    design = design_gait(req, progress=say, cache=not args.no_cache)
+    if design.gait is not None and design.figures.get("max_abs_eigenvalue") is None and design.status != 2:
+        say("gait design: the closed loop's step-to-step map at its fixed point (library loop, "
+            f"h = {args.step:g} s) ...")
+        try:
+            design.figures.update(closed_loop_figures(design, args.step))
+            design.figures["closed_loop_step_size"] = args.step
+        except (RuntimeError, ArithmeticError, ValueError) as exc:
+            design.figures["max_abs_eigenvalue"] = None
+            design.figures["closed_loop_error"] = str(exc)
+            say(f"gait design: the closed loop does not walk the gait: {exc}")
+        store_design(design)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = design.summary()
+    _atomic_write(out / "design.json", json.dumps(summary, indent=1) + "\n")
+    if design.gait is not None and design.status != 2:
+        _atomic_write(out / "gait.toml", system_toml(design, args.step))
+    f = design.figures
+    print(design.message)
+    if f:
+        lam = f.get("max_abs_eigenvalue")
+        print(f"  speed {f['speed']:.4g} m/s, step {f['step_length']:.4g} m in {f['step_period']:.4g} s, cost of "
+              f"transport {f['cost_of_transport']:.4g}, peak torque {f['peak_torque']:.4g} N m, friction ratio <= "
+              f"{f['max_friction_ratio']:.3g}")
+        print(f"  step map: max |lambda| = {'n/a' if lam is None else format(lam, '.3g')} (the zero dynamics' "
+              f"delta^2 = {f['zero_dynamics_eigenvalue']:.3g}), hybrid invariance error "
+              f"{f['hybrid_invariance_error']['angle']:.2g} rad, {f['hybrid_invariance_error']['rate']:.2g} rad/s")
+    print(f"wrote: {out / 'design.json'}" + (f", {out / 'gait.toml'}" if design.gait is not None and design.status != 2 else ""))
+    if design.status == 0 and f.get("max_abs_eigenvalue") is None:
+        return EXIT_LIMITS
+    return EXIT_OK if design.status == 0 else EXIT_LIMITS
