@@ -58,7 +58,7 @@ from plant_fmu.walking import Biped, relabel
 
 from .bezier import BezierConstraint, bernstein, bernstein_grid, elevate
 
-__all__ = ["GAIT_DEGREE", "Gait", "GaitError", "GaitProfile", "gait_profile", "chebyshev_grid",
+__all__ = ["GAIT_DEGREE", "Gait", "GaitError", "GaitProfile", "gait_profile", "chebyshev_grid", "chebyshev_coefficients",
            "hybrid_invariance_error", "symmetric_posture", "ground_pivot_angle"]
 
 #: degree of the Bezier polynomials of a gait in the controller FMU's parameters (8 coefficients each)
@@ -118,7 +118,8 @@ class Gait:
             raise GaitError(f"phi must give a constraint for exactly the joints {expected} (every actuated "
                             f"joint but the GA joint {self.ga_joint} of an {n}-link), got {sorted(phi)}")
         if qga[0] == qga[-1]:
-            raise GaitError(f"the GA joint must move: its first and last coefficients are both {qga[0]!r} rad")
+            raise GaitError(f"qga: the GA joint must move, but its first and last coefficients are both "
+                            f"{float(qga[0])!r} rad")
         object.__setattr__(self, "q1", tuple(q1.tolist()))
         object.__setattr__(self, "qga", tuple(qga.tolist()))
         object.__setattr__(self, "phi", dict(sorted(phi.items())))
@@ -258,19 +259,32 @@ def chebyshev_grid(K: int):
     cumulative integral from 0 (``Q @ f`` = ``int_0^s f``) and of the derivative (``D @ f`` = ``f'``) of the
     interpolating polynomial (read-only arrays)."""
     x = -np.cos(np.pi * np.arange(K) / (K - 1))
-    Q = np.zeros((K, K))
-    D = np.zeros((K, K))
-    for i in range(K):
-        e = np.zeros(K)
-        e[i] = 1.0
-        c = _C.chebfit(x, e, K - 1)
-        Q[:, i] = 0.5 * _C.chebval(x, _C.chebint(c, lbnd=-1.0))
-        D[:, i] = 2.0 * _C.chebval(x, _C.chebder(c))
+    C = chebyshev_coefficients(K)                   # values at x -> Chebyshev coefficients
+    eye = np.eye(K)
+    Q = 0.5 * (_C.chebvander(x, K) @ _C.chebint(eye, lbnd=-1.0)) @ C
+    D = 2.0 * (_C.chebvander(x, K - 2) @ _C.chebder(eye)) @ C
     s = 0.5 * (x + 1.0)
     s[0], s[-1] = 0.0, 1.0
     for a in (s, Q, D):
         a.setflags(write=False)
     return s, Q, D
+
+
+@lru_cache(maxsize=16)
+def chebyshev_coefficients(K: int) -> np.ndarray:
+    """The (K, K) matrix that takes values at the K Chebyshev-Lobatto points of [-1, 1] (increasing) to the
+    coefficients of their interpolating Chebyshev series (the discrete cosine transform of type I)."""
+    j = np.arange(K)
+    theta = np.pi * j / (K - 1)
+    # T_k(x_j) with x_j = -cos(theta_j) = cos(pi - theta_j)
+    T = np.cos(np.outer(j, np.pi - theta))          # T[k, j]
+    w = np.ones(K)
+    w[0] = w[-1] = 0.5
+    C = (2.0 / (K - 1)) * T * w[None, :]
+    C[0] *= 0.5
+    C[-1] *= 0.5
+    C.setflags(write=False)
+    return C
 
 
 # ---------------------------------------------------------------------------------- the profile

@@ -24,9 +24,9 @@ EXIT_OK, EXIT_LIMITS, EXIT_BAD_INPUT = 0, 1, 2
 #: the speed [m/s] ``--speed`` defaults to (a natural walking pace of the default walker for N links)
 DEFAULT_SPEEDS = {2: 0.6, 4: 0.8, 6: 0.8}
 
-#: the start perturbation of a designed walk: this fraction of the gait's stance-pivot rate added (2 % slower; the
+#: the start perturbation of a designed walk: this fraction of the gait's stance-pivot rate added (3 % slower; the
 #: run then shows the step-to-step map's contraction)
-START_PERTURBATION = -0.02
+START_PERTURBATION = -0.03
 
 _PLANT_VECTORS = ("m", "l", "lc", "J")
 _PLANT_SCALARS = ("g", "m_hip")
@@ -93,7 +93,7 @@ def system_toml(design, step_size: float = 1e-3) -> str:
     for k, v in sysd["plant"].items():
         lines.append(f'"{k}" = {_toml_value(v)}' if "[" in k else f"{k} = {_toml_value(v)}")
     lines += ["", "[initialization]", 'reference = "controller"', 'plant = "plant"', "",
-              "[initialization.perturbation]   # the walk starts off its gait: 2 % slower than the gait"]
+              "[initialization.perturbation]   # the walk starts off its gait: 3 % slower than the gait"]
     for k, v in sysd["perturbation"].items():
         lines.append(f'"{k}" = {_toml_value(v)}')
     hip = n // 2

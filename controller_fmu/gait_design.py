@@ -31,6 +31,7 @@ import os
 import tempfile
 import time
 import warnings
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Dict, Optional
@@ -50,6 +51,8 @@ __all__ = ["GaitRequest", "GaitDesign", "GaitDesignError", "design_gait", "store
 DESIGN_VERSION = 1
 #: largest |slope| [rad] a gait is designed for
 SLOPE_LIMIT = 0.2
+#: the design keeps the swing foot this much [m] above the requested clearance (room for the speed control)
+CLEARANCE_MARGIN = 2.5e-3
 
 
 class GaitDesignError(ValueError):
@@ -89,6 +92,10 @@ class GaitRequest:
         Fraction of ``tau_max`` left for the feedback (default 0.1: the gait's torques stay within 0.9 tau_max).
     knee_margin : float
         Least distance [m] of a knee in front of its leg's hip-foot line (default 5 mm).
+    torque_jump : float or None
+        Largest change [N m] of a motor's torque across the heel strike (the relabeled end against the start;
+        default 10): a sampled controller holds the end's torque for up to one communication step after the
+        strike, and an actuator cannot jump; None: no limit.
     degree : int
         Degree of the Bezier polynomials (default 6; the FMU stores them at degree 7, exactly).
     """
@@ -105,7 +112,8 @@ class GaitRequest:
     knee_margin: float = 0.005
     degree: int = 6
     output: str = "qga"
-    samples: int = 41
+    torque_jump: Optional[float] = 10.0
+    samples: int = 51
     check_samples: int = 161
     max_iterations: int = 400
 
@@ -139,8 +147,8 @@ class GaitRequest:
                                    ("torque_margin", 0.0, 0.5, ""), ("knee_margin", 0.0, 0.1, "m")):
             v = getattr(self, name)
             if not _num(v) or not lo <= float(v) <= hi:
-                raise GaitDesignError(f"{name} = {v!r} {unit} is out of range: it must be a number in "
-                                      f"[{lo:g}, {hi:g}]")
+                raise GaitDesignError(f"{name} = {v!r}{' ' + unit if unit else ''} is out of range: it must be a "
+                                      f"number in [{lo:g}, {hi:g}]")
             object.__setattr__(self, name, float(v))
         lo, hi = speed_range(biped.leg_length)
         if not _num(self.speed) or not lo <= float(self.speed) <= hi:
@@ -148,6 +156,10 @@ class GaitRequest:
                 f"speed = {self.speed!r} m/s is out of range for legs of {biped.leg_length:g} m: walking "
                 f"speeds are {lo:.2f}-{hi:.2f} m/s (Froude number v^2/(g L) from 0.01 to 0.25)")
         object.__setattr__(self, "speed", float(self.speed))
+        if self.torque_jump is not None:
+            if not _num(self.torque_jump) or not 0.0 < float(self.torque_jump) <= 1e4:
+                raise GaitDesignError(f"torque_jump = {self.torque_jump!r} N m must be a number in (0, 1e4] or None")
+            object.__setattr__(self, "torque_jump", float(self.torque_jump))
         if self.output not in ("qga", "xi3"):
             raise GaitDesignError(f"output = {self.output!r} must be 'qga' (the GA joint's path) or 'xi3' "
                                   f"(the paper's linearization)")
@@ -161,9 +173,33 @@ class GaitRequest:
         p = self.plant
         return Biped(p["m"], p["l"], p["lc"], p["J"], p["g"], m_hip=p["m_hip"], slope=self.slope, mu=self.mu)
 
-    def key(self) -> str:
-        body = json.dumps({"version": DESIGN_VERSION, "request": asdict(self)}, sort_keys=True)
-        return hashlib.sha256(body.encode()).hexdigest()[:24]
+    def key(self, code: bool = True) -> str:
+        """The cache key: the request and (``code=True``) the designer's sources, so that a changed designer
+        designs anew; the shipped gaits are matched by the request alone (``code=False``; their test checks
+        them against the current code)."""
+        body = {"version": DESIGN_VERSION, "request": asdict(self)}
+        if code:
+            body["code"] = _designer_code()
+        return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def _designer_code() -> str:
+    """SHA-256 (16 hex digits) of the sources that a design depends on."""
+    global _CODE
+    if _CODE is None:
+        h = hashlib.sha256()
+        here = Path(__file__).parent
+        for name in ("bezier.py", "gait.py", "gait_design.py", "gait_law.py", "gait_cli.py", "torque_map.py",
+                     "walk.py", "runtime.py", "../plant_fmu/walking.py", "../plant_fmu/mechanics.py"):
+            try:
+                h.update((here / name).read_bytes())
+            except OSError:
+                pass
+        _CODE = h.hexdigest()[:16]
+    return _CODE
+
+
+_CODE = None
 
 
 def _num(v) -> bool:
@@ -194,7 +230,7 @@ class _Problem:
         self.eps = 0.002 * self.W * self.L       # smoothing of |power| [W] (0.24 W for the knee walker)
         M = self.M
         self.nx = 1 + len(self.joints) + 1 + 2 * (M - 2) + len(self.joints) * (M - 2) + 1
-        self._x = None
+        self._memo = OrderedDict()
         self.evaluations = 0
 
     # ---- the design vector
@@ -253,15 +289,21 @@ class _Problem:
         return 0.5 * (self.zscale * x[-1]) ** 2
 
     def evaluate(self, x):
-        if self._x is not None and np.array_equal(x, self._x):
-            return self._r
+        """``(gait, profile)`` of the design vector (remembered for the last few vectors: SLSQP asks for the
+        objective, the inequalities and the equalities at the same points of its finite differences)."""
+        key = np.asarray(x, dtype=float).tobytes()
+        hit = self._memo.get(key)
+        if hit is not None:
+            self._memo.move_to_end(key)
+            return hit
         self.evaluations += 1
         with np.errstate(all="ignore"):
             gait = self.decode(x)
             pr = gait_profile(gait, self.biped, zeta_plus=self.zeta(x), samples=self.K, impact=self._impact)
-        self._x = np.array(x, dtype=float)
-        self._r = (gait, pr)
-        return self._r
+        self._memo[key] = (gait, pr)
+        while len(self._memo) > 4 * self.nx + 8:
+            self._memo.popitem(last=False)
+        return gait, pr
 
     def bounds(self):
         M, nj = self.M, len(self.joints)
@@ -286,7 +328,7 @@ class _Problem:
         d = pr.delta
         out["impact keeps momentum"] = np.array([0.98 - d, d - 0.2])
         out["step gains momentum"] = np.array([pr.gain / self.mscale * 10.0])
-        out["momentum margin"] = (pr.zeta - 0.25 * pr.zeta_plus) / pr.zeta_plus
+        out["momentum margin"] = (pr.zeta - 0.26 * pr.zeta_plus) / pr.zeta_plus     # 0.25 with room for the grid
         out["phase monotone"] = -pr.m / self.mscale - 0.02
         tf = pr.t / pr.period
         # the clearance from 19 % to 81 % of the step (the 20-80 % of the request with room for the grid), and a
@@ -295,13 +337,22 @@ class _Problem:
                           0.25 * np.clip(tf / 0.12, 0.0, 1.0) * np.clip((1.0 - tf) / 0.12, 0.0, 1.0))
         if self.n >= 4:
             cl = max(req.clearance, 1e-3)
-            # 0.5 mm above the request: a walk through the FMUs reproduces the design to about 0.1 mm
-            out["clearance"] = (pr.foot_height[1:-1] - (req.clearance + 5e-4) * ramp[1:-1]) / cl
+            # 2.5 mm above the request: a walk through the FMUs reproduces the design to about 0.1 mm, and its speed
+            # control (the bump on the path) lowers the swing foot by up to 2 mm while it corrects a 4 % error
+            out["clearance"] = (pr.foot_height[1:-1] - (req.clearance + CLEARANCE_MARGIN) * ramp[1:-1]) / cl
             out["knee"] = (pr.knee_offset - req.knee_margin).ravel() / 0.05
         out["lift-off"] = np.array([pr.foot_velocity[0] / 0.1])
         out["torque"] = (self.tau_lim - np.abs(pr.tau)).ravel() / req.tau_max
+        if req.torque_jump is not None:
+            # the motors' torques just before and just after the heel strike (the relabeled end against the start):
+            # a sampled controller applies the end's torque for up to one communication step after the strike
+            end = pr.tau[-1]
+            jump = pr.tau[0] + end[::-1]                 # tau'_j = -tau_{n+2-j}: start - relabeled end
+            out["torque jump"] = (req.torque_jump - np.abs(jump)) / req.tau_max
         out["normal force"] = (pr.grf_normal - req.normal_min * self.W) / self.W
-        out["friction"] = (req.mu * pr.grf_normal - np.abs(pr.grf_tangential)) / self.W
+        # 2 % inside the cone on the grid: the check on the fine grid then holds (the sharpest force changes,
+        # right after the heel strike, fall between the points of a coarse grid)
+        out["friction"] = (0.98 * req.mu * pr.grf_normal - np.abs(pr.grf_tangential)) / self.W
         sc = abs(pr.impulse_normal) + abs(pr.impulse_tangential) + 1e-9
         out["impact impulse"] = np.array([pr.impulse_normal / sc,
                                           (req.mu * pr.impulse_normal - abs(pr.impulse_tangential)) / sc])
@@ -329,31 +380,46 @@ class _Problem:
         return np.where(np.isfinite(v), v, 1e3)
 
     # ---- starts
-    def starts(self):
-        """Initial guesses: a few hip openings and knee bends (the knees bent the human way, the swing
-        knee flexing at mid-step), the curves linear between the ends."""
-        n, k, M = self.n, self.k, self.M
+    def starts(self, count: int = 3):
+        """Initial guesses, the ``count`` least infeasible of a small family: hip openings, knee bends (the
+        human way, the swing knees flexing at mid-step), the GA joint arriving at its end angle or overshooting
+        it (swing-leg retraction), the curves linear between the ends and the constraints flat at the step's
+        end (still knees at the heel strike: the post-impact rates, hence the start slopes, stay moderate)."""
+        k, M = self.k, self.M
         L = self.L
         base_a = min(0.45, max(0.15, 0.28 * self.req.speed / math.sqrt(9.81 * L) / 0.32))
-        out = []
-        for a, bend, flex in ((base_a, 0.1, 0.5), (base_a * 0.85, 0.05, 0.35), (base_a * 1.15, 0.15, 0.6)):
-            joints = {}
-            for j in self.joints:
-                joints[j] = bend / max(1, k - 1) if j <= k else -2.0 * bend / max(1, k - 1)
-            x = [a] + [joints[j] for j in self.joints] + [0.0]
-            gam = np.arange(M + 1) / M
-            x += list(gam[2:M])
-            q0, qT = symmetric_posture(self.biped, a, joints)
-            bet = q0[0] + (qT[0] - q0[0]) * gam
-            x += list(bet[2:M])
-            for j in self.joints:
-                lin = q0[j - 1] + (qT[j - 1] - q0[j - 1]) * gam
-                if j > self.ga:
-                    lin = lin - flex / max(1, k - 1) * np.sin(np.pi * gam)
-                x += list(lin[2:M])
-            x.append(0.4)
-            out.append(np.array(x, dtype=float))
-        return out
+        nj = len(self.joints)
+        i_gam = 1 + nj + 1
+        cands = []
+        for a_fac in (1.0, 1.3, 0.85):
+            for bend, flex in ((0.1, 0.5), (0.05, 0.35), (0.15, 0.6)):
+                for gm1 in (0.6, 1.2):
+                    a = base_a * a_fac
+                    joints = {}
+                    for j in self.joints:
+                        joints[j] = bend / max(1, k - 1) if j <= k else -2.0 * bend / max(1, k - 1)
+                    x = [a] + [joints[j] for j in self.joints] + [0.0]
+                    gam = np.arange(M + 1) / M
+                    x += list(gam[2:M])
+                    q0, qT = symmetric_posture(self.biped, a, joints)
+                    bet = q0[0] + (qT[0] - q0[0]) * gam
+                    x += list(bet[2:M])
+                    for j in self.joints:
+                        lin = q0[j - 1] + (qT[j - 1] - q0[j - 1]) * gam
+                        if j > self.ga:
+                            lin = lin - flex / max(1, k - 1) * np.sin(np.pi * gam)
+                        lin[M - 1] = lin[M]
+                        x += list(lin[2:M])
+                    x.append(0.4)
+                    x = np.array(x, dtype=float)
+                    x[i_gam + M - 3] = gm1
+                    try:
+                        viol = -min(0.0, float(np.min(self.inequalities(x))))
+                    except (ArithmeticError, ValueError, np.linalg.LinAlgError):
+                        continue
+                    cands.append((viol if math.isfinite(viol) else math.inf, len(cands), x))
+        cands.sort(key=lambda c: (c[0], c[1]))
+        return [c[2] for c in cands[:count]]
 
 
 # ---------------------------------------------------------------------------------- the result
@@ -440,6 +506,7 @@ def _figures(prob: _Problem, gait: Gait, fine) -> dict:
         "hybrid_invariance_error": {"angle": hi["angle"], "rate": hi["rate"] * float(abs(sd[-1]))},
         "start_posture": fine.q[0].tolist(), "start_rates": fine.qd[0].tolist(),
         "slope": req.slope,
+        "torque_jump": float(np.max(np.abs(fine.tau[0] + fine.tau[-1][::-1]))),
     }
 
 
@@ -471,6 +538,10 @@ def _violations(prob: _Problem, gait: Gait, fine) -> dict:
     if fine.margin < 0.25 - 1e-4:
         out["momentum margin"] = (f"the slowest point keeps {math.sqrt(max(fine.margin, 0)):.2f} of the "
                                   f"post-impact momentum < 0.5")
+    if req.torque_jump is not None:
+        jump = float(np.max(np.abs(fine.tau[0] + fine.tau[-1][::-1])))
+        if jump > req.torque_jump + 1e-3:
+            out["torque jump"] = f"the motors' torques change by {jump:.1f} N m across the heel strike > {req.torque_jump:g} N m"
     if abs(fine.speed - req.speed) > 0.02 * req.speed:
         out["speed"] = f"speed {fine.speed:.3f} m/s against {req.speed:g} m/s"
     return out
@@ -516,7 +587,7 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
         from .gait_library import library_gaits
         for name, d in library_gaits().items():
             try:
-                if GaitRequest(**d["request"]).key() == key:
+                if GaitRequest(**d["request"]).key(code=False) == req.key(code=False):
                     say(f"gait design: the shipped gait {name!r} (controller_fmu/gaits/{name}.json)")
                     return GaitDesign.from_summary(d, cached=True)
             except (GaitDesignError, KeyError, TypeError):

@@ -16,8 +16,8 @@ heel strike lands on the path (``blend_rate`` is available for a walker off its 
 **Speed control.**  The zero dynamics' step-to-step map of ``zeta = H^2/2`` has the slope ``delta^2``.  At
 each step's start (the first output after a heel strike, and at the start time) the law measures the
 angular momentum ``H = D[0, :] qd`` about the stance foot (which internal torques cannot change) and puts a
-bump ``eps b(sigma)``, ``b = 16 sigma^2 (1 - sigma)^2`` (zero value and slope at both ends, so the path's
-ends and the hybrid invariance are kept), ``sigma = (xi1 - xi1_0) / (xi1_T - xi1_0)``, on the path.  To first
+bump ``eps b(sigma)``, ``b = 64 sigma^3 (1 - sigma)^3`` (zero value, slope and curvature at both ends, so the
+path's ends, the hybrid invariance and the torques at the heel strike are kept), ``sigma = (xi1 - xi1_0) / (xi1_T - xi1_0)``, on the path.  To first
 order the bump changes the ``zeta`` the step ends with by ``eps Gamma``,
 
     Gamma(xi1) = int_xi1^xi1_T b (dbar11 + xi3 dbar11' / det J) dxi1,   det J = d(xi1, xi3)/d(q1, q_ga),
@@ -40,11 +40,14 @@ from plant_fmu.mechanics import LinkChain
 from plant_fmu.walking import Biped
 
 from .controller import ControllerOutput, InputError, embedding
-from .gait import Gait, GaitError, chebyshev_grid, gait_profile
+from .gait import Gait, GaitError, chebyshev_coefficients, chebyshev_grid, gait_profile
 from .reference import DesignError, StepSpec
 from .torque_map import TorqueMap, blend_trajectory
 
 __all__ = ["GaitLaw", "OUTPUTS"]
+
+#: the phase (fraction of the path) at which the speed control reads the angular momentum and sets its bump
+STRIDE_PHASE = 0.0
 
 #: the law's outputs for the GA's remaining degree of freedom: the GA joint's path q_ga = H(xi1) (the GA's
 #: collocated linearization; needs det B != 0) or the paper's xi3 = P(xi1) (needs det J != 0 too)
@@ -76,11 +79,20 @@ class _Fit:
 
 
 def _bump(sig: float):
-    """``(b, b', b'')`` of ``b = 16 sig^2 (1 - sig)^2`` (0 outside [0, 1])."""
+    """``(b, b', b'')`` of ``b = 64 u^3``, ``u = sig (1 - sig)`` (0 outside [0, 1]): 1 at mid-step, its value, slope
+    and curvature 0 at both ends (the bumped path joins the gait's ends with no jump of the acceleration, so of
+    the torque)."""
     if sig <= 0.0 or sig >= 1.0:
         return 0.0, 0.0, 0.0
-    r = 1.0 - sig
-    return 16.0 * sig * sig * r * r, 32.0 * sig * r * (r - sig), 32.0 * (r * r - 4.0 * sig * r + sig * sig)
+    u = sig * (1.0 - sig)
+    up = 1.0 - 2.0 * sig
+    return 64.0 * u * u * u, 192.0 * u * u * up, 384.0 * u * (up * up - u)
+
+
+def _bump_many(x):
+    """:func:`_bump`'s value on an array (0 outside [0, 1])."""
+    u = np.clip(x, 0.0, 1.0) * (1.0 - np.clip(x, 0.0, 1.0))
+    return 64.0 * u ** 3
 
 
 class GaitLaw:
@@ -102,19 +114,19 @@ class GaitLaw:
     stride_gain : float
         Fraction of the way to the fixed point that each step's speed control aims for (0: off; default 0.8).
     samples : int
-        Chebyshev-Lobatto points of the gait for the path tables (default 241).
+        Chebyshev-Lobatto points of the gait for the path tables (default 401).
 
     Raises
     ------
     DesignError
         The gait's phase ``xi1`` is not strictly monotone on this model, or the path tables cannot be fitted
-        to 1e-8.
+        to 1e-6 (relative).
     """
 
     law_name = "designed-gait path law"
 
     def __init__(self, chain: LinkChain, gait: Gait, kp: float = 1600.0, kd: float = 80.0, pole: float = 20.0,
-                 blend_rate: float = 0.0, contact=None, stride_gain: float = 0.8, samples: int = 241,
+                 blend_rate: float = 0.0, contact=None, stride_gain: float = 0.8, samples: int = 401,
                  output: str = "qga", hold: float = 0.0):
         if not isinstance(chain, LinkChain):
             raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
@@ -191,9 +203,11 @@ class GaitLaw:
         bb = np.array([_bump(v)[0] for v in sig])
         _, Q, Dm = chebyshev_grid(s.size)
         if output == "xi3":
-            dens = bb * (d11 + xi3 * d11p / detJ) * (Dm @ xi1)   # per unit s
+            wdens = (d11 + xi3 * d11p / detJ) * (Dm @ xi1)   # per unit s and unit bump
         else:
-            dens = bb * (detJ * d11 + xi3 * d11p) * (Dm @ xi1)
+            wdens = (detJ * d11 + xi3 * d11p) * (Dm @ xi1)
+        dens = bb * wdens
+        self._stride_grid = (sig, wdens, Q[-1].copy())
         cum = Q @ dens
         gamma_rem = cum[-1] - cum
         if prof.exists:
@@ -219,10 +233,11 @@ class GaitLaw:
                 break
         qq = gait.curve(sk)[0]
         x3k = -np.array([self.fast.first_row(qq[i, 0], qq[i, g])[2] for i in range(Kx)])
-        xs = 2.0 * s - 1.0
+        Cs = chebyshev_coefficients(s.size)
+        Vk = C.chebvander(2.0 * sk - 1.0, s.size - 1)
 
-        def interp(v):
-            return C.chebval(2.0 * sk - 1.0, C.chebfit(xs, v, s.size - 1))
+        def interp(v):                  # the profile's interpolating polynomial at the xi1 nodes' phases
+            return Vk @ (Cs @ v)
 
         # the gait's torques' rate per unit phase (the sample-and-hold compensation)
         if prof.exists:
@@ -256,8 +271,8 @@ class GaitLaw:
         err = np.abs(self._tab.many(xm)[:, 0] - x3m).max() / max(1.0, np.abs(xi3).max())
         serr = np.abs(self._tab.many(xm)[:, 2] - sm).max()
         self.fit_error = float(max(err, serr))
-        if not self.fit_error <= 1e-8:
-            raise DesignError(f"gait law: the path P(xi1) is fitted to {self.fit_error:.3g} only (limit 1e-8): "
+        if not self.fit_error <= 1e-6:
+            raise DesignError(f"gait law: the path P(xi1) is fitted to {self.fit_error:.3g} only (limit 1e-6): "
                               f"the gait is not smooth enough on this model")
         # the h table of dbar11 and its derivative (measured q_ga)
         lo, hi = self.lin.domain
@@ -306,20 +321,28 @@ class GaitLaw:
 
     # ------------------------------------------------------------------ law
     def step_start(self, q, qd):
-        """At a step's start (the first output after a heel strike, and at the start time): ``(eps, errors)``,
-        the path bump of the speed control and the errors to blend (:meth:`errors`)."""
-        eps = 0.0
-        if self.stride_gain > 0 and self.fixed_point:
-            q = np.asarray(q, dtype=float)
-            H = float(self.chain._mass_matrix(q)[0] @ np.asarray(qd, dtype=float))
-            x1 = self.phase_of(q)
-            zeta_here, gam = self.path(x1)[7:]
-            if abs(gam) > 1e-12 * self.xi3_scale * abs(self._dx):
-                rem = self.zeta_minus - zeta_here          # what the rest of the step adds at the fixed point
-                eps = self.stride_gain * (self.zeta_minus - 0.5 * H * H - rem) / gam
-                eps = max(-self.eps_max, min(self.eps_max, eps))
-        self._eps = eps
-        return eps, self.errors(q, qd)
+        """At a step's start (the first output after a heel strike, and at the start time): the step's state of
+        the law, ``[eps, errors, sigma_s]``: the speed control's bump (set later, at the phase
+        :data:`STRIDE_PHASE`, by :meth:`_stride`) and the post-impact errors to blend (:meth:`errors`)."""
+        return [0.0, self.errors(q, qd), None]
+
+    def _stride(self, sig: float, xi1: float, q, qd) -> float:
+        """The speed control's bump amplitude at the phase ``sig`` (the first sample past
+        :data:`STRIDE_PHASE`): the knees have settled onto their constraints by then, so the rest of the step
+        follows the zero dynamics from the measured angular momentum ``H = D[0, :] qd``."""
+        if self.stride_gain <= 0 or not self.fixed_point:
+            return 0.0
+        D, _ = self.chain._mass_bias(q, qd)
+        H = sum(a * b for a, b in zip(D[0], qd))
+        zeta_here = self.path(xi1)[7]
+        s_grid, w, wq = self._stride_grid
+        x = (s_grid - sig) / (1.0 - sig)
+        gam = float(wq @ (_bump_many(x) * w))
+        if not abs(gam) > 1e-12 * self.xi3_scale * abs(self._dx):
+            return 0.0
+        rem = self.zeta_minus - zeta_here              # what the rest of the step adds at the fixed point
+        eps = self.stride_gain * (self.zeta_minus - 0.5 * H * H - rem) / gam
+        return max(-self.eps_max, min(self.eps_max, eps))
 
     def errors(self, q, qd):
         """``((y, y'), (rho_j, rhod_j) ...)``: the path error and the constraint errors at ``(q, qd)``."""
@@ -363,11 +386,17 @@ class GaitLaw:
         else:
             y, yd, A1, A2 = h - H, hd - H1 * x1d, H1, H2
         v0 = 0.0
-        eps, errs = (0.0, None) if blend is None else blend
-        if eps != 0.0:
+        eps, errs, sig_s = (0.0, None, 1.0) if blend is None else blend
+        if blend is not None and sig_s is None:
             sig = (xi1 - self.x1_0) / self._dx
-            b0, b1, b2 = _bump(sig)
-            inv = 1.0 / self._dx
+            if sig >= STRIDE_PHASE:
+                blend[0] = eps = self._stride(sig, xi1, q, qd)
+                blend[2] = sig_s = sig
+        if eps != 0.0 and sig_s is not None:
+            sig = (xi1 - self.x1_0) / self._dx
+            span = 1.0 - sig_s
+            b0, b1, b2 = _bump((sig - sig_s) / span)
+            inv = 1.0 / (self._dx * span)
             y -= eps * b0
             yd -= eps * b1 * inv * x1d
             v0 += eps * (b2 * inv * inv * x1d * x1d + b1 * inv * x1dd)

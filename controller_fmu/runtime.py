@@ -704,7 +704,13 @@ class ControllerCore:
         if "blend" in state:
             pend, bl = state["blend"]
             core._blend_pending = bool(pend)
-            core._blend = None if bl is None else (float(bl[0]), [tuple(float(v) for v in e) for e in bl[1]])
+            if bl is None:
+                core._blend = None
+            elif len(bl) > 2:        # the designed-gait law's step state [eps, errors, sigma_s] (mutable)
+                core._blend = [float(bl[0]), [tuple(float(v) for v in e) for e in bl[1]],
+                               None if bl[2] is None else float(bl[2])]
+            else:
+                core._blend = (float(bl[0]), [tuple(float(v) for v in e) for e in bl[1]])
         if core._held is not None:
             core._limit(core._held)
         return core

@@ -239,7 +239,7 @@ def walking_scenario() -> Scenario:
 
 def walking_parameters() -> dict:
     """The controller FMU parameters of the walking design that differ from the FMU's defaults
-    (``law = 2``, the step, the constraints); ``orchestrator/walking_system.toml`` holds the same
+    (``law = 2``, the step, the constraints); ``examples/hand_tuned_walk.toml`` holds the same
     numbers (tested)."""
     st = WALKING_STEP
     p = {"law": 2, "T": st.T, "q1_start": st.q1_0, "q1_end": st.q1_T, "qga_start": st.qga_0,

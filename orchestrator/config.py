@@ -41,7 +41,7 @@ __all__ = [
     "SystemConfig",
     "NameMap",
     "load_config",
-    "default_config", "walking_config",
+    "default_config",
     "builtin_config",
     "expand_endpoint",
     "ORDERINGS",
@@ -493,13 +493,6 @@ def default_config() -> SystemConfig:
     """The embedded default: the 4-link default scenario (``orchestrator/default_system.toml``)."""
     text = resources.files("orchestrator").joinpath("default_system.toml").read_text(encoding="utf-8")
     return config_from_mapping(tomllib.loads(text), base_dir=Path.cwd(), source="<embedded default system>")
-
-
-def walking_config() -> SystemConfig:
-    """The embedded walking system of ``ga-walker walk`` (``orchestrator/walking_system.toml``): the 4-link
-    knee walker's walking design, the plant in walking mode."""
-    text = resources.files("orchestrator").joinpath("walking_system.toml").read_text(encoding="utf-8")
-    return config_from_mapping(tomllib.loads(text), base_dir=Path.cwd(), source="<embedded walking system>")
 
 
 def builtin_config(links: int = 4, stop_time: float = 0.5, step_size: float = 1e-3) -> SystemConfig:

@@ -398,8 +398,7 @@ def walking_steps(result) -> dict:
     if exact:
         zq = np.array([np.asarray(v[f"q_plus[{i}]"], dtype=float) for i in range(1, n + 1)]).T
         zv = np.array([np.asarray(v[f"qd_plus[{i}]"], dtype=float) for i in range(1, n + 1)]).T
-        # the start (q_plus holds it before the first heel strike) and every post-impact state
-        z = np.hstack([zq, zv])[np.concatenate([[0], jumps])]
+        z = np.hstack([zq, zv])[jumps]          # every post-impact state (exact)
     else:
         z = np.hstack([q[jumps], qd[jumps]]) if len(jumps) else np.zeros((0, 2 * n))
     out["post_impact_source"] = "the plant's q_plus, qd_plus (exact)" if exact else "the sampled state after each heel strike"
@@ -426,23 +425,26 @@ def _knee_offsets(X, Y, n):
     return np.array(cols).T if cols else np.zeros((K, 0))
 
 
-def step_map_estimate(z, floor_factor: float = 10.0) -> dict:
+def step_map_estimate(z, floor_factor: float = 5.0, depth: float = 5e-3) -> dict:
     """The dominant eigenvalue of the step-to-step map from a run's post-impact states ``z`` (K, 2n).
 
-    The differences ``d_k = z_{k+1} - z_k`` of successive post-impact states remove the unknown fixed point;
-    near it ``d_{k+1} = lambda d_k`` along the dominant direction.  The scatter floor is the median ``|d_k|``
-    of the last third of the run (where a contracting walk has settled); only pairs with ``|d_k|`` at least
-    ``floor_factor`` times the floor are used, and ``lambda`` is their least-squares ratio
-    ``sum d_{k+1} . d_k / sum |d_k|^2``.  With fewer than two such pairs the estimate is None and the reason
-    says why (never a ratio of noise).
+    The differences ``d_k = z_{k+1} - z_k`` of successive post-impact states remove the unknown fixed point; near
+    it they shrink geometrically, ``|d_{k+1}| = |lambda| |d_k|``.  The scatter floor is the median ``|d_k|``
+    (max norm) over the last third of the run: a sampled loop scatters with the heel strike's phase on the
+    communication grid, and a walk that has settled shows only that.  ``|lambda|`` is the exponential of the
+    least-squares slope of ``log |d_k|`` over the first changes, as long as they shrink, stay above
+    ``floor_factor`` times the floor and above ``depth`` times the first change (below about 1e-3 of a
+    transient the heel strike's phase on the grid scatters the states as much as the map contracts them); at
+    least three are needed.  Its sign is the majority sign of ``d_{k+1} . d_k`` there.  Otherwise the estimate is
+    None and the reason says why (never a ratio of noise).
 
     Returns ``{"max_abs_eigenvalue", "max_abs_eigenvalue_reason", "eigenvalue_pairs", "scatter_floor"}``.
     """
     z = np.asarray(z, dtype=float)
     out = {"max_abs_eigenvalue": None, "max_abs_eigenvalue_reason": None, "eigenvalue_pairs": 0,
            "scatter_floor": None}
-    if z.ndim != 2 or len(z) < 5 or not np.isfinite(z).all():
-        out["max_abs_eigenvalue_reason"] = (f"too few post-impact states ({len(z)}; needs at least 5) to estimate "
+    if z.ndim != 2 or len(z) < 6 or not np.isfinite(z).all():
+        out["max_abs_eigenvalue_reason"] = (f"too few post-impact states ({len(z)}; needs at least 6) to estimate "
                                             f"the step-to-step map")
         return out
     d = np.diff(z, axis=0)
@@ -450,19 +452,24 @@ def step_map_estimate(z, floor_factor: float = 10.0) -> dict:
     tail = mag[-max(3, len(mag) // 3):]
     floor = float(np.median(tail))
     out["scatter_floor"] = floor
-    use = [k for k in range(len(d) - 1) if mag[k] >= floor_factor * max(floor, 1e-15)]
-    out["eigenvalue_pairs"] = len(use)
-    if len(use) < 2:
+    win = []
+    for k in range(len(mag)):
+        if mag[k] < floor_factor * max(floor, 1e-15) or mag[k] < depth * mag[0] or (win and mag[k] >= mag[win[-1]]):
+            break
+        win.append(k)
+    out["eigenvalue_pairs"] = max(0, len(win) - 1)
+    if len(win) < 3:
         out["max_abs_eigenvalue_reason"] = (
-            f"the post-impact changes are at most {mag.max():.2g} and the scatter floor {floor:.2g}: fewer than "
-            f"two steps change the state by {floor_factor:g} x the floor, too few to estimate the contraction "
-            f"(start the walk further from its gait, or walk more steps)")
+            f"the post-impact changes fall from {mag[0]:.2g} to the scatter ({floor_factor:g} x the floor "
+            f"{floor:.2g}, or {depth:g} x the first change) within {len(win)} steps: too few to estimate the "
+            f"contraction (start the walk further from its gait)")
         return out
-    num = sum(float(d[k + 1] @ d[k]) for k in use)
-    den = sum(float(d[k] @ d[k]) for k in use)
-    out["max_abs_eigenvalue"] = abs(num / den)
-    out["max_abs_eigenvalue_reason"] = (f"least-squares ratio of {len(use)} successive post-impact changes above "
-                                        f"{floor_factor:g} x the scatter floor {floor:.2g}")
+    slope = float(np.polyfit(np.arange(len(win), dtype=float), np.log(mag[win]), 1)[0])
+    sgn = sum(1 if float(d[k + 1] @ d[k]) >= 0 else -1 for k in win[:-1])
+    out["max_abs_eigenvalue"] = math.exp(slope)
+    out["eigenvalue_sign"] = 1 if sgn >= 0 else -1
+    out["max_abs_eigenvalue_reason"] = (f"geometric fit of the first {len(win)} post-impact changes, from "
+                                        f"{mag[win[0]]:.2g} to {mag[win[-1]]:.2g} (scatter floor {floor:.2g})")
     return out
 
 

@@ -31,7 +31,7 @@ def law():
 
 
 def test_the_embedded_walking_system_holds_the_librarys_numbers():
-    cfg = tomllib.loads((ROOT / "orchestrator" / "walking_system.toml").read_text())
+    cfg = tomllib.loads((ROOT / "examples" / "hand_tuned_walk.toml").read_text())
     got = cfg["components"]["controller"]["parameters"]
     want = walking_parameters()
     assert set(got) == set(want)
@@ -124,8 +124,9 @@ def test_five_steps_through_the_fmus_equal_the_librarys_loop(tmp_path):
     """ga-walker walk --steps 5 (both FMUs in fmpy, a separate process) against controller_fmu.walk from
     the same start: the same numbers through five heel strikes."""
     out = tmp_path / "w"
-    p = subprocess.run([sys.executable, "-m", "orchestrator", "walk", "--steps", "5", "--out", str(out),
-                        "--no-plots", "--quiet"], capture_output=True, text=True, timeout=900)
+    p = subprocess.run([sys.executable, "-m", "orchestrator", "walk", str(ROOT / "examples" / "hand_tuned_walk.toml"),
+                        "--steps", "5", "--out", str(out), "--no-plots", "--quiet"], capture_output=True, text=True,
+                       timeout=900)
     assert p.returncode == 0, p.stdout + p.stderr
     t, q, qd, steps = _read(out / "results.csv")
     assert steps[-1] == 5
