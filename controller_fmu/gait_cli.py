@@ -24,9 +24,13 @@ EXIT_OK, EXIT_LIMITS, EXIT_BAD_INPUT = 0, 1, 2
 #: the speed [m/s] ``--speed`` defaults to (a natural walking pace of the default walker for N links)
 DEFAULT_SPEEDS = {2: 0.6, 4: 0.8, 6: 0.8}
 
-#: the start perturbation of a designed walk: this fraction of the gait's stance-pivot rate added (3 % slower; the
+#: the start perturbation of a designed walk: this fraction of the gait's stance-pivot rate added (4 % slower; the
 #: run then shows the step-to-step map's contraction)
-START_PERTURBATION = -0.03
+START_PERTURBATION = -0.04
+
+#: the speed control's gain of a designed walk: the step map contracts by about 0.25-0.3 per step (0.8 gives
+#: 0.1-0.15, too fast for a run to show it above the sampling's scatter; docs/gait_design.md)
+STRIDE_GAIN = 0.6
 
 _PLANT_VECTORS = ("m", "l", "lc", "J")
 _PLANT_SCALARS = ("g", "m_hip")
@@ -43,7 +47,7 @@ def gait_system(design, step_size: float = 1e-3) -> dict:
     pl = req.plant
     chain = Biped.lump_hip_mass(LinkChain(pl["m"], pl["l"], pl["lc"], pl["J"], pl["g"]), pl["m_hip"])
     ctrl = {"law": 3, "T": float(design.figures["step_period"]), "sample_period": float(step_size),
-            "ga_joint": design.gait.ga_joint, "blend_rate": 0.0, "stride_gain": 0.8, "lqr_mu": 0.0}
+            "ga_joint": design.gait.ga_joint, "blend_rate": 0.0, "stride_gain": STRIDE_GAIN, "lqr_mu": 0.0}
     cp = chain.parameters()
     for name in _PLANT_VECTORS:
         for i, v in enumerate(cp[name], 1):
@@ -93,7 +97,7 @@ def system_toml(design, step_size: float = 1e-3) -> str:
     for k, v in sysd["plant"].items():
         lines.append(f'"{k}" = {_toml_value(v)}' if "[" in k else f"{k} = {_toml_value(v)}")
     lines += ["", "[initialization]", 'reference = "controller"', 'plant = "plant"', "",
-              "[initialization.perturbation]   # the walk starts off its gait: 3 % slower than the gait"]
+              "[initialization.perturbation]   # the walk starts off its gait: 4 % slower than the gait"]
     for k, v in sysd["perturbation"].items():
         lines.append(f'"{k}" = {_toml_value(v)}')
     hip = n // 2

@@ -288,15 +288,14 @@ class GaitLaw:
         out_range = float(np.ptp(xi3)) if output == "xi3" else float(np.ptp(q[:, g]))
         self.eps_max = 0.1 * out_range
         self.stride_sensitivity = float(gamma_rem[0])
-        self._phase = 0.0
-        self._eps = 0.0
         self.design_time = 0.0
 
     # ------------------------------------------------------------------ path
     def path(self, xi1: float):
-        """``(P, P', P'', H, H', H'', s*, zeta*, Gamma)`` at the phase ``xi1``: the path ``xi3 = P(xi1)`` and the
-        GA joint's ``q_ga = H(xi1)`` with their derivatives (continued by their Taylor polynomials outside the
-        ends), the gait's phase ``s``, the fixed point's ``zeta`` and the stride sensitivity from here on."""
+        """``(P, P', P'', H, H', H'', s*, zeta*, Gamma, s'*)`` at the phase ``xi1``: the path ``xi3 = P(xi1)`` and
+        the GA joint's ``q_ga = H(xi1)`` with their derivatives (continued by their Taylor polynomials outside the
+        ends), the gait's phase ``s``, the fixed point's ``zeta``, the stride sensitivity from here on and the fixed
+        point's phase rate."""
         v = self._tab(xi1)
         z = (xi1 - self._tab.mid) / self._tab.half
         zc = 1.0 if z > 1.0 else (-1.0 if z < -1.0 else z)
@@ -306,7 +305,7 @@ class GaitLaw:
             e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
             P, P1 = P + P1 * e + 0.5 * P2 * e * e, P1 + P2 * e
             H, H1 = H + H1 * e + 0.5 * H2 * e * e, H1 + H2 * e
-        return P, P1, P2, H, H1, H2, float(v[2]), float(v[3]), float(v[4])
+        return P, P1, P2, H, H1, H2, float(v[2]), float(v[3]), float(v[4]), float(v[5])
 
     def _hold_correction(self, xi1: float, x1d: float):
         """``(hold / 2) d tau_gait / dt`` at the phase: the sample-and-hold compensation of the gait's torques
@@ -351,7 +350,7 @@ class GaitLaw:
         q1d, hd = float(qd[0]), float(qd[g])
         p, dp, _, d11, d12, G1, (g0, g1), _ = self.fast.all_terms_list(q1, h)
         xi1 = q1 + self.lin.F(h)
-        P, P1, _, H, H1, _, _, _, _ = self.path(xi1)
+        P, P1, _, H, H1, _, _, _, _, _ = self.path(xi1)
         x1d = (d11 * q1d + d12 * hd) / d11
         if self.output == "xi3":
             y, yd = -G1 - P, -(g0 * q1d + g1 * hd) - P1 * x1d
@@ -375,8 +374,7 @@ class GaitLaw:
         xi2 = d11 * q1d + d12 * hd
         xi3 = -G1
         xi4 = -(g0 * q1d + g1 * hd)
-        P, P1, P2, H, H1, H2, s_, zeta_, _ = self.path(xi1)
-        self._phase = s_
+        P, P1, P2, H, H1, H2, s_, zeta_, _, sdot_ = self.path(xi1)
         dd11 = float(self._d11(h)[1])
         x1d = xi2 / d11
         x1dd = xi3 / d11 - xi2 * dd11 * hd / (d11 * d11)
@@ -420,12 +418,12 @@ class GaitLaw:
         e3, e4 = xi3 - P, xi4 - P1 * x1d
         e = np.array([0.0, xi2 - x2s, e3, e4])
         V = y * y + (yd / self.pole) ** 2
-        q_ref, qd_ref = self._reference_at(s_)
+        q_ref, qd_ref = self._reference_at(s_, sdot_)
         return ControllerOutput(np.array(tau), e, np.array([xi1, xi2, xi3, xi4]), V, q_ref, qd_ref, w, "step")
 
-    def _reference_at(self, s_: float):
+    def _reference_at(self, s_: float, sdot=None):
         qq, d1, _, _ = self.gait.curve([min(1.0, max(0.0, s_))])
-        return qq[0], d1[0] * self._tab_sdot(s_)
+        return qq[0], d1[0] * (self._tab_sdot(s_) if sdot is None else sdot)
 
     def _tab_sdot(self, s_: float) -> float:
         if not self.fixed_point:
@@ -453,8 +451,10 @@ class GaitLaw:
         return self._evaluate(t, out[0], out[1])
 
     def reference(self, t=None):
-        """``(q_ref, qd_ref)`` at the last phase (at the fixed point's pace; ``t`` is not used)."""
-        return self._reference_at(self._phase)
+        """``(q_ref, qd_ref)`` before any state was measured: the gait's start at the fixed point's pace (``t`` is
+        not used; the law's outputs give the reference at the measured phase).  The design holds no state of a
+        run: one design serves every instance that shares it."""
+        return self._reference_at(0.0)
 
     def report(self) -> dict:
         pr = self.profile

@@ -474,6 +474,7 @@ class ControllerCore:
         self._uses_blend = self.law in (LAW_PHASE, LAW_GAIT)
         # the designed-gait law sets its speed control at the start too (a start is a step's start)
         self._blend_pending = self.law == LAW_GAIT
+        self._fresh_start = True          # no doStep yet
         r = self.controller.reference(0.0)
         self.q = np.array(r[0] if q is None else q, dtype=float)
         self.qd = np.array(r[1] if qd is None else qd, dtype=float)
@@ -490,10 +491,14 @@ class ControllerCore:
 
     # ------------------------------------------------------------------ inputs and time
     def set_input(self, name: str, i: int, value: float) -> None:
-        """Set ``q[i]`` or ``qd[i]`` (1-based); invalidates the cached outputs."""
+        """Set ``q[i]`` or ``qd[i]`` (1-based); invalidates the cached outputs.  Before the first doStep of the
+        start step the designed-gait law's step state is taken again from the new inputs (a master may read the
+        outputs during initialization, before it sets the plant's start)."""
         arr = self.q if name == "q" else self.qd
         arr[i - 1] = value
         self._out = None
+        if self._fresh_start and self.law == LAW_GAIT:
+            self._blend, self._blend_pending = None, True
 
     def set_walk_inputs(self, steps=None, t_impact=None) -> None:
         """The plant's heel-strike count and the time of its last heel strike (the FMU inputs
@@ -626,6 +631,7 @@ class ControllerCore:
         self._out = None
         self._ref = None
         self._held = held
+        self._fresh_start = False
 
     # ------------------------------------------------------------------ outputs
     def outputs(self) -> ControllerOutput:
@@ -672,11 +678,15 @@ class ControllerCore:
         return self._out
 
     def reference(self):
-        """``(q_ref, qd_ref)`` at the current time (independent of the inputs)."""
+        """``(q_ref, qd_ref)`` at the current time, independent of the inputs: the time-indexed laws' reference; the
+        path laws' (2, 3) at the last evaluated phase, before any evaluation the step's start (the gait's start
+        posture at its fixed point's pace, what an initialization sequence starts the plant from)."""
         if self._ref is None:
-            if self._out is not None:           # the same table row, already evaluated
-                self._ref = (self._out.q_ref.copy(), self._out.qd_ref.copy())
+            if self._out is not None and not (self._fresh_start and self.law == LAW_GAIT):
+                self._ref = (self._out.q_ref.copy(), self._out.qd_ref.copy())     # the same table row
             else:
+                # the designed gait before the first doStep: its start (the inputs may still be the FMU's start
+                # values of another design; an initialization sequence starts the plant from this)
                 self._ref = self.controller.reference(self.local_time())
         return self._ref
 
@@ -689,13 +699,14 @@ class ControllerCore:
                 "held": _out_to_json(self._held),
                 "warned_period": self._warned_period,
                 "walk": [self.step_start, self.step_count, self._steps_in, self._t_impact_in],
-                "blend": [self._blend_pending, self._blend]}
+                "blend": [self._blend_pending, self._blend], "fresh": self._fresh_start}
 
     @classmethod
     def from_state(cls, state: Mapping, cache: Optional[DesignCache] = None) -> "ControllerCore":
         """Rebuild from :meth:`get_state` (the design from ``cache`` or redesigned)."""
         core = cls(state["params"], state["n"], state["t0"], state["q"], state["qd"], cache)
         core.time = float(state["time"])
+        core._fresh_start = bool(state.get("fresh", core.time == core.t0))
         core._held = _out_from_json(state.get("held"))
         core._warned_period = bool(state.get("warned_period", False))
         if "walk" in state:

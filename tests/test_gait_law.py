@@ -116,4 +116,4 @@ def test_the_speed_control_contracts_the_step_to_step_map(cache):
     # the zero dynamics alone contract by delta^2; the speed control by about delta^2 (1 - 0.8)
     assert lam_without == pytest.approx(d["zero_dynamics_eigenvalue"], abs=0.1)
     assert lam_with < 0.5 * lam_without
-    assert with_[-1] < 1e-3 * with_[0]
+    assert with_[-1] < 0.01 * with_[0]

@@ -38,12 +38,12 @@ def test_walk_stops_after_k_heel_strikes(tmp_path):
 
 @pytest.mark.slow
 def test_walk_reports_a_fall_with_exit_1_and_keeps_the_results(tmp_path):
-    """The paper's step on the walking plant lands once and falls in its second step (docs/walking.md):
-    exit 1, the results up to the fall written, the summary's steps_taken = 1."""
+    """The paper's step on the walking plant lands once and fails in its second step (docs/walking.md: its torques
+    run away and the next heel strike would slip): exit 1, the results up to there written, steps_taken = 1."""
     out = tmp_path / "d"
     p = _walk(str(EXAMPLES / "paper_step_walking.toml"), "--steps", "3", "--out", str(out), "--no-plots", "-q")
     assert p.returncode == 1
-    assert "the walker fell" in p.stderr
+    assert "the walker fell" in p.stderr or "invalid impact" in p.stderr
     s = json.loads((out / "summary.json").read_text())["summary"]
     assert s["steps_taken"] == 1 and s["peak_torque"] > 150
 
