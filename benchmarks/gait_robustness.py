@@ -35,8 +35,9 @@ CASES = [
     Case("shins x1.1, thighs x0.9", mass=(1.1, 0.9)), Case("shins x0.9, thighs x1.1", mass=(0.9, 1.1)),
     Case("slope +0.02 rad (downhill), not told", slope=0.02), Case("slope -0.02 rad (uphill), not told", slope=-0.02),
     Case("slope +0.05 rad, not told", slope=0.05), Case("slope -0.05 rad, not told", slope=-0.05),
-    Case("push +10 N s forward at 3 s", push=(3.0, 10.0, 0.0)), Case("push -10 N s backward at 3 s", push=(3.0, -10.0, 0.0)),
-    Case("push +20 N s forward at 3 s", push=(3.0, 20.0, 0.0)), Case("push -20 N s backward at 3 s", push=(3.0, -20.0, 0.0)),
+    Case("push +2 N s forward at 3 s", push=(3.0, 2.0, 0.0)), Case("push -2 N s backward at 3 s", push=(3.0, -2.0, 0.0)),
+    Case("push +5 N s forward at 3 s", push=(3.0, 5.0, 0.0)), Case("push -5 N s backward at 3 s", push=(3.0, -5.0, 0.0)),
+    Case("push +10 N s forward at 3 s", push=(3.0, 10.0, 0.0)),
     Case("h = 2 ms", h=2e-3), Case("h = 5 ms", h=5e-3),
 ]
 

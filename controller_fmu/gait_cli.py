@@ -155,6 +155,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, default=1e-3, metavar="H",
                    help="communication step [s] of the walk (the controller's sample period; default 1e-3)")
     p.add_argument("--out", "-o", default="gait", metavar="DIR", help="output folder (default ./gait)")
+    p.add_argument("--from", dest="start_from", action="append", default=[], metavar="DESIGN.json",
+                   help="also start the optimizer from this design (another speed or slope of the same walker: a "
+                        "continuation; repeatable)")
     p.add_argument("--no-cache", action="store_true", help="design anew (do not read the cache)")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress on stderr")
     return p
@@ -226,7 +229,14 @@ def main(argv=None) -> int:
         _err(str(exc))
         return EXIT_BAD_INPUT
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-    design = design_gait(req, progress=say, cache=not args.no_cache)
+    warm = []
+    for f in args.start_from:
+        try:
+            warm.append(json.loads(Path(f).read_text())["design_vector"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            _err(f"--from {f!r}: not a design.json with a design_vector ({exc})")
+            return EXIT_BAD_INPUT
+    design = design_gait(req, progress=say, cache=not args.no_cache, warm_start=warm)
     if design.gait is not None and design.figures.get("max_abs_eigenvalue") is None and design.status != 2:
         say("gait design: the closed loop's step-to-step map at its fixed point (library loop, "
             f"h = {args.step:g} s) ...")

@@ -558,6 +558,20 @@ def _violations(prob: _Problem, gait: Gait, fine) -> dict:
     return out
 
 
+def _worst_groups(prob: _Problem, x) -> str:
+    """The limits the optimizer's last point breaks most, worst first (scaled violations, as the optimizer saw
+    them): where a request is out of reach, the limit that binds."""
+    g = prob.groups(x)
+    bad = sorted(((float(np.min(v)), k) for k, v in g.items() if v.size and float(np.min(v)) < -1e-6))
+    eq = prob.equalities(x)
+    parts = [f"{k} (by {-v:.3g} of its scale)" for v, k in bad[:3]]
+    if abs(eq[0]) > 1e-4:
+        parts.append(f"speed {100 * eq[0]:+.1f} % off")
+    if abs(eq[1]) > 1e-4:
+        parts.append(f"periodicity {eq[1]:+.2g}")
+    return "the best point breaks " + ", ".join(parts) if parts else ""
+
+
 def _cache_dir() -> Path:
     env = os.environ.get("GA_WALKER_CACHE")
     root = Path(env).expanduser() if env else Path.home() / ".cache" / "ga-walker"
@@ -569,7 +583,7 @@ def _cache_enabled() -> bool:
 
 
 def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = None, cache: bool = True,
-                time_budget: float = 110.0, **kwargs) -> GaitDesign:
+                time_budget: float = 110.0, warm_start=None, **kwargs) -> GaitDesign:
     """Design a gait (see the module docstring).
 
     Parameters
@@ -582,6 +596,9 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
         Look the request up in (and store it into) the cache folder's ``gaits/`` (default True).
     time_budget : float
         Stop starting new initial guesses after this many seconds [s].
+    warm_start : sequence, optional
+        Design vectors (``design.json``'s ``design_vector``, of another speed or slope of the same walker) tried first:
+        a continuation along speeds finds the neighbouring optimum where rough starts may not.
 
     Raises
     ------
@@ -644,7 +661,13 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
         return x, viol, c, int(res.nit)
 
     stage1 = []
-    for i, x0 in enumerate(prob.starts(), 1):
+    extra = []
+    for v in (warm_start or []):
+        v = np.asarray(v, dtype=float)
+        if v.shape == (prob.nx,) and np.all(np.isfinite(v)):
+            lo, hi = np.array(prob.bounds()).T
+            extra.append(np.clip(v, lo, hi))
+    for i, x0 in enumerate(extra + prob.starts(), 1):
         if i > 1 and time.perf_counter() - t0 > time_budget * 0.35:
             break
         x, viol, c, nit = solve(x0, f"start {i}")
@@ -671,11 +694,19 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
     fine = gait_profile(gait, prob.biped, samples=req.check_samples)
     elapsed = time.perf_counter() - t0
     if not fine.exists:
-        d = GaitDesign(2, f"no periodic gait found: {fine.message}", req, gait, {}, [], {"periodic": fine.message},
-                       elapsed, iters, prob.evaluations)
+        # the optimizer's best point is not periodic: what it breaks, at its own post-impact momentum
+        at = gait_profile(gait, prob.biped, zeta_plus=prob.zeta(x), samples=req.check_samples)
+        viol = {"periodic": fine.message}
+        viol.update(_violations(prob, gait, at))
+        worst = _worst_groups(prob, x)
+        if worst:
+            viol["closest"] = worst
+        d = GaitDesign(2, "no periodic gait found inside the limits: " + "; ".join(f"{k}: {v}" for k, v in viol.items()),
+                       req, gait, {}, [], viol, elapsed, iters, prob.evaluations)
         say(f"gait design: failed ({d.message})")
         return d
     figs = _figures(prob, gait, fine)
+    figs["design_vector"] = [float(v) for v in x]
     viol = _violations(prob, gait, fine)
     groups = prob.groups(x)
     binding = sorted(k for k, v in groups.items() if v.size and float(np.min(v)) < 1e-4)
