@@ -570,8 +570,8 @@ def format_summary(summary: dict) -> str:
         if "max_abs_eigenvalue" in summary:
             lam = summary.get("max_abs_eigenvalue")
             rows.append(("step map |lambda| (from the run)", "n/a: " + str(summary.get("max_abs_eigenvalue_reason"))
-                         if lam is None else f"{lam:.3g} ({summary.get('eigenvalue_pairs')} steps above the "
-                                             f"scatter floor {summary.get('scatter_floor'):.2g})"))
+                         if lam is None else f"{lam:.3g} (from {summary.get('eigenvalue_pairs') + 1} post-impact "
+                                             f"changes above the scatter floor {summary.get('scatter_floor'):.2g})"))
         if summary.get("max_knee_behind") is not None:
             kb = summary["max_knee_behind"]
             rows.append(("knees behind their hip-foot line", "never" if kb == 0 else f"up to {1000 * kb:.1f} mm"))
