@@ -284,6 +284,37 @@ def test_walking_state_save_restore_and_a_fall(fmus, tmp_path):
     assert msg(py) == msg(c) == ["the walker fell: the hip (chain joint 2) reached the ground"]
 
 
+def test_held_torques_through_a_heel_strike_and_the_post_impact_state_match(fmus, tmp_path):
+    """The compass gait with a hip torque held over 10 ms steps, so that heel strikes fall inside steps: the
+    native plant relabels the held torque with the state as the Python plant does (tau'_2 = -tau_2), and latches
+    the same exact post-impact state q_plus, qd_plus."""
+    compass = {"walking": True, "slope": 0.0525, "m_hip": 10.0, "m[1]": 5.0, "m[2]": 5.0, "l[1]": 1.0,
+               "l[2]": 1.0, "lc[1]": 0.5, "lc[2]": 0.5, "J[1]": 0.0, "J[2]": 0.0,
+               "q_start[1]": 0.21877461798032186, "q_start[2]": 2.599043417629149,
+               "qd_start[1]": -1.0928668105801007, "qd_start[2]": 0.7167322170493268}
+    res = run_script(COMMON_PRELUDE, f"""
+        out = {{}}
+        for key, path in (("py", {str(fmus["py2"])!r}), ("c", {str(fmus["c2"])!r})):
+            p = Inst(path, "walker", params={compass!r})
+            rows = []
+            for k in range(200):
+                p.set({{"tau[2]": 0.8}})
+                p.do_step(0.01)
+                rows.append(p.get(p.names("q", "qd", "q_plus", "qd_plus"))
+                            + [p.get(["t_impact"])[0]] + list(p.fmu.getInteger([p.vr["steps"]])))
+            out[key] = rows
+        done(out)
+    """, tmp_path, 600)
+    a, b = np.array(res["py"]), np.array(res["c"])
+    assert a[-1, -1] == b[-1, -1] >= 2
+    np.testing.assert_array_equal(a[:, -1], b[:, -1])
+    np.testing.assert_allclose(b[:, :8], a[:, :8], rtol=0, atol=ATOL_RAD)      # q, qd, q_plus, qd_plus
+    np.testing.assert_allclose(b[:, 8], a[:, 8], rtol=0, atol=1e-11)           # t_impact
+    # q_plus is the state after the heel strike, not the sampled state at the next point
+    k = int(np.nonzero(np.diff(a[:, -1]) > 0)[0][0]) + 1
+    assert np.max(np.abs(a[k, 4:6] - a[k, 0:2])) > 1e-4
+
+
 # ------------------------------------------------------------------------------------------ in the orchestrator
 
 def _run(args, cwd):
