@@ -53,7 +53,7 @@ from .torque_map import TorqueMap, blend_trajectory, cone_limit
 from .tracking import TrackingGains, design_gains, mu_along, theta_bound
 
 __all__ = ["ControllerOutput", "DesignReport", "GAController", "InputError", "blend_trajectory",
-           "cone_limit", "embedding"]
+           "check_state", "check_time", "cone_limit", "embedding"]
 
 
 class InputError(ValueError):
@@ -141,6 +141,33 @@ def _finite_positive(name, v):
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"{name} must be finite and > 0, got {v!r}")
     return v
+
+
+def check_time(t) -> float:
+    """``t`` [s] since the step's start as a float >= 0 (``InputError`` naming it otherwise)."""
+    try:
+        t = float(t)
+    except (TypeError, ValueError):
+        raise InputError(f"t must be a number, got {t!r}") from None
+    if not math.isfinite(t):
+        raise InputError(f"t must be finite, got {t}")
+    if t < -1e-9:
+        raise InputError(f"t = {t} s is before the start of the step (t >= 0)")
+    return max(t, 0.0)
+
+
+def check_state(q, qd, n: int):
+    """``[q, qd]`` as float arrays of shape (n,), finite (``InputError`` naming the entry otherwise)."""
+    out = []
+    for name, v in (("q", q), ("qd", qd)):
+        a = np.asarray(v, dtype=float)
+        if a.shape != (n,):
+            raise InputError(f"{name} must have shape ({n},), got shape {a.shape}")
+        bad = np.nonzero(~np.isfinite(a))[0]
+        if bad.size:
+            raise InputError(f"{name}[{bad[0] + 1}] = {a[bad[0]]} is not finite")
+        out.append(a)
+    return out
 
 
 def embedding(chain: LinkChain, ga_joint: int, constraints: Mapping[int, object], step: StepSpec,
@@ -453,27 +480,10 @@ class GAController:
         return self.lin.xi(q[0], q[self.coords.g], qd[0], qd[self.coords.g])
 
     def _time(self, t):
-        try:
-            t = float(t)
-        except (TypeError, ValueError):
-            raise InputError(f"t must be a number, got {t!r}") from None
-        if not math.isfinite(t):
-            raise InputError(f"t must be finite, got {t}")
-        if t < -1e-9:
-            raise InputError(f"t = {t} s is before the start of the step (t >= 0)")
-        return max(t, 0.0)
+        return check_time(t)
 
     def _state(self, q, qd):
-        out = []
-        for name, v in (("q", q), ("qd", qd)):
-            a = np.asarray(v, dtype=float)
-            if a.shape != (self.n,):
-                raise InputError(f"{name} must have shape ({self.n},), got shape {a.shape}")
-            bad = np.nonzero(~np.isfinite(a))[0]
-            if bad.size:
-                raise InputError(f"{name}[{bad[0] + 1}] = {a[bad[0]]} is not finite")
-            out.append(a)
-        return out
+        return check_state(q, qd, self.n)
 
     def evaluate(self, t: float, q, qd) -> ControllerOutput:
         """The control law at time ``t`` for the measured state (validated).

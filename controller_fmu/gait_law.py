@@ -39,7 +39,7 @@ from numpy.polynomial import chebyshev as C
 from plant_fmu.mechanics import LinkChain
 from plant_fmu.walking import Biped
 
-from .controller import ControllerOutput, InputError, embedding
+from .controller import ControllerOutput, check_state, check_time, embedding
 from .gait import Gait, GaitError, chebyshev_coefficients, chebyshev_grid, gait_profile
 from .reference import DesignError, StepSpec
 from .torque_map import TorqueMap, blend_trajectory
@@ -432,23 +432,9 @@ class GaitLaw:
         return float(np.interp(min(1.0, max(0.0, s_)), s, sd))
 
     def evaluate(self, t, q, qd) -> ControllerOutput:
-        """The law for the measured state (validated; ``t`` >= 0 the time since the step's start)."""
-        try:
-            t = float(t)
-        except (TypeError, ValueError):
-            raise InputError(f"t must be a number, got {t!r}") from None
-        if not math.isfinite(t) or t < 0:
-            raise InputError(f"t = {t} s must be finite and >= 0")
-        out = []
-        for name, v in (("q", q), ("qd", qd)):
-            a = np.asarray(v, dtype=float)
-            if a.shape != (self.n,):
-                raise InputError(f"{name} must have shape ({self.n},), got shape {a.shape}")
-            bad = np.nonzero(~np.isfinite(a))[0]
-            if bad.size:
-                raise InputError(f"{name}[{bad[0] + 1}] = {a[bad[0]]} is not finite")
-            out.append(a)
-        return self._evaluate(t, out[0], out[1])
+        """The law for the measured state (validated like :meth:`GAController.evaluate`; ``t`` >= 0 the time since
+        the step's start)."""
+        return self._evaluate(check_time(t), *check_state(q, qd, self.n))
 
     def reference(self, t=None):
         """``(q_ref, qd_ref)`` before any state was measured: the gait's start at the fixed point's pace (``t`` is

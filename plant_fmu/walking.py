@@ -342,6 +342,17 @@ class Biped:
         return float(np.sum(ch.m * (r[:, 0] * v[:, 1] - r[:, 1] * v[:, 0])) + np.sum(ch.J * thd))
 
     # ------------------------------------------------------------------ the impact
+    def _impact_system(self, q):
+        """``(D_e, K)``: the extended mass matrix and the impact's KKT matrix ``[[D_e, -E^T], [E, 0]]`` at ``q``."""
+        n = self.n
+        De = self.extended_mass_matrix(q)
+        E = np.hstack([self._foot_jacobian(q), np.eye(2)])
+        K = np.zeros((n + 4, n + 4))
+        K[:n + 2, :n + 2] = De
+        K[:n + 2, n + 2:] = -E.T
+        K[n + 2:, :n + 2] = E
+        return De, K
+
     def impact_map(self, q):
         """The heel strike at the posture ``q`` as linear maps of the pre-impact rates ``qd-``.
 
@@ -352,13 +363,7 @@ class Biped:
         designer evaluates the map for many postures and constrains the impulse itself.
         """
         n = self.n
-        q = np.asarray(q, dtype=float)
-        De = self.extended_mass_matrix(q)
-        E = np.hstack([self._foot_jacobian(q), np.eye(2)])
-        K = np.zeros((n + 4, n + 4))
-        K[:n + 2, :n + 2] = De
-        K[:n + 2, n + 2:] = -E.T
-        K[n + 2:, :n + 2] = E
+        De, K = self._impact_system(np.asarray(q, dtype=float))
         rhs = np.zeros((n + 4, n))
         rhs[:n + 2, :] = De[:, :n]
         sol = np.linalg.solve(K, rhs)
@@ -379,12 +384,7 @@ class Biped:
         n = self.n
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
-        De = self.extended_mass_matrix(q)
-        E = np.hstack([self._foot_jacobian(q), np.eye(2)])
-        K = np.zeros((n + 4, n + 4))
-        K[:n + 2, :n + 2] = De
-        K[:n + 2, n + 2:] = -E.T
-        K[n + 2:, :n + 2] = E
+        De, K = self._impact_system(q)
         qde = np.concatenate([qd, [0.0, 0.0]])
         rhs = np.concatenate([De @ qde, [0.0, 0.0]])
         sol = np.linalg.solve(K, rhs)
