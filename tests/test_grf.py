@@ -88,7 +88,7 @@ def test_force_at_rest_balanced_upright_with_gravity_compensation(n):
     m.advance(0.0, 1e-3, tau)
     assert np.max(np.abs(m.qd)) < 1e-12
     assert abs(m.grf[0]) < 1e-8 and m.grf[1] == pytest.approx(Mg, rel=1e-10)
-    assert m.flat[-3:] == [m.grf[0], m.grf[1], m.friction_ratio] and m.friction_ratio < 1e-9
+    assert m.flat[4 * m.n + 6:4 * m.n + 9] == [m.grf[0], m.grf[1], m.friction_ratio] and m.friction_ratio < 1e-9
 
 
 @pytest.mark.parametrize("n", [2, 3, 4, 6])
@@ -309,11 +309,11 @@ def test_fmu_outputs_equal_the_library(plant4, tmp_path):
     assert info["grf_x"] == ["N", "output", "Real"] and info["friction_ratio"] == ["1", "output", "Real"]
     assert info["contact_check"][1:] == ["parameter", "Integer"] and info["start"] == ["0.8", "1"]
     m = _model()
-    lib = [m.flat[-3:]]
+    lib = [m.flat[4 * m.n + 6:4 * m.n + 9]]
     for k, tau in enumerate(taus):
         m.advance(k * 1e-3, 1e-3, tau)
         m.time = (k + 1) * 1e-3
-        lib.append(m.flat[-3:])
+        lib.append(m.flat[4 * m.n + 6:4 * m.n + 9])
     assert rows == lib                                           # bit for bit
 
 

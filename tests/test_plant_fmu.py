@@ -97,6 +97,7 @@ def test_model_description_complete_and_valid(n, tmp_path, fmus):
                 + [f"{v}[{i}]" for v in ("q", "qd", "x", "y") for i in range(1, n + 1)]
                 + ["energy", "t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio",
                    "grf_x", "grf_y", "friction_ratio"]
+                + [f"{v}[{i}]" for v in ("q_plus", "qd_plus") for i in range(1, n + 1)]
                 + [f"{v}[{i}]" for v in ("m", "l", "lc", "J") for i in range(1, n + 1)]
                 + ["g"] + [f"{v}[{i}]" for v in ("q_start", "qd_start") for i in range(1, n + 1)]
                 + ["max_substep", "tol", "walking", "slope", "m_hip", "mu", "contact_check", "steps", "scuffs"])
@@ -129,7 +130,7 @@ def test_model_description_complete_and_valid(n, tmp_path, fmus):
     # plant outputs never depend directly on inputs: dependencies="" on every output
     ms = root.find("ModelStructure")
     outs = ms.find("Outputs").findall("Unknown")
-    assert len(outs) == 4 * n + 1 + 7 + 3
+    assert len(outs) == 4 * n + 1 + 7 + 3 + 2 * n          # ... and q_plus[i], qd_plus[i]
     assert all(u.get("dependencies") == "" for u in outs)
     init = ms.find("InitialUnknowns").findall("Unknown")
     assert [u.get("index") for u in init] == [u.get("index") for u in outs]

@@ -310,7 +310,7 @@ def test_weights_validation_names_the_weight():
     ("sample_period", 0.0, "parameter sample_period = 0.0 s must be > 0"),
     ("sample_period", 0.7, "must not exceed the step duration T = 0.5 s"),
     ("input_delay", 2, "parameter input_delay = 2 must be 0 or 1"),
-    ("law", 3, "parameter law = 3 must be one of 0 (Theorem 3"),
+    ("law", 4, "parameter law = 4 must be one of 0 (Theorem 3"),
     ("lqr_mu", -0.1, "parameter lqr_mu = -0.1 must be >= 0 (0: no contact bound)"),
     ("lqr_mu", float("nan"), "parameter lqr_mu = nan  must be finite"),
     ("lqr_normal_min", -1.0, "parameter lqr_normal_min = -1.0 N must be >= 0"),

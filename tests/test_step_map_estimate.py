@@ -27,7 +27,7 @@ def test_noise_alone_gives_no_estimate_and_says_why():
     rng = np.random.default_rng(3)
     est = step_map_estimate(1e-3 * rng.normal(size=(20, 8)))
     assert est["max_abs_eigenvalue"] is None
-    assert "scatter floor" in est["max_abs_eigenvalue_reason"]
+    assert "scatter" in est["max_abs_eigenvalue_reason"] and "too few" in est["max_abs_eigenvalue_reason"]
 
 
 def test_too_few_steps_give_no_estimate():
