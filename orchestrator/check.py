@@ -20,9 +20,10 @@ from pathlib import Path
 from .builtin import BuildError, builtin_fmu
 from .config import ComponentSpec, SystemConfig
 from .errors import ConfigError, suggest as _suggest
+from .inputs import Signal
 from .names import expand_endpoint, split_endpoint
 
-__all__ = ["ResolvedComponent", "ResolvedConnection", "ResolvedSystem", "resolve_system", "read_fmu"]
+__all__ = ["ResolvedComponent", "ResolvedConnection", "ResolvedInput", "ResolvedSystem", "resolve_system", "read_fmu"]
 
 _PY_TYPES = {"Real": (float, int), "Integer": (int,), "Enumeration": (int,), "Boolean": (bool,), "String": (str,)}
 
@@ -67,6 +68,28 @@ class ResolvedConnection:
 
 
 @dataclass
+class ResolvedInput:
+    """The input signals of one FMU input: the ``[[inputs]]`` tables on it (declaration order: the last active
+    one applies), and its base value (where none is active)."""
+
+    component: str
+    variable: object                      # the ModelVariable
+    signals: list                         # [orchestrator.inputs.Signal]
+    base: object                          # the configured start value, else the model description's, else 0
+
+    @property
+    def endpoint(self) -> str:
+        return f"{self.component}.{self.variable.name}"
+
+    def value_at(self, k: int, t: float):
+        """The value the master sets at t_k = t0 + k h."""
+        for sig in reversed(self.signals):
+            if sig.active(k):
+                return sig.value_at(k, t)
+        return self.base
+
+
+@dataclass
 class ResolvedSystem:
     """Everything the master needs, checked."""
 
@@ -81,6 +104,14 @@ class ResolvedSystem:
     guards: list = field(default_factory=list)   # [(GuardSpec, component, ModelVariable)]
     record: list = field(default_factory=list)   # [(column, component, ModelVariable)]
     warnings: list = field(default_factory=list)
+    inputs: list = field(default_factory=list)   # [ResolvedInput], one per driven variable
+
+    def driven_input(self, component: str, var) -> "ResolvedInput | None":
+        """The ResolvedInput of ``component``'s variable ``var``, if [[inputs]] drive it."""
+        for ri in self.inputs:
+            if ri.component == component and ri.variable.name == var.name:
+                return ri
+        return None
 
     def link_length_vars(self):
         """``(plant component name, [l[1] ... l[N] variables])`` for drawing, or None when the
@@ -204,6 +235,123 @@ def _check_value(var, value, where: str) -> str | None:
     return None
 
 
+def _grid_time(sim, k: int) -> float:
+    return sim.start_time + k * sim.step_size
+
+
+def _resolve_inputs(config: SystemConfig, comps: dict, driven: dict, problems: list, warnings: list) -> list:
+    """The ``[[inputs]]`` signals, each on an input of its component that no connection drives, its values of the
+    variable's type; grouped per variable. Warnings: a pulse that no communication point sees, or that starts or
+    ends between points (then it is applied on the points inside its window: the impulse is the value times a
+    whole number of steps), a pulse or step after the stop time."""
+    sim = config.simulation
+    t0, h, K = sim.start_time, sim.step_size, sim.n_steps
+    by_var: dict = {}
+    for spec in config.inputs:
+        where = spec.label
+        try:
+            comp_name, var_name = split_endpoint(spec.variable, where)
+        except ConfigError as e:
+            problems.extend(e.problems)
+            continue
+        if comp_name not in comps:
+            problems.append(f"{where}: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
+            continue
+        comp = comps[comp_name]
+        var = comp.find(var_name)
+        if var is None:
+            inputs = [v.name for v in comp.variables.values() if v.causality == "input"]
+            near = _suggest(comp.spec.name_map.to_actual(var_name), inputs)
+            problems.append(f"{where}: unknown variable {comp_name}.{var_name}"
+                            + (near or f"; the inputs of {comp.path.name}: {', '.join(inputs) or 'none'}"))
+            continue
+        if var.causality != "input":
+            problems.append(f"{where}: causality mismatch: {comp_name}.{var.name} is {var.causality}; [[inputs]] drive "
+                            f"inputs (causality input) only")
+            continue
+        if var.type not in ("Real", "Integer", "Enumeration", "Boolean"):
+            problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}; an input signal drives a "
+                            f"Real, Integer or Boolean input")
+            continue
+        key = (comp_name, var.name)
+        if key in driven:
+            problems.append(f"{where}: {comp_name}.{var.name} is already driven by the connection from {driven[key]}; "
+                            f"an input takes either a connection or [[inputs]] signals")
+            continue
+        values = [spec.value] if spec.kind != "table" else [r[1] for r in spec.rows]
+        bad = next((x for x in values if not _signal_value_ok(var.type, x)), None)
+        if bad is not None:
+            need = {"Real": "a number", "Integer": "a whole number", "Enumeration": "a whole number",
+                    "Boolean": "true or false (in a CSV table 0 or 1)"}[var.type]
+            problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}, its signal values must be "
+                            f"{need}, got {bad!r}")
+            continue
+        cast = {"Real": float, "Integer": int, "Enumeration": int, "Boolean": bool}[var.type]
+        continuous = var.type == "Real" and var.variability not in ("discrete", "tunable")
+        sig = Signal(spec, t0, h, continuous=continuous, cast=cast)
+        entry = by_var.setdefault(key, (comp, var, []))
+        if entry[2] and spec.kind == "table":
+            problems.append(f"{where}: a table drives {comp_name}.{var.name} at every time, so the [[inputs]] before "
+                            f"it on that variable ({', '.join(s.spec.label for s in entry[2])}) would never apply: "
+                            f"declare the table first (the pulses and steps after it replace it on their windows)")
+            continue
+        entry[2].append(sig)
+        if spec.kind in ("pulse", "step"):
+            k_on, k_off = sig.steps()
+            what = f"{where}: {spec.describe()} on {comp_name}.{var.name}"
+            if k_on > K or (k_off is not None and k_off <= 0):
+                warnings.append(f"{what} lies outside the run (t = {t0:g} to {_grid_time(sim, K):g} s): it never "
+                                f"applies")
+            elif spec.kind == "pulse" and k_off <= k_on:
+                warnings.append(f"{what} falls between two communication points (h = {h:g} s): no step sees it, it "
+                                f"is not applied")
+            elif spec.kind == "pulse":
+                on_grid = all(abs((x - t0) / h - round((x - t0) / h)) <= 1e-6
+                              for x in (spec.start, spec.start + spec.duration))
+                if not on_grid:
+                    n = k_off - k_on
+                    warnings.append(f"{what} starts or ends between communication points: it is applied at "
+                                    f"t = {_grid_time(sim, k_on):.6g} s to {_grid_time(sim, k_off - 1):.6g} s, held "
+                                    f"over {n} step{'s' * (n != 1)} of h = {h:g} s ({n * h:.6g} s in all, impulse "
+                                    f"{float(spec.value) * n * h:.6g} instead of {float(spec.value) * spec.duration:.6g})")
+            elif spec.kind == "step" and abs((spec.start - t0) / h - round((spec.start - t0) / h)) > 1e-6:
+                warnings.append(f"{what} starts between communication points: it applies from "
+                                f"t = {_grid_time(sim, k_on):.6g} s on")
+    out = []
+    for (comp_name, vname), (comp, var, sigs) in by_var.items():
+        given = {comp.find(k).name: v for k, v in comp.spec.parameters.items() if comp.find(k) is not None}
+        base = given.get(var.name, var.start if var.start is not None else 0)
+        try:
+            base = {"Real": float, "Integer": int, "Enumeration": int, "Boolean": _to_bool}[var.type](base)
+        except (TypeError, ValueError):
+            base = 0
+        pulses = [s for s in sigs if s.spec.kind == "pulse"]
+        for i, a in enumerate(pulses):
+            for b in pulses[i + 1:]:
+                (a0, a1), (b0, b1) = a.steps(), b.steps()
+                if max(a0, b0) < min(a1, b1):
+                    warnings.append(f"{a.spec.label} and {b.spec.label} overlap on {comp_name}.{vname}: where both "
+                                    f"are active the later one, {b.spec.label}, applies (they do not add up)")
+        out.append(ResolvedInput(component=comp_name, variable=var, signals=sigs, base=base))
+    return out
+
+
+def _signal_value_ok(vtype: str, x) -> bool:
+    if vtype == "Boolean":
+        return isinstance(x, bool) or (isinstance(x, (int, float)) and x in (0, 1))
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    if vtype in ("Integer", "Enumeration"):
+        return float(x).is_integer() and abs(x) < 2 ** 31
+    return math.isfinite(x)
+
+
+def _to_bool(x) -> bool:
+    if isinstance(x, str):
+        return x.strip().lower() in ("true", "1")
+    return bool(x)
+
+
 def _topological_order(config: SystemConfig, comps: dict, conns: list, problems: list) -> list[str]:
     if config.simulation.order is not None:
         return list(config.simulation.order)
@@ -279,7 +427,8 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     if config.connections is None:
         if plant is not None and ctrl is None and len(comps) == 1:
             pairs = []               # the plant alone (e.g. passive walking): its inputs keep their starts
-            warnings.append(f"no controller: {plant.name} runs alone, its inputs keep their start values")
+            warnings.append(f"no controller: {plant.name} runs alone, its inputs keep their start values"
+                            + (" (but those [[inputs]] signals drive)" if config.inputs else ""))
         elif plant is None or ctrl is None:
             problems.append("no [[connections]] given and no plant/controller pair for the standard wiring: "
                             "add [[connections]] tables with from = \"a.y\", to = \"b.u\"")
@@ -343,9 +492,11 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             continue
         driven[key] = f"{sc}.{sv.name}"
         conns.append(ResolvedConnection(sc, sv, tc, tv))
+    resolved_inputs = _resolve_inputs(config, comps, driven, problems, warnings)
+    signalled = {(ri.component, ri.variable.name) for ri in resolved_inputs}
     for comp in comps.values():
         for v in comp.variables.values():
-            if v.causality == "input" and (comp.name, v.name) not in driven:
+            if v.causality == "input" and (comp.name, v.name) not in driven and (comp.name, v.name) not in signalled:
                 warnings.append(f"input {comp.name}.{v.name} is not connected: it keeps its start value "
                                 f"{v.start if v.start is not None else '(none)'}")
 
@@ -386,7 +537,7 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     # Initialization sequence.
     init = config.initialization
     resolved = ResolvedSystem(config=config, components=comps, connections=conns, order=[], parameters=params,
-                              n_links=n_links, warnings=warnings)
+                              n_links=n_links, warnings=warnings, inputs=resolved_inputs)
     plant_c = comps.get(init.plant) if init.plant else None
     ref_c = comps.get(init.reference) if init.reference else None
     if ref_c is not None:
@@ -493,6 +644,12 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
                 if v.type in ("Real", "Integer", "Boolean", "Enumeration") and key not in seen:
                     seen.add(key)
                     picked.append((comp_name, v))
+    if config.record is None:      # by default the applied input signals too, after the outputs
+        for ri in resolved_inputs:
+            key = (ri.component, ri.variable.name)
+            if ri.variable.type in ("Real", "Integer", "Boolean", "Enumeration") and key not in seen:
+                seen.add(key)
+                picked.append((ri.component, ri.variable))
     counts: dict[str, int] = {}
     for comp_name, v in picked:
         col = comps[comp_name].canonical(v.name)

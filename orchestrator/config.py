@@ -28,6 +28,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from .errors import ConfigError, suggest as _suggest
+from .inputs import InputSpec, parse_inputs, set_input_field
 from .names import NameMap, expand_endpoint, split_endpoint
 from .ssp import read_ssp
 
@@ -37,6 +38,7 @@ __all__ = [
     "ConnectionSpec",
     "GuardSpec",
     "InitializationSpec",
+    "InputSpec",
     "SimulationSpec",
     "SystemConfig",
     "NameMap",
@@ -171,12 +173,16 @@ class SystemConfig:
     record: list[str] | None = None
     base_dir: Path = field(default_factory=Path.cwd)
     source: str = "<mapping>"
+    #: the ``[[inputs]]`` signals, in declaration order (:mod:`orchestrator.inputs`)
+    inputs: list[InputSpec] = field(default_factory=list)
 
     def with_overrides(self, step_size=None, stop_time=None, start_time=None, ordering=None,
-                       parameters: Mapping[str, Any] | None = None) -> "SystemConfig":
+                       parameters: Mapping[str, Any] | None = None,
+                       inputs: Mapping[str, Any] | None = None) -> "SystemConfig":
         """A copy with the given simulation settings replaced, checked like the file's own.
 
-        ``parameters`` maps ``component.variable`` to a value.
+        ``parameters`` maps ``component.variable`` to a value; ``inputs`` maps ``NAME.FIELD`` (an
+        ``[[inputs]]`` table's name and a field of its pulse or step, e.g. ``push.start``) to a value.
         """
         new = copy.deepcopy(self)
         sim = new.simulation
@@ -196,9 +202,26 @@ class SystemConfig:
                                 f"{', '.join(new.components)}{_suggest(comp, new.components)}")
                 continue
             new.components[comp].parameters[var] = value
+        for key, value in (inputs or {}).items():
+            problems.extend(set_input_field(new.inputs, key, value, f"input override inputs.{key}"))
         _check_simulation(sim, problems)
         if problems:
             raise ConfigError(problems)
+        return new
+
+    def with_inputs(self, specs) -> "SystemConfig":
+        """A copy with the ``[[inputs]]`` signals ``specs`` (InputSpecs) appended after its own (so that, where
+        they drive the same variable, they win); their names must differ from the ones it has."""
+        new = copy.deepcopy(self)
+        problems: list[str] = []
+        names = {s.name: s.where for s in new.inputs if s.name}
+        for s in specs:
+            if s.name and s.name in names:
+                problems.append(f"{s.where}: name = {s.name!r} is already the name of {names[s.name]}; names must differ")
+            names.setdefault(s.name, s.where)
+        if problems:
+            raise ConfigError(problems)
+        new.inputs.extend(copy.deepcopy(list(specs)))
         return new
 
     def by_role(self, role: str) -> list[str]:
@@ -290,7 +313,7 @@ def _check_simulation(sim: SimulationSpec, problems: list) -> None:
         problems.append(f"simulation.record_every must be an integer >= 1, got {sim.record_every!r}")
 
 
-_TOP_KEYS = ("format", "simulation", "components", "connections", "initialization", "guards", "record")
+_TOP_KEYS = ("format", "simulation", "components", "connections", "initialization", "guards", "record", "inputs")
 _SIM_KEYS = ("start_time", "stop_time", "step_size", "ordering", "order", "record_every")
 _COMP_KEYS = ("fmu", "builtin", "links", "role", "parameters", "names")
 _INIT_KEYS = ("reference", "plant", "perturbation")
@@ -483,10 +506,18 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
             problems.append("record.variables must be an array of \"component.pattern\" strings")
             record = None
 
+    inputs = parse_inputs(data["inputs"], base_dir, problems) if "inputs" in data else []
+    for spec in inputs:
+        comp = spec.variable.partition(".")[0]
+        if components and comp not in components:
+            problems.append(f"{spec.where}.variable: unknown component {comp!r}{_suggest(comp, components)} in "
+                            f"{spec.variable!r}; components: {', '.join(components)}")
+
     if problems:
         raise ConfigError(problems)
     return SystemConfig(components=components, simulation=sim, connections=connections,
-                        initialization=init, guards=guards, record=record, base_dir=base_dir, source=source)
+                        initialization=init, guards=guards, record=record, base_dir=base_dir, source=source,
+                        inputs=inputs)
 
 
 def default_config() -> SystemConfig:

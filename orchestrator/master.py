@@ -370,6 +370,37 @@ class _Exchange:
             self._set(dst, plan, t)
 
 
+class _Signals:
+    """The ``[[inputs]]`` signals of a run: at every t_k their values are set on their FMUs (one set call per
+    FMU and type), before anything is read there; :attr:`values` holds the values applied last, as floats, for
+    the recorder (a signal-driven input is recorded as the value the master applied)."""
+
+    def __init__(self, system: ResolvedSystem, slaves: dict):
+        self.inputs = list(system.inputs)
+        self.index = {(ri.component, ri.variable.name): j for j, ri in enumerate(self.inputs)}
+        self.values: dict[str, list] = {"Real": [float(ri.base) for ri in self.inputs]}
+        groups: dict = {}
+        for j, ri in enumerate(self.inputs):
+            t = "Integer" if ri.variable.type == "Enumeration" else ri.variable.type
+            groups.setdefault((ri.component, t), []).append(j)
+        self.plan = [(slaves[comp], t, [self.inputs[j].variable.valueReference for j in js], js)
+                     for (comp, t), js in groups.items()]
+
+    def apply(self, k: int, t: float) -> None:
+        if not self.inputs:
+            return
+        now = [ri.value_at(k, t) for ri in self.inputs]
+        self.values["Real"] = [float(v) for v in now]
+        for s, typ, vrs, js in self.plan:
+            vals = [now[j] for j in js]
+            if typ == "Real":
+                s.call("setting input signals", t, s.fmu.setReal, vrs, vals)
+            elif typ == "Integer":
+                s.call("setting input signals", t, s.fmu.setInteger, vrs, vals)
+            else:
+                s.call("setting input signals", t, s.fmu.setBoolean, vrs, vals)
+
+
 class _Recorder:
     """The recorded communication points, in a table preallocated for the whole run.
 
@@ -378,9 +409,11 @@ class _Recorder:
     ``times[:n]`` and ``table[:n]`` from another thread while the run goes.
     """
 
-    def __init__(self, system: ResolvedSystem, slaves: dict, n_steps: int, every: int):
+    def __init__(self, system: ResolvedSystem, slaves: dict, n_steps: int, every: int, signals=None):
         self.columns = [col for col, _, _ in system.record]
-        self.plan = [(slaves[comp], *slaves[comp].add_read(var)) for _, comp, var in system.record]
+        index = signals.index if signals is not None else {}
+        self.plan = [(signals, "Real", index[(comp, var.name)]) if (comp, var.name) in index
+                     else (slaves[comp], *slaves[comp].add_read(var)) for _, comp, var in system.record]
         self.table = np.empty((n_steps // every + 2, len(self.plan)), dtype=float)
         self.times: list = []
         self.n = 0
@@ -499,14 +532,15 @@ class Master:
                 slaves[name] = _Slave(comp, workdir) if self.fmus is None else self.fmus.load(comp, workdir)
             # the read lists, in this order: connection sources, recorded variables, guards
             exchange = _Exchange(self.system, slaves)
-            live.recorder = _Recorder(self.system, slaves, sim.n_steps, sim.record_every)
+            signals = _Signals(self.system, slaves)
+            live.recorder = _Recorder(self.system, slaves, sim.n_steps, sim.record_every, signals)
             guards = _Guards(self.system, slaves)
             if sink is not None:
                 sink.attach(live.recorder)
             live.phase = "initializing the FMUs"
             self._initialize(slaves, sim.start_time)
             live.info["parameters"] = self._read_parameters(slaves)
-            outcome = self._steps(exchange, guards, progress, watch)
+            outcome = self._steps(exchange, guards, progress, watch, signals)
         except FMUFailure as e:  # loading or initialization
             outcome = _Outcome(-1, f"initialization failed: {e}", e.t)
         except KeyboardInterrupt:  # Ctrl-C without a supervisor
@@ -569,9 +603,9 @@ class Master:
 
     # -- the steps ------------------------------------------------------------------------
 
-    def _steps(self, exchange: _Exchange, guards: _Guards, progress, watch) -> _Outcome:
-        """Communication points k = 0..K: exchange at t_k, check the guards, record, then every
-        FMU steps to t_k+1 (unless a stop was requested)."""
+    def _steps(self, exchange: _Exchange, guards: _Guards, progress, watch, signals: _Signals | None = None) -> _Outcome:
+        """Communication points k = 0..K: the input signals' values at t_k set, exchange at t_k, check the
+        guards, record, then every FMU steps to t_k+1 (unless a stop was requested)."""
         sim = self.config.simulation
         t0, h, K, every = sim.start_time, sim.step_size, sim.n_steps, sim.record_every
         live, rec = self.live, self.live.recorder
@@ -582,6 +616,8 @@ class Master:
             for k in range(K + 1):
                 t = live.t = t0 + k * h
                 try:
+                    if signals is not None:
+                        signals.apply(k, t)         # before anything is read at t_k, in either ordering
                     if k == 0:
                         exchange.gauss_seidel(t)    # the consistent initial exchange, under Jacobi too
                     else:
