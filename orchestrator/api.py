@@ -163,7 +163,7 @@ def run_to_folder(system, out, *, plots: bool = True, gif: bool = True, progress
     return result, files
 
 
-def export_ssp(config, path) -> Path:
+def export_ssp(config, path, warn=None) -> Path:
     """Write the system as an SSP archive that libcosim (and ``ga-walker run``) can load.
 
     The configuration is checked; the plant's start of the initialization sequence is
@@ -176,6 +176,10 @@ def export_ssp(config, path) -> Path:
         The system (None: the embedded default scenario).
     path : path
         Destination ``.ssp`` file (written to a temporary file, then moved into place).
+    warn : callable(str), optional
+        Told what the archive cannot hold (:func:`orchestrator.ssp.inputs_left_out`: the ``[[inputs]]``
+        signals, which SSP 1.0 cannot express, left out of the SSD and kept in the ga-walker annotation);
+        the export does not fail for them.
 
     Raises
     ------
@@ -183,8 +187,12 @@ def export_ssp(config, path) -> Path:
         For any configuration problem, a destination that is not ``.ssp`` or not writable, or a
         reference component that cannot be initialized.
     """
+    from .ssp import inputs_left_out
     path = check_destination(path)
     system = resolve_system(load_config(config))
+    if warn is not None:
+        for note in inputs_left_out(system.config):
+            warn(note)
     try:
         starts = Master(system).plant_start()
     except FMUFailure as e:

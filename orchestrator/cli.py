@@ -57,6 +57,9 @@ def _add_run_options(p) -> None:
     p.add_argument("--ordering", choices=["gauss-seidel", "jacobi"], help="signal exchange ordering")
     p.add_argument("--set", action="append", default=[], metavar="COMPONENT.VAR=VALUE",
                    help="set a parameter or start value, e.g. --set controller.theta=24 (repeatable)")
+    p.add_argument("--inputs", action="append", default=[], metavar="FILE.toml",
+                   help="add the [[inputs]] tables of FILE (time-varying signals on FMU inputs: pulse, step or "
+                        "table; docs/orchestrator.md, \"Input signals\") after the configuration's own (repeatable)")
     p.add_argument("--no-plots", action="store_true", help="write only results.csv and summary.json")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary table")
@@ -102,6 +105,11 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--steps", type=int, default=10, help="heel strikes to walk (default 10)")
     w.add_argument("--speed", type=float, metavar="V",
                    help="without CONFIG: walk the gait designed for V m/s (designed now, or from the cache)")
+    w.add_argument("--push", action="append", default=[], metavar="START,DURATION,FORCE_X[,FORCE_Y]",
+                   help="push the walker at the hip: a pulse of FORCE_X newtons (and FORCE_Y) on the plant's input "
+                        "F_ext_x (F_ext_y) from START for DURATION seconds, applied on the communication points inside "
+                        "[START, START + DURATION) (repeatable; the impulse is FORCE x DURATION when START and "
+                        "DURATION are multiples of the step)")
 
     dg = sub.add_parser("design-gait", add_help=False,
                         help="design a periodic, hybrid-invariant gait at a speed and slope (passes its arguments "
@@ -135,6 +143,9 @@ def _parser() -> argparse.ArgumentParser:
     e.add_argument("--step", type=float, help="communication step size h [s]")
     e.add_argument("--stop", type=float, help="stop time [s]")
     e.add_argument("--ordering", choices=["gauss-seidel", "jacobi"], help="signal exchange ordering")
+    e.add_argument("--inputs", action="append", default=[], metavar="FILE.toml",
+                   help="add the [[inputs]] tables of FILE (SSP cannot express them: kept in the ga-walker annotation "
+                        "only, said on stderr)")
 
     pl = sub.add_parser("plot", help="draw the pictures from a results CSV",
                         description="Draw fig3_errors.png, fig4_stick_figures.png and step.gif from a results "
@@ -284,6 +295,7 @@ def _cmd_run(args) -> int:
         print(textwrap.fill(f"scenario (--links {n}): {links_scenario(n).describe()}", 110, subsequent_indent="  "))
     cfg = cfg.with_overrides(step_size=args.step, stop_time=args.stop, start_time=args.start,
                              ordering=args.ordering, parameters=overrides or None)
+    cfg = _with_input_options(cfg, args)
     if getattr(args, "steps", None) is not None:           # ga-walker walk
         cfg = _walking(cfg, args.steps, explicit_stop=args.stop is not None)
     out = check_output_dir(args.out)
@@ -316,6 +328,29 @@ def _cmd_run(args) -> int:
         stopped_by = result.info.get("stopped_by")
         return exit_code(stopped_by) if stopped_by else EXIT_RUN_FAILED
     return EXIT_OK
+
+
+def _with_input_options(cfg, args):
+    """``cfg`` with the signals of ``--inputs FILE`` and ``--push START,DURATION,FX[,FY]`` appended (in this order,
+    after the configuration's own: where they drive the same input, the later one applies)."""
+    from .config import ConfigError
+    from .inputs import load_inputs_file, parse_inputs, push_inputs
+    for path in getattr(args, "inputs", None) or []:
+        cfg = cfg.with_inputs(load_inputs_file(path))
+    pushes = getattr(args, "push", None) or []
+    if pushes:
+        plants = [cfg.initialization.plant] if cfg.initialization.plant else cfg.by_role("plant")
+        if not plants:
+            raise ConfigError(["--push needs a plant (initialization.plant or a component with role plant)"])
+        specs, problems = [], []
+        for i, text in enumerate(pushes, start=1):
+            for spec in parse_inputs(push_inputs(text, plants[0], i), cfg.base_dir, problems):
+                spec.where = f"--push {text}"
+                specs.append(spec)
+        if problems:
+            raise ConfigError([f"--push: {p}" for p in problems])
+        cfg = cfg.with_inputs(specs)
+    return cfg
 
 
 def _walking(cfg, steps: int, explicit_stop: bool):
@@ -412,7 +447,9 @@ def _cmd_export_ssp(args) -> int:
             _err(f"{name} must be a finite number, got {val}")
             return EXIT_BAD_INPUT
     cfg = load_config(args.config).with_overrides(step_size=args.step, stop_time=args.stop, ordering=args.ordering)
-    print(f"wrote {export_ssp(cfg, args.output)}")
+    cfg = _with_input_options(cfg, args)
+    wrote = export_ssp(cfg, args.output, warn=lambda note: print(f"ga-walker: note: {note}", file=sys.stderr))
+    print(f"wrote {wrote}")
     return EXIT_OK
 
 

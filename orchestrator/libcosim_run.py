@@ -274,8 +274,12 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
     last = CosimObserver.create_last_value()
     ex.add_observer(series)
     ex.add_observer(last)
+    apply_inputs = _input_signals(ex, sys_, idx, t0, h)
+    signalled = {(ri.component, ri.variable.name): ri for ri in sys_.inputs}
     rec = []  # (column, component, var, integer?)
     for col, comp, var in sys_.record:
+        if (comp, var.name) in signalled:
+            continue                     # recorded as the values applied (below), as our master records them
         if var.type in ("Real", "Integer", "Enumeration"):
             integer = var.type != "Real"
             series.start_time_series(idx[comp], var.valueReference,
@@ -317,6 +321,7 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
     with cap:
         try:
             for k in range(1, K + 1):
+                apply_inputs(k - 1)      # the signals' values at t_k-1, held over the step to t_k
                 ok = ex.step(1)
                 if not ok:
                     err = get_last_error_message()
@@ -364,15 +369,55 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
                 arr[s] = x
         values[col] = arr
     times = t0 + np.arange(max(n, 0)) * h
+    for col, comp, var in sys_.record:
+        ri = signalled.get((comp, var.name))
+        if ri is not None:
+            values[col] = np.array([float(ri.value_at(k, t0 + k * h)) for k in range(max(n, 0))], dtype=float)
+    columns = {col: f"{comp}.{var.name}" for col, comp, var in sys_.record
+               if (comp, var.name) in signalled or any(col == r[0] for r in rec)}
     lengths = _link_lengths(last, sys_, idx, vrs)
     info["parameters"] = {"link_lengths": lengths} if lengths else {}
     info["wall_time"] = wall
     info["real_time_factor"] = (times[-1] - t0) / wall if len(times) and wall > 0 else None
     info["log"] = cap.text[-4000:]
-    columns = {col: f"{comp}.{var.name}" for col, comp, var, _ in rec}
+    values = {col: values[col] for col in columns}
     del ex
     return SimulationResult(time=times, values=values, status=status, message=message, t_stop=t_stop,
                             columns=columns, info=info)
+
+
+def _input_signals(ex, sys_, idx, t0: float, h: float):
+    """``apply(k)``: give libcosim the ``[[inputs]]`` signals' values at t_k for its next step, through an override
+    manipulator (libcosim's ``override_manipulator``: from the step it commences, the input takes the value in place
+    of any other; a value is sent only when it changes). libcosim's initialization runs with the inputs' start
+    values, as ours does; from t0 on the FMU's input holds the signal's value at t_k over [t_k, t_k+1), as under
+    our master. Only a direct-feedthrough output differs: libcosim reads outputs after each step, before the next
+    value is set, so an output that depends on the signal directly shows it one step late."""
+    if not sys_.inputs:
+        return lambda k: None
+    from libcosimpy.CosimManipulator import CosimManipulator
+    manip = CosimManipulator.create_override()
+    ex.add_manipulator(manip)
+    sent: dict = {}
+    setters = {"Real": manip.slave_real_values, "Integer": manip.slave_integer_values,
+               "Enumeration": manip.slave_integer_values, "Boolean": manip.slave_boolean_values}
+
+    def apply(k: int) -> None:
+        t = t0 + k * h
+        for ri in sys_.inputs:
+            value = ri.value_at(k, t)
+            key = (ri.component, ri.variable.name)
+            if key in sent and sent[key] == value:
+                continue
+            ok = setters[ri.variable.type](idx[ri.component], [ri.variable.valueReference], [value])
+            if not ok:
+                from libcosimpy._internal import get_last_error_message
+                raise LibcosimError(f"libcosim refused the override of {ri.endpoint} = {value!r} at t = {t:.6g} s: "
+                                    f"{get_last_error_message()}")
+            sent[key] = value
+
+    apply.manipulator = manip          # kept alive with the execution
+    return apply
 
 
 def _preflight(cfg: SystemConfig, resolve_system):

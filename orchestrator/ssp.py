@@ -18,6 +18,8 @@ neither the configuration classes, nor the check, nor the master.
 * the connections;
 * ``ssd:DefaultExperiment`` with start and stop time and the Open Simulation
   Platform annotation ``osp:FixedStepAlgorithm baseStepSize = h`` that libcosim reads;
+* no ``[[inputs]]`` signal: SSP 1.0 cannot express one (:func:`inputs_left_out` says so; ``export-ssp``
+  prints it); they are kept in our annotation only;
 * the system's annotations: first OMSimulator's (``org.openmodelica``: a weakly coupled system with its
   fixed-step master ``oms:FixedStepMaster stepSize = h``; OMSimulator needs it to import the system), then
   ours of type ``org.ga-walker.orchestrator`` holding the orchestrator's
@@ -48,9 +50,10 @@ from xml.etree import ElementTree as ET
 
 from .cache import cache_folder, make_temp, prune, publish
 from .errors import ConfigError
+from .inputs import input_to_mapping
 from .names import NameMap
 
-__all__ = ["read_ssp", "write_ssp", "check_destination", "config_to_mapping", "GAW_ANNOTATION"]
+__all__ = ["read_ssp", "write_ssp", "check_destination", "config_to_mapping", "inputs_left_out", "GAW_ANNOTATION"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -103,7 +106,21 @@ def config_to_mapping(cfg, fmu_paths: dict | None = None) -> dict:
                       for g in cfg.guards]
     if cfg.record is not None:
         data["record"] = {"variables": list(cfg.record)}
+    if cfg.inputs:
+        data["inputs"] = [input_to_mapping(s) for s in cfg.inputs]
     return data
+
+
+def inputs_left_out(cfg) -> list[str]:
+    """What the SSD cannot hold of ``cfg``: one sentence per ``[[inputs]]`` signal. SSP 1.0 has no signal sources
+    in its core standard (no time-varying value of a connector), so a signal is not written into the SSD's
+    standard content -- libcosim and OMSimulator run the archive without it -- and kept only in the ga-walker
+    annotation (a CSV table as its rows), which ``ga-walker run FILE.ssp`` and ``orchestrator.libcosim_run``
+    apply."""
+    return [f"{s.label}: the [[inputs]] {s.kind} on {s.variable} ({s.describe()}) is not expressible in SSP 1.0: "
+            "left out of the SSD, so libcosim and OMSimulator run the archive without it; it is kept in the ga-walker "
+            "annotation, which `ga-walker run FILE.ssp` and `python -m orchestrator.libcosim_run FILE.ssp` apply"
+            for s in cfg.inputs]
 
 
 def _q(prefix: str, tag: str) -> str:
