@@ -203,7 +203,7 @@ class SystemConfig:
                 continue
             new.components[comp].parameters[var] = value
         for key, value in (inputs or {}).items():
-            problems.extend(set_input_field(new.inputs, key, value, f"input override inputs.{key}"))
+            problems.extend(set_input_field(new.inputs, key, value, f"inputs.{key}"))
         _check_simulation(sim, problems)
         if problems:
             raise ConfigError(problems)

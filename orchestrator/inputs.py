@@ -391,11 +391,11 @@ def set_input_field(specs: list[InputSpec], key: str, value, where: str) -> list
         return [f"{where}: a {spec.kind} has no field {fld!r}{suggest(fld, fields)}; its fields: {', '.join(fields)}"]
     problems: list[str] = []
     if fld == "value":
-        v = _value(value, f"{where} (inputs.{key})", problems)
+        v = _value(value, where, problems)
     else:
-        v = _num(value, f"{where} (inputs.{key})", problems)
+        v = _num(value, where, problems)
         if v is not None and fld == "duration" and v < 0:
-            problems.append(f"{where}: inputs.{key} (the pulse's duration) must be >= 0, got {value!r}")
+            problems.append(f"{where}: a pulse's duration must be >= 0, got {value!r}")
     if not problems:
         setattr(spec, fld, v)
     return problems

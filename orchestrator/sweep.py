@@ -26,7 +26,10 @@ A sweep file (TOML) names a base system (any configuration ``run`` accepts) and 
     metric = "max_abs_q_err_final"
 
 An axis is a parameter or start value by its FMU name (``controller.theta``, ``plant.m[2]``),
-a simulation setting (:data:`SIMULATION_AXES`) or a named group (:data:`GROUPS`). A bad sweep
+a simulation setting (:data:`SIMULATION_AXES`), a named group (:data:`GROUPS`) or a field of an input
+signal of the base, ``inputs.NAME.FIELD`` (the ``[[inputs]]`` table with ``name = "NAME"``; FIELD
+``start``, ``duration``, ``value`` of a pulse, ``start``, ``value`` of a step; see
+:mod:`orchestrator.inputs`). A bad sweep
 file raises :class:`~orchestrator.config.ConfigError` naming the key, with the closest names.
 
 Every point is one whole co-simulation through the FMUs (:class:`~orchestrator.master.Master`),
@@ -372,6 +375,9 @@ def check_sweep(spec: SweepSpec) -> _Plan:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
                     problems.append(f"{where}: a scale must be a number > 0, got {v!r}")
             continue
+        if name.startswith("inputs.") and "inputs" not in system.components:
+            problems.extend(_input_axis_problems(base, system, name, vals, values is None, where))
+            continue
         if name.startswith("simulation."):
             if name not in SIMULATION_AXES:
                 problems.append(f"{where}: unknown simulation setting {name!r}{suggest(name, SIMULATION_AXES)}; "
@@ -384,7 +390,9 @@ def check_sweep(spec: SweepSpec) -> _Plan:
             continue
         comp_name, _, var_name = name.partition(".")
         if comp_name not in system.components or not var_name:
-            known = list(system.components) + list(GROUPS) + list(SIMULATION_AXES)
+            from .inputs import input_fields
+            known = (list(system.components) + list(GROUPS) + list(SIMULATION_AXES)
+                     + [f"inputs.{i.name}.{f}" for i in base.inputs if i.name for f in input_fields(i)])
             problems.append(f"{where}: unknown name {name!r}: expected component.variable with a component among "
                             f"{', '.join(system.components)}, a simulation setting or a group"
                             f"{suggest(name, known) or suggest(comp_name, known)}")
@@ -432,6 +440,34 @@ def check_sweep(spec: SweepSpec) -> _Plan:
     return _Plan(base=base, plant=plant, masses=masses, fixed=dict(spec.fixed))
 
 
+def _input_axis_problems(base: SystemConfig, system, name: str, vals, random: bool, where: str) -> list:
+    """The problems of an axis (or [set] key) ``inputs.NAME.FIELD``: the base's [[inputs]] table named NAME, a field
+    of its pulse or step, every value (a random axis: real numbers, for a Real input's value)."""
+    from .check import _signal_value_ok
+    from .inputs import set_input_field
+    key = name[len("inputs."):]
+    trial = copy.deepcopy(base.inputs)
+    found = set_input_field(trial, key, 0.0, where)       # the name and the field
+    if found:
+        return found
+    spec_name, _, fld = key.partition(".")
+    spec = next(s for s in base.inputs if s.name == spec_name)
+    resolved = next((ri for ri in system.inputs for sig in ri.signals if sig.spec.where == spec.where), None)
+    vtype = resolved.variable.type if resolved is not None else "Real"
+    problems = []
+    if random:
+        if fld == "value" and vtype != "Real":
+            problems.append(f"{where}: a random axis draws real numbers; {spec.variable} is {vtype}")
+        return problems
+    for v in vals or []:
+        got = set_input_field(copy.deepcopy(base.inputs), key, v, where)
+        if got:
+            problems.extend(got)
+        elif fld == "value" and not _signal_value_ok(vtype, v):
+            problems.append(f"{where}: type mismatch: {spec.variable} is {vtype}, got {type(v).__name__} {v!r}")
+    return problems
+
+
 def _type_problem(var, value) -> str | None:
     if var.type == "Real":
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
@@ -476,12 +512,15 @@ def _simulation_overrides(values: Mapping) -> dict:
 def point_config(plan: _Plan, values: Mapping) -> SystemConfig:
     """The system of one point: the base with the sweep's [set] and the point's values and groups applied."""
     values = {**plan.fixed, **values}
-    params = {k: v for k, v in values.items() if k not in GROUPS and not k.startswith("simulation.")}
+    inputs = {k[len("inputs."):]: v for k, v in values.items()
+              if k.startswith("inputs.") and "inputs" not in plan.base.components}
+    params = {k: v for k, v in values.items() if k not in GROUPS and not k.startswith("simulation.")
+              and k[len("inputs."):] not in inputs}
     mass = values.get("plant_mass_scale")
     if mass is not None:
         for name, nominal in plan.masses.items():
             params[name] = float(mass) * float(params.get(name, nominal))
-    cfg = plan.base.with_overrides(parameters=params, **_simulation_overrides(values))
+    cfg = plan.base.with_overrides(parameters=params, inputs=inputs, **_simulation_overrides(values))
     scale = values.get("perturbation_scale")
     if scale is not None:
         cfg.initialization.perturbation = {k: float(scale) * v for k, v in cfg.initialization.perturbation.items()}
