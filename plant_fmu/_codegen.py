@@ -14,12 +14,19 @@ parameters are baked in as literals and the common subexpressions are shared by 
 The result equals ``LinkChain._forward_dynamics`` to rounding (checked in tests/test_codegen.py).
 Cost is O(n^3 / 6) flops for the factorization and O(n^2) for the rest, with no allocation
 other than the returned list.
+
+A push at the hip (the plant's inputs ``F_ext_x``, ``F_ext_y``): with ``push = l`` (the link lengths) the
+generated functions read the world-frame force ``F = (u[n], u[n+1])`` after the n generalized forces and add
+its generalized force in absolute angles, ``F . d p_hip / d theta_a = -l_a (cos(theta_a) F_x + sin(theta_a) F_y)``
+for the links ``a < n // 2`` between the pivot and the hip (the distal end of link ``n // 2``, chain joint
+``n // 2 + 1``), i.e. ``J_hip(q)^T F`` in the relative coordinates.  Without ``push`` the code is exactly the
+push-free code (the plant uses it whenever ``F = 0``, so a run without a push is the same bit for bit).
 """
 from __future__ import annotations
 
 import math
 
-__all__ = ["Symbol", "dp5_substep_source", "make_dp5_substep", "make_mass_bias", "make_outputs", "make_state_derivative",
+__all__ = ["Symbol", "dp5_substep_source", "hip_links", "make_dp5_substep", "make_mass_bias", "make_outputs", "make_state_derivative",
            "mass_bias_source", "outputs_source", "state_derivative_source"]
 
 
@@ -103,8 +110,17 @@ def _compile(src: str, label: str, name: str):
     return namespace[name]
 
 
-def state_derivative_source(P, s, J, g, name: str = "f") -> str:
-    """Python source of the state-derivative function for the given constant parameters."""
+def hip_links(n: int) -> int:
+    """The number of links between the pivot and the hip: the hip is the distal end of link ``n // 2`` (chain
+    joint ``n // 2 + 1``; for even n = 2k the walker's hip, joint k + 1)."""
+    return n // 2
+
+
+def state_derivative_source(P, s, J, g, name: str = "f", push=None) -> str:
+    """Python source of the state-derivative function for the given constant parameters.
+
+    ``push``: None, or the link lengths ``l`` (numbers or Symbols): then ``u`` has ``n + 2`` entries, the last
+    two the world-frame force at the hip (see the module docstring)."""
     n = len(s)
     L = []
     w = L.append
@@ -130,6 +146,8 @@ def state_derivative_source(P, s, J, g, name: str = "f") -> str:
         gs = g * s[a]
         if gs != 0.0:
             terms.append(f"+ {_lit(gs)} * s{a}")
+        if push is not None and a < hip_links(n):
+            terms.append(f"- {_lit(push[a])} * (c{a} * u[{n}] + s{a} * u[{n + 1}])")
         w(f"    r{a} = " + " ".join(terms))
     # unrolled Cholesky M = L L^T, keep reciprocal diagonal
     for i in range(n):
@@ -160,9 +178,11 @@ def state_derivative_source(P, s, J, g, name: str = "f") -> str:
     return "\n".join(L) + "\n"
 
 
-def make_state_derivative(P, s, J, g):
-    """Compile the generated state derivative ``f(x, u) -> [qd..., qdd...]``."""
-    fn = _compile(state_derivative_source(P, s, J, g), f"state derivative, n={len(s)}", "f")
+def make_state_derivative(P, s, J, g, push=None):
+    """Compile the generated state derivative ``f(x, u) -> [qd..., qdd...]`` (``push``: see
+    :func:`state_derivative_source`)."""
+    fn = _compile(state_derivative_source(P, s, J, g, push=push),
+                  f"state derivative{' with a push' if push is not None else ''}, n={len(s)}", "f")
     fn.__doc__ = "Generated state derivative (see plant_fmu._codegen)."
     return fn
 
@@ -252,7 +272,7 @@ def make_outputs(P, s, J, g, l):
     return _compile(outputs_source(P, s, J, g, l), f"link ends and energy, n={len(s)}", "kin")
 
 
-def dp5_substep_source(P, s, J, g, A, E, name: str = "dp5") -> str:
+def dp5_substep_source(P, s, J, g, A, E, name: str = "dp5", push=None) -> str:
     """Python source of one Dormand--Prince 5(4) substep with the state derivative inlined.
 
     ``dp5(x, k1, u, dt, tol) -> (x_new, k7, acc)`` for ``x``, ``k1 = f(x, u)`` lists of 2n
@@ -261,13 +281,14 @@ def dp5_substep_source(P, s, J, g, A, E, name: str = "dp5") -> str:
     max(|x_j|, |x_new_j|)))^2`` with ``err = dt * (E . k)``.  The expressions are those of the
     list-based loop in :func:`plant_fmu.integrate.step` (same operations in the same order,
     zero tableau entries skipped), so the results are identical; the gain is no function call,
-    list or zip per stage.
+    list or zip per stage.  ``push``: see :func:`state_derivative_source` (``u`` then has n + 2 entries).
     """
     import re
 
     n = len(s)
     m = 2 * n
-    body = state_derivative_source(P, s, J, g).splitlines()
+    nu = n + (2 if push is not None else 0)
+    body = state_derivative_source(P, s, J, g, push=push).splitlines()
     assert body[0].startswith("def ") and body[-1].lstrip().startswith("return [")
     ret = body[-1].strip()[len("return ["):-1]
     outs = [e.strip() for e in ret.split(",")]
@@ -278,7 +299,7 @@ def dp5_substep_source(P, s, J, g, A, E, name: str = "dp5") -> str:
     w(f"def {name}(_x, _k1, _u, dt, tol):")
     w("    " + ", ".join(f"_x{j}" for j in range(m)) + (", = _x" if m == 1 else " = _x"))
     w("    " + ", ".join(f"_k1_{j}" for j in range(m)) + " = _k1")
-    w("    " + ", ".join(f"_u{a}" for a in range(n)) + (", = _u" if n == 1 else " = _u"))
+    w("    " + ", ".join(f"_u{a}" for a in range(nu)) + (", = _u" if nu == 1 else " = _u"))
     for i in range(1, 7):          # stages 2..7 use tableau rows 1..6
         row = A[i]
         for j in range(m):
@@ -306,12 +327,13 @@ def dp5_substep_source(P, s, J, g, A, E, name: str = "dp5") -> str:
 _DP5_CACHE: dict = {}
 
 
-def make_dp5_substep(P, s, J, g, A, E):
+def make_dp5_substep(P, s, J, g, A, E, push=None):
     """Compile :func:`dp5_substep_source` (cached by the parameters)."""
-    key = (tuple(map(tuple, P)), tuple(s), tuple(J), g, A, E)
+    key = (tuple(map(tuple, P)), tuple(s), tuple(J), g, A, E, None if push is None else tuple(push))
     fn = _DP5_CACHE.get(key)
     if fn is None:
-        fn = _compile(dp5_substep_source(P, s, J, g, A, E), f"DP5(4) substep, n={len(s)}", "dp5")
+        fn = _compile(dp5_substep_source(P, s, J, g, A, E, push=push),
+                      f"DP5(4) substep{' with a push' if push is not None else ''}, n={len(s)}", "dp5")
         if len(_DP5_CACHE) > 64:
             _DP5_CACHE.clear()
         _DP5_CACHE[key] = fn

@@ -5,10 +5,11 @@ module says which force that is and whether a real floor could supply it.
 
 The force
 ---------
-The only external forces on the chain are gravity and the ground's force ``F`` on the stance foot,
-so Newton's second law for the whole chain gives, exactly,
+The only external forces on the chain are gravity, the ground's force ``F`` on the stance foot and a push
+``F_ext`` at the hip (the plant's inputs ``F_ext_x``, ``F_ext_y``; zero unless a master sets them), so Newton's
+second law for the whole chain gives, exactly,
 
-    F = M a_com + (0, M g),        M = total mass (with the hip mass of a walker),
+    F = M a_com + (0, M g) - F_ext,        M = total mass (with the hip mass of a walker),
 
 and with ``M c_com = sum_a s_a u(theta_a)`` (``s = r^T m``, :mod:`plant_fmu.mechanics`),
 ``u = (-sin, cos)``, the momentum ``p = M v_com = sum_a s_a u'(theta_a) thetad_a`` with
@@ -17,7 +18,7 @@ and with ``M c_com = sum_a s_a u(theta_a)`` (``s = r^T m``, :mod:`plant_fmu.mech
 * :func:`ground_force` -- the instantaneous force at a state under given torques (the
   accelerations from the forward dynamics).
 * :func:`mean_ground_force` -- the mean of the force over a communication step,
-  ``(p(t + h) - p(t) - sum of impulses) / h + (0, M g)``: exact (the time integral of the force
+  ``(p(t + h) - p(t) - sum of impulses) / h + (0, M g) - F_ext`` (the push is held over the step): exact (the time integral of the force
   is the momentum change), a function of the states at both ends of the step only.  This is what
   the plant FMU outputs (``grf_x``, ``grf_y``; no direct feed-through, see docs/contact.md).  A
   heel strike inside the step is an impulse on the new stance foot: it is subtracted, so the mean
@@ -87,18 +88,23 @@ def _momentum(s, q, qd):
     return px, py
 
 
-def _mean_force(p0, p1, h, impulse, weight):
-    """``(p1 - p0 - impulse) / h + (0, weight)`` on plain floats."""
-    return ((p1[0] - p0[0] - impulse[0]) / h, (p1[1] - p0[1] - impulse[1]) / h + weight)
+def _mean_force(p0, p1, h, impulse, weight, fx=0.0, fy=0.0):
+    """``(p1 - p0 - impulse) / h + (0, weight) - (fx, fy)`` on plain floats (``(fx, fy)``: the push held over the
+    step; subtracting 0.0 is exact, so without a push this is the force as before)."""
+    return ((p1[0] - p0[0] - impulse[0]) / h - fx, (p1[1] - p0[1] - impulse[1]) / h + weight - fy)
 
 
-def ground_force(chain, q, qd, tau) -> np.ndarray:
+def ground_force(chain, q, qd, tau, f_ext=None) -> np.ndarray:
     """Instantaneous force (2,) [N] of the ground on the pinned foot at ``(q, qd)`` under the
     torques ``tau`` (joints 2..n): ``M a_com + (0, M g)``, the accelerations from the forward
-    dynamics of ``chain`` (a :class:`~plant_fmu.mechanics.LinkChain`)."""
+    dynamics of ``chain`` (a :class:`~plant_fmu.mechanics.LinkChain`).  With a force ``f_ext`` (2,) [N] at the
+    hip (a push, world frame): ``M a_com + (0, M g) - f_ext``, the accelerations with the push."""
     q = np.asarray(q, dtype=float)
     qd = np.asarray(qd, dtype=float)
-    return _force(chain, q, qd, chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float)))[0]
+    if f_ext is None:
+        return _force(chain, q, qd, chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float)))[0]
+    fe = np.asarray(f_ext, dtype=float)
+    return _force(chain, q, qd, chain._forward_dynamics(q, qd, np.asarray(tau, dtype=float), fe))[0] - fe
 
 
 def _force(chain, q, qd, qdd):
@@ -130,14 +136,15 @@ def ground_force_derivatives(chain, q, qd, qdd):
     return F, d_th @ T, d_thd @ T, d_thdd @ T
 
 
-def mean_ground_force(chain, q0, qd0, q1, qd1, h: float, impulse=(0.0, 0.0)) -> np.ndarray:
+def mean_ground_force(chain, q0, qd0, q1, qd1, h: float, impulse=(0.0, 0.0), f_ext=(0.0, 0.0)) -> np.ndarray:
     """Mean ground force (2,) [N] over a step of length ``h`` from ``(q0, qd0)`` to ``(q1, qd1)``
     (both with the stance foot at rest; in walking mode the end state may be in the relabeled
-    chain after a heel strike), without the impulses ``impulse`` (their sum, world frame, N s)."""
+    chain after a heel strike), without the impulses ``impulse`` (their sum, world frame, N s) and the push
+    ``f_ext`` (a force at the hip held over the step, world frame, N)."""
     sl = chain._d.s.tolist()
     imp = [float(v) for v in impulse]
     return np.array(_mean_force(_momentum(sl, _floats(q0), _floats(qd0)), _momentum(sl, _floats(q1), _floats(qd1)),
-                                h, imp, chain.total_mass * chain.g))
+                                h, imp, chain.total_mass * chain.g, float(f_ext[0]), float(f_ext[1])))
 
 
 def normal_tangent(slope: float = 0.0):

@@ -22,7 +22,7 @@ import numpy as np
 
 from .mechanics import LinkChain
 
-__all__ = ["DEFAULT_MAX_SUBSTEP", "DEFAULT_TOL", "IntegrationError", "dp5_substep", "step"]
+__all__ = ["DEFAULT_MAX_SUBSTEP", "DEFAULT_TOL", "IntegrationError", "dp5_substep", "push_inputs", "step"]
 
 #: default largest internal step [s]
 DEFAULT_MAX_SUBSTEP = 1e-3
@@ -48,15 +48,37 @@ _A_ROWS = [np.array(row) for row in _A]
 _E_ROW = np.array(_E)
 
 
-def dp5_substep(chain: LinkChain):
+def dp5_substep(chain: LinkChain, push: bool = False):
     """The chain's Dormand--Prince substep, generated with its state derivative inlined (see
-    :func:`plant_fmu._codegen.dp5_substep_source`) at the first call and kept on the chain."""
+    :func:`plant_fmu._codegen.dp5_substep_source`) at the first call and kept on the chain.
+
+    ``push``: the variant with a force at the hip (its ``u`` has n + 2 entries, the last two ``F_x, F_y``)."""
+    if push:
+        sub = chain._dp5_push
+        if sub is None:
+            from ._codegen import make_dp5_substep
+            d = chain._d
+            sub = chain._dp5_push = make_dp5_substep(d.P.tolist(), d.s.tolist(), chain.J.tolist(), chain.g, _A, _E,
+                                                     push=chain.l.tolist())
+        return sub
     sub = chain._dp5
     if sub is None:
         from ._codegen import make_dp5_substep
         d = chain._d
         sub = chain._dp5 = make_dp5_substep(d.P.tolist(), d.s.tolist(), chain.J.tolist(), chain.g, _A, _E)
     return sub
+
+
+def push_inputs(chain: LinkChain, tau, f_ext):
+    """``(f, sub, u)``: the state derivative, the substep and the generalized-force list for torques ``tau``
+    (joints 2..n) and a force ``f_ext = (F_x, F_y)`` at the hip (world frame, or None).  A zero force takes the
+    push-free code (bit for bit the plant without a push); otherwise ``u = [0, tau..., F_x, F_y]``."""
+    u = [0.0] + [float(v) for v in tau]
+    if f_ext is not None:
+        fx, fy = float(f_ext[0]), float(f_ext[1])
+        if fx != 0.0 or fy != 0.0:
+            return chain._state_derivative_push, dp5_substep(chain, push=True), u + [fx, fy]
+    return chain._state_derivative, dp5_substep(chain), u
 
 
 class IntegrationError(ArithmeticError):
@@ -84,7 +106,7 @@ def shrink_substep(dt: float, enorm: float) -> float:
 
 
 def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MAX_SUBSTEP,
-         tol: float = DEFAULT_TOL):
+         tol: float = DEFAULT_TOL, f_ext=None):
     """Advance ``(q, qd)`` by ``h`` seconds with the torques ``tau`` (joints 2..n) held.
 
     Parameters
@@ -99,6 +121,9 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
         Largest internal step [s] (default 1e-3).
     tol : float, optional
         Relative and absolute local error tolerance of every substep (default 1e-10).
+    f_ext : (float, float), optional
+        A force [N] at the hip (chain joint ``n // 2 + 1``, world frame), held over the step like the torques:
+        ``D qdd + C qd + G = B tau + J_hip(q)^T f_ext``.  None or zero: the plant without a push, bit for bit.
 
     Returns
     -------
@@ -118,8 +143,7 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
         _check_positive("max_substep", max_substep)
         _check_positive("tol", tol)
     n = chain.n
-    f = chain._state_derivative
-    u = [0.0] + [float(v) for v in tau]
+    f, sub, u = push_inputs(chain, tau, f_ext)
     x = (q.tolist() if type(q) is np.ndarray and q.dtype == np.float64 else [float(v) for v in q]) + \
         (qd.tolist() if type(qd) is np.ndarray and qd.dtype == np.float64 else [float(v) for v in qd])
     if len(x) != 2 * n:
@@ -127,13 +151,12 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
     if not all(math.isfinite(v) for v in x):
         raise IntegrationError("the state is not finite at the start of the step")
     if not all(math.isfinite(v) for v in u):
-        raise IntegrationError("the torque is not finite")
+        raise IntegrationError("the torque or the push is not finite")
     # Plain-float arithmetic (no numpy per stage: the vectors have 2n <= ~20 entries, where
     # numpy's per-call overhead dominates), generated per chain with the state derivative
     # inlined (plant_fmu._codegen.dp5_substep_source).  Zero tableau entries are skipped
     # (adding 0*k is exact for finite k).
     inv_m = 1.0 / (2 * n)
-    sub = dp5_substep(chain)
     t = 0.0
     dt = min(h, max_substep)
     try:

@@ -199,6 +199,8 @@ class LinkChain:
         self._mb = None
         self._kin = None
         self._dp5 = None    # the integrator's generated substep (plant_fmu.integrate.dp5_substep)
+        self._xdot_push = None
+        self._dp5_push = None   # ... with a push at the hip (plant_fmu.integrate.dp5_substep(chain, push=True))
 
     @property
     def _mass_bias(self):
@@ -226,6 +228,16 @@ class LinkChain:
             from ._codegen import make_state_derivative
             self._xdot = make_state_derivative(self._d.P.tolist(), self._d.s.tolist(), self.J.tolist(), self.g)
         return self._xdot
+
+    @property
+    def _state_derivative_push(self):
+        """Generated ``f(x, u) -> [qd..., qdd...]`` with a push at the hip: ``u`` has n + 2 entries, the last two
+        the world-frame force ``(F_x, F_y)`` at the hip (see :mod:`plant_fmu._codegen`, :meth:`hip_jacobian`)."""
+        if self._xdot_push is None:
+            from ._codegen import make_state_derivative
+            self._xdot_push = make_state_derivative(self._d.P.tolist(), self._d.s.tolist(), self.J.tolist(), self.g,
+                                                    push=self.l.tolist())
+        return self._xdot_push
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
@@ -288,11 +300,28 @@ class LinkChain:
         c = (self._d.P * np.sin(d)) @ (thd * thd) - self.g * self._d.s * np.sin(th)
         return np.cumsum(c[::-1])[::-1]
 
-    def _forward_dynamics(self, q, qd, tau):
+    def _forward_dynamics(self, q, qd, tau, f_ext=None):
         u = np.empty(self.n)
         u[0] = 0.0
         u[1:] = tau
+        if f_ext is not None:
+            u = u + self._hip_jacobian(q).T @ np.asarray(f_ext, dtype=float)
         return np.linalg.solve(self._mass_matrix(q), u - self._bias(q, qd))
+
+    @property
+    def hip_link(self) -> int:
+        """The link whose distal end is the hip, the point where a push acts: ``n // 2`` (1-based), i.e. chain
+        joint ``n // 2 + 1`` (even n = 2k: the walker's hip, joint k + 1; odd n: joint (n - 1) / 2 + 1)."""
+        return self.n // 2
+
+    def _hip_jacobian(self, q):
+        th = np.cumsum(q)
+        k = self.n // 2
+        Jh = np.zeros((2, self.n))
+        # p_hip = sum_{a < k} l_a u(theta_a), d p / d theta_a = l_a (-cos, -sin); d theta_a / d q_j = 1 for a >= j
+        dth = np.vstack([-self.l[:k] * np.cos(th[:k]), -self.l[:k] * np.sin(th[:k])])
+        Jh[:, :k] = np.cumsum(dth[:, ::-1], axis=1)[:, ::-1]
+        return Jh
 
     # ------------------------------------------------------------------ public, validated API
     def mass_matrix(self, q) -> np.ndarray:
@@ -320,16 +349,31 @@ class LinkChain:
         B[1:, :] = np.eye(self.n - 1)
         return B
 
-    def forward_dynamics(self, q, qd, tau) -> np.ndarray:
-        """Joint accelerations qdd solving D qdd + C qd + G = B tau.
+    def forward_dynamics(self, q, qd, tau, f_ext=None) -> np.ndarray:
+        """Joint accelerations qdd solving D qdd + C qd + G = B tau (+ J_hip(q)^T F_ext).
 
         Parameters
         ----------
         q, qd : array_like, shape (n,)
         tau : array_like, shape (n-1,)
             Torques on joints 2..n [N m].
+        f_ext : array_like, shape (2,), optional
+            A force [N] (world frame) at the hip (:attr:`hip_link`, :meth:`hip_jacobian`), e.g. a push.
         """
-        return self._forward_dynamics(self._vec("q", q), self._vec("qd", qd), self._tau_vec(tau))
+        q = self._vec("q", q)
+        if f_ext is not None:
+            f_ext = _as_vector("f_ext", f_ext, 2)
+        return self._forward_dynamics(q, self._vec("qd", qd), self._tau_vec(tau), f_ext)
+
+    def hip_position(self, q) -> np.ndarray:
+        """The hip (the distal end of link :attr:`hip_link`) relative to the pivot, shape (2,) [m]."""
+        x, y = self.link_ends(q)
+        k = self.hip_link - 1
+        return np.array([x[k], y[k]])
+
+    def hip_jacobian(self, q) -> np.ndarray:
+        """``d p_hip / d q``, shape (2, n): a force F at the hip does the generalized force ``J^T F``."""
+        return self._hip_jacobian(self._vec("q", q))
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         """Generalized forces D qdd + C qd + G, shape (n,) (the first entry is the pivot's)."""
