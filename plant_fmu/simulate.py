@@ -18,6 +18,7 @@ from .contact import (CONTACT_ERROR, CONTACT_OFF, CONTACT_WARN, _mean_force, _mo
                       contact_violation, friction_ratio, ground_force, normal_tangent, violation_message)
 from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, IntegrationError, step
 from .mechanics import LinkChain, ParameterError, default_parameters
+from .terrain import Terrain
 from .walking import Biped, FallError, ImpactError, WalkState, walk_step
 
 __all__ = ["PlantModel", "PlantStepError", "default_start", "simulate_plant"]
@@ -102,6 +103,9 @@ class PlantModel:
         whose mean ground force lifts off or slips is refused with :class:`PlantStepError`, state
         kept).  See :mod:`plant_fmu.contact`.
 
+    The force at the hip (a push, the FMU's ``F_ext_x``, ``F_ext_y``) is an argument of :meth:`advance`, held
+    over the step like the torques; the terrain (walking) is ``walking.terrain`` (:mod:`plant_fmu.terrain`).
+
     Attributes
     ----------
     time, q, qd, x, y, energy
@@ -116,8 +120,8 @@ class PlantModel:
     grf : ndarray (2,)
         The ground's force on the stance foot [N] (world frame), the mean over the last
         communication step (:func:`plant_fmu.contact.mean_ground_force`; impulses of heel strikes
-        excluded); before the first step: the instantaneous force of the initial state with zero
-        torques.
+        excluded, the step's push ``f_ext`` taken out: ``dp/h + (0, M g) - f_ext``); before the first step: the
+        instantaneous force of the initial state with zero torques and no push.
     friction_ratio : float
         ``|F_t| / F_n`` of ``grf`` (tangential and normal to the ground; negative: lift-off).
     events : list
@@ -126,7 +130,10 @@ class PlantModel:
     flat : list of float
         The Real outputs as one plain list in FMU order: q[1..n], qd[1..n], x[1..n], y[1..n],
         energy, t_impact, stance_x, stance_y, impact_loss, impact_friction_ratio, grf_x, grf_y,
-        friction_ratio, q_plus[1..n], qd_plus[1..n].
+        friction_ratio, q_plus[1..n], qd_plus[1..n], ground_height, ground_height_next.
+    ground_height, ground_height_next : float
+        Walking: ``z_k`` and ``z_{k+1}`` [m] of the stance foot's foothold k and the next one
+        (:mod:`plant_fmu.terrain`); 0 when pinned.
     """
 
     def __init__(self, chain: LinkChain, q0, qd0, max_substep: float = DEFAULT_MAX_SUBSTEP,
@@ -162,18 +169,22 @@ class PlantModel:
     def from_parameters(cls, m, l, lc, J, g, q_start, qd_start,
                         max_substep: float = DEFAULT_MAX_SUBSTEP, tol: float = DEFAULT_TOL,
                         t0: float = 0.0, walking: bool = False, slope: float = 0.0,
-                        m_hip: float = 0.0, mu: float = 0.8, contact_check: int = CONTACT_WARN):
+                        m_hip: float = 0.0, mu: float = 0.8, contact_check: int = CONTACT_WARN,
+                        terrain_spread: float = 0.0, terrain_seed: int = 0, terrain_heights=""):
         """Validate every parameter (errors name it, e.g. ``m[2] = -1.0 kg ...``) and build.
 
         ``walking=True`` builds a :class:`~plant_fmu.walking.Biped` with ``slope`` [rad], ``m_hip``
-        [kg] and ``mu``; with ``walking=False`` the slope is not used, ``m_hip`` is lumped into the
+        [kg], ``mu`` and the terrain (``terrain_spread`` [m] in [0, 0.1], ``terrain_seed``, ``terrain_heights``:
+        a string of numbers [m] or a sequence; :mod:`plant_fmu.terrain`); with ``walking=False`` the slope and
+        the terrain are not used (but checked), ``m_hip`` is lumped into the
         pinned chain's link n/2 too (n even) and ``mu`` is the stance foot's friction coefficient.
         ``contact_check``: 0 off, 1 warn, 2 error (:mod:`plant_fmu.contact`).
         """
         check_contact_mode(contact_check)
+        terrain = Terrain(terrain_spread, terrain_seed, terrain_heights)
         if walking:
             return cls(None, q_start, qd_start, max_substep, t0, tol,
-                       walking=Biped(m, l, lc, J, g, m_hip=m_hip, slope=slope, mu=mu),
+                       walking=Biped(m, l, lc, J, g, m_hip=m_hip, slope=slope, mu=mu, terrain=terrain),
                        contact_check=contact_check)
         chain = LinkChain(m, l, lc, J, g)
         Biped.check_extras(m_hip=m_hip, slope=slope, mu=mu)
@@ -200,12 +211,22 @@ class PlantModel:
         x, y, e = self.chain._outputs(ql, qdl)   # = link_ends, energy
         w = self.walk
         if w is None:
-            return x, y, e, [0.0, 0.0, 0.0, 0.0, 0.0], [0.0] * (2 * len(ql))
+            return x, y, e, [0.0, 0.0, 0.0, 0.0, 0.0], [0.0] * (2 * len(ql) + 2)
         sx, sy = float(w.stance[0]), float(w.stance[1])
         x = [v + sx for v in x]
         y = [v + sy for v in y]
         e = e + self.chain.total_mass * self.chain.g * sy
-        return x, y, e, [w.t_impact, sx, sy, w.impact_loss, w.friction_ratio], w.q_plus.tolist() + w.qd_plus.tolist()
+        tr = self.walking.terrain
+        return (x, y, e, [w.t_impact, sx, sy, w.impact_loss, w.friction_ratio],
+                w.q_plus.tolist() + w.qd_plus.tolist() + [tr.height(w.steps), tr.height(w.steps + 1)])
+
+    @property
+    def ground_height(self) -> float:
+        return self.flat[-2]
+
+    @property
+    def ground_height_next(self) -> float:
+        return self.flat[-1]
 
     def _set_grf(self, force, f_n=None, f_t=None):
         self.grf = np.array(force, dtype=float)
@@ -223,13 +244,14 @@ class PlantModel:
         self.q, self.qd, self.x, self.y, self.energy = q, qd, np.array(x), np.array(y), e
         self.flat = ql + qdl + list(x) + list(y) + [e] + extra + self._contact_outputs() + plus
 
-    def advance(self, t: float, h: float, tau) -> None:
-        """Advance from ``t`` by ``h`` with the torques ``tau`` (joints 2..n) held.
+    def advance(self, t: float, h: float, tau, f_ext=None) -> None:
+        """Advance from ``t`` by ``h`` with the torques ``tau`` (joints 2..n) held, and the force
+        ``f_ext = (F_x, F_y)`` [N] (world frame; None: zero) at the hip (chain joint ``n // 2 + 1``) held too.
 
         Raises
         ------
         PlantStepError
-            For a non-finite or wrongly sized torque, a bad step size, or a step whose state or
+            For a non-finite or wrongly sized torque or push, a bad step size, or a step whose state or
             outputs are non-finite.  The message names the variable and the time; the state is
             left unchanged.
         """
@@ -243,15 +265,27 @@ class PlantModel:
                 if not math.isfinite(v):
                     raise PlantStepError(f"input tau[{i}] = {v} N.m is not finite at t = {t!r} s; "
                                          f"step refused, state kept")
+        if f_ext is None:
+            fx = fy = 0.0
+        else:
+            fe = np.array(f_ext, dtype=float).reshape(-1)
+            if fe.size != 2:
+                raise PlantStepError(f"f_ext must have 2 entries (F_ext_x, F_ext_y), got {fe.size}")
+            fx, fy = float(fe[0]), float(fe[1])
+            for name, v in (("F_ext_x", fx), ("F_ext_y", fy)):
+                if not math.isfinite(v):
+                    raise PlantStepError(f"input {name} = {v} N is not finite at t = {t!r} s; "
+                                         f"step refused, state kept")
+        push = (fx, fy) if (fx != 0.0 or fy != 0.0) else None
         if not (math.isfinite(h) and h > 0):
             raise PlantStepError(f"communication step size h = {h!r} s at t = {t!r} s must be "
                                  f"finite and > 0")
         walk_new = None
         try:
             if self.walk is None:
-                q, qd = step(self.chain, self.q, self.qd, tl, h, self.max_substep, self.tol)
+                q, qd = step(self.chain, self.q, self.qd, tl, h, self.max_substep, self.tol, push)
             else:
-                res = walk_step(self.walking, self.walk, tl, t, h, self.max_substep, self.tol)
+                res = walk_step(self.walking, self.walk, tl, t, h, self.max_substep, self.tol, push)
                 walk_new = res.state
                 q, qd = walk_new.q, walk_new.qd
         except IntegrationError as exc:
@@ -262,11 +296,11 @@ class PlantModel:
                 f"step refused, state kept at t = {t!r} s") from exc
         except (FallError, ImpactError) as exc:
             raise PlantStepError(f"{exc}; step refused, state kept at t = {t!r} s") from exc
-        # the mean ground force over the step (heel-strike impulses excluded) and its check
+        # the mean ground force over the step (heel-strike impulses excluded, the push taken out) and its check
         impulse = (0.0, 0.0) if walk_new is None else sum((r.impulse for _, r in res.impacts), np.zeros(2)).tolist()
         ql, qdl = q.tolist(), qd.tolist()
         mom = _momentum(self._s, ql, qdl)
-        grf = _mean_force(self._mom, mom, h, impulse, self._weight)   # = contact.mean_ground_force
+        grf = _mean_force(self._mom, mom, h, impulse, self._weight, fx, fy)   # = contact.mean_ground_force
         nl, tl = self._nl, self._tl
         f_n, f_t = grf[0] * nl[0] + grf[1] * nl[1], grf[0] * tl[0] + grf[1] * tl[1]
         stance = 0 if walk_new is None else walk_new.steps
@@ -326,6 +360,7 @@ class PlantModel:
             w = self.walk
             bp = self.walking.parameters()
             out["walking"] = _floats(bp)
+            out["terrain"] = self.walking.terrain.parameters()
             out["walk"] = {"stance": [float(v) for v in w.stance], "steps": int(w.steps),
                            "t_impact": float(w.t_impact), "impact_loss": float(w.impact_loss),
                            "scuffs": int(w.scuffs), "friction_ratio": float(w.friction_ratio),
@@ -337,8 +372,10 @@ class PlantModel:
         """Rebuild a model from :meth:`get_state` (bitwise the same state and outputs)."""
         if "walking" in state:
             b = state["walking"]
+            tr = state.get("terrain", {})
             biped = Biped(b["m"], b["l"], b["lc"], b["J"], b["g"], m_hip=b["m_hip"], slope=b["slope"],
-                          mu=b["mu"])
+                          mu=b["mu"], terrain=Terrain(tr.get("terrain_spread", 0.0), tr.get("terrain_seed", 0),
+                                                      tr.get("terrain_heights", [])))
             model = cls(None, state["q"], state["qd"], state["max_substep"], state["time"], state["tol"],
                         walking=biped, contact_check=state.get("contact_check", CONTACT_WARN))
             w = state["walk"]

@@ -26,6 +26,18 @@ only in the symmetric configuration).  The swing foot below the ground elsewhere
 it is counted and reported, not taken as an impact (a compass gait scuffs at every mid-swing by
 construction: its legs cannot shorten).
 
+Uneven ground (:mod:`plant_fmu.terrain`)
+----------------------------------------
+``Biped(..., terrain=Terrain(spread, seed, heights))``: foothold k (the stance foot after k heel strikes) is at
+the height ``z_k`` above the slope line through foothold 0.  During a step on foothold k the ground ahead of
+the stance foot (``s > 0``) is at foothold k + 1's level, behind it (``s <= 0``) at foothold k - 1's level; the
+guard's ``d``, the scuffs and the fall check measure to the level under the point
+(``d = p . n - (z_{k+1} - z_k) cos gamma`` ahead), the rule ``s > 0.1 L`` stays.  The flat terrain (the
+default) is the ground above, bit for bit.
+
+A push (:func:`walk_step`'s ``f_ext``): a force held over the step at the hip (chain joint k + 1, the same
+physical point before and after a leg swap), ``D qdd + C qd + G = B tau + J_hip(q)^T F``.
+
 Impact (:meth:`Biped.impact`)
 ----------------------------
 Rigid, perfectly plastic, no slip, instantaneous (Hurmuzlu--Marghitu; Westervelt, Grizzle,
@@ -61,8 +73,9 @@ import numpy as np
 
 from .contact import contact_violation
 from .integrate import (DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, MAX_SUBSTEPS, IntegrationError, dp5_substep,
-                        grow_substep, shrink_substep)
+                        grow_substep, push_inputs, shrink_substep)
 from .mechanics import LinkChain, ParameterError
+from .terrain import Terrain
 
 __all__ = ["Biped", "FallError", "ImpactError", "ImpactResult", "WalkState", "WalkStepResult",
            "relabel", "relabel_torques", "walk_step", "MIN_STEP_FRACTION"]
@@ -177,6 +190,8 @@ class Biped:
         Ground slope [rad] in (-pi/4, pi/4), positive = downhill in +x (default 0).
     mu : float
         Friction coefficient of the feet for the impact's validity check (> 0, default 0.8).
+    terrain : Terrain, optional
+        The foothold heights (:mod:`plant_fmu.terrain`; default: the flat slope).
 
     Raises
     ------
@@ -213,7 +228,8 @@ class Biped:
         ml[i], lcl[i] = mt, c
         return LinkChain(ml, ll, lcl, Jl, chain.g)
 
-    def __init__(self, m, l, lc, J, g=9.81, m_hip: float = 0.0, slope: float = 0.0, mu: float = 0.8):
+    def __init__(self, m, l, lc, J, g=9.81, m_hip: float = 0.0, slope: float = 0.0, mu: float = 0.8,
+                 terrain: Optional[Terrain] = None):
         base = LinkChain(m, l, lc, J, g)           # validates every per-link parameter
         n = base.n
         if n % 2:
@@ -221,6 +237,7 @@ class Biped:
         self.n, self.k = n, n // 2
         self.check_extras(m_hip, slope, mu)
         self.m_hip, self.slope, self.mu = float(m_hip), float(slope), float(mu)
+        self.terrain = self._check_terrain(terrain)
         self.base = base
         ml, ll, lcl, Jl = (np.asarray(a, dtype=float) for a in (base.m, base.l, base.lc, base.J))
         for i in range(self.k):
@@ -254,12 +271,32 @@ class Biped:
         b = cls.__new__(cls)
         b.n, b.k = chain.n, chain.n // 2
         b.m_hip, b.slope, b.mu = 0.0, float(slope), float(mu)
+        b.terrain = Terrain()
         b.base = b.chain = chain
         b.leg_length = float(np.asarray(chain.l)[:b.k].sum())
         s, c = math.sin(b.slope), math.cos(b.slope)
         b.normal = np.array([s, c])
         b.tangent = np.array([c, -s])
         return b
+
+    @staticmethod
+    def _check_terrain(terrain):
+        if terrain is None:
+            return Terrain()
+        if not isinstance(terrain, Terrain):
+            raise TypeError(f"terrain must be a plant_fmu.terrain.Terrain, got {type(terrain).__name__}")
+        return terrain
+
+    def ground_levels(self, steps: int):
+        """``(ahead, behind)``: the normal offsets [m] of the ground ahead of and behind the stance foot
+        on foothold ``steps`` from the slope line through that foot, ``(z_{k+1} - z_k) cos gamma`` and
+        ``(z_{k-1} - z_k) cos gamma`` (both 0.0 on flat terrain)."""
+        tr = self.terrain
+        if tr.flat:
+            return 0.0, 0.0
+        zk = tr.height(steps)
+        c = float(self.normal[1])
+        return (tr.height(steps + 1) - zk) * c, (tr.height(steps - 1) - zk) * c
 
     # ------------------------------------------------------------------ geometry
     def parameters(self) -> dict:
@@ -448,15 +485,17 @@ class WalkStepResult:
 
 
 def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
-              max_substep: float = DEFAULT_MAX_SUBSTEP, tol: float = DEFAULT_TOL) -> WalkStepResult:
-    """Advance the walker by ``h`` from time ``t`` with the torques ``tau`` held.
+              max_substep: float = DEFAULT_MAX_SUBSTEP, tol: float = DEFAULT_TOL, f_ext=None) -> WalkStepResult:
+    """Advance the walker by ``h`` from time ``t`` with the torques ``tau`` held (and ``f_ext``, a world-frame
+    force [N] at the hip, held too: a push; None or zero: none).
 
     The same adaptive Dormand--Prince 5(4) substeps as :func:`plant_fmu.integrate.step`; after every
     accepted substep (at most ``max_substep`` long) the heel-strike guard and the joints' heights are
     checked (a dip below the ground and back within one substep is not seen); an event inside
     the substep is located by Brent's method on the substep's own length (to ``EVENT_XTOL``), the
     impact is applied there and the integration continues to ``t + h`` (several impacts per step are
-    possible).
+    possible).  Heights are measured to the ground under the point (:attr:`Biped.terrain`, the rule of the
+    module docstring: ahead of the stance foot foothold k + 1's level, behind it foothold k - 1's).
 
     Raises
     ------
@@ -468,9 +507,7 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
     """
     chain = biped.chain
     n = chain.n
-    f = chain._state_derivative
-    sub = dp5_substep(chain)
-    u = [0.0] + [float(v) for v in tau]
+    f, sub, u = push_inputs(chain, tau, f_ext)
     x = np.concatenate([state.q, state.qd]).tolist()
     st = WalkState(np.array(state.q), np.array(state.qd), np.array(state.stance), state.steps,
                    state.t_impact, state.impact_loss, state.scuffs, state.friction_ratio,
@@ -482,7 +519,24 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
     dt = min(h, max_substep)
     k1 = f(x, u)
     count = 0
-    d_prev = biped.heel_strike_guard(x[:n], x[n:])[0]
+    flat = biped.terrain.flat
+    ahead, behind = biped.ground_levels(st.steps)
+
+    def guard(xx):
+        """The heel-strike guard measured to the ground under the swing foot (flat: the slope line)."""
+        d, dd, s = biped.heel_strike_guard(xx[:n], xx[n:])
+        if not flat:
+            d = d - (ahead if s > 0.0 else behind)
+        return d, dd, s
+
+    def heights_of(qq):
+        """The joints' heights above the ground under each (flat: the slope line)."""
+        if flat:
+            return biped.joint_heights(qq)
+        pts = biped.points(qq)[:-1]
+        return pts @ biped.normal - np.where(pts @ biped.tangent > 0.0, ahead, behind)
+
+    d_prev = guard(x)[0]
     below = d_prev < 0.0
     while tt < h:
         count += 1
@@ -501,8 +555,8 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
         if not all(math.isfinite(v) for v in xi):
             raise IntegrationError("the state became non-finite during the step")
         # ---- events inside the accepted substep [tt, tt + dt]
-        d1, dd1, s1 = biped.heel_strike_guard(xi[:n], xi[n:])
-        heights = biped.joint_heights(xi[:n])
+        d1, dd1, s1 = guard(xi)
+        heights = heights_of(xi[:n])
         event = None
         if d_prev > 0.0 >= d1 and s1 > min_step and dd1 < 0.0:
             event = "impact"
@@ -529,8 +583,7 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
 
         if event == "impact":
             def gfun(tau_):
-                xx = state_at(tau_)
-                return biped.heel_strike_guard(xx[:n], xx[n:])[0]
+                return guard(state_at(tau_))[0]
 
             te = brentq(gfun, 0.0, dt, xtol=EVENT_XTOL, rtol=4 * np.finfo(float).eps, maxiter=200)
             xe = state_at(te)
@@ -543,17 +596,19 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
             st.friction_ratio = res.friction_ratio
             st.q_plus, st.qd_plus = res.q_plus.copy(), res.qd_plus.copy()
             x = res.q_plus.tolist() + res.qd_plus.tolist()
-            # the held torques stay with the physical actuators: relabeled with the state (tau'_j = -tau_{n+2-j})
-            u = relabel_torques(u)
+            # the held torques stay with the physical actuators: relabeled with the state (tau'_j = -tau_{n+2-j});
+            # a push stays at the hip (the same point, chain joint k + 1), in the world frame
+            u = relabel_torques(u[:n]) + u[n:]
             k1 = f(x, u)
             tt = tt + te
-            d_prev = biped.heel_strike_guard(x[:n], x[n:])[0]
+            ahead, behind = biped.ground_levels(st.steps)
+            d_prev = guard(x)[0]
             below = False
             dt = min(max_substep, max(dt - te, 1e-9))
             continue
         # a fall: the first joint whose height crosses zero inside the substep
         j = int(np.argmin(heights))
-        hfun = lambda tau_: float(biped.joint_heights(state_at(tau_)[:n])[j])
+        hfun = lambda tau_: float(heights_of(state_at(tau_)[:n])[j])
         h0 = hfun(0.0)
         tf = brentq(hfun, 0.0, dt, xtol=EVENT_XTOL) if h0 > 0 else 0.0
         joint = j + 2

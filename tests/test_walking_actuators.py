@@ -65,10 +65,11 @@ def test_the_plant_latches_the_exact_post_impact_state():
     m = PlantModel(None, q0, qd0, walking=b)
     n = 4
     flat0 = m.flat
-    assert flat0[-2 * n:-n] == list(q0) and flat0[-n:] == list(qd0)     # before a heel strike: the start
+    qp, qdp = slice(4 * n + 9, 5 * n + 9), slice(5 * n + 9, 6 * n + 9)   # q_plus, qd_plus (then the ground outputs)
+    assert flat0[qp] == list(q0) and flat0[qdp] == list(qd0)     # before a heel strike: the start
     m.advance(0.0, 0.05, [0.0, 0.0, 0.0])
     (kind, te, imp), = [e for e in m.events if e[0] == "impact"]
-    assert m.flat[-2 * n:-n] == imp.q_plus.tolist() and m.flat[-n:] == imp.qd_plus.tolist()
+    assert m.flat[qp] == imp.q_plus.tolist() and m.flat[qdp] == imp.qd_plus.tolist()
     s = m.get_state()
     back = PlantModel.from_state(s)
     assert back.flat == m.flat
