@@ -16,6 +16,7 @@ from .fmubuild import FmuBuildError, build_fmu
 from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL
 from .mechanics import LinkChain, ParameterError, ShapeError, default_parameters
 from .simulate import PlantModel, default_start
+from .terrain import MAX_SPREAD, check_terrain, parse_heights
 
 __all__ = ["build_plant_fmu", "plant_start_values", "plant_variable_meta", "SLAVE_SOURCE",
            "FmuBuildError"]
@@ -24,7 +25,7 @@ __all__ = ["build_plant_fmu", "plant_start_values", "plant_variable_meta", "SLAV
 SLAVE_SOURCE = Path(__file__).with_name("fmu_slave.py")
 
 _OVERRIDABLE = ("m", "l", "lc", "J", "g", "q_start", "qd_start", "max_substep", "tol", "walking", "slope",
-                "m_hip", "mu", "contact_check")
+                "m_hip", "mu", "contact_check", "terrain_spread", "terrain_seed", "terrain_heights")
 
 
 def plant_start_values(n: int, **overrides) -> dict:
@@ -34,7 +35,9 @@ def plant_start_values(n: int, **overrides) -> dict:
     :func:`plant_fmu.simulate.default_start` (q_start, qd_start) and
     the integrator defaults ``max_substep = plant_fmu.integrate.DEFAULT_MAX_SUBSTEP`` (1e-3 s) and
     ``tol = DEFAULT_TOL`` (1e-10).  ``overrides`` replace any of ``m, l, lc, J, q_start,
-    qd_start`` (sequences of n floats), ``g``, ``max_substep``, ``tol`` (floats).  The result is
+    qd_start`` (sequences of n floats), ``g``, ``max_substep``, ``tol``, ``slope``, ``m_hip``, ``mu``,
+    ``terrain_spread`` (floats), ``walking`` (bool), ``contact_check``, ``terrain_seed`` (ints),
+    ``terrain_heights`` (a string of numbers or a sequence of floats; stored as the string).  The result is
     validated (the error names the parameter, e.g. ``m[2]``).
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
@@ -46,13 +49,18 @@ def plant_start_values(n: int, **overrides) -> dict:
     start = default_parameters(n)
     q0, qd0 = default_start(n)
     start.update(q_start=q0.tolist(), qd_start=qd0.tolist(), max_substep=DEFAULT_MAX_SUBSTEP,
-                 tol=DEFAULT_TOL, walking=False, slope=0.0, m_hip=0.0, mu=0.8, contact_check=CONTACT_WARN)
+                 tol=DEFAULT_TOL, walking=False, slope=0.0, m_hip=0.0, mu=0.8, contact_check=CONTACT_WARN,
+                 terrain_spread=0.0, terrain_seed=0, terrain_heights="")
     for key, value in overrides.items():
         if key == "walking":
             start[key] = bool(value)
         elif key == "contact_check":
             start[key] = check_contact_mode(value)
-        elif key in ("g", "max_substep", "tol", "slope", "m_hip", "mu"):
+        elif key == "terrain_seed":
+            start[key] = check_terrain(seed=value)[1]
+        elif key == "terrain_heights":
+            start[key] = value if isinstance(value, str) else " ".join(repr(v) for v in parse_heights(value))
+        elif key in ("g", "max_substep", "tol", "slope", "m_hip", "mu", "terrain_spread"):
             start[key] = float(value)
         else:
             arr = np.array(value, dtype=float).reshape(-1)
@@ -62,7 +70,9 @@ def plant_start_values(n: int, **overrides) -> dict:
     PlantModel.from_parameters(start["m"], start["l"], start["lc"], start["J"], start["g"],
                                start["q_start"], start["qd_start"], start["max_substep"], start["tol"],
                                walking=start["walking"], slope=start["slope"], m_hip=start["m_hip"],
-                               mu=start["mu"], contact_check=start["contact_check"])
+                               mu=start["mu"], contact_check=start["contact_check"],
+                               terrain_spread=start["terrain_spread"], terrain_seed=start["terrain_seed"],
+                               terrain_heights=start["terrain_heights"])
     return start
 
 
@@ -72,6 +82,11 @@ def plant_variable_meta(n: int) -> dict:
     for i in range(2, n + 1):
         meta[f"tau[{i}]"] = ("N.m", f"torque at joint {i} (on link {i} from link {i - 1}, "
                                     f"CCW positive), held over the communication step")
+    hip = n // 2 + 1
+    meta["F_ext_x"] = ("N", f"horizontal force on the hip (chain joint {hip}; world frame, x right), e.g. a push, "
+                            f"held over the communication step like the torques")
+    meta["F_ext_y"] = ("N", f"vertical force on the hip (chain joint {hip}; world frame, y up), held over the "
+                            f"communication step")
     for i in range(1, n + 1):
         what = ("absolute angle of link 1 from the upward vertical (unactuated pivot), CCW"
                 if i == 1 else f"angle of link {i} relative to link {i - 1}, CCW")
@@ -87,9 +102,11 @@ def plant_variable_meta(n: int) -> dict:
     meta["impact_loss"] = ("J", "walking: kinetic energy lost at the last heel strike")
     meta["impact_friction_ratio"] = ("1", "walking: |tangential / normal| impulse of the last heel strike")
     meta["grf_x"] = ("N", "horizontal force of the ground on the stance foot (world frame, x right), mean over "
-                          "the last communication step (momentum change / h; heel-strike impulses excluded)")
+                          "the last communication step (momentum change / h - F_ext_x; heel-strike impulses "
+                          "excluded)")
     meta["grf_y"] = ("N", "vertical force of the ground on the stance foot (world frame, y up), mean over the "
-                          "last communication step (momentum change / h + M g; heel-strike impulses excluded)")
+                          "last communication step (momentum change / h + M g - F_ext_y; heel-strike impulses "
+                          "excluded)")
     meta["friction_ratio"] = ("1", "|tangential| / normal part of (grf_x, grf_y) (level ground when pinned: "
                                    "|grf_x| / grf_y; walking: along / normal to the slope); the friction "
                                    "coefficient the motion needs; negative: the ground would have to pull")
@@ -99,6 +116,10 @@ def plant_variable_meta(n: int) -> dict:
     for i in range(1, n + 1):
         meta[f"qd_plus[{i}]"] = ("rad/s", f"walking: qd[{i}] just after the last heel strike (exact, relabeled; "
                                           f"the start value before the first heel strike)")
+    meta["ground_height"] = ("m", "walking: height z_k of the stance foot's foothold k above the slope line through "
+                                  "the start foot (vertical; 0 at the start and when pinned)")
+    meta["ground_height_next"] = ("m", "walking: height z_(k+1) of the next foothold, the ground ahead of the stance "
+                                       "foot (0 when pinned)")
     for i in range(1, n + 1):
         meta[f"m[{i}]"] = ("kg", f"mass of link {i} (> 0)")
         meta[f"l[{i}]"] = ("m", f"length of link {i} (> 0)")
@@ -122,6 +143,13 @@ def plant_variable_meta(n: int) -> dict:
     meta["contact_check"] = (None, "stance foot contact check of every step's mean ground force: 0 = off, "
                                    "1 = warn (one warning per stance, default), 2 = error (the step fails); "
                                    "violated when grf normal <= 0 (lift-off) or friction_ratio > mu (slip)")
+    meta["terrain_spread"] = ("m", f"walking: footholds after terrain_heights are at random heights uniform in "
+                                   f"[-terrain_spread, +terrain_spread] (in [0, {MAX_SPREAD}]; 0: the flat slope)")
+    meta["terrain_seed"] = (None, "walking: seed of the footholds' random heights (SplitMix64; the same seed gives "
+                                  "the same ground)")
+    meta["terrain_heights"] = (None, "walking: heights z_1, z_2, ... [m] of the footholds the heel strikes land on, "
+                                     "above the slope line through the start foot, numbers separated by commas or "
+                                     "whitespace (empty: none; after the list, terrain_spread's random heights)")
     meta["steps"] = (None, "walking: heel strikes so far (each swaps the legs)")
     meta["scuffs"] = (None, "walking: times the swing foot went below the ground without a heel strike")
     return meta
@@ -149,6 +177,8 @@ def _initial_dependencies(n: int) -> dict:
     for i in range(1, n + 1):
         deps[f"q_plus[{i}]"] = [f"q_start[{i}]", "walking"]
         deps[f"qd_plus[{i}]"] = [f"qd_start[{i}]", "walking"]
+    deps["ground_height"] = []                 # foothold 0 is at height 0
+    deps["ground_height_next"] = ["walking", "terrain_spread", "terrain_seed", "terrain_heights"]
     return deps
 
 
@@ -156,6 +186,8 @@ def _initial_dependencies(n: int) -> dict:
 _WALK_OUTPUTS = ("t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio", "steps", "scuffs")
 #: the stance foot's ground reaction force (both modes; no direct feed-through: step means)
 _CONTACT_OUTPUTS = ("grf_x", "grf_y", "friction_ratio")
+#: the terrain under the walker (walking; 0 when pinned)
+_GROUND_OUTPUTS = ("ground_height", "ground_height_next")
 
 
 def build_plant_fmu(n: int, output, **param_overrides) -> Path:
@@ -170,7 +202,7 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
     **param_overrides
         New start values of parameters: ``m, l, lc, J, q_start, qd_start`` (n floats each),
         ``g``, ``max_substep``, ``tol``, ``walking``, ``slope``, ``m_hip``, ``mu``, ``contact_check``
-        (0 off, 1 warn, 2 error).  See
+        (0 off, 1 warn, 2 error), ``terrain_spread``, ``terrain_seed``, ``terrain_heights``.  See
         :func:`plant_start_values`.
 
     Returns
@@ -192,7 +224,7 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
     n = int(n)
     meta = plant_variable_meta(n)
     outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy", "q_plus", "qd_plus") or k in _WALK_OUTPUTS
-               or k in _CONTACT_OUTPUTS]
+               or k in _CONTACT_OUTPUTS or k in _GROUND_OUTPUTS]
     return build_fmu(
         SLAVE_SOURCE, "PlantSlave", output,
         bundled_packages=("plant_fmu",),
@@ -202,8 +234,9 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
         initial_unknown_dependencies=_initial_dependencies(n),
         model_name=f"ga_walker_plant_{n}link",
         description=(f"Planar {n}-link chain pinned at its stance foot, torques tau[2..{n}] at "
-                     f"joints 2..{n} held over each step, adaptive Dormand-Prince 5(4); walking mode "
-                     f"(n even): heel strikes and the leg swap on a slope (ga-walker)"),
+                     f"joints 2..{n} and a push F_ext at the hip (joint {n // 2 + 1}) held over each step, "
+                     f"adaptive Dormand-Prince 5(4); walking mode (n even): heel strikes and the leg swap on a "
+                     f"slope with uneven footholds (ga-walker)"),
         default_experiment={"startTime": 0.0, "stopTime": 1.0, "stepSize": 1e-3},
         extra_units={"N": {"kg": 1, "m": 1, "s": -2}},
     )

@@ -6,7 +6,7 @@ The wrapper registers the FMI variables, reads its build configuration (n, defau
 by :mod:`plant_fmu.fmubuild`, so its imports of ``plant_fmu`` resolve to the FMU's own copy.
 """
 import numpy as np
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
 from plant_fmu.fmu_runtime import STATUS_ERROR, STATUS_WARNING, MasterLog, guard_fatal, install_exit_guard, read_config
@@ -19,8 +19,8 @@ _VECTOR_PARAMETERS = ("m", "l", "lc", "J", "q_start", "qd_start")
 @guard_fatal  # pythonfmu 0.7.0 releases the slave twice after an exception
 class PlantSlave(Fmi2Slave):
     author = "ga-walker"
-    description = ("Planar n-link chain pinned at its stance foot (torques at joints 2..n); walking mode: "
-                   "heel strikes and the leg swap on a slope")
+    description = ("Planar n-link chain pinned at its stance foot (torques at joints 2..n, a push at the hip); "
+                   "walking mode: heel strikes and the leg swap on a slope with uneven footholds")
 
     #: Real outputs after energy, in PlantModel.flat order (walking mode; 0 when pinned), then the
     #: stance foot's ground reaction force (both modes)
@@ -37,7 +37,11 @@ class PlantSlave(Fmi2Slave):
         self._scalar = {k: float(start[k]) for k in ("g", "max_substep", "tol", "slope", "m_hip", "mu")}
         self._walking = bool(start["walking"])
         self._contact_check = int(start.get("contact_check", 1))
+        self._terrain_spread = float(start.get("terrain_spread", 0.0))
+        self._terrain_seed = int(start.get("terrain_seed", 0))
+        self._terrain_heights = str(start.get("terrain_heights", ""))
         self._tau = np.zeros(n - 1)
+        self._fext = [0.0, 0.0]
         self._model = None
         self._initialized = False
         self._start_time = 0.0
@@ -48,6 +52,10 @@ class PlantSlave(Fmi2Slave):
             self.register_variable(Real(
                 f"tau[{i}]", causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
                 getter=lambda i=i: self._tau[i - 2], setter=lambda v, i=i: self._set_tau(i, v)))
+        for k, name in enumerate(("F_ext_x", "F_ext_y")):
+            self.register_variable(Real(
+                name, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
+                getter=lambda k=k: self._fext[k], setter=lambda v, k=k: self._set_fext(k, v)))
         for name in ("q", "qd", "x", "y"):
             for i in range(1, n + 1):
                 self.register_variable(Real(
@@ -67,6 +75,9 @@ class PlantSlave(Fmi2Slave):
                 self.register_variable(Real(
                     f"{name}[{i}]", causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
                     getter=lambda j=base + k * n + i - 1: self._current().flat[j]))
+        for k, name in enumerate(("ground_height", "ground_height_next")):
+            self.register_variable(Real(name, causality=Fmi2Causality.output, variability=Fmi2Variability.continuous,
+                                        getter=lambda j=base + 2 * n + k: self._current().flat[j]))
         # value reference of each output -> its slot in PlantModel.flat (same order as registered)
         outputs = [v for v in self.vars.values() if v.causality == Fmi2Causality.output]
         self._slot = {v.value_reference: k for k, v in enumerate(outputs)}
@@ -94,6 +105,15 @@ class PlantSlave(Fmi2Slave):
         self.register_variable(Integer("contact_check", causality=Fmi2Causality.parameter,
                                        variability=Fmi2Variability.fixed,
                                        getter=lambda: self._contact_check, setter=self._set_contact_check))
+        self.register_variable(Real("terrain_spread", causality=Fmi2Causality.parameter,
+                                    variability=Fmi2Variability.fixed, getter=lambda: self._terrain_spread,
+                                    setter=lambda v: self._set_terrain("terrain_spread", float(v))))
+        self.register_variable(Integer("terrain_seed", causality=Fmi2Causality.parameter,
+                                       variability=Fmi2Variability.fixed, getter=lambda: self._terrain_seed,
+                                       setter=lambda v: self._set_terrain("terrain_seed", int(v))))
+        self.register_variable(String("terrain_heights", causality=Fmi2Causality.parameter,
+                                      variability=Fmi2Variability.fixed, getter=lambda: self._terrain_heights,
+                                      setter=lambda v: self._set_terrain("terrain_heights", str(v))))
         for name in ("steps", "scuffs"):
             self.register_variable(Integer(name, causality=Fmi2Causality.output,
                                            variability=Fmi2Variability.discrete,
@@ -135,8 +155,16 @@ class PlantSlave(Fmi2Slave):
         self._contact_check = int(v)
         self._model = None
 
+    def _set_terrain(self, name, v):
+        self._refuse_after_init(name)
+        setattr(self, "_" + name, v)
+        self._model = None
+
     def _set_tau(self, i, v):
         self._tau[i - 2] = v
+
+    def _set_fext(self, k, v):
+        self._fext[k] = float(v)
 
     def _error(self, msg):
         """Error messages reach the master even with logging off (see fmu_runtime)."""
@@ -153,7 +181,9 @@ class PlantSlave(Fmi2Slave):
         return PlantModel.from_parameters(p["m"], p["l"], p["lc"], p["J"], s["g"], p["q_start"],
                                           p["qd_start"], s["max_substep"], s["tol"],
                                           self._start_time, walking=self._walking, slope=s["slope"],
-                                          m_hip=s["m_hip"], mu=s["mu"], contact_check=self._contact_check)
+                                          m_hip=s["m_hip"], mu=s["mu"], contact_check=self._contact_check,
+                                          terrain_spread=self._terrain_spread, terrain_seed=self._terrain_seed,
+                                          terrain_heights=self._terrain_heights)
 
     def _current(self):
         if self._model is None:
@@ -194,7 +224,7 @@ class PlantSlave(Fmi2Slave):
             self._error(f"doStep at t = {current_time!r} s before initialization")
             return False
         try:
-            self._model.advance(current_time, step_size, self._tau)
+            self._model.advance(current_time, step_size, self._tau, self._fext)
         except PlantStepError as exc:
             self._error(str(exc))
             return False
@@ -216,6 +246,8 @@ class PlantSlave(Fmi2Slave):
         return {
             "model": None if self._model is None else self._model.get_state(),
             "tau": self._tau.tolist(),
+            "fext": list(self._fext),
+            "terrain": [self._terrain_spread, self._terrain_seed, self._terrain_heights],
             "par": {k: v.tolist() for k, v in self._par.items()},
             "scalar": dict(self._scalar),
             "walking": self._walking,
@@ -226,6 +258,9 @@ class PlantSlave(Fmi2Slave):
 
     def _set_fmu_state(self, state):
         self._tau = np.array(state["tau"], dtype=float)
+        self._fext = [float(v) for v in state.get("fext", (0.0, 0.0))]
+        spread, seed, heights = state.get("terrain", (0.0, 0, ""))
+        self._terrain_spread, self._terrain_seed, self._terrain_heights = float(spread), int(seed), str(heights)
         self._par = {k: np.array(v, dtype=float) for k, v in state["par"].items()}
         self._scalar = dict(state["scalar"])
         self._walking = bool(state.get("walking", False))
@@ -241,5 +276,5 @@ class _NanOutputs:
     def __init__(self, n):
         self.q = self.qd = self.x = self.y = np.full(n, np.nan)
         self.energy = float("nan")
-        self.flat = [float("nan")] * (4 * n + 9)
+        self.flat = [float("nan")] * (6 * n + 11)
         self.steps = self.scuffs = 0

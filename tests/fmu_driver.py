@@ -55,6 +55,8 @@ COMMON_PRELUDE = textwrap.dedent(r'''
                     self.fmu.setInteger([self.vr[k]], [int(v)])
                 elif self.types[k] == "Boolean":
                     self.fmu.setBoolean([self.vr[k]], [bool(v)])
+                elif self.types[k] == "String":
+                    self.fmu.setString([self.vr[k]], [str(v)])
 
         def get(self, names):
             return self.fmu.getReal([self.vr[k] for k in names])

@@ -93,26 +93,29 @@ def test_model_description_complete_and_valid(n, tmp_path, fmus):
     root = _md(path)
     svs = root.find("ModelVariables").findall("ScalarVariable")
     names = [sv.get("name") for sv in svs]
-    expected = ([f"tau[{i}]" for i in range(2, n + 1)]
+    expected = ([f"tau[{i}]" for i in range(2, n + 1)] + ["F_ext_x", "F_ext_y"]
                 + [f"{v}[{i}]" for v in ("q", "qd", "x", "y") for i in range(1, n + 1)]
                 + ["energy", "t_impact", "stance_x", "stance_y", "impact_loss", "impact_friction_ratio",
                    "grf_x", "grf_y", "friction_ratio"]
                 + [f"{v}[{i}]" for v in ("q_plus", "qd_plus") for i in range(1, n + 1)]
+                + ["ground_height", "ground_height_next"]
                 + [f"{v}[{i}]" for v in ("m", "l", "lc", "J") for i in range(1, n + 1)]
                 + ["g"] + [f"{v}[{i}]" for v in ("q_start", "qd_start") for i in range(1, n + 1)]
-                + ["max_substep", "tol", "walking", "slope", "m_hip", "mu", "contact_check", "steps", "scuffs"])
+                + ["max_substep", "tol", "walking", "slope", "m_hip", "mu", "contact_check",
+                   "terrain_spread", "terrain_seed", "terrain_heights", "steps", "scuffs"])
     assert names == expected
     meta = plant_variable_meta(n)
     units = {u.get("name") for u in root.find("UnitDefinitions")}
     for sv in svs:
         real = sv.find("Real")
         assert sv.get("description"), sv.get("name")
-        if real is None:                      # walking (Boolean), contact_check, steps, scuffs (Integer)
-            assert sv.get("name") in ("walking", "contact_check", "steps", "scuffs")
+        if real is None:                      # walking (Boolean), contact_check, terrain_seed, steps, scuffs
+            assert sv.get("name") in ("walking", "contact_check", "terrain_seed", "terrain_heights", "steps", "scuffs")
             continue
         assert real.get("unit") == meta[sv.get("name")][0] and real.get("unit") in units
     caus = {sv.get("name"): sv.get("causality") for sv in svs}
     assert all(caus[f"tau[{i}]"] == "input" for i in range(2, n + 1))
+    assert caus["F_ext_x"] == caus["F_ext_y"] == "input"
     start = plant_start_values(n)
     for sv in svs:
         name = sv.get("name")
@@ -126,11 +129,17 @@ def test_model_description_complete_and_valid(n, tmp_path, fmus):
             if name == "contact_check":
                 assert sv.find("Integer").get("start") == "1" and want == 1
                 continue
+            if name == "terrain_seed":
+                assert sv.find("Integer").get("start") == "0" and want == 0
+                continue
+            if name == "terrain_heights":         # a String parameter: the list of foothold heights, empty
+                assert sv.find("String").get("start") == "" and want == ""
+                continue
             assert float(sv.find("Real").get("start")) == want, name
     # plant outputs never depend directly on inputs: dependencies="" on every output
     ms = root.find("ModelStructure")
     outs = ms.find("Outputs").findall("Unknown")
-    assert len(outs) == 4 * n + 1 + 7 + 3 + 2 * n          # ... and q_plus[i], qd_plus[i]
+    assert len(outs) == 4 * n + 1 + 7 + 3 + 2 * n + 2      # ... q_plus[i], qd_plus[i], ground_height(_next)
     assert all(u.get("dependencies") == "" for u in outs)
     init = ms.find("InitialUnknowns").findall("Unknown")
     assert [u.get("index") for u in init] == [u.get("index") for u in outs]

@@ -21,6 +21,8 @@
 #include <stdlib.h>
 #include <string.h>
 #include <float.h>
+#include <locale.h>
+#include <stdint.h>
 
 #include "fmi2Functions.h"
 
@@ -28,13 +30,14 @@
 #define M_PI 3.141592653589793   /* = math.pi */
 #endif
 
-enum { K_TAU, K_OUT, K_PAR, K_WALKING, K_CONTACT, K_COUNT };
-typedef struct { int type; int kind; int index; const char *name; } VarDef;  /* type: 0 Real, 1 Integer, 2 Boolean */
+enum { K_TAU, K_OUT, K_PAR, K_WALKING, K_CONTACT, K_COUNT, K_FEXT, K_SEED, K_STRING };
+typedef struct { int type; int kind; int index; const char *name; } VarDef;  /* type: 0 Real, 1 Integer, 2 Boolean,
+                                                                                3 String */
 
 #include "plant_config.h"
 
-#define NFLAT (6 * NL + 9)   /* q, qd, x, y, energy, 8 walking/contact, q_plus, qd_plus */
-#define NPAR (6 * NL + 6)
+#define NFLAT (6 * NL + 11)   /* q, qd, x, y, energy, 8 walking/contact, q_plus, qd_plus, ground_height(_next) */
+#define NPAR (6 * NL + 7)
 #define P_M 0
 #define P_L NL
 #define P_LC (2 * NL)
@@ -47,6 +50,9 @@ typedef struct { int type; int kind; int index; const char *name; } VarDef;  /* 
 #define P_SLOPE (6 * NL + 3)
 #define P_MHIP (6 * NL + 4)
 #define P_MU (6 * NL + 5)
+#define P_SPREAD (6 * NL + 6)
+/* plant_fmu.terrain */
+#define MAX_SPREAD 0.1
 
 /* plant_fmu.integrate */
 #define MIN_SUBSTEP 1e-12
@@ -61,11 +67,12 @@ typedef struct { double P[NL][NL]; double s[NL]; double J[NL]; double g; double 
 
 #include "plant_gen.h"
 
-/* everything fmi2GetFMUstate saves */
+/* everything fmi2GetFMUstate saves (with the terrain_heights text, kept outside: see Saved) */
 typedef struct {
     double par[NPAR];
-    int walking, contact_check;
+    int walking, contact_check, terrain_seed;
     double tau[NL - 1];
+    double fext[2];            /* F_ext_x, F_ext_y: the push at the hip, held over the step */
     double start_time;
     int initialized;
     int model;                 /* 1 built from par, 0 not yet (rebuilt on demand), -1 invalid parameters */
@@ -79,6 +86,7 @@ typedef struct {
     int steps, scuffs;
     double grf[2], fr, mom[2];
     int contact_warned;
+    int terrain_flat;          /* spread 0 and every given height 0: the flat slope (plant_fmu.terrain.Terrain.flat) */
     double flat[NFLAT];
 } State;
 
@@ -87,8 +95,14 @@ typedef struct {
     char *name;
     int logging;
     State st;
+    char *terrain_text;        /* the String parameter terrain_heights as set (never NULL) */
+    double *tz;                /* its numbers, parsed by build_model (z_1, z_2, ...) */
+    int ntz;
     char msg[2048];
 } Plant;
+
+/* an fmi2FMUstate: the State and the terrain_heights text */
+typedef struct { State st; char *text; } Saved;
 
 #define SERIAL_MAGIC 0x67617750u   /* "Pwag" */
 
@@ -289,7 +303,100 @@ static int contact_violation(double fn, double ft, double mu) {
     return 0;
 }
 
-static void outputs(State *s, const double *q, const double *qd, double *flat) {
+/* ---- plant_fmu.terrain: the footholds' heights */
+
+/* z_k, the height of foothold k above the slope line through foothold 0 (Terrain.height): the given heights,
+   then spread * (2 u_k - 1) with u_k the k-th number of SplitMix64 seeded with terrain_seed */
+static double terrain_z(const Plant *pl, const State *s, int k) {
+    if (k <= 0) return 0.0;
+    if (k <= pl->ntz) return pl->tz[k - 1];
+    double spread = s->par[P_SPREAD];
+    if (spread == 0.0) return 0.0;
+    uint64_t z = (uint64_t)(int64_t)s->terrain_seed + (uint64_t)k * UINT64_C(0x9E3779B97F4A7C15);
+    z = (z ^ (z >> 30)) * UINT64_C(0xBF58476D1CE4E5B9);
+    z = (z ^ (z >> 27)) * UINT64_C(0x94D049BB133111EB);
+    z ^= z >> 31;
+    double u = (double)(z >> 11) * 0x1.0p-53;
+    return spread * (2.0 * u - 1.0);
+}
+
+/* Biped.ground_levels: the normal offsets of the ground ahead of and behind the stance foot on foothold k */
+static void ground_levels(const Plant *pl, const State *s, int k, double *ahead, double *behind) {
+    if (s->terrain_flat) { *ahead = 0.0; *behind = 0.0; return; }
+    double zk = terrain_z(pl, s, k), c = s->normal[1];
+    *ahead = (terrain_z(pl, s, k + 1) - zk) * c;
+    *behind = (terrain_z(pl, s, k - 1) - zk) * c;
+}
+
+static int is_sep(char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r' || c == '\f' || c == '\v' || c == ','; }
+static int is_digit(char c) { return c >= '0' && c <= '9'; }
+
+/* one number of terrain.parse_heights: [+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)? over the whole token */
+static int is_number(const char *t, size_t len) {
+    size_t i = 0, d = 0;
+    if (i < len && (t[i] == '+' || t[i] == '-')) i++;
+    while (i < len && is_digit(t[i])) { i++; d++; }
+    if (i < len && t[i] == '.') { i++; while (i < len && is_digit(t[i])) { i++; d++; } }
+    if (d == 0) return 0;
+    if (i < len && (t[i] == 'e' || t[i] == 'E')) {
+        size_t e = 0;
+        i++;
+        if (i < len && (t[i] == '+' || t[i] == '-')) i++;
+        while (i < len && is_digit(t[i])) { i++; e++; }
+        if (e == 0) return 0;
+    }
+    return i == len;
+}
+
+/* terrain.parse_heights: *out (malloc'd, or NULL for none), *count; 1 ok, 0 invalid (err says why) */
+static int terrain_parse(const char *text, double **out, int *count, char *err, size_t size) {
+    int n = 0, cap = 0;
+    double *z = NULL;
+    const char *c = text;
+    const char *point = localeconv()->decimal_point;   /* strtod reads the locale's decimal point */
+    *out = NULL; *count = 0;
+    while (*c) {
+        while (*c && is_sep(*c)) c++;
+        if (!*c) break;
+        const char *t = c;
+        while (*c && !is_sep(*c)) c++;
+        size_t len = (size_t)(c - t);
+        if (!is_number(t, len)) {
+            snprintf(err, size, "terrain_heights: entry %d '%.*s' is not a number (give the foothold heights in m, "
+                     "separated by commas or whitespace, e.g. \"0.02, -0.01, 0.03\")", n + 1, (int)len, t);
+            free(z);
+            return 0;
+        }
+        /* a copy with the locale's decimal point (strtod is correctly rounded, as Python's float) */
+        size_t plen = point && point[0] ? strlen(point) : 1;
+        char *buf = malloc(len * plen + 1);
+        if (!buf) { free(z); snprintf(err, size, "out of memory"); return 0; }
+        size_t k = 0;
+        for (size_t i = 0; i < len; i++) {
+            if (t[i] == '.' && point && point[0]) { memcpy(buf + k, point, plen); k += plen; }
+            else buf[k++] = t[i];
+        }
+        buf[k] = 0;
+        double v = strtod(buf, NULL);
+        free(buf);
+        if (!isfinite(v)) {
+            snprintf(err, size, "terrain_heights: entry %d = %s m must be finite", n + 1, R(v));
+            free(z);
+            return 0;
+        }
+        if (n == cap) {
+            cap = cap ? 2 * cap : 16;
+            double *nz = realloc(z, (size_t)cap * sizeof(double));
+            if (!nz) { free(z); snprintf(err, size, "out of memory"); return 0; }
+            z = nz;
+        }
+        z[n++] = v;
+    }
+    *out = z; *count = n;
+    return 1;
+}
+
+static void outputs(const Plant *pl, State *s, const double *q, const double *qd, double *flat) {
     double x[NL], y[NL], e;
     gen_kin(&s->ch, q, qd, x, y, &e);
     double sx = 0.0, sy = 0.0;
@@ -313,6 +420,8 @@ static void outputs(State *s, const double *q, const double *qd, double *flat) {
         flat[4 * NL + 9 + i] = s->walking ? s->q_plus[i] : 0.0;
         flat[5 * NL + 9 + i] = s->walking ? s->qd_plus[i] : 0.0;
     }
+    flat[6 * NL + 9] = s->walking ? terrain_z(pl, s, s->steps) : 0.0;
+    flat[6 * NL + 10] = s->walking ? terrain_z(pl, s, s->steps + 1) : 0.0;
 }
 
 static void set_grf(State *s, double fx, double fy) {
@@ -322,9 +431,9 @@ static void set_grf(State *s, double fx, double fy) {
 }
 
 /* PlantModel._commit */
-static void commit(State *s) {
+static void commit(const Plant *pl, State *s) {
     momentum(s, s->q, s->qd, &s->mom[0], &s->mom[1]);
-    outputs(s, s->q, s->qd, s->flat);
+    outputs(pl, s, s->q, s->qd, s->flat);
 }
 
 /* contact.ground_force with zero torques (the force at the start) */
@@ -342,13 +451,28 @@ static void initial_ground_force(State *s) {
     set_grf(s, np_sum(ax, NL), np_sum(ay, NL) + s->total_mass * s->ch.g);
 }
 
-/* PlantModel.from_parameters + __init__: 1 built, 0 invalid (err says why) */
-static int build_model(State *s, char *err, size_t size) {
+/* PlantModel.from_parameters + __init__: 1 built, 0 invalid (err says why); the terrain_heights text of pl parsed
+   into pl->tz */
+static int build_model(Plant *pl, State *s, char *err, size_t size) {
     const double *par = s->par;
     double m[NL], l[NL], lc[NL], J[NL];
     if (s->contact_check < 0 || s->contact_check > 2) {
         snprintf(err, size, "contact_check = %d must be 0 (off), 1 (warn) or 2 (error)", s->contact_check);
         return 0;
+    }
+    {   /* terrain.check_terrain */
+        double spread = par[P_SPREAD], *tz;
+        int ntz;
+        if (!(isfinite(spread) && 0.0 <= spread && spread <= MAX_SPREAD)) {
+            snprintf(err, size, "terrain_spread = %s m must be finite and in [0, %s] m (the footholds' random heights "
+                     "are uniform in [-terrain_spread, +terrain_spread])", R(spread), R(MAX_SPREAD));
+            return 0;
+        }
+        if (!terrain_parse(pl->terrain_text, &tz, &ntz, err, size)) return 0;
+        free(pl->tz);
+        pl->tz = tz; pl->ntz = ntz;
+        s->terrain_flat = spread == 0.0;
+        for (int i = 0; i < ntz; i++) if (tz[i] != 0.0) s->terrain_flat = 0;
     }
     if (!check_chain(par, err, size)) return 0;
     for (int i = 0; i < NL; i++) {
@@ -421,7 +545,7 @@ static int build_model(State *s, char *err, size_t size) {
     s->impact_loss = s->impact_ratio = 0.0;
     s->contact_warned = -1;
     initial_ground_force(s);
-    commit(s);
+    commit(pl, s);
     return 1;
 }
 
@@ -447,17 +571,28 @@ static double error_norm(double acc) {
     return isfinite(e) ? e : INFINITY;
 }
 
+/* the generated state derivative and substep, without or with the push at the hip (integrate.push_inputs: u has
+   NL entries, or NL + 2 with F_ext_x, F_ext_y last) */
+static int deriv(const Chain *c, int push, const double *x, const double *u, double *o) {
+    return push ? gen_fp(c, x, u, o) : gen_f(c, x, u, o);
+}
+
+static int dp5(const Chain *c, int push, const double *x, const double *k1, const double *u, double dt, double tol,
+               double *xi, double *k7, double *acc) {
+    return push ? gen_dp5p(c, x, k1, u, dt, tol, xi, k7, acc) : gen_dp5(c, x, k1, u, dt, tol, xi, k7, acc);
+}
+
 /* One trial substep of the loops of integrate.step and walk_step, from tt toward h: counted, the last one clipped
    to end at h, taken, its error measured. 1: within the tolerance (xi, k7, *enorm set); 0: rejected, *dt shrunk
    (try again); -1: failed (err says why) */
-static int trial_substep(const State *s, const double *x, const double *k1, const double *u, double tt, double h,
-                         double *dt, int *last, int *count, double *xi, double *k7, double *enorm, char *err,
+static int trial_substep(const State *s, int push, const double *x, const double *k1, const double *u, double tt,
+                         double h, double *dt, int *last, int *count, double *xi, double *k7, double *enorm, char *err,
                          size_t size) {
     double acc;
     if (++*count > MAX_SUBSTEPS) { snprintf(err, size, "more than %d substeps in one step", MAX_SUBSTEPS); return -1; }
     *last = tt + *dt >= h * (1 - 1e-12);
     if (*last) *dt = h - tt;
-    if (gen_dp5(&s->ch, x, k1, u, *dt, s->tol, xi, k7, &acc)) {
+    if (dp5(&s->ch, push, x, k1, u, *dt, s->tol, xi, k7, &acc)) {
         snprintf(err, size, "the integration failed: mass matrix not positive definite");
         return -1;
     }
@@ -470,19 +605,19 @@ static int trial_substep(const State *s, const double *x, const double *k1, cons
     return 0;
 }
 
-/* integrate.step: x (2n) advanced by h with u held; 0 ok, else err says why */
-static int integrate_pinned(State *s, double *x, const double *u, double h, char *err, size_t size) {
+/* integrate.step: x (2n) advanced by h with u held (push: u has NL + 2 entries); 0 ok, else err says why */
+static int integrate_pinned(State *s, int push, double *x, const double *u, double h, char *err, size_t size) {
     double k1[2 * NL], xi[2 * NL], k7[2 * NL], enorm;
     double t = 0.0, dt = s->max_substep < h ? s->max_substep : h;
     int count = 0, last;
     if (!finite_all(x, 2 * NL)) { snprintf(err, size, "the state is not finite at the start of the step"); return -1; }
-    if (!finite_all(u, NL)) { snprintf(err, size, "the torque is not finite"); return -1; }
-    if (gen_f(&s->ch, x, u, k1)) {
+    if (!finite_all(u, push ? NL + 2 : NL)) { snprintf(err, size, "the torque or the push is not finite"); return -1; }
+    if (deriv(&s->ch, push, x, u, k1)) {
         snprintf(err, size, "the integration failed: mass matrix not positive definite");
         return -1;
     }
     while (t < h) {
-        int rc = trial_substep(s, x, k1, u, t, h, &dt, &last, &count, xi, k7, &enorm, err, size);
+        int rc = trial_substep(s, push, x, k1, u, t, h, &dt, &last, &count, xi, k7, &enorm, err, size);
         if (rc < 0) return -1;
         if (rc == 0) continue;
         t = last ? h : t + dt;
@@ -516,10 +651,24 @@ static void foot(const State *s, const double *q, double *p) {
     p[0] = -np_sum(ls, NL); p[1] = np_sum(lc, NL);
 }
 
-static void joint_heights(const State *s, const double *q, double *hts) {
+/* the joints' heights above the ground under each (walk_step's heights_of: ahead of the stance foot, s > 0, the
+   level `ahead`, behind it the level `behind`; flat terrain: the slope line) */
+static void joint_heights(const State *s, const double *q, double ahead, double behind, double *hts) {
     double x[NL], y[NL], e;
     gen_kin(&s->ch, q, q, x, y, &e);
     for (int i = 0; i < NL - 1; i++) hts[i] = x[i] * s->normal[0] + y[i] * s->normal[1];
+    if (!s->terrain_flat)
+        for (int i = 0; i < NL - 1; i++)
+            hts[i] = hts[i] - (x[i] * s->tangent[0] + y[i] * s->tangent[1] > 0.0 ? ahead : behind);
+}
+
+/* walk_step's guard: the heel-strike guard measured to the ground under the swing foot */
+static void ground_guard(const State *s, const double *q, const double *qd, double ahead, double behind, double *d,
+                         double *dd, double *sa) {
+    double sl;
+    guard(s, q, qd, d, dd, &sl);
+    if (!s->terrain_flat) *d = *d - (sl > 0.0 ? ahead : behind);
+    if (sa) *sa = sl;
 }
 
 /* ---- Brent's method (the iteration of scipy.optimize.brentq: Brent 1973, "Algorithms for minimization
@@ -564,11 +713,11 @@ static int brent(RootFn f, void *ctx, double a, double b, double xtol, double rt
     return -2;
 }
 
-typedef struct { State *s; const double *x, *k1, *u; int joint; double tol; } EventCtx;
+typedef struct { State *s; const double *x, *k1, *u; int joint; double tol; int push; double ahead, behind; } EventCtx;
 
 static void state_at(EventCtx *e, double tau, double *xx) {
     double k7[2 * NL], acc;
-    if (gen_dp5(&e->s->ch, e->x, e->k1, e->u, tau, e->tol, xx, k7, &acc))
+    if (dp5(&e->s->ch, e->push, e->x, e->k1, e->u, tau, e->tol, xx, k7, &acc))
         for (int i = 0; i < 2 * NL; i++) xx[i] = NAN;
 }
 
@@ -576,7 +725,7 @@ static double guard_at(double tau, void *ctx) {
     EventCtx *e = ctx;
     double xx[2 * NL], d;
     state_at(e, tau, xx);
-    guard(e->s, xx, xx + NL, &d, NULL, NULL);
+    ground_guard(e->s, xx, xx + NL, e->ahead, e->behind, &d, NULL, NULL);
     return d;
 }
 
@@ -584,7 +733,7 @@ static double height_at(double tau, void *ctx) {
     EventCtx *e = ctx;
     double xx[2 * NL], hts[NL];
     state_at(e, tau, xx);
-    joint_heights(e->s, xx, hts);
+    joint_heights(e->s, xx, e->ahead, e->behind, hts);
     return hts[e->joint];
 }
 
@@ -715,26 +864,28 @@ static int impact(State *s, const double *q, const double *qd, Impact *r, char *
 
 /* walking.walk_step: x (2n) advanced by h from t; the walking state of s updated; impulse summed.
    0 ok, -1 failed (err says why; s unchanged except through the caller's copy) */
-static int integrate_walking(Plant *pl, State *s, double *x, const double *u_in, double t, double h, double *impulse,
-                             char *err, size_t size) {
-    double u[NL];               /* the held torques; relabeled with the state at a heel strike (walking.relabel_torques) */
-    memcpy(u, u_in, sizeof u);
+static int integrate_walking(Plant *pl, State *s, int push, double *x, const double *u_in, double t, double h,
+                             double *impulse, char *err, size_t size) {
+    double u[NL + 2];           /* the held torques; relabeled with the state at a heel strike (walking.relabel_torques);
+                                   with a push, F_ext_x and F_ext_y after them (world frame: not relabeled) */
+    memcpy(u, u_in, (push ? NL + 2 : NL) * sizeof(double));
     double max_substep = s->max_substep, tol = s->tol;
     double k1[2 * NL], xi[2 * NL], k7[2 * NL], enorm;
     double min_step = MIN_STEP_FRACTION * s->leg_length;
-    double tt = 0.0, dt = max_substep < h ? max_substep : h, d_prev;
+    double tt = 0.0, dt = max_substep < h ? max_substep : h, d_prev, ahead, behind;
     int count = 0, below, last;
-    if (gen_f(&s->ch, x, u, k1)) goto notpd;
-    guard(s, x, x + NL, &d_prev, NULL, NULL);
+    if (deriv(&s->ch, push, x, u, k1)) goto notpd;
+    ground_levels(pl, s, s->steps, &ahead, &behind);
+    ground_guard(s, x, x + NL, ahead, behind, &d_prev, NULL, NULL);
     below = d_prev < 0.0;
     while (tt < h) {
-        int rc = trial_substep(s, x, k1, u, tt, h, &dt, &last, &count, xi, k7, &enorm, err, size);
+        int rc = trial_substep(s, push, x, k1, u, tt, h, &dt, &last, &count, xi, k7, &enorm, err, size);
         if (rc < 0) return -1;
         if (rc == 0) continue;
         if (!finite_all(xi, 2 * NL)) { snprintf(err, size, "the state became non-finite during the step"); return -1; }
         double d1, dd1, s1, hts[NL];
-        guard(s, xi, xi + NL, &d1, &dd1, &s1);
-        joint_heights(s, xi, hts);
+        ground_guard(s, xi, xi + NL, ahead, behind, &d1, &dd1, &s1);
+        joint_heights(s, xi, ahead, behind, hts);
         int ev = 0, fallen = 0;
         for (int i = 0; i < NL - 1; i++) if (hts[i] < 0.0) fallen = 1;
         if (d_prev > 0.0 && 0.0 >= d1 && s1 > min_step && dd1 < 0.0) ev = 1;
@@ -753,7 +904,7 @@ static int integrate_walking(Plant *pl, State *s, double *x, const double *u_in,
             if (!last) dt = grow_substep(dt, enorm, max_substep);
             continue;
         }
-        EventCtx ec = {s, x, k1, u, 0, tol};
+        EventCtx ec = {s, x, k1, u, 0, tol, push, ahead, behind};
         double xs[2 * NL], k1s[2 * NL];
         memcpy(xs, x, sizeof xs);
         memcpy(k1s, k1, sizeof k1s);
@@ -781,15 +932,16 @@ static int integrate_walking(Plant *pl, State *s, double *x, const double *u_in,
             memcpy(x + NL, r.qd, sizeof r.qd);
             memcpy(s->q_plus, r.q, sizeof r.q);
             memcpy(s->qd_plus, r.qd, sizeof r.qd);
-            {   /* the motors keep their torques: tau'_j = -tau_{n+2-j} */
+            {   /* the motors keep their torques: tau'_j = -tau_{n+2-j}; the push stays at the hip */
                 double v[NL];
                 v[0] = 0.0;
                 for (int i = 1; i < NL; i++) v[i] = -u[NL - i];
                 memcpy(u, v, sizeof v);
             }
-            if (gen_f(&s->ch, x, u, k1)) goto notpd;
+            if (deriv(&s->ch, push, x, u, k1)) goto notpd;
             tt = tt + te;
-            guard(s, x, x + NL, &d_prev, NULL, NULL);
+            ground_levels(pl, s, s->steps, &ahead, &behind);
+            ground_guard(s, x, x + NL, ahead, behind, &d_prev, NULL, NULL);
             below = 0;
             double rest = dt - te > 1e-9 ? dt - te : 1e-9;
             dt = max_substep < rest ? max_substep : rest;
@@ -820,7 +972,7 @@ notpd:
 static fmi2Status advance(Plant *pl, double t, double h) {
     State *s = &pl->st;
     char err[1024], msg[2048];
-    double u[NL], x[2 * NL], impulse[2] = {0.0, 0.0};
+    double u[NL + 2], x[2 * NL], impulse[2] = {0.0, 0.0};
     u[0] = 0.0;
     for (int i = 1; i < NL; i++) u[i] = s->tau[i - 1];
     for (int i = 1; i < NL; i++) {
@@ -831,6 +983,17 @@ static fmi2Status advance(Plant *pl, double t, double h) {
             return fmi2Discard;
         }
     }
+    double fx = s->fext[0], fy = s->fext[1];
+    for (int k = 0; k < 2; k++) {
+        if (!isfinite(s->fext[k])) {
+            snprintf(msg, sizeof msg, "input %s = %s N is not finite at t = %s s; step refused, state kept",
+                     k ? "F_ext_y" : "F_ext_x", R(s->fext[k]), R(t));
+            error(pl, msg);
+            return fmi2Discard;
+        }
+    }
+    int push = fx != 0.0 || fy != 0.0;         /* integrate.push_inputs: a zero push takes the push-free code */
+    u[NL] = fx; u[NL + 1] = fy;
     if (!(isfinite(h) && h > 0)) {
         snprintf(msg, sizeof msg, "communication step size h = %s s at t = %s s must be finite and > 0", R(h), R(t));
         error(pl, msg);
@@ -840,8 +1003,8 @@ static fmi2Status advance(Plant *pl, double t, double h) {
     State *nw = malloc(sizeof(State));
     if (!nw) { error(pl, "out of memory"); return fmi2Discard; }
     memcpy(nw, s, sizeof(State));
-    int rc = s->walking ? integrate_walking(pl, nw, x, u, t, h, impulse, err, sizeof err)
-                        : integrate_pinned(nw, x, u, h, err, sizeof err);
+    int rc = s->walking ? integrate_walking(pl, nw, push, x, u, t, h, impulse, err, sizeof err)
+                        : integrate_pinned(nw, push, x, u, h, err, sizeof err);
     if (rc) {
         if (!s->walking || strncmp(err, "the integration", 15) == 0 || strncmp(err, "substep", 7) == 0 ||
             strncmp(err, "more than", 9) == 0 || strncmp(err, "the state", 9) == 0) {
@@ -865,7 +1028,8 @@ static fmi2Status advance(Plant *pl, double t, double h) {
     memcpy(q, x, sizeof q);
     memcpy(qd, x + NL, sizeof qd);
     momentum(nw, q, qd, &mx, &my);
-    double gx = (mx - s->mom[0] - impulse[0]) / h, gy = (my - s->mom[1] - impulse[1]) / h + s->weight;
+    /* contact._mean_force: the push held over the step taken out */
+    double gx = (mx - s->mom[0] - impulse[0]) / h - fx, gy = (my - s->mom[1] - impulse[1]) / h + s->weight - fy;
     double fn = gx * s->normal[0] + gy * s->normal[1], ft = gx * s->tangent[0] + gy * s->tangent[1];
     int stance = s->walking ? nw->steps : 0, warn = 0;
     char cmsg[1024] = "";
@@ -901,7 +1065,7 @@ static fmi2Status advance(Plant *pl, double t, double h) {
     double flat[NFLAT];
     memcpy(nw->q, q, sizeof q);
     memcpy(nw->qd, qd, sizeof qd);
-    outputs(nw, q, qd, flat);
+    outputs(pl, nw, q, qd, flat);
     if (!isfinite(flat[4 * NL])) {
         snprintf(msg, sizeof msg, "output energy = %s J is not finite at t = %s s; step refused, state kept at t = %s s",
                  R(flat[4 * NL]), R(t + h), R(t));
@@ -916,7 +1080,7 @@ static fmi2Status advance(Plant *pl, double t, double h) {
     }
     set_grf(nw, gx, gy);
     nw->mom[0] = mx; nw->mom[1] = my;
-    outputs(nw, q, qd, nw->flat);
+    outputs(pl, nw, q, qd, nw->flat);
     nw->time = t + h;
     memcpy(s, nw, sizeof(State));
     free(nw);
@@ -928,20 +1092,47 @@ static void ensure_model(Plant *p) {
     State *s = &p->st;
     if (s->model != 0) return;
     char err[1024];
-    s->model = build_model(s, err, sizeof err) ? 1 : -1;
+    s->model = build_model(p, s, err, sizeof err) ? 1 : -1;
     if (s->model < 0) {
         for (int i = 0; i < NFLAT; i++) s->flat[i] = NAN;
         s->steps = s->scuffs = 0;
     }
 }
 
-static void reset_state(Plant *p) {
+/* the terrain_heights text (a copy; 0 out of memory) */
+static int set_terrain_text(Plant *p, const char *text) {
+    char *t = malloc(strlen(text) + 1);
+    if (!t) return 0;
+    strcpy(t, text);
+    free(p->terrain_text);
+    p->terrain_text = t;
+    return 1;
+}
+
+/* after a restored State: the heights of the restored text (valid if the saved model was) */
+static void reparse_terrain(Plant *p) {
+    char err[1024];
+    double *tz;
+    int ntz;
+    if (terrain_parse(p->terrain_text, &tz, &ntz, err, sizeof err)) {
+        free(p->tz);
+        p->tz = tz; p->ntz = ntz;
+    } else if (p->st.model == 1) {
+        p->st.model = 0;      /* cannot happen: rebuilt (and refused) on demand */
+    }
+}
+
+static int reset_state(Plant *p) {
     State *s = &p->st;
     memset(s, 0, sizeof *s);
     memcpy(s->par, PAR_DEFAULT, sizeof s->par);
     s->walking = DEFAULT_WALKING;
     s->contact_check = DEFAULT_CONTACT_CHECK;
+    s->terrain_seed = DEFAULT_TERRAIN_SEED;
     s->model = 0;
+    free(p->tz);
+    p->tz = NULL; p->ntz = 0;
+    return set_terrain_text(p, DEFAULT_TERRAIN_HEIGHTS);
 }
 
 /* ------------------------------------------------------------------------------------- FMI 2.0 */
@@ -972,7 +1163,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2St
     if (!p->name) { free(p); return NULL; }
     strcpy(p->name, name);
     p->logging = logging ? 1 : 0;
-    reset_state(p);
+    if (!reset_state(p)) { free(p->name); free(p); return NULL; }
     logf_(p, fmi2OK, "logAll", "plant FMU n = %d, native build %s (%s)", NL, GAW_GUID, GAW_MODEL_NAME);
     return p;
 }
@@ -980,6 +1171,8 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2St
 FMI2_Export void fmi2FreeInstance(fmi2Component c) {
     if (!c) return;
     free(PLANT(c)->name);
+    free(PLANT(c)->terrain_text);
+    free(PLANT(c)->tz);
     free(c);
 }
 
@@ -1007,7 +1200,7 @@ FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     Plant *p = PLANT(c);
     if (!p) return fmi2Error;
     char err[1024], msg[1200];
-    if (!build_model(&p->st, err, sizeof err)) {
+    if (!build_model(p, &p->st, err, sizeof err)) {
         p->st.model = -1;
         snprintf(msg, sizeof msg, "invalid parameter at initialization: %s", err);
         error(p, msg);
@@ -1022,15 +1215,15 @@ FMI2_Export fmi2Status fmi2Terminate(fmi2Component c) { return c ? fmi2OK : fmi2
 
 FMI2_Export fmi2Status fmi2Reset(fmi2Component c) {
     if (!c) return fmi2Error;
-    reset_state(PLANT(c));
+    if (!reset_state(PLANT(c))) { error(PLANT(c), "out of memory"); return fmi2Error; }
     return fmi2OK;
 }
 
 static const VarDef *lookup(Plant *p, fmi2ValueReference vr, int type) {
     if (vr >= NVARS || VARS[vr].type != type) {
         char msg[200];
-        snprintf(msg, sizeof msg, "unknown %s value reference %u", type == 0 ? "Real" : type == 1 ? "Integer" : "Boolean",
-                 (unsigned)vr);
+        snprintf(msg, sizeof msg, "unknown %s value reference %u",
+                 type == 0 ? "Real" : type == 1 ? "Integer" : type == 2 ? "Boolean" : "String", (unsigned)vr);
         error(p, msg);
         return NULL;
     }
@@ -1059,14 +1252,17 @@ static fmi2Status access_vars(fmi2Component c, const fmi2ValueReference vr[], si
             switch (v->kind) {
             case K_OUT: ensure_model(p); r[k] = s->flat[v->index]; break;
             case K_TAU: r[k] = s->tau[v->index]; break;
+            case K_FEXT: r[k] = s->fext[v->index]; break;
             case K_PAR: r[k] = s->par[v->index]; break;
             case K_WALKING: iv[k] = s->walking ? fmi2True : fmi2False; break;
             case K_CONTACT: iv[k] = s->contact_check; break;
+            case K_SEED: iv[k] = s->terrain_seed; break;
             default: ensure_model(p); iv[k] = v->index == 0 ? s->steps : s->scuffs;
             }
             continue;
         }
         if (v->kind == K_TAU) { s->tau[v->index] = r[k]; continue; }
+        if (v->kind == K_FEXT) { s->fext[v->index] = r[k]; continue; }
         if (v->kind == K_OUT || v->kind == K_COUNT) {
             char msg[200];
             snprintf(msg, sizeof msg, "%s is an output: it cannot be set", v->name);
@@ -1076,6 +1272,7 @@ static fmi2Status access_vars(fmi2Component c, const fmi2ValueReference vr[], si
         if (refuse_fixed(p, v->name)) return fmi2Error;
         if (v->kind == K_PAR) s->par[v->index] = r[k];
         else if (v->kind == K_WALKING) s->walking = iv[k] ? 1 : 0;
+        else if (v->kind == K_SEED) s->terrain_seed = iv[k];
         else s->contact_check = iv[k];
         s->model = 0;                                      /* rebuilt from the parameters on demand */
     }
@@ -1101,15 +1298,29 @@ FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference 
     return access_vars(c, vr, nvr, 2, 1, NULL, (int *)value);
 }
 
+/* the one String variable: the parameter terrain_heights (the text as set; the pointer is valid until the next
+   fmi2SetString, fmi2SetFMUstate, fmi2Reset or fmi2FreeInstance) */
 FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
-    (void)vr; (void)value;
-    if (!c) return fmi2Error;
-    if (nvr) { error(PLANT(c), "the plant has no String variables"); return fmi2Error; }
+    Plant *p = PLANT(c);
+    if (!p) return fmi2Error;
+    for (size_t k = 0; k < nvr; k++) {
+        if (!lookup(p, vr[k], 3)) return fmi2Error;
+        value[k] = p->terrain_text;
+    }
     return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    return fmi2GetString(c, vr, nvr, (fmi2String *)value);
+    Plant *p = PLANT(c);
+    if (!p) return fmi2Error;
+    for (size_t k = 0; k < nvr; k++) {
+        const VarDef *v = lookup(p, vr[k], 3);
+        if (!v) return fmi2Error;
+        if (refuse_fixed(p, v->name)) return fmi2Error;
+        if (!set_terrain_text(p, value[k] ? value[k] : "")) { error(p, "out of memory"); return fmi2Error; }
+        p->st.model = 0;                                   /* rebuilt from the parameters on demand */
+    }
+    return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
@@ -1167,9 +1378,14 @@ FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2V
 FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
     Plant *p = PLANT(c);
     if (!p || !state) return fmi2Error;
-    State *s = *state ? (State *)*state : malloc(sizeof(State));
+    Saved *s = *state ? (Saved *)*state : calloc(1, sizeof(Saved));
     if (!s) return fmi2Error;
-    memcpy(s, &p->st, sizeof(State));
+    char *text = malloc(strlen(p->terrain_text) + 1);
+    if (!text) { if (!*state) free(s); return fmi2Error; }
+    strcpy(text, p->terrain_text);
+    free(s->text);
+    s->text = text;
+    memcpy(&s->st, &p->st, sizeof(State));
     *state = s;
     return fmi2OK;
 }
@@ -1177,54 +1393,76 @@ FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
 FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
     Plant *p = PLANT(c);
     if (!p || !state) return fmi2Error;
-    memcpy(&p->st, state, sizeof(State));
+    const Saved *s = state;
+    if (!set_terrain_text(p, s->text ? s->text : "")) { error(p, "out of memory"); return fmi2Error; }
+    memcpy(&p->st, &s->st, sizeof(State));
+    reparse_terrain(p);
     return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
     (void)c;
-    if (state && *state) { free(*state); *state = NULL; }
+    if (state && *state) { free(((Saved *)*state)->text); free(*state); *state = NULL; }
     return fmi2OK;
 }
 
+/* serialized: magic, sizeof(State), the guid (40 bytes), the State, the length of the terrain_heights text (4 bytes)
+   and the text */
 #define SERIAL_HEADER (4 + 4 + 40)
 
 FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
-    (void)c; (void)state;
-    *size = SERIAL_HEADER + sizeof(State);
+    (void)c;
+    if (!state || !size) return fmi2Error;
+    const Saved *s = state;
+    *size = SERIAL_HEADER + sizeof(State) + 4 + strlen(s->text ? s->text : "");
     return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte bytes[], size_t size) {
     Plant *p = PLANT(c);
-    if (!p || !state || size < SERIAL_HEADER + sizeof(State)) return fmi2Error;
-    unsigned magic = SERIAL_MAGIC, len = (unsigned)sizeof(State);
+    if (!p || !state) return fmi2Error;
+    const Saved *s = state;
+    const char *text = s->text ? s->text : "";
+    size_t tlen = strlen(text);
+    if (size < SERIAL_HEADER + sizeof(State) + 4 + tlen || tlen > 0xFFFFFFFFu) return fmi2Error;
+    unsigned magic = SERIAL_MAGIC, len = (unsigned)sizeof(State), tl = (unsigned)tlen;
     char guid[40] = {0};
     strncpy(guid, GAW_GUID, sizeof guid - 1);
     memcpy(bytes, &magic, 4);
     memcpy(bytes + 4, &len, 4);
     memcpy(bytes + 8, guid, 40);
-    memcpy(bytes + SERIAL_HEADER, state, sizeof(State));
+    memcpy(bytes + SERIAL_HEADER, &s->st, sizeof(State));
+    memcpy(bytes + SERIAL_HEADER + sizeof(State), &tl, 4);
+    memcpy(bytes + SERIAL_HEADER + sizeof(State) + 4, text, tlen);
     return fmi2OK;
 }
 
 FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size, fmi2FMUstate *state) {
     Plant *p = PLANT(c);
-    unsigned magic, len;
+    unsigned magic, len, tl;
     char guid[40] = {0};
     if (!p || !state) return fmi2Error;
-    if (size != SERIAL_HEADER + sizeof(State)) { error(p, "serialized state of the wrong size"); return fmi2Error; }
+    if (size < SERIAL_HEADER + sizeof(State) + 4) { error(p, "serialized state of the wrong size"); return fmi2Error; }
     memcpy(&magic, bytes, 4);
     memcpy(&len, bytes + 4, 4);
+    memcpy(&tl, bytes + SERIAL_HEADER + sizeof(State), 4);
     strncpy(guid, GAW_GUID, sizeof guid - 1);
     if (magic != SERIAL_MAGIC || len != sizeof(State) || memcmp(bytes + 8, guid, 40) != 0) {
         error(p, "serialized state of another FMU (guid or layout differ)");
         return fmi2Error;
     }
-    State *s = malloc(sizeof(State));
-    if (!s) return fmi2Error;
-    memcpy(s, bytes + SERIAL_HEADER, sizeof(State));
-    if (*state) free(*state);
+    if (size != SERIAL_HEADER + sizeof(State) + 4 + (size_t)tl) {
+        error(p, "serialized state of the wrong size");
+        return fmi2Error;
+    }
+    Saved *s = calloc(1, sizeof(Saved));
+    char *text = malloc((size_t)tl + 1);
+    if (!s || !text) { free(s); free(text); return fmi2Error; }
+    memcpy(&s->st, bytes + SERIAL_HEADER, sizeof(State));
+    memcpy(text, bytes + SERIAL_HEADER + sizeof(State) + 4, tl);
+    text[tl] = 0;
+    s->text = text;
+    if (*state) { free(((Saved *)*state)->text); free(*state); }
     *state = s;
     return fmi2OK;
 }
