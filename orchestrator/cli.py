@@ -60,6 +60,11 @@ def _add_run_options(p) -> None:
     p.add_argument("--inputs", action="append", default=[], metavar="FILE.toml",
                    help="add the [[inputs]] tables of FILE (time-varying signals on FMU inputs: pulse, step or "
                         "table; docs/orchestrator.md, \"Input signals\") after the configuration's own (repeatable)")
+    p.add_argument("--push", action="append", default=[], metavar="START,DURATION,FORCE_X[,FORCE_Y]",
+                   help="push the walker at the hip: a pulse of FORCE_X newtons (and FORCE_Y) on the plant's input "
+                        "F_ext_x (F_ext_y) from START for DURATION seconds, applied on the communication points inside "
+                        "[START, START + DURATION) (repeatable; the impulse is FORCE x DURATION when START and "
+                        "DURATION are multiples of the step)")
     p.add_argument("--no-plots", action="store_true", help="write only results.csv and summary.json")
     p.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, no summary table")
@@ -105,11 +110,6 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--steps", type=int, default=10, help="heel strikes to walk (default 10)")
     w.add_argument("--speed", type=float, metavar="V",
                    help="without CONFIG: walk the gait designed for V m/s (designed now, or from the cache)")
-    w.add_argument("--push", action="append", default=[], metavar="START,DURATION,FORCE_X[,FORCE_Y]",
-                   help="push the walker at the hip: a pulse of FORCE_X newtons (and FORCE_Y) on the plant's input "
-                        "F_ext_x (F_ext_y) from START for DURATION seconds, applied on the communication points inside "
-                        "[START, START + DURATION) (repeatable; the impulse is FORCE x DURATION when START and "
-                        "DURATION are multiples of the step)")
 
     dg = sub.add_parser("design-gait", add_help=False,
                         help="design a periodic, hybrid-invariant gait at a speed and slope (passes its arguments "
