@@ -25,6 +25,10 @@ from .names import expand_endpoint, split_endpoint
 
 __all__ = ["ResolvedComponent", "ResolvedConnection", "ResolvedInput", "ResolvedSystem", "resolve_system", "read_fmu"]
 
+#: the plant's inputs of a push at the hip (N): left unconnected by the standard wiring without a warning, for
+#: ``[[inputs]]`` signals (``ga-walker walk --push``) to drive
+PUSH_INPUTS = ("F_ext_x", "F_ext_y")
+
 _PY_TYPES = {"Real": (float, int), "Integer": (int,), "Enumeration": (int,), "Boolean": (bool,), "String": (str,)}
 
 
@@ -497,6 +501,9 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     for comp in comps.values():
         for v in comp.variables.values():
             if v.causality == "input" and (comp.name, v.name) not in driven and (comp.name, v.name) not in signalled:
+                if (config.connections is None and comp.spec.role == "plant"
+                        and comp.canonical(v.name) in PUSH_INPUTS):
+                    continue       # the standard wiring leaves the push at the hip to [[inputs]] (0 without)
                 warnings.append(f"input {comp.name}.{v.name} is not connected: it keeps its start value "
                                 f"{v.start if v.start is not None else '(none)'}")
 

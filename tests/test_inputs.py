@@ -569,3 +569,50 @@ def test_the_libcosim_runner_applies_the_signals_like_our_master(tmp_path, chain
     for name in ("rate_2", "angle_2"):
         np.testing.assert_allclose(b[name], a[name], rtol=0, atol=1e-12)
     assert a["rate_2"][-1] != 0.0
+
+
+# ----------------------------------------------------------------------------- walking: a push at the hip
+
+EXAMPLES = HERE.parent / "examples"
+
+
+def _per_step(out: Path) -> list:
+    return json.loads((out / "summary.json").read_text())["summary"]["per_step"]
+
+
+def test_walk_push_on_the_passive_compass_gait(tmp_path):
+    """ga-walker walk --push 0.3,0.1,5: the plant's F_ext_x holds 5 N on the ten points 0.30..0.39 s (h = 10 ms, an
+    impulse of 0.5 N s) and nowhere else, recorded as applied; the walk goes on, its first step changed by it. The
+    standard wiring leaves F_ext_x, F_ext_y unconnected without a warning."""
+    runs = {}
+    for tag, extra in (("push", ["--push", "0.3,0.1,5"]), ("none", [])):
+        out = tmp_path / tag
+        p = cli("walk", EXAMPLES / "passive_compass_gait.toml", "--steps", "2", "--out", out, "--no-plots", "-q", *extra)
+        assert p.returncode == 0, p.stderr
+        assert "F_ext" not in p.stderr
+        runs[tag] = out
+    r = read_csv(runs["push"] / "results.csv")
+    on = np.nonzero(r["F_ext_x"])[0]
+    np.testing.assert_allclose(r["time"][on], 0.3 + 0.01 * np.arange(10), rtol=0, atol=1e-12)
+    assert set(r["F_ext_x"][on]) == {5.0}
+    assert "F_ext_x" not in read_csv(runs["none"] / "results.csv").dtype.names     # recorded when driven
+    pushed, free = _per_step(runs["push"]), _per_step(runs["none"])
+    assert len(pushed) == len(free) == 2
+    assert free[0]["length"] == pytest.approx(0.5359, abs=1e-3)                  # the limit cycle's step
+    assert abs(pushed[0]["length"] - free[0]["length"]) > 1e-4                   # 0.46 mm longer, pushed
+
+
+@pytest.mark.slow
+def test_walk_push_on_a_designed_gait(tmp_path):
+    """The designed 4-link gait (no CONFIG) takes a 20 N push for 0.1 s (2 N s) at 0.8 s and walks its four steps;
+    --push with FORCE_Y drives F_ext_y too."""
+    out = tmp_path / "w"
+    p = cli("walk", "--steps", "4", "--push", "0.8,0.1,20,-5", "--out", out, "--no-plots", "-q")
+    assert p.returncode == 0, p.stderr
+    r = read_csv(out / "results.csv")
+    for name, value in (("F_ext_x", 20.0), ("F_ext_y", -5.0)):
+        on = np.nonzero(r[name])[0]
+        assert len(on) == 100 and set(r[name][on]) == {value}
+        assert r["time"][on[0]] == pytest.approx(0.8, abs=1e-12) and r["time"][on[-1]] == pytest.approx(0.899, abs=1e-12)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == 0 and summary["summary"]["steps_taken"] == 4
