@@ -104,7 +104,8 @@ def _parser() -> argparse.ArgumentParser:
                                    "the longest the walk may take (default 3 K T). Writes what run writes; "
                                    "summary.json has steps_taken, mean_speed, steady_speed, peak_torque, per_step, "
                                    "step_length, cost_of_transport, max_abs_eigenvalue (with the reason when it cannot "
-                                   "be estimated). Exit 0 when the K steps were walked, 1 when the walker fell or the "
+                                   "be estimated). --push START,DURATION,FX[,FY] pushes the walker at the hip (pulses on the plant's inputs "
+                                   "F_ext_x, F_ext_y). Exit 0 when the K steps were walked, 1 when the walker fell or the "
                                    "time ran out first, 2 for bad input (odd N).")
     _add_run_options(w)
     w.add_argument("--steps", type=int, default=10, help="heel strikes to walk (default 10)")

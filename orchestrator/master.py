@@ -20,6 +20,12 @@ component's ``names`` table, so foreign FMUs take part)
     5. the signals at t0 are propagated once in evaluation order (as a
        Gauss-Seidel exchange) so that every input is consistent at t0.
 
+Input signals (``[[inputs]]``, :mod:`orchestrator.inputs`)
+    at every t_k, first, each signal-driven input gets its signal's value at t_k
+    (the last active signal's, else its base value) -- before any output is read
+    or any connection's input set at t_k, under either ordering -- and holds it
+    over [t_k, t_k+1). During initialization the input keeps its base value.
+
 Gauss-Seidel (default), at every t_k
     components are visited in evaluation order (sources before the components
     whose outputs depend directly on them, from ModelStructure; for the walker:
