@@ -315,6 +315,72 @@ def test_held_torques_through_a_heel_strike_and_the_post_impact_state_match(fmus
     assert np.max(np.abs(a[k, 4:6] - a[k, 0:2])) > 1e-4
 
 
+def test_a_push_and_terrain_match_the_python_plant(fmus, tmp_path):
+    """The push at the hip (F_ext_x, F_ext_y) and the terrain (terrain_heights, terrain_spread, terrain_seed), native
+    against pythonfmu. Pinned, random torques and pushes over variable steps: q, qd bit for bit (the same generated
+    code with the push). Walking, the compass gait on a given list and then seeded random footholds, pushed across
+    heel strikes: the same heel strikes, the footholds' heights bit for bit (the same SplitMix64), the state to
+    1e-12 rad; a bad terrain parameter refused with the same message."""
+    rng = np.random.default_rng(41)
+    taus = rng.uniform(-5, 5, (300, 3)).tolist()
+    pushes = [(float(fx), float(fy)) if k % 3 else (0.0, 0.0)
+              for k, (fx, fy) in enumerate(rng.uniform(-40, 40, (300, 2)))]
+    hs = rng.uniform(3e-4, 4e-3, 300).tolist()
+    compass = {"walking": True, "slope": 0.0525, "m_hip": 10.0, "m[1]": 5.0, "m[2]": 5.0, "l[1]": 1.0,
+               "l[2]": 1.0, "lc[1]": 0.5, "lc[2]": 0.5, "J[1]": 0.0, "J[2]": 0.0,
+               "q_start[1]": 0.21877461798032186, "q_start[2]": 2.599043417629149,
+               "qd_start[1]": -1.0928668105801007, "qd_start[2]": 0.7167322170493268,
+               "terrain_heights": "0.003, -0.002", "terrain_spread": 0.002, "terrain_seed": 77}
+    res = run_script(COMMON_PRELUDE, f"""
+        taus, pushes, hs = {taus!r}, {pushes!r}, {hs!r}
+        out = {{}}
+        for key, n, path in (("py4", 4, {str(fmus["py4"])!r}), ("c4", 4, {str(fmus["c4"])!r})):
+            p = Inst(path, "pinned", params={{"contact_check": 0}})
+            rows = []
+            for k in range(300):
+                p.set({{"tau[2]": taus[k][0], "tau[3]": taus[k][1], "tau[4]": taus[k][2],
+                       "F_ext_x": pushes[k][0], "F_ext_y": pushes[k][1]}})
+                p.do_step(hs[k])
+                rows.append(p.get(p.names("q", "qd", "grf_x", "grf_y", "energy")))
+            out[key] = rows
+        for key, path in (("py2", {str(fmus["py2"])!r}), ("c2", {str(fmus["c2"])!r})):
+            p = Inst(path, "walker", params={compass!r})
+            rows, status = [], None
+            for k in range(250):
+                p.set({{"F_ext_x": 4.0 if 60 <= k < 90 else 0.0, "F_ext_y": -2.0 if 60 <= k < 90 else 0.0}})
+                try:
+                    p.do_step(0.01)
+                except Exception:
+                    status = [m[2] for m in p.msgs if m[0] >= 3]
+                    break
+                rows.append(p.get(p.names("q", "qd") + ["stance_x", "stance_y", "t_impact", "grf_x", "grf_y",
+                                                        "ground_height", "ground_height_next"])
+                            + list(p.fmu.getInteger([p.vr["steps"], p.vr["scuffs"]])))
+            out[key] = {{"rows": rows, "status": status}}
+            b = Inst(path, "bad", start=False)
+            try:
+                b.init(dict({compass!r}, terrain_heights="0.01 0.02x"))
+            except Exception:
+                pass
+            out[key]["refused"] = [m[2] for m in b.msgs if m[0] >= 3]
+        done(out)
+    """, tmp_path, 600)
+    a, b = np.array(res["py4"]), np.array(res["c4"])
+    np.testing.assert_array_equal(a[:, :8], b[:, :8])                  # q, qd bit for bit with pushes
+    np.testing.assert_allclose(b[:, 8:], a[:, 8:], rtol=0, atol=1e-9)   # grf (incl. the push), energy
+    py, c = res["py2"], res["c2"]
+    assert py["status"] == c["status"]
+    a, b = np.array(py["rows"]), np.array(c["rows"])
+    assert a.shape == b.shape and a[-1, -2] == b[-1, -2] >= 3, (a.shape, b.shape)
+    np.testing.assert_array_equal(a[:, -2:], b[:, -2:])                 # steps, scuffs
+    np.testing.assert_array_equal(a[:, 9:11], b[:, 9:11])               # ground_height(_next): the same doubles
+    assert len(set(a[:, 9].tolist())) >= 3                              # the list and the random footholds met
+    np.testing.assert_allclose(b[:, :4], a[:, :4], rtol=0, atol=ATOL_RAD)
+    np.testing.assert_allclose(b[:, 4:9], a[:, 4:9], rtol=0, atol=1e-10)
+    assert py["refused"] == c["refused"] and \
+        "invalid parameter at initialization: terrain_heights: entry 2 '0.02x' is not a number" in c["refused"][0]
+
+
 # ------------------------------------------------------------------------------------------ in the orchestrator
 
 def _run(args, cwd):
