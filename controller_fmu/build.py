@@ -186,6 +186,11 @@ def controller_variable_meta(n: int) -> dict:
     meta["stride_gain"] = ("1", "phase-indexed law (law 2): step-to-step speed control; at each heel strike a bump "
                                "on the path moves the post-impact xi2^2/2 this fraction of the way to the zero "
                                "dynamics' fixed point (0: off, 1: dead-beat; default 0.8)")
+    meta["correction_phase"] = ("1", "designed gait (law 3): after a heel strike off the gait (a slope or ground the "
+                                     "law was not designed for, a push, a model error) the path and constraint "
+                                     "errors are corrected to zero along the phase, by a quintic that matches their "
+                                     "post-impact values and rates and ends at this fraction of the step (0: off, "
+                                     "the default; a designed gait's gait.toml sets 0.5)")
     K = GAIT_COEFFS
     for k in range(1, K + 1):
         meta[f"gait_q1[{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the pivot angle q1(s) "

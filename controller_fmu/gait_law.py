@@ -49,6 +49,14 @@ __all__ = ["GaitLaw", "OUTPUTS"]
 #: the phase (fraction of the path) at which the speed control reads the angular momentum and sets its bump
 STRIDE_PHASE = 0.0
 
+#: past the gait's end the GA joint holds its end angle (else the path's Taylor polynomial continues it)
+HOLD_END = True
+#: ... braked to rest over this fraction of the step's phase
+HOLD_END_SPAN = 0.15
+
+#: the post-impact correction lasts at least this fraction of a step (a strike late in the correction's phase)
+MIN_CORRECTION_SPAN = 0.2
+
 #: the law's outputs for the GA's remaining degree of freedom: the GA joint's path q_ga = H(xi1) (the GA's
 #: collocated linearization; needs det B != 0) or the paper's xi3 = P(xi1) (needs det J != 0 too)
 OUTPUTS = ("qga", "xi3")
@@ -127,7 +135,7 @@ class GaitLaw:
 
     def __init__(self, chain: LinkChain, gait: Gait, kp: float = 1600.0, kd: float = 80.0, pole: float = 20.0,
                  blend_rate: float = 0.0, contact=None, stride_gain: float = 0.8, samples: int = 401,
-                 output: str = "qga", hold: float = 0.0):
+                 output: str = "qga", hold: float = 0.0, correction: float = 0.0):
         if not isinstance(chain, LinkChain):
             raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
         if not isinstance(gait, Gait):
@@ -144,6 +152,10 @@ class GaitLaw:
         if not (math.isfinite(hold) and hold >= 0):
             raise ValueError(f"hold = {hold!r} s must be finite and >= 0 (0: no hold compensation)")
         self.hold = float(hold)
+        if not (isinstance(correction, (int, float)) and math.isfinite(correction) and 0.0 <= correction <= 1.0):
+            raise ValueError(f"correction = {correction!r} must be a phase fraction in [0, 1] (0: off)")
+        self.correction = float(correction)
+        self.hold_end = HOLD_END
         if output not in OUTPUTS:
             raise ValueError(f"output = {output!r} must be one of {OUTPUTS}")
         self.output = output
@@ -302,9 +314,19 @@ class GaitLaw:
         d = np.cos(self._tab.k * math.acos(zc)) @ self._Pd
         P, P1, P2, H, H1, H2 = float(v[0]), float(d[0]), float(d[1]), float(v[1]), float(d[2]), float(d[3])
         if z != zc:
-            e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
-            P, P1 = P + P1 * e + 0.5 * P2 * e * e, P1 + P2 * e
-            H, H1 = H + H1 * e + 0.5 * H2 * e * e, H1 + H2 * e
+            if self.hold_end and (z > 1.0) == (self._sign > 0):
+                # past the gait's end (a heel strike later than designed: the ground is lower) the GA joint holds
+                # its end angle: the legs stop spreading and the walker falls onto the swing foot
+                # (braked over HOLD_END_SPAN of the step's phase: the GA joint's rate falls linearly to zero)
+                e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
+                E = HOLD_END_SPAN * self._dx
+                r = min(e / E, 1.0)
+                P, P1, P2 = P + P1 * E * (r - 0.5 * r * r), P1 * (1.0 - r), (-P1 / E if r < 1.0 else 0.0)
+                H, H1, H2 = H + H1 * E * (r - 0.5 * r * r), H1 * (1.0 - r), (-H1 / E if r < 1.0 else 0.0)
+            else:
+                e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
+                P, P1 = P + P1 * e + 0.5 * P2 * e * e, P1 + P2 * e
+                H, H1 = H + H1 * e + 0.5 * H2 * e * e, H1 + H2 * e
         return P, P1, P2, H, H1, H2, float(v[2]), float(v[3]), float(v[4]), float(v[5])
 
     def _hold_correction(self, xi1: float, x1d: float):
@@ -323,7 +345,48 @@ class GaitLaw:
         """At a step's start (the first output after a heel strike, and at the start time): the step's state of
         the law, ``[eps, errors, sigma_s]``: the speed control's bump (set later, at the phase
         :data:`STRIDE_PHASE`, by :meth:`_stride`) and the post-impact errors to blend (:meth:`errors`)."""
-        return [0.0, self.errors(q, qd), None]
+        errs = self.errors(q, qd)
+        return [0.0, errs, None, self._correction_start(q, qd, errs)]
+
+    def _correction_start(self, q, qd, errs):
+        """The post-impact correction of the step starting at ``(q, qd)``: ``[sigma0, span, [(e0, d0) ...]]``
+        (``d0`` the error's slope per unit ``u = (sigma - sigma0) / span``), or ``None`` when it is off."""
+        if self.correction <= 0.0:
+            return None
+        g = self._g
+        d11, d12 = self.fast.d11_d12(float(q[g]))[:2]
+        x1d = (d11 * float(qd[0]) + d12 * float(qd[g])) / d11
+        sig0 = (self.phase_of(q) - self.x1_0) / self._dx
+        # the correction ends at the phase `correction`, or a fifth of a step after the strike if that is later
+        span = max(self.correction - sig0, MIN_CORRECTION_SPAN)
+        # the phase's rate: at least a quarter of the gait's mean (a walker nearly stalling keeps the slopes finite)
+        rate = max(x1d / self._dx, 0.25 / self.T if self.T > 0 else 0.25)
+        return [float(sig0), float(span), [(float(e), float(ed) / rate * span) for e, ed in errs]]
+
+    def _correction(self, corr, xi1: float, x1d: float, x1dd: float):
+        """``[(c, c', c'') ...]``: the correction of each error (the path output first) at the phase ``xi1``, its
+        time derivatives (the phase's rate and acceleration ``x1d``, ``x1dd``)."""
+        sig0, span, e = corr
+        u = ((xi1 - self.x1_0) / self._dx - sig0) / span
+        if u >= 1.0:
+            return [(0.0, 0.0, 0.0)] * len(e)
+        if u < 0.0:
+            u = 0.0
+        ud = x1d / (self._dx * span)
+        udd = x1dd / (self._dx * span)
+        u2, u3 = u * u, u * u * u
+        # quintic Hermite: H0 (1 at 0), H1 (slope 1 at 0); value, slope and curvature 0 at u = 1
+        h0 = 1.0 - 10.0 * u3 + 15.0 * u3 * u - 6.0 * u3 * u2
+        h0u = -30.0 * u2 + 60.0 * u3 - 30.0 * u3 * u
+        h0uu = -60.0 * u + 180.0 * u2 - 120.0 * u3
+        h1 = u - 6.0 * u3 + 8.0 * u3 * u - 3.0 * u3 * u2
+        h1u = 1.0 - 18.0 * u2 + 32.0 * u3 - 15.0 * u3 * u
+        h1uu = -36.0 * u + 96.0 * u2 - 60.0 * u3
+        out = []
+        for e0, d0 in e:
+            cu = e0 * h0u + d0 * h1u
+            out.append((e0 * h0 + d0 * h1, cu * ud, (e0 * h0uu + d0 * h1uu) * ud * ud + cu * udd))
+        return out
 
     def _stride(self, sig: float, xi1: float, q, qd) -> float:
         """The speed control's bump amplitude at the phase ``sig`` (the first sample past
@@ -384,7 +447,8 @@ class GaitLaw:
         else:
             y, yd, A1, A2 = h - H, hd - H1 * x1d, H1, H2
         v0 = 0.0
-        eps, errs, sig_s = (0.0, None, 1.0) if blend is None else blend
+        eps, errs, sig_s = (0.0, None, 1.0) if blend is None else blend[:3]
+        corr = blend[3] if blend is not None and len(blend) > 3 else None
         if blend is not None and sig_s is None:
             sig = (xi1 - self.x1_0) / self._dx
             if sig >= STRIDE_PHASE:
@@ -399,7 +463,13 @@ class GaitLaw:
             yd -= eps * b1 * inv * x1d
             v0 += eps * (b2 * inv * inv * x1d * x1d + b1 * inv * x1dd)
         kb = None
-        if errs is not None and self.blend_rate > 0:
+        if corr is not None:
+            kb = self._correction(corr, xi1, x1d, x1dd)
+            ya, yb, yc = kb.pop(0)
+            y -= ya
+            yd -= yb
+            v0 += yc
+        elif errs is not None and self.blend_rate > 0:
             lam = self.blend_rate
             kb = [blend_trajectory(e0, e0d, lam, t) if on else (0.0, 0.0, 0.0)
                   for on, (e0, e0d) in zip(self._blend_mask, errs)]

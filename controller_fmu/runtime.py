@@ -116,6 +116,7 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     for j in range(2, n + 1):
         for k in range(1, GAIT_COEFFS + 1):
             kinds[f"gait_phi[{j},{k}]"] = "Real"
+    kinds["correction_phase"] = "Real"
     return kinds
 
 
@@ -183,6 +184,7 @@ def default_parameters(n: int) -> dict:
     p["blend_rate"] = 10.0
     p["stride_gain"] = 0.8
     p.update(default_gait_parameters(n))
+    p["correction_phase"] = 0.0
     assert list(p) == list(parameter_kinds(n))
     return p
 
@@ -290,6 +292,10 @@ def validate_parameters(params: Mapping, n: int) -> dict:
     p["stride_gain"] = _real(p, "stride_gain", "")
     if not 0.0 <= p["stride_gain"] <= 1.0:
         raise ParameterError(f"parameter stride_gain = {p['stride_gain']} must be in [0, 1] (0: off, 1: dead-beat)")
+    p["correction_phase"] = _real(p, "correction_phase", "")
+    if not 0.0 <= p["correction_phase"] <= 1.0:
+        raise ParameterError(f"parameter correction_phase = {p['correction_phase']} must be a fraction of the step "
+                             f"in [0, 1] (0: off)")
     for k in range(1, N_SHAPE + 1):
         p[f"xi3_shape[{k}]"] = _real(p, f"xi3_shape[{k}]", f"N.m/s{k + 1}")
     p["lqr_normal_min"] = _real(p, "lqr_normal_min", "N")
@@ -354,7 +360,8 @@ def design_controller(params: Mapping, n: int):
         try:
             gait = Gait.from_parameters(p, n, ga)
             return GaitLaw(chain, gait, kp=p["kp"], kd=p["kd"], pole=p["phase_pole"], blend_rate=p["blend_rate"],
-                           contact=contact_bound(p), stride_gain=p["stride_gain"], hold=p["sample_period"])
+                           contact=contact_bound(p), stride_gain=p["stride_gain"], hold=p["sample_period"],
+                           correction=p["correction_phase"])
         except (DesignError, ParameterError):
             raise
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
@@ -717,9 +724,13 @@ class ControllerCore:
             core._blend_pending = bool(pend)
             if bl is None:
                 core._blend = None
-            elif len(bl) > 2:        # the designed-gait law's step state [eps, errors, sigma_s] (mutable)
+            elif len(bl) > 2:        # the designed-gait law's step state [eps, errors, sigma_s, correction]
                 core._blend = [float(bl[0]), [tuple(float(v) for v in e) for e in bl[1]],
                                None if bl[2] is None else float(bl[2])]
+                if len(bl) > 3:
+                    c = bl[3]
+                    core._blend.append(None if c is None else
+                                       [float(c[0]), float(c[1]), [tuple(float(v) for v in e) for e in c[2]]])
             else:
                 core._blend = (float(bl[0]), [tuple(float(v) for v in e) for e in bl[1]])
         if core._held is not None:
