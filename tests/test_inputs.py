@@ -616,3 +616,36 @@ def test_walk_push_on_a_designed_gait(tmp_path):
         assert r["time"][on[0]] == pytest.approx(0.8, abs=1e-12) and r["time"][on[-1]] == pytest.approx(0.899, abs=1e-12)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == 0 and summary["summary"]["steps_taken"] == 4
+
+
+@needs_gcc
+def test_the_check_warns_of_signals_that_do_not_act_as_written(tmp_path, chain):
+    """Overlapping pulses on one input (the later applies where both are active: no sum), a step after the stop
+    time, a pulse before the start: warnings, the run still allowed."""
+    from orchestrator.check import resolve_system
+    from orchestrator.config import load_config
+    cfg = chain_config(tmp_path, chain, """
+        [[inputs]]
+        name = "a"
+        variable = "plant.torque_2"
+        pulse = { start = 0.01, duration = 0.02, value = 1.0 }
+        [[inputs]]
+        name = "b"
+        variable = "plant.torque_2"
+        pulse = { start = 0.02, duration = 0.02, value = 2.0 }
+        [[inputs]]
+        variable = "plant.torque_2"
+        step = { start = 0.07, value = 1.0 }
+        [[inputs]]
+        variable = "plant.torque_2"
+        pulse = { start = -1.0, duration = 0.5, value = 1.0 }
+        """, stop=0.06)
+    system = resolve_system(load_config(cfg))
+    text = "\n".join(system.warnings)
+    assert ("inputs[0] (a) and inputs[1] (b) overlap on plant.torque_2: where both are active the later one, "
+            "inputs[1] (b), applies (they do not add up)") in text
+    assert "inputs[2]: a step to 1.0 at 0.07 s on plant.torque_2 lies outside the run (t = 0 to 0.06 s)" in text
+    assert "inputs[3]: a pulse of 1.0 from -1 s for 0.5 s on plant.torque_2 lies outside the run" in text
+    (ri,) = system.inputs
+    assert [ri.value_at(k, k * 1e-3) for k in (5, 10, 19, 20, 39, 40, 70)] == [0.0, 1.0, 1.0, 2.0, 2.0, 0.0, 1.0]
+    assert "not connected" not in text
