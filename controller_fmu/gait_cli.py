@@ -31,6 +31,9 @@ START_PERTURBATION = -0.04
 #: the speed control's gain of a designed walk: the step map contracts by about 0.25-0.3 per step (0.8 gives
 #: 0.1-0.15, too fast for a run to show it above the sampling's scatter; docs/gait_design.md)
 STRIDE_GAIN = 0.6
+#: the designed-gait law corrects a post-impact state off the gait (untold ground, a push) along the phase, ending
+#: at this fraction of the step (controller parameter correction_phase)
+CORRECTION_PHASE = 0.5
 
 _PLANT_VECTORS = ("m", "l", "lc", "J")
 _PLANT_SCALARS = ("g", "m_hip")
@@ -47,7 +50,8 @@ def gait_system(design, step_size: float = 1e-3) -> dict:
     pl = req.plant
     chain = Biped.lump_hip_mass(LinkChain(pl["m"], pl["l"], pl["lc"], pl["J"], pl["g"]), pl["m_hip"])
     ctrl = {"law": 3, "T": float(design.figures["step_period"]), "sample_period": float(step_size),
-            "ga_joint": design.gait.ga_joint, "blend_rate": 0.0, "stride_gain": STRIDE_GAIN, "lqr_mu": 0.0}
+            "ga_joint": design.gait.ga_joint, "blend_rate": 0.0, "stride_gain": STRIDE_GAIN, "lqr_mu": 0.0,
+            "correction_phase": CORRECTION_PHASE}
     cp = chain.parameters()
     for name in _PLANT_VECTORS:
         for i, v in enumerate(cp[name], 1):
@@ -145,6 +149,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=None, metavar="V",
                    help="commanded speed [m/s] (default: 0.6 for N = 2, else 0.8)")
     p.add_argument("--slope", type=float, default=0.0, metavar="RAD", help="ground slope [rad], + downhill (default 0)")
+    p.add_argument("--landing", type=float, default=0.0, metavar="M",
+                   help="landing window [m]: a heel strike up to this much higher than designed, in the last 30 %% "
+                        "of the step, must be valid (robust to an untold uphill or a raised foothold; default 0: "
+                        "none; the shipped 4-link gait: 0.025)")
     p.add_argument("--clearance", type=float, default=0.02, metavar="M",
                    help="swing-foot clearance [m] from 20 %% to 80 %% of the step (default 0.02; not for N = 2)")
     p.add_argument("--tau-max", type=float, default=60.0, metavar="NM", help="torque limit [N m] (default 60)")
@@ -223,7 +231,8 @@ def main(argv=None) -> int:
         return EXIT_BAD_INPUT
     try:
         plant = _plant_parameters(n, args.set)
-        req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, tau_max=args.tau_max,
+        req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, landing=args.landing,
+                          tau_max=args.tau_max,
                           mu=args.mu, plant=plant)
     except (GaitDesignError, ValueError) as exc:
         _err(str(exc))

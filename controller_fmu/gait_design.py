@@ -55,6 +55,10 @@ SLOPE_LIMIT = 0.2
 CLEARANCE_MARGIN = 2.5e-3
 
 
+#: the landing window covers the last 30 % of the step's phase
+LANDING_PHASE = 0.7
+
+
 class GaitDesignError(ValueError):
     """A design request is invalid (the message names the argument and its range)."""
 
@@ -101,6 +105,12 @@ class GaitRequest:
         it also bounds the half-step compensation of a sampled controller to 1.5 N m at h = 1 ms); None: no limit.
     degree : int
         Degree of the Bezier polynomials (default 6; the FMU stores them at degree 7, exactly).
+    landing : float
+        Height [m] of the landing window (default 0: none).  Wherever the swing foot is lower than this in the
+        last 30 % of the step's phase, a heel strike there (ground higher than designed: an uphill the controller
+        was not told, a raised foothold) must be valid: the ground pushes with at least 5 % of the impulse along
+        its normal, inside ``mu``'s cone, and the trailing foot leaves the ground.  A late strike (lower ground)
+        is the law's: past the gait's end it holds the GA joint.
     """
 
     n: int = 4
@@ -120,6 +130,7 @@ class GaitRequest:
     samples: int = 51
     check_samples: int = 161
     max_iterations: int = 400
+    landing: float = 0.0
 
     def __post_init__(self):
         n = self.n
@@ -148,7 +159,8 @@ class GaitRequest:
         for name, lo, hi, unit in (("slope", -SLOPE_LIMIT, SLOPE_LIMIT, "rad"),
                                    ("clearance", 0.0, 0.2, "m"), ("tau_max", 1e-3, 1e4, "N m"),
                                    ("mu", 0.05, 2.0, ""), ("normal_min", 0.0, 0.9, "(fraction of M g)"),
-                                   ("torque_margin", 0.0, 0.5, ""), ("knee_margin", 0.0, 0.1, "m")):
+                                   ("torque_margin", 0.0, 0.5, ""), ("knee_margin", 0.0, 0.1, "m"),
+                                   ("landing", 0.0, 0.1, "m")):
             v = getattr(self, name)
             if not _num(v) or not lo <= float(v) <= hi:
                 raise GaitDesignError(f"{name} = {v!r}{' ' + unit if unit else ''} is out of range: it must be a "
@@ -363,6 +375,8 @@ class _Problem:
             end = pr.tau[-1]
             jump = pr.tau[0] + end[::-1]                 # tau'_j = -tau_{n+2-j}: start - relabeled end
             out["torque jump"] = (req.torque_jump - np.abs(jump)) / req.tau_max
+        if req.landing > 0 and self.n >= 4:
+            out["landing window"] = self._landing(pr)
         out["normal force"] = (pr.grf_normal - req.normal_min * self.W) / self.W
         # 2 % inside the cone on the grid: the check on the fine grid then holds (the sharpest force changes,
         # right after the heel strike, fall between the points of a coarse grid)
@@ -383,6 +397,23 @@ class _Problem:
             reg.append(-pr.extras["detJ"] / self.W / self.L - 0.02)
         out["GA regularity"] = np.concatenate(reg)
         return out
+
+    def _landing(self, pr) -> np.ndarray:
+        """The landing window's limits at the grid's points in the last 30 % of the phase (>= 0 where they hold;
+        a point higher than the window satisfies them by its height)."""
+        req = self.req
+        b = self.biped
+        nrm, tng = b.normal, b.tangent
+        out = []
+        for i in np.nonzero(np.asarray(pr.s) >= LANDING_PHASE)[0][:-1]:
+            slack = max(0.0, float(pr.foot_height[i]) - req.landing) / req.landing * 4.0
+            _, Lam, V = b.impact_map(pr.q[i])
+            lam = Lam @ pr.qd[i]
+            ln, lt = float(lam @ nrm), float(lam @ tng)
+            sc = abs(ln) + abs(lt) + 1e-9
+            vn = float((V @ pr.qd[i]) @ nrm)
+            out += [ln / sc - 0.05 + slack, (req.mu * ln - abs(lt)) / sc + slack, vn / 0.1 + slack]
+        return np.array(out)
 
     def inequalities(self, x) -> np.ndarray:
         v = np.concatenate(list(self.groups(x).values()))
@@ -553,6 +584,11 @@ def _violations(prob: _Problem, gait: Gait, fine) -> dict:
     if fine.margin < 0.25 - 1e-4:
         out["momentum margin"] = (f"the slowest point keeps {math.sqrt(max(fine.margin, 0)):.2f} of the "
                                   f"post-impact momentum < 0.5")
+    if req.landing > 0 and prob.n >= 4:
+        w = prob._landing(fine)
+        if w.size and float(np.min(w)) < -1e-3:
+            out["landing window"] = (f"a heel strike up to {req.landing * 1e3:g} mm higher than designed is not valid "
+                                     f"everywhere in the last 30 % of the step (worst scaled margin {float(np.min(w)):.2f})")
     if abs(fine.speed - req.speed) > 0.02 * req.speed:
         out["speed"] = f"speed {fine.speed:.3f} m/s against {req.speed:g} m/s"
     return out
