@@ -1,0 +1,121 @@
+"""The designed-gait law off its design (issue "Walking in the world"): the post-impact correction along the phase,
+the GA joint held past the gait's end, and walks on ground the controller is not told, with a plant that is not its
+model, pushed (the library's loop of the two FMUs' cores, the same numbers as the FMUs: tests/test_walk_loop.py)."""
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller_fmu.gait_cli import gait_system
+from controller_fmu.gait_design import GaitDesign
+from controller_fmu.gait_library import library_design
+from controller_fmu.runtime import ParameterError, default_parameters, design_controller, validate_parameters
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def design():
+    return library_design("links4_default")
+
+
+@pytest.fixture(scope="module")
+def law(design):
+    sysd = gait_system(GaitDesign.from_summary(design))
+    p = default_parameters(4)
+    p.update(sysd["controller"])
+    return design_controller(p, 4)
+
+
+@pytest.fixture(scope="module")
+def world():
+    spec = importlib.util.spec_from_file_location("world_targets", ROOT / "benchmarks" / "world_targets.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _off_gait_state(law, design):
+    """A post-impact state off the gait: the gait's start with every joint and rate moved."""
+    q = np.array(design["start_posture"]) + np.array([0.03, -0.08, 0.1, 0.05])
+    qd = np.array(design["start_rates"]) * 0.9 + np.array([0.0, 0.4, -0.3, 0.5])
+    return q, qd
+
+
+def test_the_correction_starts_at_the_post_impact_errors_and_their_rates(law, design):
+    """At the step's start the corrected output and constraint errors are zero in value and rate: the law starts
+    from where the heel strike left the walker (the errors' time rates from the chain rule, independently)."""
+    assert law.correction == 0.5
+    q, qd = _off_gait_state(law, design)
+    state = law.step_start(q, qd)
+    corr = state[3]
+    errs = law.errors(q, qd)
+    g = law._g
+    d11, d12 = law.fast.d11_d12(float(q[g]))[:2]
+    x1d = (d11 * qd[0] + d12 * qd[g]) / d11
+    c = law._correction(corr, law.phase_of(q), x1d, 0.0)
+    assert len(c) == len(errs) == 3
+    for (e, ed), (cv, cd, _) in zip(errs, c):
+        assert abs(e) > 1e-3                     # the state is off the gait
+        assert cv == pytest.approx(e, abs=1e-12)
+        assert cd == pytest.approx(ed, rel=1e-9, abs=1e-12)
+
+
+def test_the_correction_ends_at_its_phase_with_zero_value_rate_and_curvature(law, design):
+    q, qd = _off_gait_state(law, design)
+    corr = law.step_start(q, qd)[3]
+    sig0, span, _ = corr
+    end = law.x1_0 + (sig0 + span) * law._dx
+    for x in (end, end + 0.1 * law._dx):
+        assert law._correction(corr, x, 1.3, 0.7) == [(0.0, 0.0, 0.0)] * 3
+    # just before the end: value, rate and curvature of the quintic all vanish continuously (O(du^3), O(du^2), O(du))
+    du = 1e-3
+    x = law.x1_0 + (sig0 + span * (1 - du)) * law._dx
+    for v, d, dd in law._correction(corr, x, 1.3, 0.0):
+        assert abs(v) < 1e-6 and abs(d) < 1e-3 and abs(dd) < 1.0
+
+
+def test_past_the_gaits_end_the_ga_joint_is_braked_to_rest(law):
+    """Beyond the end (a late heel strike) the path's GA joint angle joins the gait's end with the same value and
+    rate, its rate falls linearly to zero over HOLD_END_SPAN of the phase, then it holds."""
+    from controller_fmu import gait_law
+    end = law.x1_T
+    inside = law.path(end)
+    at = law.path(end + 1e-12 * law._dx)
+    assert at[3] == pytest.approx(inside[3], abs=1e-8)
+    assert at[4] == pytest.approx(inside[4], rel=1e-6)
+    E = gait_law.HOLD_END_SPAN * law._dx
+    half = law.path(end + 0.5 * E)
+    assert half[4] == pytest.approx(0.5 * inside[4], rel=1e-9)
+    after = law.path(end + 2.0 * E)
+    assert after[4] == 0.0 and after[5] == 0.0
+    assert after[3] == pytest.approx(inside[3] + inside[4] * E / 2.0, rel=1e-12)
+
+
+def test_correction_phase_is_validated():
+    p = default_parameters(4)
+    for bad in (-0.1, 1.5, float("nan")):
+        p["correction_phase"] = bad
+        with pytest.raises(ParameterError, match="correction_phase"):
+            validate_parameters(p, 4)
+
+
+@pytest.mark.parametrize("case", [dict(slope=0.05), dict(slope=-0.02), dict(mass=(1.1, 0.9)),
+                                  dict(push=(0.3, 30.0, 0.1))],
+                         ids=["downhill 0.05 untold", "uphill 0.02 untold", "shins x1.1 thighs x0.9", "push 3 N s"])
+def test_the_default_walker_walks_off_its_design(world, design, case):
+    """Ten steps (a push: after the fifth heel strike), the torques inside 80 N m."""
+    r = world.run_case(design, 10, **case)
+    assert r["steps"] == 10, r["message"]
+    assert r["peak_torque"] <= 80.0
+    assert 0.6 < r["speed"] < 1.0
+
+
+def test_without_the_hold_the_untold_downhill_falls(world, design, monkeypatch):
+    """The hold past the gait's end is what walks the downhill: without it the legs keep spreading."""
+    from controller_fmu import gait_law
+    monkeypatch.setattr(gait_law, "HOLD_END", False)
+    r = world.run_case(design, 10, slope=0.05)
+    assert r["steps"] < 10
