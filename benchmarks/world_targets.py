@@ -34,7 +34,7 @@ def _walker(slope=0.0, mass=(1.0, 1.0), inertia=1.0, lc=1.0, terrain=None):
     return Biped(m, l, lcv, J, 9.81, slope=slope, mu=0.8, terrain=tr)
 
 
-def run_case(design, steps, h=1e-3, push=None, **walker):
+def run_case(design, steps, h=1e-3, push=None, overrides=None, **walker):
     """One walk; ``push = (fraction of the step, F_x [N], duration [s])`` after the fifth heel strike."""
     from controller_fmu.gait_cli import gait_system
     from controller_fmu.gait_design import GaitDesign
@@ -45,6 +45,7 @@ def run_case(design, steps, h=1e-3, push=None, **walker):
     sysd = gait_system(des, h)
     p = default_parameters(4)
     p.update(sysd["controller"])
+    p.update(overrides or {})
     b = _walker(**walker)
     core = ControllerCore(p, 4)
     q0 = np.array(design["start_posture"])

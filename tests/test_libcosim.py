@@ -35,6 +35,7 @@ import pytest
 from orchestrator.builtin import builder_available
 
 PY = sys.executable
+ROOT = Path(__file__).resolve().parents[1]
 
 pytestmark = [
     pytest.mark.skipif(not (builder_available("plant") and builder_available("controller")),
@@ -277,3 +278,24 @@ def test_libcosim_run_stops_at_the_configured_guard_like_our_master(tmp_path):
     assert a["t_stop"] == pytest.approx(b["t_stop"], abs=1e-15) and a["time"] == pytest.approx(b["time"], abs=1e-15)
     np.testing.assert_allclose(a["y2"], b["y2"], rtol=0, atol=1e-9)
     assert b["y2"][-1] < 0 <= min(b["y2"][:-1])   # the point where it fired is kept, every earlier one is good
+
+
+@needs_libcosim
+def test_the_default_walker_in_libcosim_equals_our_jacobi_walk(tmp_path):
+    """libcosim as a peer master walks the default walker (the shipped gait, law 3) 10 heel strikes, equal to our
+    Jacobi walk to 1e-9 rad (issue "Walking in the world"); the push input of the example is 0, so what export-ssp
+    leaves out of the SSD changes nothing."""
+    cfg = ROOT / "examples" / "walking_world.toml"
+    ssp = tmp_path / "walk.ssp"
+    p = run(["-m", "orchestrator", "export-ssp", cfg, "--ordering", "jacobi", "--stop", "6.0", "--output", ssp])
+    assert p.returncode == 0, p.stderr
+    ours = run(["-m", "orchestrator", "run", cfg, "--ordering", "jacobi", "--stop", "6.0", "--out", tmp_path / "ours",
+                "--no-plots", "-q"])
+    cosim = run(["-m", "orchestrator.libcosim_run", ssp, "--out", tmp_path / "cosim", "--no-plots", "-q"])
+    assert ours.returncode == 0 and cosim.returncode == 0, ours.stderr[-2000:] + cosim.stderr[-2000:]
+    a, b = read_csv(tmp_path / "ours" / "results.csv"), read_csv(tmp_path / "cosim" / "results.csv")
+    assert len(a) == len(b) == 6001
+    dq = np.max(np.abs(q_matrix(a) - q_matrix(b)))
+    print(f"walk, 6 s: max |q_libcosim - q_ours| = {dq:.3e} rad, {int(b['steps'][-1])} heel strikes")
+    assert dq <= 1e-9
+    assert int(a["steps"][-1]) == int(b["steps"][-1]) >= 10
