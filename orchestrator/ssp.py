@@ -102,7 +102,8 @@ def config_to_mapping(cfg, fmu_paths: dict | None = None) -> dict:
     if init.plant:
         data["initialization"]["plant"] = init.plant
     data["guards"] = [{k: v for k, v in (("variable", g.variable), ("min", g.min), ("max", g.max),
-                                         ("description", g.description)) if v is not None}
+                                         ("description", g.description),
+                                         ("outcome", None if g.outcome == "stop" else g.outcome)) if v is not None}
                       for g in cfg.guards]
     if cfg.record is not None:
         data["record"] = {"variables": list(cfg.record)}

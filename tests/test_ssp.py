@@ -266,3 +266,18 @@ def test_edited_ssp_parameters_apply_to_our_run_as_to_libcosim(default_ssp, tmp_
     bad = _edit_ssd(default_ssp, tmp_path / "thetta.ssp", lambda t: _add_controller_parameter(t, "thetta", 22.0))
     p = subprocess.run([PY, "-m", "orchestrator", "validate", str(bad)], capture_output=True, text=True, timeout=600)
     assert p.returncode == 2 and "unknown variable controller.thetta" in p.stderr, p.stderr
+
+
+def test_the_mapping_of_a_configuration_keeps_a_guards_outcome():
+    """config_to_mapping (what export-ssp stores in its annotation) keeps a guard's outcome: an exported walk's
+    "done" guard comes back as "done", not as the default "stop"."""
+    from orchestrator.config import config_from_mapping
+    from orchestrator.ssp import config_to_mapping
+    data = {"format": 1, "simulation": {"stop_time": 1.0, "step_size": 1e-3},
+            "components": {"plant": {"builtin": "plant", "links": 4}, "controller": {"builtin": "controller", "links": 4}},
+            "guards": [{"variable": "plant.steps", "max": 9.5, "outcome": "done", "description": "ten steps"},
+                       {"variable": "plant.y[2]", "min": 0.0}]}
+    cfg = config_from_mapping(data)
+    back = config_from_mapping(config_to_mapping(cfg))
+    assert [g.outcome for g in back.guards] == ["done", "stop"]
+    assert [g.outcome for g in cfg.guards] == ["done", "stop"]
