@@ -153,6 +153,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="landing window [m]: a heel strike up to this much higher than designed, in the last 30 %% "
                         "of the step, must be valid (robust to an untold uphill or a raised foothold; default 0: "
                         "none; the shipped 4-link gait: 0.025)")
+    p.add_argument("--momentum-margin", type=float, default=0.25, metavar="F",
+                   help="least H^2/2 along the step as a fraction of the post-impact one (default 0.25); more survives "
+                        "a harder backward push in early stance (0.65: 3 N s at 10 %% of the step), at a cost")
     p.add_argument("--clearance", type=float, default=0.02, metavar="M",
                    help="swing-foot clearance [m] from 20 %% to 80 %% of the step (default 0.02; not for N = 2)")
     p.add_argument("--tau-max", type=float, default=60.0, metavar="NM", help="torque limit [N m] (default 60)")
@@ -232,7 +235,7 @@ def main(argv=None) -> int:
     try:
         plant = _plant_parameters(n, args.set)
         req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, landing=args.landing,
-                          tau_max=args.tau_max,
+                          momentum_margin=args.momentum_margin, tau_max=args.tau_max,
                           mu=args.mu, plant=plant)
     except (GaitDesignError, ValueError) as exc:
         _err(str(exc))

@@ -111,6 +111,11 @@ class GaitRequest:
         was not told, a raised foothold) must be valid: the ground pushes with at least 5 % of the impulse along
         its normal, inside ``mu``'s cone, and the trailing foot leaves the ground.  A late strike (lower ground)
         is the law's: past the gait's end it holds the GA joint.
+    momentum_margin : float
+        Least ``zeta = H^2/2`` along the step as a fraction of the post-impact one (default 0.25: the slowest
+        point keeps half the angular momentum).  A backward push in early stance takes ``r x P`` of the momentum
+        (2.9 kg m^2/s for 3 N s at the knee walker's hip); the walker gets over its foot only if what is left
+        exceeds what the climb to mid-stance costs.
     """
 
     n: int = 4
@@ -131,6 +136,7 @@ class GaitRequest:
     check_samples: int = 161
     max_iterations: int = 400
     landing: float = 0.0
+    momentum_margin: float = 0.25
 
     def __post_init__(self):
         n = self.n
@@ -160,7 +166,7 @@ class GaitRequest:
                                    ("clearance", 0.0, 0.2, "m"), ("tau_max", 1e-3, 1e4, "N m"),
                                    ("mu", 0.05, 2.0, ""), ("normal_min", 0.0, 0.9, "(fraction of M g)"),
                                    ("torque_margin", 0.0, 0.5, ""), ("knee_margin", 0.0, 0.1, "m"),
-                                   ("landing", 0.0, 0.1, "m")):
+                                   ("landing", 0.0, 0.1, "m"), ("momentum_margin", 0.0, 0.95, "")):
             v = getattr(self, name)
             if not _num(v) or not lo <= float(v) <= hi:
                 raise GaitDesignError(f"{name} = {v!r}{' ' + unit if unit else ''} is out of range: it must be a "
@@ -350,7 +356,8 @@ class _Problem:
         d = pr.delta
         out["impact keeps momentum"] = np.array([0.98 - d, d - 0.2])
         out["step gains momentum"] = np.array([pr.gain / self.mscale * 10.0])
-        out["momentum margin"] = (pr.zeta - 0.26 * pr.zeta_plus) / pr.zeta_plus     # 0.25 with room for the grid
+        # (0.01 above the request, with room for the grid)
+        out["momentum margin"] = (pr.zeta - (req.momentum_margin + 0.01) * pr.zeta_plus) / pr.zeta_plus
         out["phase monotone"] = -pr.m / self.mscale - 0.02
         tf = pr.t / pr.period
         # the clearance from 19 % to 81 % of the step (the 20-80 % of the request with room for the grid), and a
@@ -581,7 +588,7 @@ def _violations(prob: _Problem, gait: Gait, fine) -> dict:
     fn = float(np.min(fine.grf_normal))
     if fn < req.normal_min * prob.W - 1e-3:
         out["normal force"] = f"normal force {fn:.1f} N < {req.normal_min:g} M g = {req.normal_min * prob.W:.1f} N"
-    if fine.margin < 0.25 - 1e-4:
+    if fine.margin < req.momentum_margin - 1e-4:
         out["momentum margin"] = (f"the slowest point keeps {math.sqrt(max(fine.margin, 0)):.2f} of the "
                                   f"post-impact momentum < 0.5")
     if req.landing > 0 and prob.n >= 4:

@@ -119,3 +119,18 @@ def test_without_the_hold_the_untold_downhill_falls(world, design, monkeypatch):
     monkeypatch.setattr(gait_law, "HOLD_END", False)
     r = world.run_case(design, 10, slope=0.05)
     assert r["steps"] < 10
+
+
+def test_the_designers_robustness_options_are_checked_and_part_of_the_request():
+    """--landing and --momentum-margin: out of range is refused naming the field; a changed value is another
+    request (another cache key), the defaults keep the shipped gaits' keys."""
+    from controller_fmu.gait_design import GaitDesignError, GaitRequest
+    for kw, name in ((dict(landing=0.5), "landing"), (dict(landing=-0.01), "landing"),
+                     (dict(momentum_margin=1.2), "momentum_margin"), (dict(momentum_margin=float("nan")), "momentum_margin")):
+        with pytest.raises(GaitDesignError, match=name):
+            GaitRequest(n=4, **kw)
+    base = GaitRequest(n=4)
+    assert GaitRequest(n=4, momentum_margin=0.65).key(code=False) != base.key(code=False)
+    assert GaitRequest(n=4, landing=0.012).key(code=False) != base.key(code=False)
+    d = library_design("links4_default")
+    assert GaitRequest(**d["request"]).key(code=False) == base.key(code=False)
