@@ -124,9 +124,11 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--cases", default=",".join(CASES), help=f"groups of cases, from {','.join(CASES)}")
     ap.add_argument("--json", help="write the rows here")
+    ap.add_argument("--gait", default="links4_default", help="a shipped gait (controller_fmu/gaits) or a design.json")
     args = ap.parse_args(argv)
-    from controller_fmu.gait_library import library_design
-    design = library_design("links4_default")
+    from controller_fmu.gait_library import library_gaits
+    lib = library_gaits()
+    design = lib[args.gait] if args.gait in lib else json.load(open(args.gait))
     rows = []
     for group in args.cases.split(","):
         if group not in CASES:

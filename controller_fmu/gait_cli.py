@@ -156,6 +156,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--momentum-margin", type=float, default=0.25, metavar="F",
                    help="least H^2/2 along the step as a fraction of the post-impact one (default 0.25); more survives "
                         "a harder backward push in early stance (0.65: 3 N s at 10 %% of the step), at a cost")
+    p.add_argument("--touchdown-speed", type=float, default=None, metavar="V",
+                   help="largest speed [m/s] of the swing foot along the ground in the last 10 %% of the step (swing-"
+                        "leg retraction: a heel strike on higher ground stays valid; default: no limit; 1.0 keeps "
+                        "strikes up to 3 cm higher valid for the 4-link walker at 0.8 m/s)")
     p.add_argument("--clearance", type=float, default=0.02, metavar="M",
                    help="swing-foot clearance [m] from 20 %% to 80 %% of the step (default 0.02; not for N = 2)")
     p.add_argument("--tau-max", type=float, default=60.0, metavar="NM", help="torque limit [N m] (default 60)")
@@ -235,7 +239,8 @@ def main(argv=None) -> int:
     try:
         plant = _plant_parameters(n, args.set)
         req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, landing=args.landing,
-                          momentum_margin=args.momentum_margin, tau_max=args.tau_max,
+                          momentum_margin=args.momentum_margin, touchdown_speed=args.touchdown_speed,
+                          tau_max=args.tau_max,
                           mu=args.mu, plant=plant)
     except (GaitDesignError, ValueError) as exc:
         _err(str(exc))

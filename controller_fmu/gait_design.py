@@ -55,6 +55,9 @@ SLOPE_LIMIT = 0.2
 CLEARANCE_MARGIN = 2.5e-3
 
 
+#: the touchdown speed limit covers the last 10 % of the step's phase
+TOUCHDOWN_PHASE = 0.9
+
 #: the landing window covers the last 30 % of the step's phase
 LANDING_PHASE = 0.7
 
@@ -116,6 +119,11 @@ class GaitRequest:
         point keeps half the angular momentum).  A backward push in early stance takes ``r x P`` of the momentum
         (2.9 kg m^2/s for 3 N s at the knee walker's hip); the walker gets over its foot only if what is left
         exceeds what the climb to mid-stance costs.
+    touchdown_speed : float or None
+        Largest speed [m/s] of the swing foot along the ground in the last 10 % of the step's phase (default None:
+        no limit).  The least-work gait swings the foot in at twice the walking speed, so a heel strike on higher
+        ground (the foot still moving along it) needs an impulse outside the friction cone; a limit retracts the
+        swing leg before touch-down.
     """
 
     n: int = 4
@@ -137,6 +145,7 @@ class GaitRequest:
     max_iterations: int = 400
     landing: float = 0.0
     momentum_margin: float = 0.25
+    touchdown_speed: Optional[float] = None
 
     def __post_init__(self):
         n = self.n
@@ -186,6 +195,11 @@ class GaitRequest:
             if not _num(self.torque_jump) or not 0.0 < float(self.torque_jump) <= 1e4:
                 raise GaitDesignError(f"torque_jump = {self.torque_jump!r} N m must be a number in (0, 1e4] or None")
             object.__setattr__(self, "torque_jump", float(self.torque_jump))
+        if self.touchdown_speed is not None:
+            if not _num(self.touchdown_speed) or not 0.0 <= float(self.touchdown_speed) <= 10.0:
+                raise GaitDesignError(f"touchdown_speed = {self.touchdown_speed!r} m/s must be a number in [0, 10] "
+                                      f"or None")
+            object.__setattr__(self, "touchdown_speed", float(self.touchdown_speed))
         if self.output not in ("qga", "xi3"):
             raise GaitDesignError(f"output = {self.output!r} must be 'qga' (the GA joint's path) or 'xi3' "
                                   f"(the paper's linearization)")
@@ -384,6 +398,8 @@ class _Problem:
             out["torque jump"] = (req.torque_jump - np.abs(jump)) / req.tau_max
         if req.landing > 0 and self.n >= 4:
             out["landing window"] = self._landing(pr)
+        if req.touchdown_speed is not None:
+            out["touchdown speed"] = self._touchdown(pr)
         out["normal force"] = (pr.grf_normal - req.normal_min * self.W) / self.W
         # 2 % inside the cone on the grid: the check on the fine grid then holds (the sharpest force changes,
         # right after the heel strike, fall between the points of a coarse grid)
@@ -420,6 +436,17 @@ class _Problem:
             sc = abs(ln) + abs(lt) + 1e-9
             vn = float((V @ pr.qd[i]) @ nrm)
             out += [ln / sc - 0.05 + slack, (req.mu * ln - abs(lt)) / sc + slack, vn / 0.1 + slack]
+        return np.array(out)
+
+    def _touchdown(self, pr) -> np.ndarray:
+        """The swing foot's speed along the ground in the last 10 % of the phase against ``touchdown_speed`` (>= 0
+        where it holds)."""
+        b = self.biped
+        vmax = self.req.touchdown_speed
+        out = []
+        for i in np.nonzero(np.asarray(pr.s) >= TOUCHDOWN_PHASE)[0]:
+            _, v = b.foot(pr.q[i], pr.qd[i])
+            out.append((vmax - abs(float(v @ b.tangent))) / max(vmax, 0.1))
         return np.array(out)
 
     def inequalities(self, x) -> np.ndarray:

@@ -126,11 +126,36 @@ def test_the_designers_robustness_options_are_checked_and_part_of_the_request():
     request (another cache key), the defaults keep the shipped gaits' keys."""
     from controller_fmu.gait_design import GaitDesignError, GaitRequest
     for kw, name in ((dict(landing=0.5), "landing"), (dict(landing=-0.01), "landing"),
-                     (dict(momentum_margin=1.2), "momentum_margin"), (dict(momentum_margin=float("nan")), "momentum_margin")):
+                     (dict(momentum_margin=1.2), "momentum_margin"), (dict(momentum_margin=float("nan")), "momentum_margin"),
+                     (dict(touchdown_speed=-1.0), "touchdown_speed"), (dict(touchdown_speed="fast"), "touchdown_speed")):
         with pytest.raises(GaitDesignError, match=name):
             GaitRequest(n=4, **kw)
     base = GaitRequest(n=4)
     assert GaitRequest(n=4, momentum_margin=0.65).key(code=False) != base.key(code=False)
     assert GaitRequest(n=4, landing=0.012).key(code=False) != base.key(code=False)
+    assert GaitRequest(n=4, touchdown_speed=1.0).key(code=False) != base.key(code=False)
     d = library_design("links4_default")
     assert GaitRequest(**d["request"]).key(code=False) == base.key(code=False)
+
+
+def test_the_touchdown_limit_holds_on_the_gait_it_designs():
+    """The touchdown constraint measures the swing foot's speed along the ground from the gait's own states: on the
+    shipped gait (no limit) it reads the 1.9-2.0 m/s of a least-work swing, independently of Biped.foot."""
+    from controller_fmu.gait import gait_profile
+    from controller_fmu.gait_design import GaitRequest, _Problem
+    d = library_design("links4_default")
+    des = GaitDesign.from_summary(d)
+    req = GaitRequest(**dict(d["request"], touchdown_speed=1.0))
+    prob = _Problem(req, req.samples)
+    pr = gait_profile(des.gait, prob.biped, samples=51)
+    g = prob._touchdown(pr)
+    # independent: the foot's velocity by finite differences of its position along the gait
+    s = np.asarray(pr.s)
+    i = int(np.nonzero(s >= 0.9)[0][0])
+    l = np.array(prob.biped.chain.l)
+    def foot_x(q):
+        return -(l * np.sin(np.cumsum(q))).sum()
+    qa, qb = pr.q[i] - 1e-6 * pr.qd[i], pr.q[i] + 1e-6 * pr.qd[i]
+    vx = (foot_x(qb) - foot_x(qa)) / 2e-6
+    assert g[0] == pytest.approx((1.0 - abs(vx)) / 1.0, rel=1e-6)
+    assert np.all(g < 0)          # the least-work gait breaks a 1 m/s limit everywhere there
