@@ -251,6 +251,7 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
     wall0 = _time.perf_counter()
     status, message, t_stop = 0, "", None
     last_good = -1  # last step index whose values are all good
+    done = False    # a guard of outcome "done" ended the run
     with cap:
         try:
             ex = CosimExecution.from_ssp_file(str(ssp), step_size=h_ns)
@@ -287,32 +288,40 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
             rec.append((col, comp, var, integer))
         else:
             info["warnings"].append(f"{comp}.{var.name} ({var.type}) is not recorded by the libcosim run")
-    # per-step checks: every recorded Real and every guard variable, read in one call per component
+    # per-step checks: every recorded Real and every guard variable, read in one call per component and type
     checks: dict[str, list] = {}
+    ichecks: dict[str, list] = {}
     for col, comp, var, integer in rec:
         if not integer:
             checks.setdefault(comp, []).append(var)
-    for g, comp, var in sys_.guards:
-        if var not in checks.setdefault(comp, []):
-            checks[comp].append(var)
     guard_pos = []
     for g, comp, var in sys_.guards:
-        guard_pos.append((g, comp, var, checks[comp].index(var)))
+        table = checks if var.type == "Real" else ichecks
+        lst = table.setdefault(comp, [])
+        if var not in lst:
+            lst.append(var)
+        guard_pos.append((g, comp, var, var.type == "Real", lst.index(var)))
 
     def check(k: int):
-        """None, or (status, message) for the values at t_k."""
+        """None, or (status, message) for the values at t_k (status 0: a guard's "done")."""
         t = t0 + k * h
         values = {}
+        ivalues = {}
         for comp, vars_ in checks.items():
             vals = last.last_real_values(idx[comp], [v.valueReference for v in vars_])
             values[comp] = vals
             for v, x in zip(vars_, vals):
                 if not math.isfinite(x):
                     return -1, f"non-finite output {comp}.{v.name} = {x} at t = {t:.6g} s"
-        for g, comp, var, j in guard_pos:
-            x = values[comp][j]
-            if (g.min is not None and x < g.min) or (g.max is not None and x > g.max):
-                bound = f">= {g.min:g}" if (g.min is not None and x < g.min) else f"<= {g.max:g}"
+        for comp, vars_ in ichecks.items():
+            ivalues[comp] = last.last_integer_values(idx[comp], [v.valueReference for v in vars_])
+        for g, comp, var, real, j in guard_pos:
+            x = values[comp][j] if real else ivalues[comp][j]
+            low, high = g.min is not None and x < g.min, g.max is not None and x > g.max
+            if low or high:
+                if g.outcome == "done":
+                    return 0, f"{g.description or f'{comp}.{var.name} = {x:.6g}'} at t = {t:.6g} s"
+                bound = f">= {g.min:g}" if low else f"<= {g.max:g}"
                 label = f"{g.description} " if g.description else ""
                 return 1, (f"guard {label}({comp}.{var.name} {bound}) violated at t = {t:.6g} s: "
                            f"{var.name} = {x:.6g}")
@@ -342,7 +351,8 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
                 if res is not None:
                     status, message = res
                     t_stop = t0 + k * h
-                    last_good = k if status == 1 else k - 1
+                    last_good = k if status in (0, 1) else k - 1
+                    done = status == 0
                     break
                 last_good = k
                 if progress is not None and (k % 50 == 0 or k == K):
@@ -355,7 +365,7 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
     if echo_log and cap.text:
         sys.stderr.write(cap.text)
         sys.stderr.flush()
-    if status == 0:
+    if status == 0 and not done:
         message = f"reached the stop time t = {t0 + K * h:.6g} s ({K} steps of h = {h:g} s, libcosim)"
     wall = _time.perf_counter() - wall0
 

@@ -294,8 +294,9 @@ def test_the_default_walker_in_libcosim_equals_our_jacobi_walk(tmp_path):
     cosim = run(["-m", "orchestrator.libcosim_run", ssp, "--out", tmp_path / "cosim", "--no-plots", "-q"])
     assert ours.returncode == 0 and cosim.returncode == 0, ours.stderr[-2000:] + cosim.stderr[-2000:]
     a, b = read_csv(tmp_path / "ours" / "results.csv"), read_csv(tmp_path / "cosim" / "results.csv")
-    assert len(a) == len(b) == 6001
+    assert len(a) == len(b) > 5000            # both end at the tenth heel strike (the example's done guard)
+    np.testing.assert_allclose(a["time"], b["time"], rtol=0, atol=1e-12)
     dq = np.max(np.abs(q_matrix(a) - q_matrix(b)))
-    print(f"walk, 6 s: max |q_libcosim - q_ours| = {dq:.3e} rad, {int(b['steps'][-1])} heel strikes")
+    print(f"walk: max |q_libcosim - q_ours| = {dq:.3e} rad, {int(b['steps'][-1])} heel strikes")
     assert dq <= 1e-9
     assert int(a["steps"][-1]) == int(b["steps"][-1]) >= 10
