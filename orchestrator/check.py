@@ -243,6 +243,20 @@ def _grid_time(sim, k: int) -> float:
     return sim.start_time + k * sim.step_size
 
 
+def _endpoint_component(endpoint: str, where: str, comps: dict, problems: list):
+    """``(component name, variable name, component)`` of ``"component.variable"``, or None with the problem added
+    (a malformed endpoint, an unknown component with the nearest names)."""
+    try:
+        comp_name, var_name = split_endpoint(endpoint, where)
+    except ConfigError as e:
+        problems.extend(e.problems)
+        return None
+    if comp_name not in comps:
+        problems.append(f"{where}: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
+        return None
+    return comp_name, var_name, comps[comp_name]
+
+
 def _resolve_inputs(config: SystemConfig, comps: dict, driven: dict, problems: list, warnings: list) -> list:
     """The ``[[inputs]]`` signals, each on an input of its component that no connection drives, its values of the
     variable's type; grouped per variable. Warnings: a pulse that no communication point sees, or that starts or
@@ -253,15 +267,10 @@ def _resolve_inputs(config: SystemConfig, comps: dict, driven: dict, problems: l
     by_var: dict = {}
     for spec in config.inputs:
         where = spec.label
-        try:
-            comp_name, var_name = split_endpoint(spec.variable, where)
-        except ConfigError as e:
-            problems.extend(e.problems)
+        found = _endpoint_component(spec.variable, where, comps, problems)
+        if found is None:
             continue
-        if comp_name not in comps:
-            problems.append(f"{where}: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
-            continue
-        comp = comps[comp_name]
+        comp_name, var_name, comp = found
         var = comp.find(var_name)
         if var is None:
             inputs = [v.name for v in comp.variables.values() if v.causality == "input"]
@@ -599,14 +608,10 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     # Guards.
     for i, g in enumerate(config.guards):
         where = f"guards[{i}]"
-        try:
-            comp_name, var_name = split_endpoint(g.variable, where)
-        except ConfigError as e:
-            problems.extend(e.problems)
+        found = _endpoint_component(g.variable, where, comps, problems)
+        if found is None:
             continue
-        if comp_name not in comps:
-            problems.append(f"{where}: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
-            continue
+        comp_name, var_name, _ = found
         var = comps[comp_name].find(var_name)
         if var is None:
             problems.append(_unknown(comps[comp_name], var_name, where))
