@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from .errors import ConfigError, suggest
+from .tomlfile import read_toml_file
 
 __all__ = ["InputSpec", "parse_inputs", "load_inputs_file", "set_input_field", "input_fields", "Signal",
            "KINDS", "GRID_TOL", "input_to_mapping", "push_inputs"]
@@ -311,21 +312,9 @@ def parse_inputs(data, base_dir: Path, problems: list) -> list[InputSpec]:
 def load_inputs_file(path) -> list[InputSpec]:
     """The ``[[inputs]]`` tables of a TOML file that holds only them (``ga-walker run/walk --inputs FILE``);
     relative CSV paths are relative to the file's folder. Messages name them ``FILE: inputs[i]``."""
-    try:  # Python >= 3.11
-        import tomllib
-    except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-        import tomli as tomllib  # type: ignore[no-redef]
     path = Path(path)
     shown = str(path)
-    if not path.is_file():
-        raise ConfigError(f"--inputs: {shown!r} does not exist" if not path.exists()
-                          else f"--inputs: {shown!r} is not a file")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"--inputs: cannot read {shown!r}: {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"--inputs: {shown!r} is not valid TOML: {e}") from None
+    data = read_toml_file(path, "--inputs: the file")
     problems: list[str] = []
     for key in data:
         if key not in ("inputs", "format"):

@@ -62,12 +62,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
-
 from .config import ORDERINGS, SystemConfig, load_config
+from .tomlfile import read_toml_file
 from .errors import ConfigError, suggest
 
 __all__ = ["SweepSpec", "Axis", "load_sweep", "sweep", "run_sweep", "sweep_points", "run_point", "FMUPool",
@@ -248,15 +244,7 @@ def load_sweep(source) -> SweepSpec:
     if not isinstance(source, Mapping):
         path = Path(source)
         name = str(path)
-        if not path.is_file():
-            raise ConfigError(f"sweep file {name!r} does not exist" if not path.exists()
-                              else f"sweep file {name!r} is not a file")
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError) as e:
-            raise ConfigError(f"cannot read sweep file {name!r}: {e}") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"sweep file {name!r} is not valid TOML: {e}") from None
+        data = read_toml_file(path, "sweep file")
         base_dir = path.resolve().parent
     else:
         data = source
