@@ -56,11 +56,10 @@ def run_case(design, steps, h=1e-3, push=None, overrides=None, **walker):
     v_gait = design["speed"]
     K = int(math.ceil(3.0 * steps * T / h))
     peak = fr = 0.0
-    fn_min, knee_min = math.inf, math.inf
+    fn_min = math.inf
     imp_t, sx = [], []
     msg = ""
     push_t = None
-    from plant_fmu.contact import ground_force
     for kk in range(K):
         t = kk * h
         if plant.steps >= steps:

@@ -314,17 +314,16 @@ class GaitLaw:
         d = np.cos(self._tab.k * math.acos(zc)) @ self._Pd
         P, P1, P2, H, H1, H2 = float(v[0]), float(d[0]), float(d[1]), float(v[1]), float(d[2]), float(d[3])
         if z != zc:
+            e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
             if self.hold_end and (z > 1.0) == (self._sign > 0):
-                # past the gait's end (a heel strike later than designed: the ground is lower) the GA joint holds
-                # its end angle: the legs stop spreading and the walker falls onto the swing foot
-                # (braked over HOLD_END_SPAN of the step's phase: the GA joint's rate falls linearly to zero)
-                e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
+                # past the gait's end (a heel strike later than designed: the ground is lower) the GA joint is
+                # braked to rest over HOLD_END_SPAN of the step's phase (its rate falls linearly to zero), then
+                # holds: the legs stop spreading and the walker falls onto the swing foot
                 E = HOLD_END_SPAN * self._dx
                 r = min(e / E, 1.0)
                 P, P1, P2 = P + P1 * E * (r - 0.5 * r * r), P1 * (1.0 - r), (-P1 / E if r < 1.0 else 0.0)
                 H, H1, H2 = H + H1 * E * (r - 0.5 * r * r), H1 * (1.0 - r), (-H1 / E if r < 1.0 else 0.0)
             else:
-                e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
                 P, P1 = P + P1 * e + 0.5 * P2 * e * e, P1 + P2 * e
                 H, H1 = H + H1 * e + 0.5 * H2 * e * e, H1 + H2 * e
         return P, P1, P2, H, H1, H2, float(v[2]), float(v[3]), float(v[4]), float(v[5])
@@ -343,8 +342,9 @@ class GaitLaw:
     # ------------------------------------------------------------------ law
     def step_start(self, q, qd):
         """At a step's start (the first output after a heel strike, and at the start time): the step's state of
-        the law, ``[eps, errors, sigma_s]``: the speed control's bump (set later, at the phase
-        :data:`STRIDE_PHASE`, by :meth:`_stride`) and the post-impact errors to blend (:meth:`errors`)."""
+        the law, ``[eps, errors, sigma_s, correction]``: the speed control's bump (set later, at the phase
+        :data:`STRIDE_PHASE`, by :meth:`_stride`), the post-impact errors to blend (:meth:`errors`) and the
+        post-impact correction along the phase (:meth:`_correction_start`; None when ``correction`` is 0)."""
         errs = self.errors(q, qd)
         return [0.0, errs, None, self._correction_start(q, qd, errs)]
 

@@ -2,7 +2,6 @@
 the GA joint held past the gait's end, and walks on ground the controller is not told, with a plant that is not its
 model, pushed (the library's loop of the two FMUs' cores, the same numbers as the FMUs: tests/test_walk_loop.py)."""
 import importlib.util
-import math
 from pathlib import Path
 
 import numpy as np
