@@ -18,14 +18,20 @@ from pathlib import Path
 from .check import resolve_system
 from .config import ConfigError, load_config
 from .master import FMUFailure, Master
+from .plots import PLOT_FILES
 from .results import TIMING_KEYS, CsvStream, SimulationResult, summarize, write_csv
 from .ssp import check_destination, write_ssp
 from .supervise import GRACE, Supervisor
 
-__all__ = ["simulate", "run_to_folder", "check_output_dir", "write_outputs", "export_ssp", "RESULT_FILES"]
+__all__ = ["simulate", "run_to_folder", "check_output_dir", "write_outputs", "export_ssp", "RESULT_FILES", "DATA_FILES"]
 
-RESULT_FILES = ("results.csv", "summary.json", "timing.json", "fig3_errors.png", "fig3_ground_force.png",
-                "fig4_stick_figures.png", "fig_limit_cycle.png", "step.gif")
+#: the data files of a run
+DATA_FILES = ("results.csv", "summary.json", "timing.json")
+#: every file ``run`` and ``walk`` write into their folder (the pictures: :data:`orchestrator.plots.PLOT_FILES`,
+#: kept in step with what :func:`orchestrator.plots.make_plots` writes by tests/test_plots.py, and with the docs by
+#: tests/test_docs.py); a run removes
+#: those of a previous run that it did not write, and no other file
+RESULT_FILES = DATA_FILES + PLOT_FILES
 
 
 def check_output_dir(out) -> Path:
@@ -36,7 +42,9 @@ def check_output_dir(out) -> Path:
     probe_parent = out
     while not probe_parent.exists():
         probe_parent = probe_parent.parent
-    if not probe_parent.is_dir() or not os.access(probe_parent, os.W_OK | os.X_OK):
+    if not probe_parent.is_dir():
+        raise ConfigError(f"output folder {str(out)!r} cannot be made: {str(probe_parent)!r} is a file, not a folder")
+    if not os.access(probe_parent, os.W_OK | os.X_OK):
         raise ConfigError(f"output folder {str(out)!r} is not writable (no write permission on "
                           f"{str(probe_parent)!r})")
     try:

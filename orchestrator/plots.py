@@ -34,7 +34,7 @@ import numpy as np
 
 __all__ = ["chain_points", "plot_errors", "errors_figure", "stick_figure", "stopped_at", "symlog_threshold", "arc_length_indices", "playback",
            "speed_text", "plot_ground_force", "plot_stick_figures", "animate_step", "plot_limit_cycle", "make_plots",
-           "link_lengths", "is_walking"]
+           "link_lengths", "is_walking", "PLOT_FILES", "WALKING_PLOT_FILES", "remove_stale_pictures"]
 
 
 def _plt():
@@ -649,9 +649,26 @@ def plot_post_impact_error(result, path) -> Path | None:
     return Path(path)
 
 
+#: every picture :func:`make_plots` can write (the walking ones only for a walking run); ``run``, ``walk`` and
+#: ``plot`` remove the ones of a previous run that this one did not draw
+PLOT_FILES = ("fig3_errors.png", "fig3_errors_per_step.png", "fig3_ground_force.png", "fig4_stick_figures.png",
+              "fig_limit_cycle.png", "fig_post_impact_error.png", "step.gif")
+#: the pictures drawn for a walking run only
+WALKING_PLOT_FILES = ("fig3_errors_per_step.png", "fig_limit_cycle.png", "fig_post_impact_error.png")
+
+
+def remove_stale_pictures(out_dir, keep=()) -> None:
+    """Delete the pictures of :data:`PLOT_FILES` in ``out_dir`` but ``keep`` (no other file is touched)."""
+    for name in PLOT_FILES:
+        path = Path(out_dir) / name
+        if name not in keep and path.is_file():
+            path.unlink()
+
+
 def make_plots(result, out_dir, gif: bool = True) -> dict:
-    """Write fig3_errors.png, fig3_ground_force.png, fig4_stick_figures.png and step.gif (what the
-    recorded data allow).
+    """Write the pictures of :data:`PLOT_FILES` that the recorded data allow: fig3_errors.png,
+    fig3_ground_force.png, fig4_stick_figures.png, step.gif, and for a walking run fig_limit_cycle.png,
+    fig3_errors_per_step.png, fig_post_impact_error.png.
 
     Returns
     -------

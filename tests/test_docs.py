@@ -33,3 +33,35 @@ def test_readme_is_short_and_links_every_docs_page():
         assert f"docs/{page.name}" in linked, f"README does not link docs/{page.name}"
     assert "docs/paper_notes.md" in linked and "## Where to go next" in text
     assert "python -m pytest" in text and "minutes" in text        # the test command and how long it takes
+
+
+def _help(command: str) -> str:
+    import contextlib
+    import io
+
+    from orchestrator.cli import main
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main([command, "--help"]) == 0
+    return " ".join(buf.getvalue().split())          # argparse wraps lines
+
+
+def test_file_lists_are_what_the_code_writes():
+    """README's list of what `walk` writes, docs/orchestrator.md's file table, `run --help` and `plot --help` name
+    exactly the files of orchestrator.api.RESULT_FILES (the pictures: orchestrator.plots.PLOT_FILES, which
+    tests/test_plots.py holds equal to what make_plots writes)."""
+    from orchestrator.api import RESULT_FILES
+    from orchestrator.plots import PLOT_FILES
+    names = re.compile(r"`([\w.]+\.(?:csv|json|png|gif))`")
+    table = (ROOT / "docs" / "orchestrator.md").read_text(encoding="utf-8").split("| file | content |")[1]
+    table = table.split("\n\n")[0]
+    rows = [names.match(line[2:]).group(1) for line in table.splitlines() if line.startswith("| `")]
+    assert sorted(rows) == sorted(RESULT_FILES) and len(rows) == len(RESULT_FILES)
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    walk = readme.split("and writes `results/`:")[1].split("\n\n")[0]
+    assert sorted(set(names.findall(walk))) == sorted(RESULT_FILES)
+    file_name = re.compile(r"\b[\w]+\.(?:csv|json|png|gif)\b")
+    run_help = _help("run").split("Writes into --out:")[1].split("positional arguments")[0]
+    assert sorted(set(file_name.findall(run_help))) == sorted(RESULT_FILES)
+    plot_help = _help("plot").split("positional arguments")[0]
+    assert sorted(set(file_name.findall(plot_help)) - {"summary.json"}) == sorted(PLOT_FILES)

@@ -131,3 +131,55 @@ def test_gif_plays_at_the_stated_speed(tmp_path):
         # n frames at sim-time spacing speed/fps (the last one the end posture): n - 1 intervals span the run
         assert (len(delays) - 1) * got_speed / fps == pytest.approx(0.5, abs=got_speed / fps), (speed, len(delays))
     assert (got_speed, fps) == (1.0, 25)
+
+
+def _walking_result(steps=4, period=0.5, h=1e-3, lengths=(1.0, 1.0)):
+    """A synthetic walk of a 2-link compass: ``steps`` + 1 swings of :func:`_two_link_step`, the stance foot
+    moving forward by a step length at each heel strike; the outputs a walking plant records (stance_x,
+    stance_y, steps, x[i], y[i] in the world frame, qd[i], grf_x, grf_y, friction_ratio) and the controller's
+    q_ref[i], e[1..4]."""
+    ts = np.arange(0.0, (steps + 1) * period - h / 2, h)
+    k = np.minimum((ts // period).astype(int), steps)
+    local = ts - k * period
+    s = local / period
+    q1 = 0.3 - 0.6 * (s + 0.5 * np.sin(2 * np.pi * s) / np.pi)
+    q2 = np.pi - 0.6 + 1.2 * s
+    stance_x = 2 * lengths[0] * np.sin(0.3) * k
+    values = {"q[1]": q1, "q[2]": q2, "q_ref[1]": q1 + 1e-4 * np.exp(-ts), "q_ref[2]": q2,
+              "qd[1]": np.gradient(q1, ts), "qd[2]": np.gradient(q2, ts), "steps": k.astype(float),
+              "stance_x": stance_x, "stance_y": np.zeros_like(ts), "grf_x": 5 * np.sin(9 * ts),
+              "grf_y": 150 + 10 * np.cos(9 * ts)}
+    values["friction_ratio"] = np.abs(values["grf_x"]) / values["grf_y"]
+    values.update({f"e[{i}]": e for i, e in enumerate(_decaying(ts), 1)})
+    pts = [plots.chain_points([q1[j], q2[j]], lengths) for j in range(len(ts))]
+    for i in (1, 2):
+        values[f"x[{i}]"] = np.array([p[0][i] for p in pts]) + stance_x
+        values[f"y[{i}]"] = np.array([p[1][i] for p in pts])
+    info = {"parameters": {"link_lengths": list(lengths)}, "stop_time": 3 * steps * period}
+    return SimulationResult(time=ts, values=values, status=0, t_stop=None, info=info)
+
+
+def test_make_plots_writes_exactly_the_listed_pictures(tmp_path):
+    """PLOT_FILES (and so RESULT_FILES, the lists of run --help, plot --help, README and docs/orchestrator.md,
+    tests/test_docs.py) is what make_plots writes: all of it for a walk, all but the walking pictures for a
+    single step."""
+    (tmp_path / "w").mkdir()
+    made = plots.make_plots(_walking_result(), tmp_path / "w")
+    assert sorted(made) == sorted(plots.PLOT_FILES)
+    assert sorted(p.name for p in (tmp_path / "w").iterdir()) == sorted(plots.PLOT_FILES)
+    t = np.linspace(0, 0.5, 501)
+    step = _result(t, e=_decaying(t), q=_two_link_step(t), lengths=(1.0, 1.0))
+    (tmp_path / "s").mkdir()
+    made = plots.make_plots(step, tmp_path / "s", gif=False)
+    assert sorted(made) == sorted(set(plots.PLOT_FILES) - set(plots.WALKING_PLOT_FILES) - {"step.gif",
+                                                                                           "fig3_ground_force.png"})
+    from orchestrator.api import DATA_FILES, RESULT_FILES
+    assert RESULT_FILES == DATA_FILES + plots.PLOT_FILES
+
+
+def test_remove_stale_pictures_touches_only_pictures(tmp_path):
+    for name in (*plots.PLOT_FILES, "results.csv", "summary.json", "notes.txt"):
+        (tmp_path / name).write_text("x")
+    plots.remove_stale_pictures(tmp_path, keep={"fig3_errors.png": None})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig3_errors.png", "notes.txt", "results.csv",
+                                                          "summary.json"]
