@@ -60,7 +60,7 @@ def main(argv=None) -> int:
             clear = [r["min_clearance"] for r in steps if r.get("min_clearance") is not None]
             row = {
                 "design_exit": rc_d, "design_time": des.get("design_time"), "walk_exit": rc_w,
-                "steps": s.get("steps_taken"), "speed_designed": des.get("speed"),
+                "steps": s.get("steps"), "speed_designed": des.get("speed"),
                 "speed_walked": s.get("steady_speed"), "period_designed": des.get("step_period"),
                 "period_walked": s.get("steady_step_period"), "lambda_step_map": des.get("max_abs_eigenvalue"),
                 "lambda_run": s.get("max_abs_eigenvalue"), "cot_designed": des.get("cost_of_transport"),

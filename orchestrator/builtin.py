@@ -33,9 +33,9 @@ from .cache import ENTRY_FILE, cache_folder, make_temp, prune, publish, read_ent
 __all__ = ["BuildError", "CacheWarning", "builtin_fmu", "build_fmu", "cache_dir", "check_entry", "source_hash",
            "builder_available"]
 
-PACKAGES = {"plant": "plant_fmu", "controller": "controller_fmu"}
+PACKAGES = {"plant": "plant_fmu", "controller": "controller_fmu", "sensor": "sensor_fmu"}
 #: packages bundled into each kind's FMU (all of them key the cache: the controller bundles the mechanics)
-BUNDLED = {"plant": ("plant",), "controller": ("controller", "plant")}
+BUNDLED = {"plant": ("plant",), "controller": ("controller", "plant"), "sensor": ("sensor", "plant")}
 
 
 class BuildError(RuntimeError):
@@ -152,7 +152,7 @@ def builtin_fmu(kind: str, links: int, warn=None) -> Path:
     BuildError
         When the FMU cannot be built or the cache folder cannot be written.
     """
-    stem = f"{kind}-{int(links)}links"
+    stem = f"{kind}_{int(links)}links"          # the file name `ga-walker build` writes, too
     folder = cache_dir()
     digest = source_hash(kind)
     entry = folder / f"{stem}-{digest}"

@@ -3,7 +3,8 @@
 Sub-folders
     ``fmus/``
         the project's FMUs built for N links (:mod:`orchestrator.builtin`): one entry folder per
-        build, ``<kind>-<N>links-<source hash>/``, holding the FMU and ``entry.json`` (its size
+        build, ``<kind>_<N>links-<source hash>/``, holding the FMU ``<kind>_<N>links.fmu`` (the name
+        ``ga-walker build`` gives it) and ``entry.json`` (its size
         and SHA-256, checked before every use);
     ``ssp/``
         SSP archives unpacked for ``ga-walker run FILE.ssp`` (:mod:`orchestrator.ssp`): one

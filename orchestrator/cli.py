@@ -47,7 +47,8 @@ def _add_run_options(p) -> None:
     p.add_argument("config", nargs="?",
                    help="system configuration (.toml or .ssp); default: the embedded default system")
     p.add_argument("--links", "-n", type=int,
-                   help="without CONFIG: the project's scenario for N links (the controller's design for N, "
+                   help="without CONFIG: the project's scenario for N links, 2 <= N <= " + str(_max_links())
+                        + " (the controller's design for N, "
                         "link lengths that keep the swing foot above the ground for N = 3, 5, the start "
                         "perturbation); N = 4 is the default scenario. Prints which scenario ran")
     p.add_argument("--out", "-o", default="results", help="output folder (default: ./results)")
@@ -77,6 +78,19 @@ def _add_run_options(p) -> None:
                         "run goes, flushed every 0.5 s, so that a killed run keeps its rows)")
 
 
+def _files_text() -> tuple[str, str]:
+    """The file lists of ``run --help`` and ``plot --help``, from :data:`orchestrator.api.RESULT_FILES`."""
+    from .api import DATA_FILES
+    from .plots import PLOT_FILES, WALKING_PLOT_FILES
+    every = [p for p in PLOT_FILES if p not in WALKING_PLOT_FILES]
+    pictures = ", ".join(every) + " (and for a walking plant " + ", ".join(WALKING_PLOT_FILES) + ")"
+    data = ", ".join(f + " (wall time, real-time factor)" if f == "timing.json" else f for f in DATA_FILES)
+    return data + ", " + pictures, pictures
+
+
+RUN_FILES_TEXT, PLOT_FILES_TEXT = _files_text()
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="ga-walker",
@@ -89,10 +103,9 @@ def _parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="co-simulate a system (default: the 4-link default scenario)",
                        description="Co-simulate a system configuration (.toml, or an .ssp archive). Without "
                                    "CONFIG, runs the embedded default: the 4-link step of the default scenario "
-                                   "(T = 0.5 s, h = 1 ms, Gauss-Seidel). Writes into --out: results.csv, "
-                                   "summary.json, timing.json (wall time, real-time factor), fig3_errors.png, "
-                                   "fig3_ground_force.png, fig4_stick_figures.png, step.gif (and "
-                                   "fig_limit_cycle.png for a walking plant), as far as the recorded outputs allow.")
+                                   "(T = 0.5 s, h = 1 ms, Gauss-Seidel). Writes into --out: " + RUN_FILES_TEXT
+                                   + ", as far as the recorded outputs allow; the files of a previous run there that "
+                                   "this one does not write are removed (no other file).")
     _add_run_options(r)
 
     w = sub.add_parser("walk", help="walk K steps (a designed gait, or CONFIG's walker)",
@@ -101,8 +114,9 @@ def _parser() -> argparse.ArgumentParser:
                                    "designed gait (docs/gait_design.md) of the N-link walker (--links, even; default "
                                    "4) at --speed (default 0.8 m/s; 0.6 for N = 2), designed by `ga-walker design-gait` "
                                    "or taken from the shipped gaits and the cache. Takes every option of run; --stop is "
-                                   "the longest the walk may take (default 3 K T). Writes what run writes; "
-                                   "summary.json has steps_taken, mean_speed, steady_speed, peak_torque, per_step, "
+                                   "the longest the walk may take (default 3 K T: K the --steps, T the controller's "
+                                   "step duration, its parameter T). Writes what run writes; "
+                                   "summary.json has steps, speed, steady_speed, peak_torque, per_step, "
                                    "step_length, cost_of_transport, max_abs_eigenvalue (with the reason when it cannot "
                                    "be estimated). --push START,DURATION,FX[,FY] pushes the walker at the hip (pulses on the plant's inputs "
                                    "F_ext_x, F_ext_y). Exit 0 when the K steps were walked, 1 when the walker fell or the "
@@ -120,7 +134,8 @@ def _parser() -> argparse.ArgumentParser:
     b = sub.add_parser("build", help="build the project's plant and controller FMUs for N links",
                        description="Build the project's FMUs (in a subprocess) into a folder, then validate them "
                                    "with fmpy.")
-    b.add_argument("--links", "-n", type=int, default=4, help="number of links N >= 2 (default 4)")
+    b.add_argument("--links", "-n", type=int, default=4,
+                   help=f"number of links N, 2 <= N <= {_max_links()} (default 4)")
     b.add_argument("--out", "-o", default="fmus", help="output folder (default: ./fmus)")
     b.add_argument("--only", choices=["plant", "controller"], help="build only this FMU")
     b.add_argument("--native", action="store_true",
@@ -139,8 +154,9 @@ def _parser() -> argparse.ArgumentParser:
                                    "sequence, connections, the fixed step as an OSP annotation) and the FMUs. "
                                    "libcosim runs it; `ga-walker run FILE.ssp` runs it like the original.")
     e.add_argument("config", nargs="?", help="system configuration (.toml or .ssp); default: the embedded default")
-    e.add_argument("--out", "--output", "-o", dest="output", required=True,
-                   help="destination .ssp file (--out like every other command; --output also works)")
+    e.add_argument("--out", "--output", "-o", dest="output", default="system.ssp",
+                   help="destination .ssp file (default: ./system.ssp; --out like every other command, --output "
+                        "also works)")
     e.add_argument("--step", type=float, help="communication step size h [s]")
     e.add_argument("--stop", type=float, help="stop time [s]")
     e.add_argument("--ordering", choices=["gauss-seidel", "jacobi"], help="signal exchange ordering")
@@ -149,9 +165,11 @@ def _parser() -> argparse.ArgumentParser:
                         "only, said on stderr)")
 
     pl = sub.add_parser("plot", help="draw the pictures from a results CSV",
-                        description="Draw fig3_errors.png, fig4_stick_figures.png and step.gif from a results "
-                                    "CSV written by `run` (its summary.json, if next to it, gives the link "
-                                    "lengths; otherwise they are measured from x[i], y[i]).")
+                        description="Draw the pictures of `run` from a results CSV it wrote: " + PLOT_FILES_TEXT
+                                    + ", as far as the recorded outputs allow (its summary.json, if next to it, "
+                                    "gives the link lengths; otherwise they are measured from x[i], y[i]). The "
+                                    "pictures of that list already in --out that this CSV does not give are removed; "
+                                    "no other file is touched.")
     pl.add_argument("csv", help="results CSV")
     pl.add_argument("--out", "-o", help="output folder (default: the CSV's folder)")
     pl.add_argument("--no-gif", action="store_true", help="skip the animated GIF")
@@ -178,7 +196,7 @@ def _parser() -> argparse.ArgumentParser:
                                     "are rows), 2 for a bad sweep file, 130 when interrupted (143 SIGTERM, 129 "
                                     "SIGHUP; the rows done are kept: --resume runs the others).")
     sw.add_argument("sweep", help="sweep file (.toml)")
-    sw.add_argument("--out", "-o", required=True, help="output folder")
+    sw.add_argument("--out", "-o", default="sweep", help="output folder (default: ./sweep)")
     sw.add_argument("--workers", "-w", type=int,
                     help="worker processes of the local cluster (default: the machine's cores)")
     sw.add_argument("--scheduler", metavar="ADDRESS",
@@ -244,6 +262,21 @@ def _progress_bar(quiet: bool):
     return update, close
 
 
+def _max_links() -> int:
+    from .config import MAX_LINKS
+    return MAX_LINKS
+
+
+def _links_problem(n) -> str | None:
+    """Why ``--links n`` is refused (N from 2 to :data:`orchestrator.config.MAX_LINKS`), or None."""
+    from .config import MAX_LINKS, links_limit_text
+    if n < 2:
+        return f"--links must be >= 2, got {n}"
+    if n > MAX_LINKS:
+        return f"--links {n}: {links_limit_text()}"
+    return None
+
+
 def _cmd_run(args) -> int:
     from .api import check_output_dir, run_to_folder
     from .check import resolve_system
@@ -273,34 +306,33 @@ def _cmd_run(args) -> int:
         n = 4 if args.links is None else args.links
         step = args.step if args.step is not None else 1e-3
         cfg = designed_gait_config(n, args.speed, step, quiet=args.quiet)
-        if not args.quiet:
-            print(f"designed gait (no CONFIG): the {n}-link walker" + (f" at {args.speed:g} m/s" if args.speed else "")
-                  + ", the designed-gait law (law 3), flat ground (docs/gait_design.md)")
     elif args.links is not None:
         if args.config is not None:
             _err("give either CONFIG or --links, not both")
             return EXIT_BAD_INPUT
-        if args.links < 2:
-            _err(f"--links must be >= 2, got {args.links}")
+        bad = _links_problem(args.links)
+        if bad:
+            _err(bad)
             return EXIT_BAD_INPUT
         from .scenarios import scenario_config
         cfg = scenario_config(args.links)
     else:
         cfg = load_config(args.config)
-    if walking:
-        pass
-    elif args.config is None and not args.quiet:
-        from .scenarios import links_scenario
-        import textwrap
-        n = args.links or 4
-        print(textwrap.fill(f"scenario (--links {n}): {links_scenario(n).describe()}", 110, subsequent_indent="  "))
-    cfg = cfg.with_overrides(step_size=args.step, stop_time=args.stop, start_time=args.start,
-                             ordering=args.ordering, parameters=overrides or None)
+    cfg = _overridden(cfg, args, parameters=overrides or None)
     cfg = _with_input_options(cfg, args)
     if getattr(args, "steps", None) is not None:           # ga-walker walk
         cfg = _walking(cfg, args.steps, explicit_stop=args.stop is not None)
     out = check_output_dir(args.out)
     system = resolve_system(cfg)
+    # what runs, said once the input is known to be good (a bad input's error comes alone)
+    if walking and args.config is None and not args.quiet:
+        print(f"designed gait (no CONFIG): the {n}-link walker" + (f" at {args.speed:g} m/s" if args.speed else "")
+              + ", the designed-gait law (law 3), flat ground (docs/gait_design.md)")
+    elif not walking and args.config is None and not args.quiet:
+        from .scenarios import links_scenario
+        import textwrap
+        n = args.links or 4
+        print(textwrap.fill(f"scenario (--links {n}): {links_scenario(n).describe()}", 110, subsequent_indent="  "))
     for w in system.warnings:
         print(f"ga-walker: warning: {w}", file=sys.stderr)
     update, close = _progress_bar(args.quiet)
@@ -311,9 +343,10 @@ def _cmd_run(args) -> int:
         if close:
             close()
     from .scenarios import foot_warning
-    warning = foot_warning(result)
-    if warning:
-        print(f"ga-walker: warning: {warning}", file=sys.stderr)
+    from .results import run_foot_warning
+    for warning in (foot_warning(result), run_foot_warning(result)):
+        if warning:
+            print(f"ga-walker: warning: {warning}", file=sys.stderr)
     if not args.quiet:
         summary = summarize(result)
         if result.status != 0:     # the reason is printed once, last, on stderr
@@ -329,6 +362,29 @@ def _cmd_run(args) -> int:
         stopped_by = result.info.get("stopped_by")
         return exit_code(stopped_by) if stopped_by else EXIT_RUN_FAILED
     return EXIT_OK
+
+
+#: the command-line options that override the configuration's [simulation] values
+SIM_FLAGS = (("--step", "step_size"), ("--stop", "stop_time"), ("--start", "start_time"), ("--ordering", "ordering"))
+
+
+def _overridden(cfg, args, parameters=None):
+    """``cfg.with_overrides`` with the simulation options of ``args``; a refused value is reported under the option
+    the user gave (``--step 0.0007 does not divide ...``), not under the configuration key it sets."""
+    from .config import ConfigError
+    given = {key: getattr(args, flag[2:], None) for flag, key in SIM_FLAGS}
+    try:
+        return cfg.with_overrides(parameters=parameters, **given)
+    except ConfigError as e:
+        problems = []
+        for p in e.problems:
+            for flag, key in SIM_FLAGS:
+                if given[key] is not None:
+                    p = p.replace(f"simulation.{key} = ", f"{flag} ").replace(f"simulation.{key}", flag)
+            if given["step_size"] is not None:
+                p = p.replace("or set stop_time = ", "or --stop ")
+            problems.append(p)
+        raise ConfigError(problems) from None
 
 
 def _with_input_options(cfg, args):
@@ -385,8 +441,9 @@ def _cmd_build(args) -> int:
     from fmpy.validation import validate_fmu
 
     from .builtin import build_fmu
-    if args.links < 2:
-        _err(f"--links must be >= 2, got {args.links}")
+    bad = _links_problem(args.links)
+    if bad:
+        _err(bad)
         return EXIT_BAD_INPUT
     from .api import check_output_dir
     out = check_output_dir(args.out)
@@ -447,7 +504,8 @@ def _cmd_export_ssp(args) -> int:
         if val is not None and not math.isfinite(val):
             _err(f"{name} must be a finite number, got {val}")
             return EXIT_BAD_INPUT
-    cfg = load_config(args.config).with_overrides(step_size=args.step, stop_time=args.stop, ordering=args.ordering)
+    args.start = None                                     # export-ssp has no --start
+    cfg = _overridden(load_config(args.config), args)
     cfg = _with_input_options(cfg, args)
     wrote = export_ssp(cfg, args.output, warn=lambda note: print(f"ga-walker: note: {note}", file=sys.stderr))
     print(f"wrote {wrote}")
@@ -455,7 +513,7 @@ def _cmd_export_ssp(args) -> int:
 
 
 def _cmd_plot(args) -> int:
-    from .plots import make_plots
+    from .plots import make_plots, remove_stale_pictures
     from .results import read_results
     csv = Path(args.csv)
     if not csv.is_file():
@@ -471,6 +529,7 @@ def _cmd_plot(args) -> int:
     check_output_dir(out)
     out.mkdir(parents=True, exist_ok=True)
     made = make_plots(result, out, gif=not args.no_gif)
+    remove_stale_pictures(out, keep=made)     # only the pictures: the CSV and the JSON files stay
     for reason in made.pop("skipped", []):
         print(f"ga-walker: note: skipped {reason}", file=sys.stderr)
     if not made:
@@ -548,6 +607,9 @@ def designed_gait_config(n: int, speed=None, step_size: float = 1e-3, quiet: boo
     designed now, with its progress on stderr).  ConfigError (exit 2) for odd n or a bad speed."""
     from .cache import cache_folder
     from .config import ConfigError, load_config
+    from .config import MAX_LINKS, links_limit_text
+    if n > MAX_LINKS:
+        raise ConfigError([f"--links {n}: {links_limit_text()}"])
     if n < 2 or n % 2:
         raise ConfigError([f"--links {n}: walking needs a walker with two legs of equal length, so an even number "
                            f"of links >= 2 (2: the compass gait with the hip actuated, 4: the knee walker, 6, ...); "
@@ -581,8 +643,10 @@ def _cmd_gait(argv) -> int:
     cmd = [sys.executable, "-m", "plant_fmu", "gait", *argv]
     sys.stdout.flush()
     sys.stderr.flush()
+    import os
+    env = {**os.environ, "GA_WALKER_PROG": "ga-walker"}     # its usage line reads `ga-walker gait`
     try:
-        proc = subprocess.run(cmd)           # inherits stdout/stderr: the child's output streams through
+        proc = subprocess.run(cmd, env=env)  # inherits stdout/stderr: the child's output streams through
     except OSError as e:
         _err(f"cannot run {' '.join(cmd)}: {e}")
         return EXIT_RUN_FAILED

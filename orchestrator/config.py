@@ -33,6 +33,8 @@ from .names import NameMap, expand_endpoint, split_endpoint
 from .ssp import read_ssp
 
 __all__ = [
+    "MAX_LINKS",
+    "links_limit_text",
     "ConfigError",
     "ComponentSpec",
     "ConnectionSpec",
@@ -49,9 +51,22 @@ __all__ = [
     "ORDERINGS",
 ]
 
+#: the largest N of the project's FMUs: the plant FMU compiles generated straight-line code for its chain at
+#: initialization, whose nested expressions grow with N past what Python's compiler accepts (a RecursionError at
+#: N = 77 on CPython 3.11, measured; the margin covers the deeper call stack inside an FMU host); ``run --links N``,
+#: ``build --links N`` and a configuration's ``links = N`` are refused above it before anything runs
+MAX_LINKS = 60
+
+
+def links_limit_text() -> str:
+    """Why N is refused above :data:`MAX_LINKS`."""
+    return (f"the project's FMUs take N from 2 to {MAX_LINKS} links (the plant's generated code for a longer chain "
+            f"is too deeply nested for Python's compiler)")
+
+
 ORDERINGS = ("gauss-seidel", "jacobi")
-BUILTIN_KINDS = ("plant", "controller")
-ROLES = ("plant", "controller", "other")
+BUILTIN_KINDS = ("plant", "controller", "sensor")   # sensor: sensor_fmu (issue 27), between plant and controller
+ROLES = ("plant", "controller", "sensor", "other")
 
 
 def _check_keys(table: Mapping, allowed, where: str, problems: list) -> None:
@@ -388,12 +403,14 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
             links = ct.get("links")
             if isinstance(links, bool) or not isinstance(links, int) or links < 2:
                 problems.append(f"{where}: builtin components need links = N, an integer >= 2, got {links!r}")
+            elif links > MAX_LINKS:
+                problems.append(f"{where}: links = {links}: {links_limit_text()}")
             spec.links = links
         elif "links" in ct:
             problems.append(f"{where}: links applies to builtin components only (an FMU file has its own N)")
         role = ct.get("role", spec.builtin if spec.builtin in BUILTIN_KINDS else None)
         if role is None:
-            role = name if name in ("plant", "controller") else "other"
+            role = name if name in ("plant", "controller", "sensor") else "other"
         if role not in ROLES:
             problems.append(f"{where}: role = {role!r} is not one of {', '.join(ROLES)}{_suggest(str(role), ROLES)}")
         spec.role = role
@@ -416,7 +433,7 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
             problems.extend(f"{where}.{p}" for p in e.problems)
         components[name] = spec
 
-    for role in ("plant", "controller"):
+    for role in ("plant", "controller", "sensor"):
         having = [n for n, c in components.items() if c.role == role]
         if len(having) > 1:
             problems.append(f"{source}: more than one component has role {role!r}: {', '.join(having)}")

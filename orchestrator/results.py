@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["SimulationResult", "CsvStream", "write_csv", "read_results", "summarize", "format_summary",
-           "STATUS_TEXT", "STOPPED", "TIMING_KEYS", "contact_metrics", "DEFAULT_MU"]
+           "STATUS_TEXT", "STOPPED", "TIMING_KEYS", "contact_metrics", "DEFAULT_MU", "foot_below_ground", "foot_text",
+           "run_foot_warning", "FOOT_KEYS", "FOOT_TOL"]
 
 #: status of a run stopped on request (a signal, the watchdog) at a communication point
 STOPPED = 2
@@ -228,6 +229,60 @@ def _links(result: SimulationResult) -> int:
     return n
 
 
+#: how far below the ground (y = 0 through the pinned stance foot) the swing foot may go before it counts [m]
+FOOT_TOL = 1e-6
+#: the keys of :func:`foot_below_ground`
+FOOT_KEYS = ("min_foot_height_run", "foot_below_ground_time", "foot_below_ground_from")
+
+
+def foot_below_ground(result, tol: float = FOOT_TOL) -> dict:
+    """The run's own swing foot (the plant's y[N], the chain pinned at its stance foot on the ground y = 0) over
+    the whole run, t0 included (the start perturbation can put it under the ground at once).
+
+    Returns
+    -------
+    dict
+        ``min_foot_height_run`` [m] (lowest y[N] over the run), ``foot_below_ground_time`` [s] (the recorded time
+        with y[N] < -``tol``: each such point counts for the interval to the next one, the last point for the one
+        before it; 0.0 when never) and ``foot_below_ground_from`` [s] (the first such point; None when never);
+        all None without y[N] or for a walking run (the walking plant counts its scuffs).
+    """
+    out = dict.fromkeys(FOOT_KEYS)
+    t, v = np.asarray(result.time, dtype=float), result.values
+    n = _links(result)
+    if not n or f"y[{n}]" not in v or len(t) == 0:
+        return out
+    y = np.asarray(v[f"y[{n}]"], dtype=float)
+    below = y < -tol
+    dt = np.diff(t)
+    dt = np.append(dt, dt[-1]) if dt.size else np.zeros(1)
+    out["min_foot_height_run"] = float(np.nanmin(y)) if np.isfinite(y).any() else None
+    out["foot_below_ground_time"] = float(np.sum(dt[below]))
+    out["foot_below_ground_from"] = float(t[np.argmax(below)]) if below.any() else None
+    return out
+
+
+def foot_text(summary: dict) -> str | None:
+    """``never``, or how low the run's swing foot went and for how long (:func:`foot_below_ground`); None when
+    not measured."""
+    low, dur, first = (summary.get(k) for k in FOOT_KEYS)
+    if low is None:
+        return None
+    if first is None:
+        return f"never (lowest {1000 * low:+.1f} mm)"
+    return f"{1000 * dur:.3g} ms in all from t = {first:.4g} s, lowest {1000 * low:+.1f} mm"
+
+
+def run_foot_warning(result) -> str | None:
+    """The warning text when the run's own swing foot went below the ground (:func:`foot_below_ground`)."""
+    fb = foot_below_ground(result)
+    if fb["foot_below_ground_from"] is None:
+        return None
+    return (f"the run's swing foot y[{_links(result)}] goes below the ground: {foot_text(fb)}. The plant has no "
+            "ground contact in a one-step run, so the run goes on (and exits 0 when it reaches the stop time), but a "
+            "walker's foot would have struck the ground there")
+
+
 def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
     """Summary metrics of a run; a metric is None when its variables were not recorded.
 
@@ -239,13 +294,15 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         ``max_abs_q_err_final`` and ``max_abs_q_err_run`` (max over joints of
         \\|q - q_ref\\| at the end, and over the whole run), ``q_err_final`` (per joint),
         ``min_foot_height`` (lowest y[N] on (t0 + 0.05 T, t0 + 0.95 T), T the
-        planned duration), ``t_final``, ``wall_time`` (the whole run: load, initialize,
+        planned duration), the run's swing foot under the ground over the whole run, t0 included
+        (:func:`foot_below_ground`: ``min_foot_height_run``, ``foot_below_ground_time``,
+        ``foot_below_ground_from``), ``t_final``, ``wall_time`` (the whole run: load, initialize,
         step, free), ``wall_time_stepping`` (the stepping loop alone), ``real_time_factor``
         (simulated time / ``wall_time``), ``status``, ``message``; with the plant's ``grf_y`` and
         ``friction_ratio`` recorded, the stance foot's contact figures of :func:`contact_metrics`
         (``min_grf_y``, ``max_friction_ratio``, ``contact_violation_share``, ``contact_mu``);
-        for a walking plant ``steps``, ``scuffs``, ``distance`` [m], ``speed`` [m/s] and, as
-        ``ga-walker walk`` names them, ``steps_taken``, ``mean_speed``, ``peak_torque`` [N m].
+        for a walking plant ``steps`` (heel strikes), ``scuffs``, ``distance`` [m], ``speed`` [m/s] (the mean over
+        the run) and ``peak_torque`` [N m].
     """
     t = result.time
     v = result.values
@@ -278,20 +335,20 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         out["min_foot_height"] = float(np.min(v[foot][mask])) if mask.any() else None
     else:
         out["min_foot_height"] = None
+    out.update(foot_below_ground(result))
     # walking: heel strikes, distance and speed; the world-frame y[N] is no clearance then
     walking = len(t) and "stance_x" in v and "stance_y" in v and (
         ("steps" in v and np.max(v["steps"]) > 0) or np.ptp(v["stance_x"]) > 0)
     if walking:
         sx, sy = np.asarray(v["stance_x"], dtype=float), np.asarray(v["stance_y"], dtype=float)
+        out.update(dict.fromkeys(FOOT_KEYS))        # the plant counts its scuffs instead
         out["min_foot_height"] = None
         out["steps"] = int(np.max(v["steps"])) if "steps" in v else None
         out["scuffs"] = int(np.max(v["scuffs"])) if "scuffs" in v else None
         out["distance"] = float(np.hypot(sx[-1] - sx[0], sy[-1] - sy[0]))
         span_t = float(t[-1] - t[0])
         out["speed"] = out["distance"] / span_t if span_t > 0 else None
-        # the keys of ga-walker walk: heel strikes, mean speed [m/s], the largest |tau| [N m]
-        out["steps_taken"] = out["steps"]
-        out["mean_speed"] = out["speed"]
+        # the largest |tau| [N m] (one key per figure: steps and speed have no second name)
         taus = [np.asarray(v[k], dtype=float) for k in v if k.split(".")[-1].startswith("tau[")]
         taus = [a[np.isfinite(a)] for a in taus]
         out["peak_torque"] = float(max(np.max(np.abs(a)) for a in taus if a.size)) if any(a.size for a in taus) else None
@@ -582,6 +639,9 @@ def format_summary(summary: dict) -> str:
             rows.append((f"  step {k}", f"{r['duration']:.3f} s, {r['length']:.3f} m{ee}{cl}{lo}"))
     else:
         rows.append(("lowest swing foot (0.05T..0.95T) [m]", _num(summary.get("min_foot_height"), "{:+.4f}")))
+        below = foot_text(summary)
+        if below is not None:
+            rows.append(("swing foot below the ground (whole run)", below))
     if summary.get("min_grf_y") is not None:
         rows.append(("min grf_y (stance foot, step means) [N]", _num(summary.get("min_grf_y"), "{:+.4g}")))
         rows.append(("max friction ratio |F_t|/F_n", _num(summary.get("max_friction_ratio"), "{:.4g}")))

@@ -314,7 +314,10 @@ def load_sweep(source) -> SweepSpec:
             problems.append(f"plots.metric: unknown metric {value!r}{suggest(str(value), METRICS)}")
         elif key in ("x", "y") and value not in [a.name for a in axes if not a.random]:
             grids = [a.name for a in axes if not a.random]
-            problems.append(f"plots.{key} = {value!r} is not a grid axis{suggest(str(value), grids)}; grid axes: "
+            # the [plots] entry may be the right name and the axis the misspelt one: say which two differ
+            close = suggest(str(value), grids).replace(" (did you mean ", "").rstrip("?)")
+            hint = (f" ([axes] has {close}: one of the two names is misspelt)" if close else "")
+            problems.append(f"plots.{key} = {value!r} is not a grid axis{hint}; grid axes: "
                             f"{', '.join(grids) or 'none'}")
     description = data.get("description", "")
     if not isinstance(description, str):

@@ -7,6 +7,7 @@ FMU cannot be built (invalid N or parameter, unwritable output); the reason goes
 """
 from __future__ import annotations
 
+import os
 import sys
 
 from ._cli import build_command
@@ -26,7 +27,9 @@ def _load_native():
 
 
 def main(argv=None) -> int:
-    return build_command(argv, prog="python -m plant_fmu", what="the planar n-link plant FMU",
+    # `ga-walker gait` runs this in a child process and names itself in the usage lines (GA_WALKER_PROG)
+    prog = os.environ.get("GA_WALKER_PROG") or "python -m plant_fmu"
+    return build_command(argv, prog=prog, what="the planar n-link plant FMU",
                          links_help="number of links, N >= 2", load=_load, gait=True, load_native=_load_native)
 
 

@@ -402,10 +402,10 @@ def test_B32_malformed_configuration(tmp_path):
 
 
 @pytest.mark.parametrize("args,words", [
-    (["--step", "0"], "simulation.step_size must be a finite number > 0, got 0.0"),
-    (["--step=-1e-3"], "simulation.step_size must be a finite number > 0, got -0.001"),
+    (["--step", "0"], "--step must be a finite number > 0, got 0.0"),          # named as given (issue 25)
+    (["--step=-1e-3"], "--step must be a finite number > 0, got -0.001"),
     (["--step", "nan"], "--step must be a finite number, got nan"),
-    (["--stop=-0.1"], "simulation.stop_time (-0.1) must be after start_time (0.0)"),
+    (["--stop=-0.1"], "--stop (-0.1) must be after start_time (0.0)"),
 ], ids=["B33_step_zero", "B34_step_negative", "B35_step_nan", "B36_stop_before_start"])
 def test_B33_B36_bad_steps_and_times(tmp_path, args, words):
     out = tmp_path / "out"
@@ -418,7 +418,8 @@ def test_B37_unwritable_output_folder(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
     p = cli("run", "--out", blocker / "results", "--no-plots")
-    assert p.returncode == 2 and "is not writable" in p.stderr, p.stderr
+    assert p.returncode == 2 and f"{str(blocker)!r} is a file, not a folder" in p.stderr, p.stderr
+    assert "write permission" not in p.stderr
     p = cli("run", "--out", blocker, "--no-plots")
     assert p.returncode == 2 and "exists and is not a folder" in p.stderr, p.stderr
     if os.geteuid() != 0:  # root ignores permission bits

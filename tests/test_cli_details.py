@@ -76,8 +76,9 @@ def test_export_ssp_takes_out_and_writes_a_normal_file_mode(tmp_path, flag):
 
 def test_readme_fmi_uses_the_paths_ga_walker_build_writes():
     """``ga-walker build --links N`` writes fmus/plant_<N>links.fmu and fmus/controller_<N>links.fmu
-    (``--native``: fmus/plant_native_<N>links.fmu); README_fmi's examples use those paths."""
-    text = (ROOT / "README_fmi.md").read_text(encoding="utf-8")
+    (``--native``: fmus/plant_native_<N>links.fmu); README_fmi's and its pages' (docs/fmi_*.md) examples use those
+    paths."""
+    text = "".join(p.read_text(encoding="utf-8") for p in [ROOT / "README_fmi.md", *(ROOT / "docs").glob("fmi_*.md")])
     project_fmus = re.findall(r"[\w./-]*(?:plant|ctrl|controller)\w*\.fmu\b", text)
     built = [f for f in project_fmus if "/" in f and not f.startswith(("tests/", "other_tool"))]
     assert built, "no FMU path in README_fmi.md"
@@ -96,3 +97,55 @@ def test_refused_parameter_message_once_and_clean(tmp_path, quiet):
     assert "Fatal py exception" not in both and "PyObject_CallMethod" not in both, both
     assert "fmi2ExitInitializationMode failed with status 4 (fatal) at t = 0 s" in p.stderr
     assert "(fmi2ExitInitializationMode at t" not in both
+
+
+# ------------------------------------------------------------------------------ issue 25, items 3 and 8
+
+@pytest.mark.parametrize("args, words", [
+    (["run", "--links", "61"], "--links 61: the project's FMUs take N from 2 to 60 links"),
+    (["run", "--links", "100"], "--links 100: the project's FMUs take N from 2 to 60 links"),
+    (["walk", "--links", "100"], "--links 100: the project's FMUs take N from 2 to 60 links"),
+    (["build", "--links", "61"], "--links 61: the project's FMUs take N from 2 to 60 links"),
+    (["walk", "--links", "3"], "--links 3: walking needs a walker with two legs of equal length"),
+    (["run", "--links", "1"], "--links must be >= 2, got 1"),
+])
+def test_links_out_of_range_is_refused_up_front(tmp_path, args, words):
+    """Exit 2 with the reason, before anything is built or run (well under the seconds a build takes), nothing
+    written, and no scenario line before the error."""
+    import time
+    t0 = time.monotonic()
+    p = cli(*args, "--out", tmp_path / "o")
+    assert p.returncode == 2 and words in p.stderr, p.stderr
+    assert p.stdout == "" and not (tmp_path / "o").exists()
+    assert time.monotonic() - t0 < 20
+
+
+def test_a_configuration_with_too_many_links_is_refused(tmp_path):
+    cfg = tmp_path / "big.toml"
+    cfg.write_text('[components.plant]\nbuiltin = "plant"\nlinks = 80\n[initialization]\nreference = "none"\n')
+    p = cli("run", cfg, "--out", tmp_path / "o")
+    assert p.returncode == 2 and "links = 80: the project's FMUs take N from 2 to 60 links" in p.stderr, p.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_input_error_comes_alone_without_the_scenario_line(tmp_path):
+    p = cli("run", "--links", "3", "--step", "0.0007", "--out", tmp_path / "o")
+    assert p.returncode == 2 and p.stdout == "", p.stdout
+    assert "ga-walker: error: --step 0.0007 does not divide the 0.5 s run" in p.stderr
+    assert "simulation.step_size" not in p.stderr
+
+
+def test_gait_help_names_ga_walker():
+    p = cli("gait", "--help")
+    assert p.returncode == 0 and p.stdout.startswith("usage: ga-walker gait"), p.stdout[:200]
+
+
+def test_every_command_that_writes_has_a_default_out(capsys):
+    from orchestrator.cli import _parser
+    parser = _parser()
+    assert parser.parse_args(["run"]).out == "results" and parser.parse_args(["walk"]).out == "results"
+    assert parser.parse_args(["export-ssp"]).output == "system.ssp"
+    assert parser.parse_args(["sweep", "s.toml"]).out == "sweep"
+    assert cli_main(["walk", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "3 K T: K the --steps, T the controller's step duration" in text

@@ -30,7 +30,7 @@ def _summary(out):
 
 def _check_targets(s, d, n, steps):
     """The issue's targets for one designed walk (docs/gait_design.md, "Targets")."""
-    assert s["steps_taken"] == steps
+    assert s["steps"] == steps
     assert s["steady_speed"] == pytest.approx(d["speed"], rel=0.03)
     assert s["steady_step_period"] == pytest.approx(d["step_period"], rel=0.03)
     assert s["peak_torque"] <= 60.0

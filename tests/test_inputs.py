@@ -615,7 +615,7 @@ def test_walk_push_on_a_designed_gait(tmp_path):
         assert len(on) == 100 and set(r[name][on]) == {value}
         assert r["time"][on[0]] == pytest.approx(0.8, abs=1e-12) and r["time"][on[-1]] == pytest.approx(0.899, abs=1e-12)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == 0 and summary["summary"]["steps_taken"] == 4
+    assert summary["status"] == 0 and summary["summary"]["steps"] == 4
 
 
 @needs_gcc

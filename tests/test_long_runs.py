@@ -388,11 +388,12 @@ def test_a_half_written_build_is_never_used(cache):
     entry; the next use builds the entry, `ga-walker cache` counts the leftover, `clear` removes it."""
     from orchestrator.builtin import builtin_fmu, check_entry
 
-    left = cache / "fmus" / ".tmp-build-plant-2links-x1y2"
+    left = cache / "fmus" / ".tmp-build-plant_2links-x1y2"
     left.mkdir(parents=True)
-    (left / "plant-2links.fmu").write_bytes(b"PK\x03\x04 half an FMU")
+    (left / "plant_2links.fmu").write_bytes(b"PK\x03\x04 half an FMU")
     fmu = builtin_fmu("plant", 2)
-    assert fmu.parent.name.startswith("plant-2links-") and check_entry(fmu.parent) is None
+    assert fmu.parent.name.startswith("plant_2links-") and check_entry(fmu.parent) is None
+    assert fmu.name == "plant_2links.fmu"                  # the name `ga-walker build` writes (issue 25, item 8)
     shown = cli("cache")
     assert shown.returncode == 0 and "1 leftover(s) of interrupted builds" in shown.stdout, shown.stdout
     assert f"{fmu.parent.name}" in shown.stdout and " ok" in shown.stdout
@@ -408,7 +409,7 @@ def test_concurrent_builds_publish_one_whole_entry(cache):
     assert len(paths) == 1
     from orchestrator.builtin import check_entry
     assert check_entry(Path(paths.pop()).parent) is None
-    assert [p.name.startswith("plant-2links-") for p in (cache / "fmus").iterdir()] == [True]
+    assert [p.name.startswith("plant_2links-") for p in (cache / "fmus").iterdir()] == [True]
 
 
 def test_ga_walker_cache_shows_and_clears_only_its_own(cache):
@@ -429,7 +430,7 @@ def test_ga_walker_cache_shows_and_clears_only_its_own(cache):
 def test_a_run_heals_a_damaged_cache_and_says_so(tmp_path, cache):
     first = cli("run", PASSIVE, "--stop", "0.1", "--out", tmp_path / "a", "--no-plots", "-q")
     assert first.returncode == 0, first.stderr
-    (fmu,) = (cache / "fmus").glob("plant-2links-*/plant-2links.fmu")
+    (fmu,) = (cache / "fmus").glob("plant_2links-*/plant_2links.fmu")
     fmu.write_bytes(fmu.read_bytes()[:1000])
     second = cli("run", PASSIVE, "--stop", "0.1", "--out", tmp_path / "b", "--no-plots", "-q")
     assert second.returncode == 0, second.stderr
@@ -453,12 +454,13 @@ def test_an_ssp_is_unpacked_below_the_one_cache_folder(tmp_path, cache):
 # ------------------------------------------------------------------------------ the stop time
 
 @pytest.mark.parametrize("args, message", [
-    (["--step", "3e-4"], "simulation.step_size = 0.0003 does not divide the 0.5 s run; use 0.00025 or 0.0004, "
-                         "or set stop_time = 0.5001"),
-    (["--step", "1.0"], "simulation.step_size = 1 exceeds the 0.5 s run; use 0.5 or 0.25, or set stop_time = 1"),
+    # an option's value is named as the option (issue 25, item 8)
+    (["--step", "3e-4"], "--step 0.0003 does not divide the 0.5 s run; use 0.00025 or 0.0004, "
+                         "or --stop 0.5001"),
+    (["--step", "1.0"], "--step 1 exceeds the 0.5 s run; use 0.5 or 0.25, or --stop 1"),
     (["--stop", "0.5004"], "simulation.step_size = 0.001 does not divide the 0.5004 s run"),
     (["--start", "0.1", "--stop", "0.451", "--step", "2e-3"],
-     "does not divide the 0.351 s run (from 0.1 to 0.451 s); use 0.0018 or 0.003, or set stop_time = 0.452"),
+     "does not divide the 0.351 s run (from 0.1 to 0.451 s); use 0.0018 or 0.003, or --stop 0.452"),
 ])
 def test_a_step_that_does_not_divide_the_run_is_refused(tmp_path, args, message):
     p = cli("run", *args, "--out", tmp_path / "o")

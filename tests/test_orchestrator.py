@@ -756,11 +756,19 @@ def test_rerun_into_the_same_folder_removes_stale_pictures(tmp_path, fmus):
     assert run_cli("run", cfg, "--out", tmp_path / "o", "-q", "--no-gif").returncode == 0
     assert (tmp_path / "o" / "fig4_stick_figures.png").is_file()
     (tmp_path / "o" / "notes.txt").write_text("mine")
+    for name in ("fig3_errors_per_step.png", "fig_post_impact_error.png", "fig_limit_cycle.png"):
+        (tmp_path / "o" / name).write_bytes(b"a walk's picture")    # `walk --out o` then `run --out o` (issue 25)
     assert run_cli("run", cfg, "--out", tmp_path / "o", "-q", "--no-plots").returncode == 0
     assert not (tmp_path / "o" / "fig4_stick_figures.png").exists()
     assert (tmp_path / "o" / "notes.txt").read_text() == "mine"  # only our own file names are touched
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["notes.txt", "results.csv", "summary.json",
                                                                   "timing.json"]
+    # plot clears the pictures it owns and no other file
+    (tmp_path / "o" / "step.gif").write_bytes(b"an old animation")
+    p = run_cli("plot", tmp_path / "o" / "results.csv", "--no-gif")
+    assert p.returncode == 0, p.stderr
+    assert not (tmp_path / "o" / "step.gif").exists() and (tmp_path / "o" / "fig4_stick_figures.png").is_file()
+    assert (tmp_path / "o" / "notes.txt").read_text() == "mine" and (tmp_path / "o" / "summary.json").is_file()
 
 
 @needs_gcc

@@ -67,6 +67,46 @@ def test_default_scenario_tracking_numbers(default_run):
     assert summary["info"]["parameters"]["link_lengths"] == [0.5, 0.5, 0.5, 0.5]
 
 
+def test_default_run_counts_its_own_swing_foot_under_the_ground_from_t0(default_run):
+    """Issue 25, item 4: the start perturbation puts the default walker's swing foot 3.5 mm under the ground at
+    t = 0 for 5 ms (5 points of 1 ms); the summary and a warning say so, the run completes (exit 0)."""
+    proc, out = default_run
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    from fmpy.util import read_csv
+    r = read_csv(str(out / "results.csv"))
+    s = json.loads((out / "summary.json").read_text())["summary"]
+    below = r["y[4]"] < -1e-6
+    assert below[0] and s["foot_below_ground_from"] == 0.0
+    assert s["foot_below_ground_time"] == pytest.approx(1e-3 * below.sum(), abs=1e-12)
+    assert s["min_foot_height_run"] == pytest.approx(np.min(r["y[4]"])) and s["min_foot_height_run"] < -3e-3
+    assert "swing foot below the ground (whole run)" in proc.stdout
+    assert proc.stderr.count("warning: the run's swing foot y[4] goes below the ground") == 1
+    print(f"default run: swing foot {s['min_foot_height_run'] * 1e3:+.2f} mm, below for "
+          f"{s['foot_below_ground_time'] * 1e3:.3g} ms from t = 0")
+
+
+def test_example_swaps_the_plant_for_an_fmu_given_by_path(default_run, tmp_path):
+    """examples/plant_fmu_by_path.toml (issue 25, item 7) as its comment says: `ga-walker build --links 4 --only
+    plant` into fmus/ beside examples/, then `run` it; the same results.csv as `ga-walker run`, byte for byte."""
+    import shutil
+    from pathlib import Path
+    proc, out = default_run
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "examples").mkdir()
+    shutil.copy(root / "examples" / "plant_fmu_by_path.toml", tmp_path / "examples")
+    cli = [sys.executable, "-m", "orchestrator"]
+    b = subprocess.run(cli + ["build", "--links", "4", "--only", "plant"], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=1800)
+    assert b.returncode == 0 and (tmp_path / "fmus" / "plant_4links.fmu").is_file(), b.stderr
+    r = subprocess.run(cli + ["run", "examples/plant_fmu_by_path.toml", "--out", "o", "--no-plots"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["info"]["parameters"]["link_lengths"] == [0.5, 0.5, 0.5, 0.5]
+    assert (tmp_path / "o" / "results.csv").read_bytes() == (out / "results.csv").read_bytes()
+
+
 def test_validate_default_system():
     proc = subprocess.run([sys.executable, "-m", "orchestrator", "validate"], capture_output=True, text=True,
                           timeout=1800)

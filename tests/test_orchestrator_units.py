@@ -1,4 +1,5 @@
 """Unit checks of orchestrator pieces: the builtin FMU cache key, the run summary."""
+import pytest
 import shutil
 
 from orchestrator import builtin
@@ -35,3 +36,25 @@ def test_summary_v_ratio_only_off_the_reference():
     s = summarize(on)
     assert s["V_ratio"] is None and s["V0"] == 1e-25
     assert "n/a (the run starts on the reference)" in format_summary(s)
+
+
+def test_summary_counts_the_runs_own_swing_foot_under_the_ground():
+    """Issue 25, item 4: the run's y[N] over the whole run, t0 included, not only the reference's on (0.05T, 0.95T)."""
+    import numpy as np
+
+    from orchestrator.results import SimulationResult, format_summary, run_foot_warning, summarize
+
+    t = np.arange(0.0, 0.101, 0.01)                      # 11 points, h = 10 ms
+    y = np.full(len(t), 0.2)
+    y[[0, 1]] = [-3e-3, -1e-3]                           # under the ground at t0 (a start perturbation)
+    y[7] = -0.0087                                       # and once more later
+    s = summarize(SimulationResult(time=t, values={"q[1]": 0 * t, "q[2]": 0 * t, "y[2]": y}))
+    assert s["min_foot_height_run"] == -0.0087 and s["foot_below_ground_from"] == 0.0
+    assert s["foot_below_ground_time"] == pytest.approx(0.03)
+    assert "30 ms in all from t = 0 s, lowest -8.7 mm" in format_summary(s)
+    assert "the run's swing foot y[2] goes below the ground" in run_foot_warning(
+        SimulationResult(time=t, values={"q[1]": 0 * t, "q[2]": 0 * t, "y[2]": y}))
+    clear = summarize(SimulationResult(time=t, values={"q[1]": 0 * t, "q[2]": 0 * t, "y[2]": 0 * t + 0.1}))
+    assert clear["foot_below_ground_time"] == 0.0 and clear["foot_below_ground_from"] is None
+    assert "never (lowest +100.0 mm)" in format_summary(clear)
+    assert run_foot_warning(SimulationResult(time=t, values={"q[1]": 0 * t, "q[2]": 0 * t, "y[2]": 0 * t})) is None

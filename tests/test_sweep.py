@@ -99,6 +99,18 @@ def test_bad_sweep_files_name_the_key(data, words):
         assert w in str(e.value)
 
 
+def test_a_misspelt_axis_with_a_right_plots_entry_is_not_suggested_as_the_fix():
+    """Issue 25, item 8: [axes] "controller.thetta", [plots] x = "controller.theta" (right): the message says the
+    two differ, and does not tell the user to write the typo into [plots]."""
+    with pytest.raises(ConfigError) as e:
+        load_sweep({"axes": {"controller.thetta": [20, 24], "plant_mass_scale": [0.9, 1.1]},
+                    "plots": {"x": "controller.theta", "y": "plant_mass_scale"}})
+    text = str(e.value)
+    assert "plots.x = 'controller.theta' is not a grid axis ([axes] has 'controller.thetta': one of the two names " \
+           "is misspelt)" in text
+    assert "did you mean 'controller.thetta'" not in text
+
+
 def test_bad_axis_name_exits_2_with_the_closest_names(tmp_path):
     sweep = write(tmp_path / "bad.toml", """
 [axes]

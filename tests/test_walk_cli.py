@@ -22,10 +22,10 @@ def test_walk_stops_after_k_heel_strikes(tmp_path):
     d = json.loads((out / "summary.json").read_text())
     s = d["summary"]
     assert d["status"] == 0 and d["message"].startswith("3 heel strikes walked at t = ")
-    assert s["steps_taken"] == 3 and s["steps"] == 3
+    assert s["steps"] == 3 and "steps_taken" not in s and "mean_speed" not in s   # one key each (issue 25)
     # three periods of the limit cycle (0.7345 s each), stopped at the first point after the third strike
     assert 3 * 0.7345 <= s["t_final"] < 3 * 0.7345 + 0.011
-    assert s["mean_speed"] == pytest.approx(0.73, abs=0.01)
+    assert s["speed"] == pytest.approx(0.73, abs=0.01)
     # the per-step figures: the limit cycle's period and step length (docs/walking.md), every step
     assert len(s["per_step"]) == 3
     for r in s["per_step"]:
@@ -39,13 +39,13 @@ def test_walk_stops_after_k_heel_strikes(tmp_path):
 @pytest.mark.slow
 def test_walk_reports_a_fall_with_exit_1_and_keeps_the_results(tmp_path):
     """The paper's step on the walking plant lands once and fails in its second step (docs/walking.md: its torques
-    run away and the next heel strike would slip): exit 1, the results up to there written, steps_taken = 1."""
+    run away and the next heel strike would slip): exit 1, the results up to there written, steps = 1."""
     out = tmp_path / "d"
     p = _walk(str(EXAMPLES / "paper_step_walking.toml"), "--steps", "3", "--out", str(out), "--no-plots", "-q")
     assert p.returncode == 1
     assert "the walker fell" in p.stderr or "invalid impact" in p.stderr
     s = json.loads((out / "summary.json").read_text())["summary"]
-    assert s["steps_taken"] == 1 and s["peak_torque"] > 150
+    assert s["steps"] == 1 and s["peak_torque"] > 150
 
 
 def test_walk_bad_input_exit_2(tmp_path):

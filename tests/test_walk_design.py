@@ -147,7 +147,7 @@ def test_five_steps_through_the_fmus_equal_the_librarys_loop(tmp_path):
     dist = float(np.sum([i.new_stance_foot[0] for _, i in r.impacts]))
     M = walking_scenario().chain().total_mass
     assert s["cost_of_transport"] == pytest.approx(work / (M * 9.81 * dist), rel=2e-3)
-    assert len(s["per_step"]) == 5 and s["steps_taken"] == 5
+    assert len(s["per_step"]) == 5 and s["steps"] == 5
 
 
 def test_the_time_indexed_lqr_walks_the_design_too():
