@@ -160,6 +160,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="largest speed [m/s] of the swing foot along the ground in the last 10 %% of the step (swing-"
                         "leg retraction: a heel strike on higher ground stays valid; default: no limit; 1.0 keeps "
                         "strikes up to 3 cm higher valid for the 4-link walker at 0.8 m/s)")
+    p.add_argument("--path-curvature", type=float, default=None, metavar="C",
+                   help="largest |H''| [rad per rad^2] of the GA joint's path q_ga = H(xi1) (default: no limit; the "
+                        "least-work 4-link gait turns at 120 right after the strike): a bounded curvature keeps "
+                        "the torques of a step entered off the gait's pace (a push, a gait switch) near the gait's")
     p.add_argument("--clearance", type=float, default=0.02, metavar="M",
                    help="swing-foot clearance [m] from 20 %% to 80 %% of the step (default 0.02; not for N = 2)")
     p.add_argument("--tau-max", type=float, default=60.0, metavar="NM", help="torque limit [N m] (default 60)")
@@ -240,7 +244,7 @@ def main(argv=None) -> int:
         plant = _plant_parameters(n, args.set)
         req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, landing=args.landing,
                           momentum_margin=args.momentum_margin, touchdown_speed=args.touchdown_speed,
-                          tau_max=args.tau_max,
+                          path_curvature=args.path_curvature, tau_max=args.tau_max,
                           mu=args.mu, plant=plant)
     except (GaitDesignError, ValueError) as exc:
         _err(str(exc))

@@ -124,6 +124,12 @@ class GaitRequest:
         no limit).  The least-work gait swings the foot in at twice the walking speed, so a heel strike on higher
         ground (the foot still moving along it) needs an impulse outside the friction cone; a limit retracts the
         swing leg before touch-down.
+    path_curvature : float or None
+        Largest ``|H''|`` [rad per rad^2] of the GA joint's path ``q_ga = H(xi1)`` over the phase ``xi1`` (default
+        None: no limit).  The law's feedforward is ``H'' xi1'^2``: a walker that enters the step faster than the
+        gait's pace (a push, a gait switched in, lower ground) gets that acceleration times the square of the
+        ratio, so a sharp turn of the path (the least-work gait's hip reverses right after the strike, ``H''``
+        about 120) makes every off-design step's torque spike.
     """
 
     n: int = 4
@@ -146,6 +152,7 @@ class GaitRequest:
     landing: float = 0.0
     momentum_margin: float = 0.25
     touchdown_speed: Optional[float] = None
+    path_curvature: Optional[float] = None
 
     def __post_init__(self):
         n = self.n
@@ -200,6 +207,11 @@ class GaitRequest:
                 raise GaitDesignError(f"touchdown_speed = {self.touchdown_speed!r} m/s must be a number in [0, 10] "
                                       f"or None")
             object.__setattr__(self, "touchdown_speed", float(self.touchdown_speed))
+        if self.path_curvature is not None:
+            if not _num(self.path_curvature) or not 0.0 < float(self.path_curvature) <= 1e4:
+                raise GaitDesignError(f"path_curvature = {self.path_curvature!r} rad per rad^2 must be a number in "
+                                      f"(0, 1e4] or None")
+            object.__setattr__(self, "path_curvature", float(self.path_curvature))
         if self.output not in ("qga", "xi3"):
             raise GaitDesignError(f"output = {self.output!r} must be 'qga' (the GA joint's path) or 'xi3' "
                                   f"(the paper's linearization)")
@@ -217,7 +229,10 @@ class GaitRequest:
         """The cache key: the request and (``code=True``) the designer's sources, so that a changed designer
         designs anew; the shipped gaits are matched by the request alone (``code=False``; their test checks
         them against the current code)."""
-        body = {"version": DESIGN_VERSION, "request": asdict(self)}
+        req = asdict(self)
+        if req["path_curvature"] is None:       # (added later: the keys of the requests without it are kept)
+            del req["path_curvature"]
+        body = {"version": DESIGN_VERSION, "request": req}
         if code:
             body["code"] = _designer_code()
         return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:24]
@@ -400,6 +415,8 @@ class _Problem:
             out["landing window"] = self._landing(pr)
         if req.touchdown_speed is not None:
             out["touchdown speed"] = self._touchdown(pr)
+        if req.path_curvature is not None:
+            out["path curvature"] = (req.path_curvature - np.abs(self._path_curvature(pr))) / req.path_curvature
         out["normal force"] = (pr.grf_normal - req.normal_min * self.W) / self.W
         # 2 % inside the cone on the grid: the check on the fine grid then holds (the sharpest force changes,
         # right after the heel strike, fall between the points of a coarse grid)
@@ -448,6 +465,18 @@ class _Problem:
             _, v = b.foot(pr.q[i], pr.qd[i])
             out.append((vmax - abs(float(v @ b.tangent))) / max(vmax, 0.1))
         return np.array(out)
+
+    def _path_curvature(self, pr) -> np.ndarray:
+        """``H''(xi1)`` of the GA joint's path on the grid: ``xi1' = D[0, :] q' / D[0, 0]`` (the GA's phase rate,
+        ``H / dbar11``), ``H' = q_ga' / xi1'``, ``H'' = (H')' / xi1'`` (primes along the phase ``s``)."""
+        ch = self.biped.chain
+        qs = pr.qd / pr.sdot[:, None]
+        x1s = np.empty(qs.shape[0])
+        for i in range(qs.shape[0]):
+            Dm = ch.mass_matrix(pr.q[i])
+            x1s[i] = Dm[0] @ qs[i] / Dm[0, 0]
+        H1 = qs[:, self.ga - 1] / x1s
+        return (self.D @ H1) / x1s
 
     def inequalities(self, x) -> np.ndarray:
         v = np.concatenate(list(self.groups(x).values()))

@@ -126,13 +126,15 @@ def test_the_designers_robustness_options_are_checked_and_part_of_the_request():
     from controller_fmu.gait_design import GaitDesignError, GaitRequest
     for kw, name in ((dict(landing=0.5), "landing"), (dict(landing=-0.01), "landing"),
                      (dict(momentum_margin=1.2), "momentum_margin"), (dict(momentum_margin=float("nan")), "momentum_margin"),
-                     (dict(touchdown_speed=-1.0), "touchdown_speed"), (dict(touchdown_speed="fast"), "touchdown_speed")):
+                     (dict(touchdown_speed=-1.0), "touchdown_speed"), (dict(touchdown_speed="fast"), "touchdown_speed"),
+                     (dict(path_curvature=0.0), "path_curvature"), (dict(path_curvature=float("inf")), "path_curvature")):
         with pytest.raises(GaitDesignError, match=name):
             GaitRequest(n=4, **kw)
     base = GaitRequest(n=4)
     assert GaitRequest(n=4, momentum_margin=0.65).key(code=False) != base.key(code=False)
     assert GaitRequest(n=4, landing=0.012).key(code=False) != base.key(code=False)
     assert GaitRequest(n=4, touchdown_speed=1.0).key(code=False) != base.key(code=False)
+    assert GaitRequest(n=4, path_curvature=30.0).key(code=False) != base.key(code=False)
     d = library_design("links4_default")
     assert GaitRequest(**d["request"]).key(code=False) == base.key(code=False)
 
@@ -158,3 +160,29 @@ def test_the_touchdown_limit_holds_on_the_gait_it_designs():
     vx = (foot_x(qb) - foot_x(qa)) / 2e-6
     assert g[0] == pytest.approx((1.0 - abs(vx)) / 1.0, rel=1e-6)
     assert np.all(g < 0)          # the least-work gait breaks a 1 m/s limit everywhere there
+
+
+def test_the_path_curvature_is_the_laws_own():
+    """The designer's H''(xi1) (from the mass matrix's first row along the gait) is the curvature of the path that
+    the law tracks (the derivative of its Chebyshev table in xi1, an independent construction): on the shipped gait
+    both read a turn of about 120 right after the strike and agree to 2 % of it along the step."""
+    from controller_fmu.gait import gait_profile
+    from controller_fmu.gait_design import GaitRequest, _Problem
+    from controller_fmu.gait_law import GaitLaw
+    from controller_fmu.gait_library import default_gait
+    from plant_fmu.mechanics import LinkChain, default_parameters
+    d = library_design("links4_default")
+    des = GaitDesign.from_summary(d)
+    req = GaitRequest(**dict(d["request"], path_curvature=30.0))
+    prob = _Problem(req, 101)
+    pr = gait_profile(des.gait, prob.biped, samples=101)
+    H2 = prob._path_curvature(pr)
+    p = default_parameters(4)
+    law = GaitLaw(LinkChain(p["m"], p["l"], p["lc"], p["J"], 9.81), default_gait(4))
+    xi1 = np.array([pr.q[i, 0] + law.lin.F(pr.q[i, law._g]) for i in range(pr.s.size)])
+    H2_law = np.array([law.path(x)[5] for x in xi1])
+    early = pr.s < 0.15
+    assert 100.0 < np.abs(H2_law[early]).max() < 140.0
+    assert np.abs(H2[early]).max() == pytest.approx(np.abs(H2_law[early]).max(), rel=0.02)
+    mid = (pr.s > 0.05) & (pr.s < 0.95)
+    assert np.max(np.abs(H2[mid] - H2_law[mid])) <= 0.02 * np.abs(H2_law).max()
