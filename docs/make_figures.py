@@ -7,6 +7,8 @@
 * docs/default_step.png and docs/default_errors.png (README.md): the pictures ``ga-walker run`` draws for the
   default co-simulation (fig4_stick_figures.png, fig3_errors.png), run through the command line in a child
   process (the FMUs must not share this interpreter, which has imported the project's packages).
+* docs/walk_stick_figures.png and docs/walk_errors.png (README.md): the same of ``ga-walker walk`` (README's
+  command: the shipped 4-link gait, 10 heel strikes).
 """
 from __future__ import annotations
 
@@ -81,7 +83,18 @@ def default_run_figures() -> list:
     return [here / dst for _, dst in pairs]
 
 
+def walk_figures() -> list:
+    """``ga-walker walk`` (README's command) in a child process; its Fig. 4 and Fig. 3 copied here."""
+    here = Path(__file__).resolve().parent
+    with tempfile.TemporaryDirectory() as tmp:
+        subprocess.run([sys.executable, "-m", "orchestrator", "walk", "--out", tmp, "--no-gif", "-q"], check=True)
+        pairs = (("fig4_stick_figures.png", "walk_stick_figures.png"), ("fig3_errors.png", "walk_errors.png"))
+        for src, dst in pairs:
+            shutil.copyfile(Path(tmp) / src, here / dst)
+    return [here / dst for _, dst in pairs]
+
+
 if __name__ == "__main__":
     print(main())
-    for p in default_run_figures():
+    for p in default_run_figures() + walk_figures():
         print(p)

@@ -34,7 +34,7 @@ import numpy as np
 
 __all__ = ["chain_points", "plot_errors", "errors_figure", "stick_figure", "stopped_at", "symlog_threshold", "arc_length_indices", "playback",
            "speed_text", "plot_ground_force", "plot_stick_figures", "animate_step", "plot_limit_cycle", "make_plots",
-           "link_lengths", "is_walking", "PLOT_FILES", "WALKING_PLOT_FILES", "remove_stale_pictures"]
+           "link_lengths", "is_walking", "is_phase_indexed", "phase_errors_figure", "PLOT_FILES", "WALKING_PLOT_FILES", "remove_stale_pictures"]
 
 
 def _plt():
@@ -213,6 +213,8 @@ def errors_figure(result):
     (None if e[1..4] were not recorded)."""
     if not all(f"e[{i}]" in result.values for i in range(1, 5)):
         return None
+    if is_phase_indexed(result):
+        return phase_errors_figure(result)
     plt = _plt()
     t = np.asarray(result.time, dtype=float)
     t_stop = stopped_at(result)
@@ -238,10 +240,81 @@ def errors_figure(result):
     if t_stop is not None:
         why = "a guard" if result.status == 1 else "a failure"
         title += f"\nthe run stopped at t = {t_stop:.4g} s ({why}): red dashed line, × the last recorded value"
-    if planned is not None and len(t) and planned > t[0]:
-        axs[-1].set_xlim(float(t[0]), max(float(planned), float(t[-1])))
+    _time_axis(axs[-1], t, t_stop, planned)
     axs[-1].set_xlabel("time [s]")
     fig.suptitle(title, fontsize=10.5, color="k" if t_stop is None else "darkred")
+    fig.tight_layout(h_pad=0.6)
+    return fig
+
+
+def _time_axis(ax, t, t_stop, planned) -> None:
+    """The time axis over the data; out to the planned stop time only when the run stopped early (the gap shows
+    it), not when it ended on purpose before its cap (a walk's last heel strike)."""
+    if not len(t):
+        return
+    end = float(t[-1])
+    if t_stop is not None and planned is not None and planned > end:
+        end = float(planned)
+    if end > float(t[0]):
+        ax.set_xlim(float(t[0]), end)
+
+
+def is_phase_indexed(result) -> bool:
+    """A walk under a phase-indexed law (the controller's laws 2 and 3): ``e[1]`` is 0 throughout (the reference
+    is indexed by the measured phase) and ``e[2]`` is the angular momentum against the gait's, which these laws do
+    not track; what they track is the path error ``e[3]`` (with its rate ``e[4]``) and the virtual constraints."""
+    v = result.values
+    if not is_walking(result) or "e[1]" not in v or len(result.time) < 2:
+        return False
+    return bool(np.all(np.asarray(v["e[1]"], dtype=float) == 0.0))
+
+
+def phase_errors_figure(result):
+    """Fig. 3 of a walk under a phase-indexed law (:func:`is_phase_indexed`): what the law tracks against time, one
+    panel each with its unit -- the path error ``e[3]`` [N m] and its rate ``e[4]`` [N m/s], and the constraint
+    errors ``q[j] - q_ref[j]`` of the actuated joints [mrad] -- with the heel strikes marked; ``e[2]`` is left out
+    (results.csv has it)."""
+    plt = _plt()
+    v = result.values
+    n = _n_links(result)
+    t = np.asarray(result.time, dtype=float)
+    t_stop = stopped_at(result)
+    joints = [j for j in range(2, n + 1) if f"q[{j}]" in v and f"q_ref[{j}]" in v]
+    panels = 3 if joints else 2
+    fig, axs = plt.subplots(panels, 1, figsize=(8.0, 2.3 * panels + 1.0), dpi=100, sharex=True)
+    steps = np.asarray(v["steps"]) if "steps" in v else np.zeros(len(t))
+    strikes = t[np.nonzero(np.diff(steps) > 0)[0] + 1]
+    for ax, key, unit, what in ((axs[0], "e[3]", "N m", "path error e3 = ξ3 − P(ξ1): the gravity torque against "
+                                 "the gait's at this phase"),
+                                (axs[1], "e[4]", "N m/s", "its rate e4")):
+        e = np.asarray(v[key], dtype=float)
+        ax.plot(t, e, lw=1.1, color="C2" if key == "e[3]" else "C3")
+        ax.set_ylabel(f"{key.replace('[', '').replace(']', '')} [{unit}]")
+        ax.set_title(what, fontsize=8.5, loc="left", pad=3)
+    if joints:
+        ax = axs[2]
+        for j in joints:
+            ax.plot(t, 1e3 * (np.asarray(v[f"q[{j}]"], dtype=float) - np.asarray(v[f"q_ref[{j}]"], dtype=float)),
+                    lw=1.0, label=f"joint {j}")
+        ax.set_ylabel("q − q_ref [mrad]")
+        ax.set_title("constraint errors of the actuated joints, q[j] − q_ref[j] (q_ref at the measured phase)",
+                     fontsize=8.5, loc="left", pad=3)
+        ax.legend(fontsize=7, ncol=min(len(joints), 6), loc="upper right", framealpha=0.9)
+    for ax in axs:
+        ax.axhline(0.0, color="k", lw=0.6)
+        for ts in strikes:
+            ax.axvline(ts, color="0.6", lw=0.5, ls=":")
+        ax.grid(True, alpha=0.3)
+        if t_stop is not None:
+            ax.axvline(t_stop, color="r", ls="--", lw=1.2)
+    _time_axis(axs[-1], t, t_stop, (result.info or {}).get("stop_time"))
+    axs[-1].set_xlabel("time [s]   (dotted: heel strikes)")
+    title = (f"What the phase-indexed law tracks over {len(strikes)} heel strikes (the paper's Fig. 3 for a walk)\n"
+             "e1 = 0 by construction; e2, the angular momentum against the gait's, is not tracked (results.csv)")
+    if t_stop is not None:
+        why = "a guard" if result.status == 1 else "a failure"
+        title += f"\nthe run stopped at t = {t_stop:.4g} s ({why}): red dashed line"
+    fig.suptitle(title, fontsize=10, color="k" if t_stop is None else "darkred")
     fig.tight_layout(h_pad=0.6)
     return fig
 
@@ -279,9 +352,11 @@ def plot_ground_force(result, path, mu=None) -> Path | None:
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("force of the ground on the stance foot [N]")
-    ax.set_title("Ground reaction force (step means)")
+    ax.set_title("Ground reaction force\n(each value the mean over one communication step)", fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7)
+    top_f = float(np.nanmax(np.abs(np.concatenate([fx, fy])))) if len(fx) else 1.0
+    ax.set_ylim(top=1.45 * top_f)           # room above the curves for the legend
+    ax.legend(fontsize=7, loc="upper right", ncol=3, framealpha=0.9)
     ax = axs[1]
     sc = ax.scatter(fx, fy, c=t, s=4, cmap="viridis")
     fig.colorbar(sc, ax=ax, label="time [s]")
@@ -413,8 +488,10 @@ def stick_figure(result, count: int = 8, every: float | None = None):
     lengths = link_lengths(result)
     if _n_links(result) == 0 or _actual_points(result, 0, lengths) is None:
         return None
-    plt = _plt()
     walking = is_walking(result)
+    if walking and every is None and "steps" in result.values:
+        return walk_stick_figure(result, count)
+    plt = _plt()
     t = result.time
     reach = float(np.sum(lengths)) if lengths is not None else 2.0
     if walking:
@@ -461,6 +538,107 @@ def stick_figure(result, count: int = 8, every: float | None = None):
     return fig
 
 
+def _strikes(result) -> np.ndarray:
+    """Indices of the first recorded point after each heel strike (the plant's ``steps`` output steps up)."""
+    steps = np.asarray(result.values["steps"])
+    return np.nonzero(np.diff(steps) > 0)[0] + 1
+
+
+def walk_stick_figure(result, count: int = 8):
+    """Fig. 4 of a walk: above, the whole walk small (the posture at every heel strike in grey, the hip's path, the
+    stance feet numbered); below, one step large -- the last whole step, ``count`` postures equally spaced in time
+    from its heel strike to the next one, actual solid, reference dashed, coloured by the time since the heel
+    strike (the colour bar)."""
+    plt = _plt()
+    from matplotlib import cm, colors
+    lengths = link_lengths(result)
+    n = _n_links(result)
+    t = np.asarray(result.time, dtype=float)
+    v = result.values
+    strikes = _strikes(result)
+    reach = float(np.sum(lengths)) if lengths is not None else 2.0
+    hip = n // 2
+    if len(strikes) >= 2:
+        a, b = int(strikes[-2]), int(strikes[-1]) - 1
+        which = f"step {int(v['steps'][a]) + 1}, from its heel strike at t = {t[a]:.3f} s to the next"
+    elif len(strikes) == 1:
+        a, b = int(strikes[0]), len(t) - 1
+        which = f"the step after the heel strike at t = {t[a]:.3f} s"
+    else:
+        a, b = 0, len(t) - 1
+        which = "the whole run"
+    idx = sorted({int(round(x)) for x in np.linspace(a, b, count)})
+    fig = plt.figure(figsize=(10, 8.2), dpi=100)
+    gs = fig.add_gridspec(2, 1, height_ratios=[1.0, 2.4], hspace=0.3)
+    top, ax = fig.add_subplot(gs[0]), fig.add_subplot(gs[1])
+    # the whole walk: faint postures at the heel strikes, the hip's path, the stance feet
+    for k in [0, *strikes.tolist(), len(t) - 1]:
+        xa, ya = _actual_points(result, k, lengths)
+        top.plot(xa, ya, "-", color="0.65", lw=0.9)
+    pts = np.array([_actual_points(result, k, lengths) for k in range(0, len(t), max(1, len(t) // 600))])
+    top.plot(pts[:, 0, hip], pts[:, 1, hip], color="C0", lw=1.0, label="the hip's path")
+    sx = np.asarray(v["stance_x"], dtype=float)[[0, *strikes.tolist()]]
+    sy = np.asarray(v["stance_y"], dtype=float)[[0, *strikes.tolist()]]
+    top.plot(sx, sy, "k^", ms=4, label="stance feet")
+    span = [_actual_points(result, k, lengths)[0] for k in idx]
+    top.axvspan(float(min(x.min() for x in span)), float(max(x.max() for x in span)), color="C1", alpha=0.15, lw=0,
+                label="the step drawn below")
+    xl, yl = _limits(result, lengths)
+    _draw_ground(top, result, xl)
+    top.set_xlim(*xl)
+    top.set_ylim(yl[0], yl[1])
+    top.set_aspect("equal")
+    top.set_xlabel("x [m]")
+    top.set_ylabel("y [m]")
+    top.set_title(f"The walk: {len(strikes)} heel strikes in {t[-1] - t[0]:.2f} s (grey: the posture at each heel "
+                  "strike)", fontsize=10)
+    top.legend(fontsize=7, loc="upper left", ncol=3, framealpha=0.9)
+    top.grid(True, alpha=0.25)
+    # one step large, coloured by the time since its heel strike
+    dur = max(float(t[b] - t[a]), 1e-9)
+    norm = colors.Normalize(0.0, dur)
+    cmap = plt.get_cmap("viridis")
+    drawn = []
+    for k in idx:
+        c = cmap(norm(t[k] - t[a]))
+        act = _actual_points(result, k, lengths)
+        ax.plot(act[0], act[1], "-o", color=c, lw=2.2, ms=3.5)
+        drawn.append(act)
+        ref = _reference_points(result, k, lengths)
+        if ref is not None:
+            ax.plot(ref[0], ref[1], "--", color=c, lw=1.0)
+            drawn.append(ref)
+    (x0, x1), (y0, y1) = _tight_limits(drawn, reach, 0.06)
+    _draw_ground(ax, result, (x0, x1))
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(min(y0, -0.04 * reach), y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    has_ref = _reference_points(result, a, lengths) is not None
+    ax.set_title(f"{len(idx)} postures of {which} ({dur:.3f} s)" + ("; solid: actual, dashed: reference"
+                                                                   if has_ref else ""), fontsize=10)
+    ax.grid(True, alpha=0.25)
+    fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, pad=0.02, shrink=0.95,
+                 label="time since the heel strike [s]")
+    return fig
+
+
+#: the most frames a walk's GIF takes (25 frames/s in real time up to 12 s of walking)
+WALK_GIF_FRAMES = 300
+
+
+def _walker_height(result, lengths) -> float:
+    """The walker's height above its stance foot: the highest joint over the run (the reach without x[i], y[i])."""
+    n, v = _n_links(result), result.values
+    if "stance_y" in v and all(f"y[{i}]" in v for i in range(1, n + 1)):
+        sy = np.asarray(v["stance_y"], dtype=float)
+        top = max(float(np.nanmax(np.asarray(v[f"y[{i}]"], dtype=float) - sy)) for i in range(1, n + 1))
+        if np.isfinite(top) and top > 0:
+            return top
+    return float(np.sum(lengths)) if lengths is not None else 2.0
+
+
 #: playback speeds the GIF picks from (slowest last) and frame rates whose delays are whole centiseconds
 PLAYBACK_SPEEDS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01)
 GIF_FPS = (25, 20, 10, 5, 4, 2, 1)
@@ -503,6 +681,8 @@ def animate_step(result, path, speed: float | None = None, max_frames: int = 150
     t = np.asarray(result.time, dtype=float)
     walking = is_walking(result)
     duration = float(t[-1] - t[0])
+    if walking:
+        max_frames = max(max_frames, WALK_GIF_FRAMES)      # a walk in real time at up to 25 frames/s
     speed, fps = playback(duration, speed, max_frames=max_frames)
     marks = t[0] + np.arange(int(np.floor(duration * fps / speed + 1e-9)) + 1) * (speed / fps)
     idx = [int(np.argmin(np.abs(t - m))) for m in marks]
@@ -510,11 +690,16 @@ def animate_step(result, path, speed: float | None = None, max_frames: int = 150
         idx.append(len(t) - 1)
     xl, yl = _limits(result, lengths)
     reach = float(np.sum(lengths)) if lengths is not None else 2.0
-    if walking:                      # follow the walker: a window of 3 reaches around its stance foot
-        half = 1.5 * reach
-        xl, yl = (-half, half), (-0.3 * reach, 1.3 * reach)
+    if walking:                      # follow the walker: a tight window around its hip, its height H high
+        height = _walker_height(result, lengths)
+        half = 0.8 * height
+        xl, yl = (-half, half), (-0.12 * height, 1.12 * height)
+        hip = _n_links(result) // 2
     aspect = (yl[1] - yl[0]) / max(1e-9, xl[1] - xl[0])
-    fig, ax = plt.subplots(figsize=(5.0, float(np.clip(4.6 * aspect, 2.5, 6.0)) + 0.8), dpi=80)
+    if walking:
+        fig, ax = plt.subplots(figsize=(6.4, 6.4 * aspect + 0.9), dpi=100)
+    else:
+        fig, ax = plt.subplots(figsize=(5.0, float(np.clip(4.6 * aspect, 2.5, 6.0)) + 0.8), dpi=80)
     ax.set_xlim(*xl)
     ax.set_ylim(*yl)
     ax.set_aspect("equal")
@@ -525,7 +710,7 @@ def animate_step(result, path, speed: float | None = None, max_frames: int = 150
     (ref,) = ax.plot([], [], "--", lw=1, color="C1", label="reference")
     label = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=9)
     ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"playback: {speed_text(speed)}" + ("" if speed == 1.0 else
+    ax.set_title(f"playback: {speed_text(speed)}, {fps} frames/s" + ("" if speed == 1.0 else
                  f" ({duration:.3g} s of motion in {duration / speed:.3g} s)"), fontsize=9)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -540,10 +725,11 @@ def animate_step(result, path, speed: float | None = None, max_frames: int = 150
         if r is not None:
             ref.set_data(r[0], r[1])
         if walking:
-            cx = float(xa[0])
+            cx = float(xa[hip])
             lo, hi = cx - half, cx + half
             ax.set_xlim(lo, hi)
-            ax.set_ylim(float(ya[0]) - 0.3 * reach, float(ya[0]) + 1.3 * reach)
+            gy = y0g - (cx - x0g) * np.tan(slope)          # the ground under the hip
+            ax.set_ylim(gy + yl[0], gy + yl[1])
             ground.set_data([lo, hi], [y0g - (lo - x0g) * np.tan(slope), y0g - (hi - x0g) * np.tan(slope)])
             steps = f", step {int(result.values['steps'][k])}" if "steps" in result.values else ""
             label.set_text(f"t = {t[k]:.2f} s{steps}")
@@ -568,19 +754,35 @@ def plot_limit_cycle(result, path) -> Path | None:
     steps = np.asarray(v["steps"]) if "steps" in v else np.zeros(len(q))
     jumps = np.nonzero(np.diff(steps))[0] + 1
     segs = np.split(np.arange(len(q)), jumps)
-    cmap = plt.get_cmap("viridis")
+    cmap, norm = _step_colours(plt, len(segs))
     for j, sidx in enumerate(segs):
-        ax.plot(q[sidx], qd[sidx], color=cmap(j / max(1, len(segs) - 1)), lw=1.2)
+        ax.plot(q[sidx], qd[sidx], color=cmap(norm(j + 1)), lw=1.2)
     ax.plot(q[jumps], qd[jumps], "k.", ms=4, label="just after a heel strike")
     ax.set_xlabel("stance leg angle q[1] [rad]")
     ax.set_ylabel("stance leg rate qd[1] [rad/s]")
-    ax.set_title(f"Limit cycle: {len(jumps)} heel strikes (colour: step number)")
+    ax.set_title(f"Limit cycle: {len(jumps)} heel strikes")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
+    _step_colourbar(fig, ax, cmap, norm, len(segs))
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
     return Path(path)
+
+
+def _step_colours(plt, count: int):
+    """The colour map and norm of step numbers 1..count (one colour each, the colour bar's ticks on them)."""
+    from matplotlib import colors
+    cmap = plt.get_cmap("viridis", max(1, count))
+    return cmap, colors.BoundaryNorm(np.arange(0.5, count + 1.5), cmap.N)
+
+
+def _step_colourbar(fig, ax, cmap, norm, count: int) -> None:
+    from matplotlib import cm
+    from matplotlib.ticker import MaxNLocator
+    bar = fig.colorbar(cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, pad=0.02, label="step number")
+    bar.locator = MaxNLocator(integer=True, nbins=min(count, 10))
+    bar.update_ticks()
 
 
 def plot_step_errors(result, path) -> Path | None:
@@ -598,14 +800,14 @@ def plot_step_errors(result, path) -> Path | None:
     steps = np.asarray(v["steps"])
     jumps = np.nonzero(np.diff(steps))[0] + 1
     segs = np.split(np.arange(len(t)), jumps)
-    cmap = plt.get_cmap("viridis")
+    cmap, norm = _step_colours(plt, len(segs))
     panels = 2 if "e[3]" in v else 1
-    fig, axes = plt.subplots(panels, 1, figsize=(7, 2.6 * panels + 0.6), dpi=100, sharex=True, squeeze=False)
+    fig, axes = plt.subplots(panels, 1, figsize=(7.6, 2.6 * panels + 0.6), dpi=100, sharex=True, squeeze=False)
     for j, sidx in enumerate(segs):
         if len(sidx) < 2:
             continue
         tl = t[sidx] - t[sidx[0]]
-        c = cmap(j / max(1, len(segs) - 1))
+        c = cmap(norm(j + 1))
         axes[0, 0].semilogy(tl, np.maximum(err[sidx], 1e-9), color=c, lw=1.0)
         if panels == 2:
             axes[1, 0].semilogy(tl, np.maximum(np.abs(np.asarray(v["e[3]"])[sidx]), 1e-9), color=c, lw=1.0)
@@ -613,10 +815,11 @@ def plot_step_errors(result, path) -> Path | None:
     if panels == 2:
         axes[1, 0].set_ylabel("|e[3]| [N m]")
     axes[-1, 0].set_xlabel("time since the heel strike [s]")
-    axes[0, 0].set_title(f"Tracking error per step ({len(jumps)} heel strikes; colour: step number)")
+    axes[0, 0].set_title(f"Tracking error per step ({len(jumps)} heel strikes)")
     for ax in axes[:, 0]:
         ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
+    _step_colourbar(fig, list(axes[:, 0]), cmap, norm, len(segs))
     fig.savefig(path)
     plt.close(fig)
     return Path(path)
@@ -639,6 +842,8 @@ def plot_post_impact_error(result, path) -> Path | None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=100)
     ax.semilogy(np.arange(1, len(err) + 1), np.maximum(err, 1e-12), "o-", ms=4)
+    from matplotlib.ticker import MaxNLocator
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("heel strike k")
     ax.set_ylabel("max |z_k - z_last|  [rad, rad/s]")
     ax.set_title(f"Post-impact state against the last of {len(jumps)} heel strikes")

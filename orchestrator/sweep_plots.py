@@ -25,6 +25,25 @@ PLOT_FILES = ("sweep_pass.png", "sweep_metric.png", "sweep_hist.png", "sweep_sca
 DEFAULT_METRIC = "max_abs_q_err_final"
 
 
+#: the unit of each metric of :data:`orchestrator.sweep.METRICS` (the heat map's colour bar names it)
+METRIC_UNITS = {"t_final": "s", "V_ratio": "V(end) / V(0), 1", "max_abs_q_err_final": "rad",
+                "max_abs_q_err_run": "rad", "peak_torque": "N m", "min_foot_height": "m", "min_grf_y": "N",
+                "max_friction_ratio": "|F_t| / F_n, 1", "contact_violation_share": "share of the time, 1",
+                "steps": "heel strikes", "distance": "m", "speed": "m/s"}
+
+
+def metric_label(metric: str) -> str:
+    """``max_abs_q_err_final [rad]``: a metric with its unit."""
+    unit = METRIC_UNITS.get(metric)
+    return f"{metric} [{unit}]" if unit else metric
+
+
+def _text_colour(image, value) -> str:
+    """Black or white, whichever reads on the cell's colour (by its luminance)."""
+    r, g, b, _ = image.cmap(image.norm(value))
+    return "black" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "white"
+
+
 def _label(value) -> str:
     if isinstance(value, float):
         return f"{value:g}"
@@ -126,7 +145,6 @@ def make_sweep_plots(df, spec, out) -> dict:
                         ok = ok[np.isfinite(ok)]
                         if len(ok):
                             grid[j, i] = float(np.median(ok))
-                            ax.text(i, j, f"{grid[j, i]:.2g}", ha="center", va="center", fontsize=6)
                 if kind == "pass":
                     image = ax.imshow(grid, origin="lower", aspect="auto", vmin=0, vmax=2,
                                       cmap=ListedColormap(["#d62728", "#ff7f0e", "#2ca02c"]))
@@ -134,6 +152,10 @@ def make_sweep_plots(df, spec, out) -> dict:
                     norm = LogNorm(vmin=vmin, vmax=vmax) if log and vmin > 0 else None
                     image = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis", norm=norm,
                                       **({} if norm else {"vmin": vmin, "vmax": vmax}))
+                    for (j, i), val in np.ndenumerate(grid):       # the labels in a colour that reads on the cell
+                        if np.isfinite(val):
+                            ax.text(i, j, f"{val:.2g}", ha="center", va="center", fontsize=6,
+                                    color=_text_colour(image, val))
                 ax.set_xticks(range(len(xs)), [_label(v) for v in xs], fontsize=7, rotation=45 if len(xs) > 6 else 0)
                 ax.set_yticks(range(len(ys)), [_label(v) for v in ys], fontsize=7)
                 ax.set_xlabel(x, fontsize=8)
@@ -146,8 +168,8 @@ def make_sweep_plots(df, spec, out) -> dict:
                 bar.ax.set_yticklabels(["guard or failed", "outside a bound", "passed"], fontsize=7)
                 fig.suptitle(textwrap.fill(f"pass / fail: {_criterion(spec)}", 60 + 30 * (cols - 1)), fontsize=9)
             else:
-                fig.colorbar(image, ax=axs, shrink=0.6).set_label(metric, fontsize=8)
-                fig.suptitle(f"{metric} (median of the completed and guard-stopped points)", fontsize=9)
+                fig.colorbar(image, ax=axs, shrink=0.6).set_label(metric_label(metric), fontsize=8)
+                fig.suptitle(f"{metric_label(metric)} (median of the completed and guard-stopped points)", fontsize=9)
             name = f"sweep_{kind}.png"
             fig.savefig(out / name, dpi=110)
             plt.close(fig)
@@ -162,7 +184,7 @@ def make_sweep_plots(df, spec, out) -> dict:
             data = [vals[finite & passed], vals[finite & ~passed]]
             ax.hist(data, bins=bins, stacked=True, color=["#2ca02c", "#d62728"], label=["passed", "not passed"])
             ax.legend(fontsize=8)
-        ax.set_xlabel(metric)
+        ax.set_xlabel(metric_label(metric))
         ax.set_ylabel("points")
         ax.set_title(f"{len(df)} points, {int(passed.sum())} passed", fontsize=9)
         fig.savefig(out / "sweep_hist.png", dpi=110)
@@ -176,7 +198,7 @@ def make_sweep_plots(df, spec, out) -> dict:
             ax.scatter(xv[passed], vals[passed], s=10, color="#2ca02c", label="passed")
             ax.scatter(xv[~passed], vals[~passed], s=10, color="#d62728", marker="x", label="not passed")
             ax.set_xlabel(a.name, fontsize=8)
-            ax.set_ylabel(metric, fontsize=8)
+            ax.set_ylabel(metric_label(metric), fontsize=8)
             if finite.any() and (vals[finite] > 0).all():
                 ax.set_yscale("log")
         axs.flat[0].legend(fontsize=7)

@@ -164,9 +164,9 @@ def test_make_plots_writes_exactly_the_listed_pictures(tmp_path):
     tests/test_docs.py) is what make_plots writes: all of it for a walk, all but the walking pictures for a
     single step."""
     (tmp_path / "w").mkdir()
-    made = plots.make_plots(_walking_result(), tmp_path / "w")
-    assert sorted(made) == sorted(plots.PLOT_FILES)
-    assert sorted(p.name for p in (tmp_path / "w").iterdir()) == sorted(plots.PLOT_FILES)
+    made = plots.make_plots(_walking_result(), tmp_path / "w", gif=False)     # the GIF: the test below
+    assert sorted(made) == sorted(set(plots.PLOT_FILES) - {"step.gif"})
+    assert sorted(p.name for p in (tmp_path / "w").iterdir()) == sorted(made)
     t = np.linspace(0, 0.5, 501)
     step = _result(t, e=_decaying(t), q=_two_link_step(t), lengths=(1.0, 1.0))
     (tmp_path / "s").mkdir()
@@ -183,3 +183,63 @@ def test_remove_stale_pictures_touches_only_pictures(tmp_path):
     plots.remove_stale_pictures(tmp_path, keep={"fig3_errors.png": None})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fig3_errors.png", "notes.txt", "results.csv",
                                                           "summary.json"]
+
+
+# ---------------------------------------------------------------- issue 25, item 1: walking pictures one can read
+
+def _phase_walk():
+    r = _walking_result()
+    r.values["e[1]"] = np.zeros_like(r.time)           # a phase-indexed law: e1 = 0 by construction
+    r.info["stop_time"] = 13.5                         # the walk's cap, far after its last heel strike
+    return r
+
+
+def test_walk_stick_figure_one_step_large_with_the_walk_above_and_a_colour_bar():
+    r = _walking_result()
+    fig = plots.stick_figure(r)
+    top, step, bar = fig.axes
+    assert "heel strikes" in top.get_title() and bar.get_ylabel() == "time since the heel strike [s]"
+    postures = [ln for ln in step.lines if ln.get_linestyle() == "-" and len(ln.get_xdata()) == 3]
+    assert len(postures) == 8 and "8 postures of step 4" in step.get_title()
+    # the step panel spans about one step (a leg's reach), not the walk
+    assert step.get_xlim()[1] - step.get_xlim()[0] < 3.0 < top.get_xlim()[1] - top.get_xlim()[0]
+    w, h = fig.get_size_inches() * fig.dpi
+    assert w >= 900 and h >= 700
+
+
+def test_phase_indexed_walk_errors_show_what_the_law_tracks_over_the_data():
+    fig = plots.errors_figure(_phase_walk())
+    assert [a.get_ylabel() for a in fig.axes] == ["e3 [N m]", "e4 [N m/s]", "q − q_ref [mrad]"]
+    assert "path error" in fig.axes[0].get_title(loc="left") and "constraint errors" in fig.axes[2].get_title(loc="left")
+    assert "e2" in fig._suptitle.get_text() and "not tracked" in fig._suptitle.get_text()
+    assert fig.axes[-1].get_xlim()[1] == pytest.approx(_phase_walk().time[-1])     # the data, not the cap
+    # a walk under a law that tracks e1..e4 keeps the four panels, its axis over the data too
+    fig = plots.errors_figure(_walking_result())
+    assert len(fig.axes) == 4 and fig.axes[-1].get_xlim()[1] == pytest.approx(_walking_result().time[-1])
+
+
+def test_step_coloured_walk_pictures_have_a_colour_bar_and_integer_strikes(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+    figs = []
+    monkeypatch.setattr(plt, "close", lambda fig=None: figs.append(fig))
+    r = _walking_result()
+    plots.plot_limit_cycle(r, tmp_path / "lc.png")
+    plots.plot_step_errors(r, tmp_path / "pe.png")
+    plots.plot_post_impact_error(r, tmp_path / "pi.png")
+    for fig in figs[:2]:
+        assert [a.get_ylabel() for a in fig.axes if a.get_ylabel() == "step number"], fig
+    ticks = figs[2].axes[0].get_xticks()
+    assert np.all(ticks == np.round(ticks))
+
+
+@pytest.mark.slow
+def test_walk_gif_follows_the_walker_in_a_tight_frame_in_real_time(tmp_path):
+    """make_plots writes it as step.gif (PLOT_FILES); 640 x 586 px, 25 frames/s in real time (about 30 s)."""
+    from PIL import Image
+    r = _walking_result(steps=5)                       # 3 s: played in real time
+    made = plots.make_plots(r, tmp_path)
+    assert sorted(made) == sorted(plots.PLOT_FILES)
+    path = made["step.gif"]
+    with Image.open(path) as im:
+        assert im.size[0] >= 600 and im.size[1] >= 500 and im.info["duration"] == 40     # 25 frames/s
+        assert im.n_frames == pytest.approx(25 * (r.time[-1] - r.time[0]) + 1, abs=1)      # real time

@@ -315,3 +315,27 @@ def test_the_robustness_example_is_the_issue_s_grid():
     assert sorted(axes["simulation.ordering"]) == ["gauss-seidel", "jacobi"]
     assert sorted(axes["controller.law"]) == [0, 1]
     assert spec.n_points == len(sweep_points(spec)) == 300
+
+
+def test_heat_map_labels_read_on_their_cells_and_metrics_have_units(tmp_path, monkeypatch):
+    """Issue 25, item 1: the metric heat map's cell labels are white on dark cells and black on light ones, and the
+    colour bar names the metric's unit."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from orchestrator import sweep_plots
+    assert set(sweep_plots.METRIC_UNITS) == set(METRICS)
+    spec = load_sweep({"axes": {"controller.kd": [10, 20, 30], "plant_mass_scale": [0.9, 1.1]},
+                       "plots": {"metric": "max_abs_q_err_final"}})
+    rows = [{"controller.kd": kd, "plant_mass_scale": m, "status": 0, "passed": True,
+             "max_abs_q_err_final": 1e-3 * kd * m} for kd in (10, 20, 30) for m in (0.9, 1.1)]
+    figures = []
+    monkeypatch.setattr(plt, "close", lambda fig=None: figures.append(fig))
+    files = sweep_plots.make_sweep_plots(pd.DataFrame(rows), spec, tmp_path)
+    assert {"sweep_pass.png", "sweep_metric.png"} <= set(files)
+    fig = figures[1]                                   # the metric map (pass first, then metric)
+    labels = {t.get_text(): t.get_color() for t in fig.axes[0].texts}
+    assert labels["0.009"] == "white" and labels["0.033"] == "black"      # viridis: dark low, light high
+    assert any("max_abs_q_err_final [rad]" in a.get_ylabel() for a in fig.axes)
