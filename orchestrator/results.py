@@ -353,6 +353,9 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         taus = [a[np.isfinite(a)] for a in taus]
         out["peak_torque"] = float(max(np.max(np.abs(a)) for a in taus if a.size)) if any(a.size for a in taus) else None
         out.update(walking_steps(result))
+        # laws 2 and 3 index the reference by the measured phase: e[1] = 0 throughout, and e[2] (the angular
+        # momentum against the gait's) and V are not what they track (their path error e[3] and the constraints)
+        out["phase_indexed"] = bool("e[1]" in v and np.all(np.asarray(v["e[1]"], dtype=float) == 0.0))
     out.update(contact_metrics(result))
     for key in TIMING_KEYS:
         out[key] = result.info.get(key)
@@ -597,11 +600,14 @@ def format_summary(summary: dict) -> str:
     rows = [("status", lines[0])] + [("", ln) for ln in lines[1:]]
     rows.append(("final time [s]", _num(summary["t_final"], "{:.6g}")))
     fe = summary.get("final_e")
+    phase = bool(summary.get("phase_indexed"))
+    notes = (" (0 by construction)", " (not tracked)", " (the path error)", " (its rate)") if phase else ("",) * 4
     for i in range(4):
-        rows.append((f"final e[{i + 1}]", _num(fe[i] if fe else None, "{:+.3e}")))
-    rows.append(("V(0)", _num(summary.get("V0"))))
+        rows.append((f"final e[{i + 1}]{notes[i]}", _num(fe[i] if fe else None, "{:+.3e}")))
+    vnote = " (not tracked)" if phase else ""
+    rows.append((f"V(0){vnote}", _num(summary.get("V0"))))
     ratio = summary.get("V_ratio")
-    rows.append(("V(end) / V(0)", _num(ratio) if ratio is not None or summary.get("V0") is None
+    rows.append((f"V(end) / V(0){vnote}", _num(ratio) if ratio is not None or summary.get("V0") is None
                  else "n/a (the run starts on the reference)"))
     qe = summary.get("q_err_final")
     if qe:

@@ -58,3 +58,23 @@ def test_summary_counts_the_runs_own_swing_foot_under_the_ground():
     assert clear["foot_below_ground_time"] == 0.0 and clear["foot_below_ground_from"] is None
     assert "never (lowest +100.0 mm)" in format_summary(clear)
     assert run_foot_warning(SimulationResult(time=t, values={"q[1]": 0 * t, "q[2]": 0 * t, "y[2]": 0 * t})) is None
+
+
+def test_summary_of_a_phase_indexed_walk_says_what_is_not_tracked():
+    """Issue 25, item 1: laws 2 and 3 track the path error e[3] and the constraints, not e[2] or V; the summary
+    table says so instead of printing e[2], e[4] and V(end)/V(0) as if they were tracking errors."""
+    import numpy as np
+
+    from orchestrator.results import SimulationResult, format_summary, summarize
+
+    t = np.linspace(0.0, 1.0, 11)
+    values = {"e[1]": 0 * t, "e[2]": 0 * t + 4.0, "e[3]": 0 * t, "e[4]": 0 * t + 80.0, "V": 1 + t,
+              "stance_x": np.where(t > 0.5, 0.4, 0.0), "stance_y": 0 * t, "steps": (t > 0.5).astype(float)}
+    s = summarize(SimulationResult(time=t, values=values))
+    assert s["phase_indexed"] is True
+    text = format_summary(s)
+    assert "final e[2] (not tracked)" in text and "final e[3] (the path error)" in text
+    assert "V(end) / V(0) (not tracked)" in text
+    values["e[1]"] = 1e-3 * t                              # a law that tracks e1..e4
+    text = format_summary(summarize(SimulationResult(time=t, values=values)))
+    assert "not tracked" not in text and "final e[2]  " in text
