@@ -60,8 +60,16 @@ def test_links_n_runs_the_scenario_with_the_foot_above_the_ground(tmp_path, n, l
     p = _run("--links", n, "--out", out, "--no-gif")
     assert p.returncode == 0, p.stderr[-3000:]
     assert f"scenario (--links {n}): {links_scenario(n).name}" in p.stdout
-    assert "below the ground" not in p.stderr
+    assert "the reference's swing foot goes below the ground" not in p.stderr
     summary = json.loads((out / "summary.json").read_text())
+    # the run's own foot (issue 25, item 4): under the ground only from the start perturbation at t = 0 (N = 5:
+    # 3.6 mm for 5 ms), said once; above it on (0.05T, 0.95T)
+    s = summary["summary"]
+    if s["foot_below_ground_from"] is None:
+        assert "the run's swing foot" not in p.stderr and s["foot_below_ground_time"] == 0.0
+    else:
+        assert s["foot_below_ground_from"] == 0.0 and s["foot_below_ground_time"] <= 0.01
+        assert p.stderr.count(f"warning: the run's swing foot y[{n}] goes below the ground") == 1
     assert summary["info"]["parameters"]["link_lengths"] == pytest.approx(lengths, abs=1e-15)
     assert summary["summary"]["min_foot_height"] > 0.0           # the actual swing foot
     from fmpy.util import read_csv
