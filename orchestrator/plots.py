@@ -184,7 +184,9 @@ def _symlog_ticks(ax, lt: float, y) -> None:
     top = float(np.nanmax(np.abs(y)))
     lo, hi = np.log10(lt), np.ceil(np.log10(max(top, lt)))
     step = max(1, int(np.ceil((hi - lo) / 4)))
-    pos = [lt] + [10.0 ** d for d in np.arange(np.ceil(lo) + step, hi + 1, step)]
+    decades = [10.0 ** d for d in np.arange(np.ceil(lo) + step, hi + 1, step)]
+    # +-lt sit one decade's height from 0 on the axis: over many decades their labels would touch 0's
+    pos = ([lt] if hi - lo <= 4 else []) + decades
     ticks = sorted({0.0, *pos, *(-p for p in pos)})
     ax.set_yticks(ticks)
     ax.set_yticklabels(["0" if v == 0 else f"{v:.0e}".replace("e+0", "e").replace("e-0", "e-") if abs(v) >= 1e4

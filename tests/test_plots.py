@@ -60,6 +60,8 @@ def test_fig3_diverged_run_symlog_and_stop_marker():
     assert axs[1].get_yscale() == "symlog" and axs[0].get_yscale() == "linear"
     lt = plots.symlog_threshold(e[1])
     assert np.percentile(np.abs(e[1]), 90) <= lt < 1.0       # the run before the divergence stays linear
+    ticks = list(axs[1].get_yticks())                          # over ten decades: no +-lt labels crowding 0's
+    assert 0.0 in ticks and lt not in ticks and -lt not in ticks and len(ticks) <= 11
     for a in axs:
         stops = [ln for ln in a.lines if list(ln.get_xdata()) == [0.388, 0.388]]
         assert len(stops) == 1 and stops[0].get_linestyle() == "--"
