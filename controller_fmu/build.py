@@ -207,6 +207,20 @@ def controller_variable_meta(n: int) -> dict:
     meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
                            "step at t_impact (unconnected: one step, as without walking)")
     meta["t_impact"] = ("s", "walking: time of the plant's last heel strike")
+    # measurement = 1 (issue 27): the sensor's angles, the observer (controller_fmu.observer, docs/sensor.md)
+    for i in range(1, n + 1):
+        meta[f"q_meas[{i}]"] = ("rad", f"measurement = 1: the sensor's measured angle q_meas[{i}] (quantized, noisy, "
+                                       f"meas_delay points late); unused with measurement = 0")
+    meta["measurement"] = (None, "0 (default): the law runs on the exact inputs q, qd; 1: on the measured angles "
+                                 "q_meas alone, the rates estimated by the observer (q, qd unused)")
+    meta["meas_delay"] = (None, "measurement = 1: the measurements' delay in communication points (the sensor's "
+                                "delay; default 0)")
+    meta["observer"] = (None, "measurement = 1: 0 (default) Kalman filter with the model's prediction, 1 alpha-beta "
+                              "filter (a filtered differentiator, no model)")
+    meta["obs_meas_std"] = ("rad", "measurement = 1: the observer's measurement noise std (default 4.5e-4: 4096 "
+                                   "counts' quantization, 4.4e-4, and 1e-4 of noise)")
+    meta["obs_accel_std"] = ("rad/s2", "measurement = 1: the observer's process noise, the std of the model's "
+                                       "acceleration error (default 2)")
     return meta
 
 
@@ -246,7 +260,8 @@ def build_controller_fmu(n: int, output, **overrides) -> Path:
                                                           for k in range(1, 5)] + ["V"] + refs
                + ["saturated"])
     pars = list(parameter_kinds(n))
-    walk = ["steps", "t_impact"]
+    walk = ["steps", "t_impact"] + [f"q_meas[{i}]" for i in range(1, n + 1)]   # and the measured angles
+    pars = pars + ["measurement", "meas_delay", "observer", "obs_meas_std", "obs_accel_std"]
     code = code_version()    # keys the design cache (controller_fmu.design_cache); the defaults' design ships
     return build_fmu(
         SLAVE_SOURCE, "ControllerSlave", output,

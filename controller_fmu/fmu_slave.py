@@ -15,6 +15,7 @@ from pythonfmu.enums import Fmi2Status
 from controller_fmu.runtime import (ControllerCore, ControllerStepError,
                                     DesignError, InputError, ParameterError, parameter_kinds)
 from controller_fmu.design_cache import PersistentDesignCache
+from controller_fmu.observer import MEASUREMENT_PARAMETERS, check_measurement_parameters, make_observer
 from plant_fmu.fmu_runtime import (STATUS_ERROR, STATUS_WARNING, MasterLog, guard_fatal, install_exit_guard,
                                    read_config)
 
@@ -84,6 +85,18 @@ class ControllerSlave(Fmi2Slave):
                                     variability=Fmi2Variability.continuous,
                                     getter=lambda: self._walk_in["t_impact"],
                                     setter=lambda v: self._set_walk("t_impact", float(v))))
+        # measurement = 1 (issue 27): the measured angles q_meas[i] and the observer's parameters (registered last)
+        self._meas = {k: v for k, (_, v) in MEASUREMENT_PARAMETERS.items()}
+        self._q_meas = list(self._q)
+        for i in range(1, n + 1):
+            self.register_variable(Real(
+                f"q_meas[{i}]", causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
+                getter=lambda i=i: self._q_meas[i - 1], setter=lambda v, i=i: self._set_meas(i, v)))
+        for name, (kind, _) in MEASUREMENT_PARAMETERS.items():
+            self.register_variable(_TYPES[kind](
+                name, causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+                getter=lambda name=name: self._meas[name],
+                setter=lambda v, name=name: self._set_meas_param(name, v)))
         self._flat = self._flat_key = None
         self.log(f"controller FMU n = {n}, build {self.build_id}, code {__file__}", Fmi2Status.ok)
 
@@ -126,6 +139,21 @@ class ControllerSlave(Fmi2Slave):
         if self._core is not None:
             self._core.set_walk_inputs(**{name: v})
 
+    def _set_meas(self, i, v):
+        self._q_meas[i - 1] = float(v)
+        core = self._core
+        if core is not None and core.observer is not None:
+            core.observer.set_measurement(i, float(v))
+            core.set_input("q", i, core.q[i - 1])   # as a new input: invalidates the outputs (the gait's start)
+
+    def _set_meas_param(self, name, v):
+        if self._initialized:
+            msg = f"parameter {name} is fixed: it cannot be set after initialization"
+            self._error(msg)
+            raise ValueError(msg)
+        self._meas[name] = v
+        self._core = None
+
     def _set_param(self, name, v):
         if self._initialized:
             msg = f"parameter {name} is fixed: it cannot be set after initialization"
@@ -138,6 +166,11 @@ class ControllerSlave(Fmi2Slave):
     def _make_core(self):
         core = ControllerCore(self._params, self.n, self._start_time, self._q, self._qd, self._cache)
         core.set_walk_inputs(self._walk_in["steps"], self._walk_in["t_impact"])
+        meas = check_measurement_parameters(self._meas)
+        if meas["measurement"]:
+            # the start rates: the reference's at the start (no rate is measured)
+            core.observer = make_observer(core.controller, meas, core.sample_period, self._q_meas,
+                                          [float(v) for v in core.reference()[1]])
         return core
 
     def _current(self):
@@ -253,6 +286,9 @@ class ControllerSlave(Fmi2Slave):
         return {"core": None if self._core is None else self._core.get_state(),
                 "params": dict(self._params), "q": list(self._q), "qd": list(self._qd),
                 "walk_in": dict(self._walk_in),
+                "meas": dict(self._meas), "q_meas": list(self._q_meas),
+                "observer": None if self._core is None or self._core.observer is None
+                else self._core.observer.get_state(),
                 "initialized": self._initialized, "start_time": self._start_time,
                 "failed": self._failed}
 
@@ -264,5 +300,11 @@ class ControllerSlave(Fmi2Slave):
         self._initialized = bool(state["initialized"])
         self._start_time = float(state["start_time"])
         self._failed = bool(state["failed"])
+        self._meas = dict(state.get("meas", self._meas))
+        self._q_meas = [float(v) for v in state.get("q_meas", self._q_meas)]
         self._core = (None if state["core"] is None
                       else ControllerCore.from_state(state["core"], self._cache))
+        if self._core is not None and state.get("observer") is not None:
+            self._core.observer = make_observer(self._core.controller, check_measurement_parameters(self._meas),
+                                                self._core.sample_period, self._q_meas, self._qd)
+            self._core.observer.set_state(state["observer"])

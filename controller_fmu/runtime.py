@@ -495,6 +495,8 @@ class ControllerCore:
         self._warned_period = False
         #: warnings for the FMU to log (the slave empties it)
         self.warnings: list = []
+        #: measurement = 1: a controller_fmu.observer.AngleObserver that gives q, qd (None: the inputs q, qd)
+        self.observer = None
 
     # ------------------------------------------------------------------ inputs and time
     def set_input(self, name: str, i: int, value: float) -> None:
@@ -534,6 +536,8 @@ class ControllerCore:
             if not math.isfinite(self._t_impact_in):
                 raise InputError(f"input t_impact = {self._t_impact_in} is not finite at a heel strike")
             self.step_start = self._t_impact_in
+            if self.observer is not None:
+                self.observer.impact(self.step_start)
             self._blend = None
             self._blend_pending = self._uses_blend
             self._held = None          # a prediction across the impact is void: start from the inputs
@@ -601,6 +605,10 @@ class ControllerCore:
         if not math.isfinite(t) or t < self.t0 - 1e-9:
             raise ControllerStepError(f"doStep at t = {t!r} s: the time must be finite and not "
                                       f"before the start time {self.t0!r} s")
+        applied_obs = None
+        if self.observer is not None:       # measurement = 1: the torque held over the step, the estimate at t
+            applied_obs = self.outputs()
+            self.q, self.qd = self.observer.estimate()
         _check_inputs(self.q, self.qd, t)
         self._sync_walk()
         if (self.law == LAW_LQR and not self._warned_period
@@ -634,6 +642,8 @@ class ControllerCore:
                     f"the delay-compensated law failed ({type(exc).__name__}: {exc}) at t = {t + h!r} s "
                     f"for the inputs q = {self.q.tolist()}, qd = {self.qd.tolist()}") from None
             self._check_finite(held, t + h)
+        if applied_obs is not None:
+            self.observer.commit(t, h, applied_obs.tau)
         self.time = t + h
         self._out = None
         self._ref = None
@@ -655,6 +665,8 @@ class ControllerCore:
         if self._out is None and self._held is not None:
             self._out = self._held                      # input_delay = 1: no feed-through
         if self._out is None:
+            if self.observer is not None:               # measurement = 1: the estimate from the measured angles
+                self.q, self.qd = self.observer.estimate()
             _check_inputs(self.q, self.qd, self.time)
             t = self.local_time()
             try:

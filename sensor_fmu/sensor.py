@@ -170,6 +170,7 @@ class Sensor:
         self.history: list = []           # the last `delay` committed samples (m, r, c), oldest first
         self.last: Optional[tuple] = None  # the outputs of the previous point
         self._out = None
+        self._noise = None                 # (k, z, z_rate, u) of the current point
 
     # ------------------------------------------------------------------ per point
     def set_inputs(self, q=None, qd=None, steps=None) -> None:
@@ -181,9 +182,15 @@ class Sensor:
             self.steps = int(steps)
         self._out = None
 
+    def _draw(self):
+        """The current point's noise (drawn once per point)."""
+        if self._noise is None or self._noise[0] != self.k:
+            self._noise = (self.k, *sample_noise(self.seed, self.k, self.n))
+        return self._noise[1:]
+
     def _sample(self):
         """The sample (m, r, c) of the current point from the current inputs."""
-        z, zr, _ = sample_noise(self.seed, self.k, self.n)
+        z, zr, _ = self._draw()
         m = quantize(self.q, self.counts) + self.noise_std * z
         r = self.qd + self.rate_noise_std * zr
         return m, r, self.steps
@@ -191,7 +198,7 @@ class Sensor:
     def outputs(self):
         """``(q_meas, qd_meas, contact)`` at the current point (cached until an input or the point changes)."""
         if self._out is None:
-            if self.k >= 1 and self.dropout > 0.0 and sample_noise(self.seed, self.k, self.n)[2] < self.dropout:
+            if self.k >= 1 and self.dropout > 0.0 and self._draw()[2] < self.dropout:
                 out = self.last
             elif self.delay == 0:
                 out = self._sample()

@@ -23,6 +23,7 @@ import pytest
 
 from fmu_driver import COMMON_PRELUDE, run_script
 
+from controller_fmu.observer import MEASUREMENT_PARAMETERS
 from controller_fmu.build import (build_controller_fmu, controller_start_values,
                                   controller_variable_meta)
 from controller_fmu.closed_loop import simulate
@@ -101,6 +102,10 @@ def _md(path):
         return ET.fromstring(zf.read("modelDescription.xml"))
 
 
+#: the measurement parameters' defaults (issue 27)
+MEASURED_START = {k: v for k, (_, v) in MEASUREMENT_PARAMETERS.items()}
+
+
 def _flat(rows):
     return np.array(rows, dtype=float)
 
@@ -119,7 +124,9 @@ def test_model_description_complete_and_valid(n, fmus):
                                                          for k in range(1, 5)]
                + ["V"] + [f"{v}[{i}]" for v in ("q_ref", "qd_ref") for i in range(1, n + 1)])
     params = list(parameter_kinds(n))
-    assert names == inputs + outputs + ["saturated"] + params + ["steps", "t_impact"]
+    measured = [f"q_meas[{i}]" for i in range(1, n + 1)] + ["measurement", "meas_delay", "observer", "obs_meas_std",
+                                                            "obs_accel_std"]        # issue 27, appended last
+    assert names == inputs + outputs + ["saturated"] + params + ["steps", "t_impact"] + measured
     outputs = outputs + ["saturated"]             # Integer: clipped joints (depends on the inputs)
     assert "ga_joint" in params and "k0[2]" in params and "k0[1]" not in params
     meta = controller_variable_meta(n)
@@ -157,7 +164,7 @@ def test_model_description_complete_and_valid(n, fmus):
             s = sv[0].get("start")
             v = {"true": True, "false": False}.get(s, s)
             assert (float(v) if sv[0].tag == "Real" else
-                    (int(v) if sv[0].tag == "Integer" else v)) == start[name], name
+                    (int(v) if sv[0].tag == "Integer" else v)) == start.get(name, MEASURED_START.get(name)), name
     assert start["ga_joint"] == sc.ga_joint and start["T"] == sc.step.T
     # input start values: the reference at t = 0
     ctrl = sc.controller()
@@ -171,6 +178,7 @@ def test_model_description_complete_and_valid(n, fmus):
             for u in ms.find("Outputs").findall("Unknown")}
     assert list(deps) == outputs
     walk = " ".join(idx[k] for k in ("steps", "t_impact"))   # a heel strike restarts the step
+    walk += " " + " ".join(idx[f"q_meas[{i}]"] for i in range(1, n + 1))      # measurement = 1 reads these
     all_inputs = " ".join(idx[k] for k in inputs) + " " + walk
     for o in outputs:
         assert deps[o] == (walk if o.startswith(("q_ref", "qd_ref")) else all_inputs), o
@@ -178,8 +186,8 @@ def test_model_description_complete_and_valid(n, fmus):
     init = {names[int(u.get("index")) - 1]: u.get("dependencies").split()
             for u in ms.find("InitialUnknowns").findall("Unknown")}
     assert list(init) == outputs
-    assert set(init["tau[2]"]) == {idx[k] for k in inputs + params + ["steps", "t_impact"]}
-    assert set(init["q_ref[1]"]) == {idx[k] for k in params + ["steps", "t_impact"]}
+    assert set(init["tau[2]"]) == {idx[k] for k in inputs + params + ["steps", "t_impact"] + measured}
+    assert set(init["q_ref[1]"]) == {idx[k] for k in params + ["steps", "t_impact"] + measured}
     cs = root.find("CoSimulation")
     assert cs.get("canGetAndSetFMUstate") == "true" and cs.get("canSerializeFMUstate") == "true"
     assert cs.get("modelIdentifier") == "ControllerSlave"
