@@ -422,6 +422,7 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             comp.n_links = _count_links(comp, "input")
     plant = next((c for c in comps.values() if c.spec.role == "plant"), None)
     ctrl = next((c for c in comps.values() if c.spec.role == "controller"), None)
+    sensor = next((c for c in comps.values() if c.spec.role == "sensor"), None)
     n_links = None
     if plant is not None and ctrl is not None and plant.n_links and ctrl.n_links and plant.n_links != ctrl.n_links:
         problems.append(f"plant and controller have a different number of links: {plant.name} has N = "
@@ -442,10 +443,13 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             pairs = []               # the plant alone (e.g. passive walking): its inputs keep their starts
             warnings.append(f"no controller: {plant.name} runs alone, its inputs keep their start values"
                             + (" (but those [[inputs]] signals drive)" if config.inputs else ""))
-        elif plant is None or ctrl is None:
-            problems.append("no [[connections]] given and no plant/controller pair for the standard wiring: "
+        elif plant is None or ctrl is None or (sensor is not None and len(comps) != 3):
+            problems.append("no [[connections]] given and no plant/controller pair (and at most a sensor) for the "
+                            "standard wiring: "
                             "add [[connections]] tables with from = \"a.y\", to = \"b.u\"")
             pairs = []
+        elif sensor is not None:
+            pairs = _sensed_wiring(plant, sensor, ctrl, n_links or 0)
         else:
             n = n_links or 0
             pairs = [(f"{plant.name}.q[{i}]", f"{ctrl.name}.q[{i}]") for i in range(1, n + 1)]
@@ -513,6 +517,9 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
                 if (config.connections is None and comp.spec.role == "plant"
                         and comp.canonical(v.name) in PUSH_INPUTS):
                     continue       # the standard wiring leaves the push at the hip to [[inputs]] (0 without)
+                if (config.connections is None and comp.spec.role == "controller"
+                        and _unused_by_standard_wiring(comp.canonical(v.name) or v.name, sensor is not None)):
+                    continue       # without a sensor the measured angles, with one the exact state (issue 27)
                 warnings.append(f"input {comp.name}.{v.name} is not connected: it keeps its start value "
                                 f"{v.start if v.start is not None else '(none)'}")
 
@@ -549,6 +556,9 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             if (var is not None and var.causality == "parameter" and var.type == vtype
                     and vname not in given):
                 params[name].append((var, value))
+
+    if config.connections is None and sensor is not None and ctrl is not None:
+        _sensed_parameters(config, ctrl, sensor, params)
 
     # Initialization sequence.
     init = config.initialization
@@ -676,3 +686,47 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     if problems:
         raise ConfigError(problems)
     return resolved
+
+
+# ---------------------------------------------------------------------------------- a sensor (issue 27)
+
+_Q_MEAS = re.compile(r"^q_meas\[\d+\]$")
+_EXACT = re.compile(r"^qd?\[\d+\]$")
+
+
+def _unused_by_standard_wiring(name: str, with_sensor: bool) -> bool:
+    """The controller's inputs the standard wiring leaves open on purpose: its measured angles ``q_meas[i]``
+    without a sensor, its exact state ``q[i]``, ``qd[i]`` with one (it runs on the measurements then)."""
+    return bool(_EXACT.match(name) if with_sensor else _Q_MEAS.match(name))
+
+
+def _sensed_wiring(plant, sensor, ctrl, n: int) -> list:
+    """The standard wiring with a sensor: plant ``q``, ``qd``, ``steps`` -> sensor; sensor ``q_meas`` ->
+    controller ``q_meas``; plant ``steps``, ``t_impact`` -> controller (walking); controller ``tau`` -> plant."""
+    pairs = [(f"{plant.name}.q[{i}]", f"{sensor.name}.q[{i}]") for i in range(1, n + 1)]
+    pairs += [(f"{plant.name}.qd[{i}]", f"{sensor.name}.qd[{i}]") for i in range(1, n + 1)]
+    pairs += [(f"{sensor.name}.q_meas[{i}]", f"{ctrl.name}.q_meas[{i}]") for i in range(1, n + 1)]
+    pairs += [(f"{ctrl.name}.tau[{i}]", f"{plant.name}.tau[{i}]") for i in range(2, n + 1)]
+    for src, dst, name in ((plant, sensor, "steps"), (plant, ctrl, "steps"), (plant, ctrl, "t_impact")):
+        pv, cv = src.find(name), dst.find(name)
+        if pv is not None and cv is not None and pv.causality == "output" and cv.causality == "input":
+            pairs.append((f"{src.name}.{name}", f"{dst.name}.{name}"))
+    return pairs
+
+
+def _sensed_parameters(config, ctrl, sensor, params) -> None:
+    """With the standard wiring through a sensor the controller runs on the measurements: ``measurement = 1``
+    and ``meas_delay`` = the sensor's ``delay`` (its value in the configuration, else its start value; + 1 under
+    Jacobi ordering, where the sensor's output reaches the controller a step later), unless the configuration
+    sets them."""
+    given = {var.name for var, _ in params[ctrl.name]}
+    delay = next((value for var, value in params[sensor.name] if var.name == "delay"), None)
+    if delay is None:
+        var = sensor.variables.get("delay")
+        delay = int(var.start) if var is not None and var.start is not None else 0
+    # Jacobi: the measurement reaches the controller one communication step later than it leaves the sensor
+    delay = int(delay) + (1 if config.simulation.ordering == "jacobi" else 0)
+    for vname, value in (("measurement", 1), ("meas_delay", delay)):
+        var = ctrl.variables.get(vname)
+        if var is not None and var.causality == "parameter" and var.type == "Integer" and vname not in given:
+            params[ctrl.name].append((var, value))

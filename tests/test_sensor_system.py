@@ -1,0 +1,145 @@
+"""Plant -> sensor -> controller -> plant (issue 27): the standard wiring with a sensor, the one-step target on
+measured angles alone, the sensed walk, and libcosim running the exported three-FMU system like our master.
+
+The FMUs run in this process through the orchestrator (which imports no project package; the FMUs' code is
+bundled under unique names) or in subprocesses (the CLI, libcosim).
+"""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+from orchestrator import load_config, simulate
+from orchestrator.check import resolve_system
+from orchestrator.config import default_config
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+#: the issue's sensor: 4096-count encoders (the default), 1e-4 rad of noise, one sample late, no rates
+SENSOR = """
+[components.sensor]
+builtin = "sensor"
+links = 4
+[components.sensor.parameters]
+delay = 1
+seed = 1
+"noise_std[1]" = 1e-4
+"noise_std[2]" = 1e-4
+"noise_std[3]" = 1e-4
+"noise_std[4]" = 1e-4
+"""
+
+
+def _step_toml(tmp_path, sensed: bool, name: str) -> Path:
+    """The default scenario's step with twice its perturbation, with or without the sensor."""
+    text = (ROOT / "orchestrator" / "default_system.toml").read_text()
+    text = re.sub(r'("q\[\d\]" = )(-?)0\.005', r"\g<1>\g<2>0.01", text)
+    assert text.count("0.01") == 4
+    if sensed:
+        text = text.replace("[initialization]", SENSOR + "\n[initialization]")
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+def _figures(r):
+    s = r.summary()
+    tau = max(float(np.max(np.abs(r[f"tau[{i}]"]))) for i in range(2, 5))
+    return s["max_abs_q_err_final"], tau, s["min_grf_y"], s["max_friction_ratio"]
+
+
+def test_the_default_system_is_unchanged_and_warns_of_no_measured_input():
+    rs = resolve_system(default_config())
+    assert not [w for w in rs.warnings if "q_meas" in w], rs.warnings
+    given = {var.name for var, _ in rs.parameters["controller"]}
+    assert "measurement" not in given and "meas_delay" not in given      # measurement = 0, its default
+    assert not any(c.target_var.name.startswith("q_meas") for c in rs.connections)
+
+
+def test_standard_wiring_through_a_sensor(tmp_path):
+    for ordering, delay in (("gauss-seidel", 1), ("jacobi", 2)):
+        cfg = load_config(_step_toml(tmp_path, True, "sensed"))
+        cfg.simulation.ordering = ordering
+        rs = resolve_system(cfg)
+        pairs = {(c.source, c.source_var.name, c.target, c.target_var.name) for c in rs.connections}
+        for i in range(1, 5):
+            assert ("plant", f"q[{i}]", "sensor", f"q[{i}]") in pairs
+            assert ("sensor", f"q_meas[{i}]", "controller", f"q_meas[{i}]") in pairs
+            assert not any(t == "controller" and v in (f"q[{i}]", f"qd[{i}]") for _, _, t, v in pairs)
+        assert ("plant", "tau[2]", "controller", "tau[2]") not in pairs
+        assert ("controller", "tau[2]", "plant", "tau[2]") in pairs
+        ctrl = {var.name: value for var, value in rs.parameters["controller"]}
+        assert ctrl["measurement"] == 1 and ctrl["meas_delay"] == delay      # Jacobi: one step more
+        assert not [w for w in rs.warnings if "not connected" in w and "F_ext" not in w], rs.warnings
+
+
+def test_one_step_on_measured_angles_meets_the_targets(tmp_path):
+    """2x the default perturbation, 4096 counts, 1e-4 rad noise, a one-sample delay, no rates: the error at T
+    within 2x the exact-state run's, torque <= 100 N m, the ground force inside the cone (measured: 3.24e-3 rad
+    against 3.31e-3 exact, 52.8 N m against 47.2, min grf_y 40.7 N, friction ratio 0.555)."""
+    exact = simulate(_step_toml(tmp_path, False, "exact"), plots=False, gif=False)
+    sensed = simulate(_step_toml(tmp_path, True, "sensed"), plots=False, gif=False)
+    assert exact.status == 0 and sensed.status == 0, sensed.message
+    e_exact, tau_exact, _, _ = _figures(exact)
+    e, tau, grf, ratio = _figures(sensed)
+    print(f"exact: {e_exact:.3e} rad, {tau_exact:.1f} N m; sensed: {e:.3e} rad, {tau:.1f} N m, "
+          f"min grf_y {grf:.1f} N, friction ratio {ratio:.3f}")
+    assert e <= 2 * e_exact and tau <= 100.0
+    assert grf > 0 and ratio <= 0.8
+    # the controller saw quantized, noisy, late angles (not the plant's)
+    dq = np.abs(sensed["q_meas[3]"][1:] - sensed["q[3]"][:-1])
+    assert 0 < dq.max() < np.pi / 4096 + 5e-4
+
+
+@pytest.mark.slow
+def test_the_sensed_walk_example_walks_20_steps(tmp_path):
+    """examples/sensed_walk.toml: the shipped 4-link gait on 4096 counts, 1e-4 rad, one sample late, no rates
+    (measured: 20 strikes, 0.800 m/s from step 5 on, peak 35.5 N m; about 90 s on the 2-core machine)."""
+    p = subprocess.run([PY, "-m", "orchestrator", "walk", str(ROOT / "examples" / "sensed_walk.toml"), "--steps",
+                        "20", "--out", str(tmp_path / "walk"), "--no-plots", "-q"],
+                       capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    import json
+    s = json.loads((tmp_path / "walk" / "summary.json").read_text())["summary"]
+    assert s["steps"] == 20 and s["scuffs"] == 0
+    assert abs(s["steady_speed"] - 0.8) < 0.02 and s["peak_torque"] <= 60.0
+
+
+try:
+    import libcosimpy  # noqa: F401
+    HAVE_LIBCOSIM = True
+except ImportError:  # pragma: no cover
+    HAVE_LIBCOSIM = False
+
+
+@pytest.mark.skipif(not HAVE_LIBCOSIM, reason="libcosimpy not installed")
+def test_libcosim_runs_the_three_fmu_ssp_like_our_master(tmp_path):
+    toml = _step_toml(tmp_path, True, "sensed")
+    ssp = tmp_path / "sensed.ssp"
+    runs = [["export-ssp", str(toml), "--ordering", "jacobi", "--output", str(ssp)],
+            ["run", str(toml), "--ordering", "jacobi", "--out", str(tmp_path / "ours"), "--no-plots", "-q"]]
+    for args in runs:
+        p = subprocess.run([PY, "-m", "orchestrator", *args], capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-3000:]
+    p = subprocess.run([PY, "-m", "orchestrator.libcosim_run", str(ssp), "--out", str(tmp_path / "cosim"),
+                        "--no-plots", "-q"], capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    with zipfile.ZipFile(ssp) as zf:
+        root = ET.fromstring(zf.read("SystemStructure.ssd"))
+        assert "resources/sensor.fmu" in zf.namelist()
+    names = {c.get("name") for c in root.iter("{http://ssp-standard.org/SSP1/SystemStructureDescription}Component")}
+    assert names == {"plant", "sensor", "controller"}
+    from fmpy.util import read_csv
+    a, b = read_csv(str(tmp_path / "ours" / "results.csv")), read_csv(str(tmp_path / "cosim" / "results.csv"))
+    assert a.dtype.names == b.dtype.names and len(a) == len(b) == 501
+    dq = max(float(np.max(np.abs(a[f"q[{i}]"] - b[f"q[{i}]"]))) for i in range(1, 5))
+    dm = max(float(np.max(np.abs(a[f"q_meas[{i}]"] - b[f"q_meas[{i}]"]))) for i in range(1, 5))
+    print(f"libcosim vs ours (three FMUs, Jacobi): max |dq| = {dq:.3e} rad, |dq_meas| = {dm:.3e} rad")
+    assert dq <= 1e-9 and dm <= 1e-9
