@@ -724,9 +724,15 @@ def _sensed_parameters(config, ctrl, sensor, params) -> None:
     if delay is None:
         var = sensor.variables.get("delay")
         delay = int(var.start) if var is not None and var.start is not None else 0
-    # Jacobi: the measurement reaches the controller one communication step later than it leaves the sensor
-    delay = int(delay) + (1 if config.simulation.ordering == "jacobi" else 0)
-    for vname, value in (("measurement", 1), ("meas_delay", delay)):
+    try:
+        ok = not isinstance(delay, bool) and float(delay).is_integer() and int(float(delay)) >= 0
+    except (TypeError, ValueError):
+        ok = False
+    settings = [("measurement", 1)]
+    if ok:          # a bad delay is the sensor's to refuse (with its own name), not passed on to the controller
+        # Jacobi: the measurement reaches the controller one communication step later than it leaves the sensor
+        settings.append(("meas_delay", int(float(delay)) + (1 if config.simulation.ordering == "jacobi" else 0)))
+    for vname, value in settings:
         var = ctrl.variables.get(vname)
         if var is not None and var.causality == "parameter" and var.type == "Integer" and vname not in given:
             params[ctrl.name].append((var, value))

@@ -143,3 +143,9 @@ def test_libcosim_runs_the_three_fmu_ssp_like_our_master(tmp_path):
     dm = max(float(np.max(np.abs(a[f"q_meas[{i}]"] - b[f"q_meas[{i}]"]))) for i in range(1, 5))
     print(f"libcosim vs ours (three FMUs, Jacobi): max |dq| = {dq:.3e} rad, |dq_meas| = {dm:.3e} rad")
     assert dq <= 1e-9 and dm <= 1e-9
+
+
+def test_a_bad_sensor_parameter_is_refused_with_its_name(tmp_path):
+    r = simulate(_step_toml(tmp_path, True, "sensed"), parameters={"sensor.delay": -1}, plots=False, gif=False)
+    assert r.status == -1
+    assert "parameter delay = -1 must be in 0..1000" in r.message and "meas_delay" not in r.message, r.message
