@@ -418,11 +418,14 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     for comp in comps.values():
         if comp.spec.role == "plant":
             comp.n_links = _count_links(comp, "output")
-        elif comp.spec.role == "controller":
+        elif comp.spec.role in ("controller", "sensor"):
             comp.n_links = _count_links(comp, "input")
     plant = next((c for c in comps.values() if c.spec.role == "plant"), None)
     ctrl = next((c for c in comps.values() if c.spec.role == "controller"), None)
     sensor = next((c for c in comps.values() if c.spec.role == "sensor"), None)
+    if sensor is not None and plant is not None and sensor.n_links and plant.n_links and sensor.n_links != plant.n_links:
+        problems.append(f"plant and sensor have a different number of links: {plant.name} has N = {plant.n_links}, "
+                        f"{sensor.name} has N = {sensor.n_links} (inputs q[1]..q[{sensor.n_links}])")
     n_links = None
     if plant is not None and ctrl is not None and plant.n_links and ctrl.n_links and plant.n_links != ctrl.n_links:
         problems.append(f"plant and controller have a different number of links: {plant.name} has N = "

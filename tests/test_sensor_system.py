@@ -149,3 +149,12 @@ def test_a_bad_sensor_parameter_is_refused_with_its_name(tmp_path):
     r = simulate(_step_toml(tmp_path, True, "sensed"), parameters={"sensor.delay": -1}, plots=False, gif=False)
     assert r.status == -1
     assert "parameter delay = -1 must be in 0..1000" in r.message and "meas_delay" not in r.message, r.message
+
+
+def test_a_sensor_for_another_n_is_refused_before_anything_runs(tmp_path):
+    from orchestrator import ConfigError
+    toml = _step_toml(tmp_path, True, "sensed")
+    toml.write_text(toml.read_text().replace('builtin = "sensor"\nlinks = 4', 'builtin = "sensor"\nlinks = 3'))
+    with pytest.raises(ConfigError) as exc:
+        resolve_system(load_config(toml))
+    assert "plant and sensor have a different number of links: plant has N = 4, sensor has N = 3" in str(exc.value)
