@@ -183,7 +183,8 @@ class AngleObserver:
     def get_state(self) -> dict:
         return {"y": self.y.tolist(), "qd0": self.qd0.tolist(),
                 "base": None if self.base is None else [self.base[0].tolist(), self.base[1].tolist()],
-                "queue": self.queue, "strikes": list(self.strikes)}
+                "queue": [None if q is None else [q[0], q[1], list(q[2])] for q in self.queue],     # copies
+                "strikes": list(self.strikes)}
 
     def set_state(self, state: Mapping) -> None:
         self.y = np.array(state["y"], dtype=float)

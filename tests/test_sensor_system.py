@@ -6,6 +6,7 @@ bundled under unique names) or in subprocesses (the CLI, libcosim).
 """
 from __future__ import annotations
 
+import math
 import re
 import subprocess
 import sys
@@ -158,3 +159,37 @@ def test_a_sensor_for_another_n_is_refused_before_anything_runs(tmp_path):
     with pytest.raises(ConfigError) as exc:
         resolve_system(load_config(toml))
     assert "plant and sensor have a different number of links: plant has N = 4, sensor has N = 3" in str(exc.value)
+
+
+def test_the_observer_state_is_saved_and_restored_with_the_controller_fmu(tmp_path):
+    """fmi2GetFMUstate / fmi2SetFMUstate with measurement = 1 replay the same torques (the observer's estimate,
+    its queue of applied torques and its strikes are part of the state); through fmpy in a clean subprocess."""
+    from fmu_driver import COMMON_PRELUDE, run_script
+    from orchestrator.builtin import builtin_fmu
+    path = builtin_fmu("controller", 4)
+    body = f'''
+    import math
+    c = Inst({str(path)!r}, "ctrl", params={{"measurement": 1, "meas_delay": 1}})
+    qm = [f"q_meas[{{i}}]" for i in range(1, 5)]
+    taus = [c.vr[f"tau[{{i}}]"] for i in range(2, 5)]
+    q0 = [c.fmu.getReal([c.vr[f"q_ref[{{i}}]"]])[0] for i in range(1, 5)]
+    def meas(k):
+        return {{n: q0[i] + 1e-3 * math.sin(0.3 * k + i) for i, n in enumerate(qm)}}
+    out, saved, again = [], None, []
+    for k in range(30):
+        if k == 15:
+            saved = c.fmu.getFMUstate()
+        c.set(meas(k))
+        out.append(list(c.fmu.getReal(taus)))
+        c.do_step(1e-3)
+    c.fmu.setFMUstate(saved)
+    c.t = 15e-3
+    for k in range(15, 30):
+        c.set(meas(k))
+        again.append(list(c.fmu.getReal(taus)))
+        c.do_step(1e-3)
+    done({{"out": out[15:], "again": again, "first": out[0]}})
+    '''
+    r = run_script(COMMON_PRELUDE, body, tmp_path, timeout=120)
+    assert r["again"] == r["out"]
+    assert all(math.isfinite(v) for v in r["first"])
