@@ -334,8 +334,8 @@ def test_malformed_and_inconsistent_configurations(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--step", "0"], "step_size must be a finite number > 0"),
-    (["--step=-1e-3"], "step_size must be a finite number > 0"),
+    (["--step", "0"], "--step must be a finite number > 0"),
+    (["--step=-1e-3"], "--step must be a finite number > 0"),
     (["--step", "nan"], "--step must be a finite number"),
     (["--stop=-0.1"], "must be after start_time"),
     (["--start", "1.0", "--stop", "0.5"], "must be after start_time"),
@@ -365,7 +365,7 @@ def test_console_script_installed():
     if not exe.exists():
         pytest.skip("ga-walker console script not installed in this environment")
     proc = subprocess.run([str(exe), "run", "--step", "0", "--out", "/tmp/never"], capture_output=True, text=True)
-    assert proc.returncode == 2 and "step_size must be a finite number > 0" in proc.stderr
+    assert proc.returncode == 2 and "--step must be a finite number > 0" in proc.stderr
 
 
 # ----------------------------------------------------------------------------- master semantics
