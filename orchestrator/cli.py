@@ -105,7 +105,10 @@ def _parser() -> argparse.ArgumentParser:
                                    "CONFIG, runs the embedded default: the 4-link step of the default scenario "
                                    "(T = 0.5 s, h = 1 ms, Gauss-Seidel). Writes into --out: " + RUN_FILES_TEXT
                                    + ", as far as the recorded outputs allow; the files of a previous run there that "
-                                   "this one does not write are removed (no other file).")
+                                   "this one does not write are removed (no other file). Exit 0 when the run "
+                                   "reaches its stop time -- a one-step run also when its swing foot went under "
+                                   "the ground (that plant has no ground contact; the summary and a warning say "
+                                   "so) -- 1 when it stopped early, 2 for bad input (nothing written).")
     _add_run_options(r)
 
     w = sub.add_parser("walk", help="walk K steps (a designed gait, or CONFIG's walker)",

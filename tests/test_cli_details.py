@@ -52,6 +52,8 @@ def test_run_help_names_ssp_and_every_output(capsys):
     for name in ("results.csv", "summary.json", "timing.json", "fig3_errors.png", "fig3_ground_force.png",
                  "fig4_stick_figures.png", "step.gif"):
         assert name in text, name
+    # the exit status says what 0 means for a foot under the ground (issue 25, item 4)
+    assert "a one-step run also when its swing foot went under the ground" in text
 
 
 @needs_builders
