@@ -4,9 +4,10 @@ inertias and centres of mass that are not its model, pushes at the hip, rough gr
     python benchmarks/world_targets.py [--steps 10] [--cases slope,mass,push,terrain,h] [--json rows.json]
 
 Every case is the library's Gauss-Seidel loop of the two FMUs' cores (controller_fmu.walk: the same numbers as the
-FMUs, tests/test_walk_loop.py) on the shipped 4-link gait at 0.8 m/s, started 4 % slow as `ga-walker walk` starts
-it; the controller is the walk's (gait.toml's parameters) and is told nothing.  A push is the plant's own input
-``F_ext_x`` (30 N for 0.1 s, 3 N s) at a fraction of the step after the fifth heel strike.  Rough ground is the
+FMUs, tests/test_walk_loop.py) on the walker of `ga-walker walk` (the shipped links4_robust and its gait set, 0.8
+m/s; `--gait` another, `--no-set` its main gait alone), started 4 % slow as `ga-walker walk` starts it; the
+controller is the walk's (gait.toml's parameters) and is told nothing.  A push is the plant's own input ``F_ext_x``
+(30 N for 0.1 s, 3 N s) at a fraction of the step after the fifth heel strike (14 strikes then).  Rough ground is the
 plant's ``terrain_spread`` with a seed.  Prints one line per case: steps walked, the steady speed (from the third
 heel strike), peak torque, the largest friction ratio (ground force and heel strikes), the lowest normal force and,
 after a push, the steps until the speed is back within 5 % of the gait's.
@@ -34,15 +35,16 @@ def _walker(slope=0.0, mass=(1.0, 1.0), inertia=1.0, lc=1.0, terrain=None):
     return Biped(m, l, lcv, J, 9.81, slope=slope, mu=0.8, terrain=tr)
 
 
-def run_case(design, steps, h=1e-3, push=None, overrides=None, **walker):
-    """One walk; ``push = (fraction of the step, F_x [N], duration [s])`` after the fifth heel strike."""
+def run_case(design, steps, h=1e-3, push=None, overrides=None, members=(), **walker):
+    """One walk; ``push = (fraction of the step, F_x [N], duration [s])`` after the fifth heel strike; ``members``:
+    design summaries of the controller's gait set (the main gait ``design``'s further gaits for other slopes)."""
     from controller_fmu.gait_cli import gait_system
     from controller_fmu.gait_design import GaitDesign
     from controller_fmu.runtime import ControllerCore, default_parameters
     from controller_fmu.walk import _exchange, plant_for
 
     des = GaitDesign.from_summary(design)
-    sysd = gait_system(des, h)
+    sysd = gait_system(des, h, [GaitDesign.from_summary(m) for m in members])
     p = default_parameters(4)
     p.update(sysd["controller"])
     p.update(overrides or {})
@@ -123,11 +125,19 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--cases", default=",".join(CASES), help=f"groups of cases, from {','.join(CASES)}")
     ap.add_argument("--json", help="write the rows here")
-    ap.add_argument("--gait", default="links4_default", help="a shipped gait (controller_fmu/gaits) or a design.json")
+    ap.add_argument("--gait", default="links4_robust",
+                    help="a shipped gait (controller_fmu/gaits; default links4_robust, the walker of `ga-walker walk`, "
+                         "with its gait set) or a design.json")
+    ap.add_argument("--with", dest="members", action="append", default=[], metavar="DESIGN.json",
+                    help="a further gait of the set (repeatable; default: the shipped gait's own set)")
+    ap.add_argument("--no-set", action="store_true", help="the main gait alone (no gait set)")
     args = ap.parse_args(argv)
-    from controller_fmu.gait_library import library_gaits
+    from controller_fmu.gait_library import gait_set_of, library_gaits
     lib = library_gaits()
     design = lib[args.gait] if args.gait in lib else json.load(open(args.gait))
+    members = [json.load(open(f)) for f in args.members] or (gait_set_of(args.gait) if args.gait in lib else [])
+    if args.no_set:
+        members = []
     rows = []
     for group in args.cases.split(","):
         if group not in CASES:
@@ -135,8 +145,9 @@ def main(argv=None) -> int:
         for c in CASES[group]:
             c = dict(c)
             name = c.pop("name")
-            steps = 20 if group == "terrain" else args.steps
-            r = run_case(design, steps, **c)
+            # a push comes after the fifth strike: 14 strikes show whether the speed is back within 5 steps
+            steps = 20 if group == "terrain" else (max(args.steps, 14) if group == "push" else args.steps)
+            r = run_case(design, steps, members=members, **c)
             r["case"] = name
             rows.append(r)
             ok = r["steps"] >= steps

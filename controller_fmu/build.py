@@ -19,7 +19,7 @@ from plant_fmu.fmubuild import FmuBuildError, build_fmu
 from plant_fmu.mechanics import ParameterError
 
 from .design_cache import RESOURCE_FILE, code_version, design_key, dumps as dump_design
-from .runtime import GAIT_COEFFS, default_parameters, design_controller, parameter_kinds
+from .runtime import GAIT_COEFFS, GAIT_SET_MAX, default_parameters, design_controller, parameter_kinds
 
 __all__ = ["build_controller_fmu", "controller_start_values", "controller_variable_meta",
            "SLAVE_SOURCE", "FmuBuildError"]
@@ -203,6 +203,23 @@ def controller_variable_meta(n: int) -> dict:
             meta[f"gait_phi[{j},{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the virtual "
                                                  f"constraint q[{j}] = phi_{j}(u), u = (q_ga - h0)/(hT - h0) (unused for "
                                                  f"the GA joint)")
+    meta["gait_slope"] = ("rad", "designed gait (law 3): the ground slope the gait gait_* is designed for (+ downhill; "
+                                 "default 0); with a gait set the law runs, in each step, the gait designed nearest "
+                                 "to the slope measured at the step's start")
+    meta["gait_set"] = (None, f"designed gait (law 3): number of further gaits gait_set_*[m, ...], m = 1..gait_set (0 "
+                              f"to {GAIT_SET_MAX}; default 0: one gait). At each heel strike the law measures the "
+                              f"ground's slope from its posture (the chord between the feet) and runs the gait "
+                              f"designed nearest to it")
+    for m in range(1, GAIT_SET_MAX + 1):
+        meta[f"gait_set_slope[{m}]"] = ("rad", f"gait set (law 3): the slope gait {m} of the set is designed for (+ "
+                                              f"downhill; used when gait_set >= {m})")
+        for k in range(1, K + 1):
+            meta[f"gait_set_q1[{m},{k}]"] = ("rad", f"gait set (law 3): gait {m}'s gait_q1[{k}]")
+        for k in range(1, K + 1):
+            meta[f"gait_set_qga[{m},{k}]"] = ("rad", f"gait set (law 3): gait {m}'s gait_qga[{k}]")
+        for j in range(2, n + 1):
+            for k in range(1, K + 1):
+                meta[f"gait_set_phi[{m},{j},{k}]"] = ("rad", f"gait set (law 3): gait {m}'s gait_phi[{j},{k}]")
     meta["saturated"] = (None, "number of joints whose torque is clipped to tau_max at the current output")
     meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
                            "step at t_impact (unconnected: one step, as without walking)")

@@ -198,27 +198,30 @@ class Gait:
         except KeyError as exc:
             raise GaitError(f"a gait needs the keys ga_joint, q1, qga, phi; {exc} is missing") from None
 
-    def to_parameters(self) -> dict:
-        """The controller FMU's parameters of this gait (``gait_q1[k]``, ``gait_qga[k]``,
-        ``gait_phi[j,k]``, k = 1..8, elevated to :data:`GAIT_DEGREE`)."""
+    def to_parameters(self, member: int = None) -> dict:
+        """The controller FMU's parameters of this gait (``gait_q1[k]``, ``gait_qga[k]``, ``gait_phi[j,k]``,
+        k = 1..8, elevated to :data:`GAIT_DEGREE`); ``member = m``: as the gait set's member ``m``
+        (``gait_set_q1[m,k]``, ``gait_set_qga[m,k]``, ``gait_set_phi[m,j,k]``)."""
         g = self.elevated(GAIT_DEGREE)
+        pre, mi = ("gait_", "") if member is None else ("gait_set_", f"{int(member)},")
         p = {}
         for k, v in enumerate(g.q1, 1):
-            p[f"gait_q1[{k}]"] = float(v)
+            p[f"{pre}q1[{mi}{k}]"] = float(v)
         for k, v in enumerate(g.qga, 1):
-            p[f"gait_qga[{k}]"] = float(v)
+            p[f"{pre}qga[{mi}{k}]"] = float(v)
         for j, a in g.phi.items():
             for k, v in enumerate(a, 1):
-                p[f"gait_phi[{j},{k}]"] = float(v)
+                p[f"{pre}phi[{mi}{j},{k}]"] = float(v)
         return p
 
     @classmethod
-    def from_parameters(cls, p: Mapping, n: int, ga_joint: int) -> "Gait":
+    def from_parameters(cls, p: Mapping, n: int, ga_joint: int, member: int = None) -> "Gait":
         """The gait of the controller FMU's parameters (see :meth:`to_parameters`)."""
         K = GAIT_DEGREE + 1
-        q1 = [p[f"gait_q1[{k}]"] for k in range(1, K + 1)]
-        qga = [p[f"gait_qga[{k}]"] for k in range(1, K + 1)]
-        phi = {j: [p[f"gait_phi[{j},{k}]"] for k in range(1, K + 1)]
+        pre, mi = ("gait_", "") if member is None else ("gait_set_", f"{int(member)},")
+        q1 = [p[f"{pre}q1[{mi}{k}]"] for k in range(1, K + 1)]
+        qga = [p[f"{pre}qga[{mi}{k}]"] for k in range(1, K + 1)]
+        phi = {j: [p[f"{pre}phi[{mi}{j},{k}]"] for k in range(1, K + 1)]
                for j in range(2, n + 1) if j != ga_joint}
         return cls(q1, qga, phi, ga_joint)
 

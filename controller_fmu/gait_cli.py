@@ -35,13 +35,25 @@ STRIDE_GAIN = 0.6
 #: at this fraction of the step (controller parameter correction_phase)
 CORRECTION_PHASE = 0.5
 
+#: ``--robust``: the options of the shipped 4-link walker (docs/walking_world.md): swing-leg retraction, a bounded
+#: path curvature, a wider momentum margin, and a gait set over slopes (each option given explicitly wins)
+ROBUST = {"touchdown_speed": 1.0, "path_curvature": 30.0, "momentum_margin": 0.25,
+          "slopes": "-0.05,-0.025,0.025"}
+#: the gait set's members: a downhill gait is designed near the main gait (else the optimizer finds a straight stance
+#: knee, and the step that switches to it peaks at 24000 N m, measured); an uphill one is not (near the main gait the
+#: uphill gaits break their limits), and from this slope up it keeps at least UPHILL_MARGIN of its momentum: a walker
+#: that arrives from the flat gait with less momentum than the gait's still climbs over its foot (at 0.25 it stalls
+#: in the first uphill step, measured)
+UPHILL_STEEP, UPHILL_MARGIN = -0.04, 0.45
+
 _PLANT_VECTORS = ("m", "l", "lc", "J")
 _PLANT_SCALARS = ("g", "m_hip")
 
 
-def gait_system(design, step_size: float = 1e-3) -> dict:
+def gait_system(design, step_size: float = 1e-3, members=()) -> dict:
     """``{"controller": {...}, "plant": {...}, "perturbation": {...}, "n": n}``: the FMU parameters that walk
-    the designed gait (the controller's model: the plant's chain with its hip mass lumped in)."""
+    the designed gait (the controller's model: the plant's chain with its hip mass lumped in); ``members``: further
+    designs of the same walker for other slopes, the controller's gait set (``gait_set``)."""
     from plant_fmu.mechanics import LinkChain
     from plant_fmu.walking import Biped
 
@@ -58,6 +70,19 @@ def gait_system(design, step_size: float = 1e-3) -> dict:
             ctrl[f"{name}[{i}]"] = float(v)
     ctrl["g"] = float(cp["g"])
     ctrl.update(design.gait.to_parameters())
+    members = list(members)
+    if members:
+        from .runtime import GAIT_SET_MAX
+        if len(members) > GAIT_SET_MAX:
+            raise ValueError(f"a gait set holds at most {GAIT_SET_MAX} further gaits, got {len(members)}")
+        ctrl["gait_slope"] = float(req.slope)
+        ctrl["gait_set"] = len(members)
+        for m, d in enumerate(members, 1):
+            if d.request.n != n or d.request.plant != pl or d.gait.ga_joint != design.gait.ga_joint:
+                raise ValueError(f"gait set member {m} is for another walker than the main gait (links, plant or GA "
+                                 f"joint differ)")
+            ctrl[f"gait_set_slope[{m}]"] = float(d.request.slope)
+            ctrl.update(d.gait.to_parameters(member=m))
     plant = {"walking": True, "slope": float(req.slope), "mu": max(0.8, float(req.mu))}
     for name in _PLANT_VECTORS:
         for i, v in enumerate(pl[name], 1):
@@ -77,9 +102,10 @@ def _toml_value(v) -> str:
     return repr(float(v))
 
 
-def system_toml(design, step_size: float = 1e-3) -> str:
-    """``gait.toml``: the system configuration that ``ga-walker walk`` walks (format 1)."""
-    sysd = gait_system(design, step_size)
+def system_toml(design, step_size: float = 1e-3, members=()) -> str:
+    """``gait.toml``: the system configuration that ``ga-walker walk`` walks (format 1); ``members``: the gait set's
+    further designs (:func:`gait_system`)."""
+    sysd = gait_system(design, step_size, members)
     req = design.request
     f = design.figures
     n = sysd["n"]
@@ -138,6 +164,38 @@ def closed_loop_figures(design, step_size: float = 1e-3) -> dict:
             "closed_loop_fixed_point": [float(v) for v in gl.z]}
 
 
+def _design_members(design, req, slopes, summary, say, cache: bool, out: Path):
+    """The gait set's members: a gait for each slope, near the main gait (one family), each warm-started from its
+    neighbour towards the main gait (a continuation outwards); written to ``out/slope_S.json``.  None (after saying
+    why) when one cannot be designed."""
+    from dataclasses import replace
+
+    from .gait_design import design_gait
+
+    near = {"q": summary["start_posture"], "qd": summary["start_rates"]}
+    members = {}
+    for sign in (-1.0, 1.0):
+        prev = summary.get("design_vector")
+        for s_ in sorted((v for v in slopes if v * sign > 0), key=abs):
+            if s_ > 0:
+                mreq = replace(req, slope=s_, near=near)
+                say(f"gait set: the gait for the slope {s_:+g} rad (downhill), near the main gait ...")
+            else:
+                margin = max(req.momentum_margin, UPHILL_MARGIN) if s_ <= UPHILL_STEEP else req.momentum_margin
+                mreq = replace(req, slope=s_, momentum_margin=margin)
+                say(f"gait set: the gait for the slope {s_:+g} rad (uphill, momentum margin {margin:g}) ...")
+            d = design_gait(mreq, progress=say, cache=cache, warm_start=[prev] if prev else None)
+            sm = d.summary()
+            _atomic_write(out / f"slope_{s_:+g}.json", json.dumps(sm, indent=1) + "\n")
+            if d.gait is None or d.status != 0:
+                _err(f"gait set: no gait for the slope {s_:+g} rad near the main gait ({d.message}); "
+                     f"{out / f'slope_{s_:+g}.json'} says which limit binds")
+                return None
+            members[s_] = d
+            prev = sm.get("design_vector")
+    return [members[v] for v in slopes]
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m controller_fmu design-gait",
@@ -153,7 +211,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="landing window [m]: a heel strike up to this much higher than designed, in the last 30 %% "
                         "of the step, must be valid (robust to an untold uphill or a raised foothold; default 0: "
                         "none; the shipped 4-link gait: 0.025)")
-    p.add_argument("--momentum-margin", type=float, default=0.25, metavar="F",
+    p.add_argument("--robust", action="store_true",
+                   help="the shipped walker's options for walking in the world (the ground untold, pushes, a plant "
+                        "that is not the model): --touchdown-speed 1.0 --path-curvature 30 --slopes=-0.05,-0.025,0.025 "
+                        "(an option given explicitly wins); `ga-walker walk` walks it for 4 links")
+    p.add_argument("--momentum-margin", type=float, default=None, metavar="F",
                    help="least H^2/2 along the step as a fraction of the post-impact one (default 0.25); more survives "
                         "a harder backward push in early stance (0.65: 3 N s at 10 %% of the step), at a cost")
     p.add_argument("--touchdown-speed", type=float, default=None, metavar="V",
@@ -164,6 +226,16 @@ def _parser() -> argparse.ArgumentParser:
                    help="largest |H''| [rad per rad^2] of the GA joint's path q_ga = H(xi1) (default: no limit; the "
                         "least-work 4-link gait turns at 120 right after the strike): a bounded curvature keeps "
                         "the torques of a step entered off the gait's pace (a push, a gait switch) near the gait's")
+    p.add_argument("--near", default=None, metavar="DESIGN.json",
+                   help="keep the gait's post-impact joint angles and rates within 0.05 rad and 0.5 rad/s (per joint) of this design's "
+                        "(one family: a walker can switch between the two at a heel strike; a gait set over slopes)")
+    p.add_argument("--slopes", default=None, metavar="S1,S2,...",
+                   help="(write --slopes=-0.05,... for a list that starts with a minus) also design the gait for these ground slopes [rad] (at most 4, each near this gait: one "
+                        "family) and walk them as the controller's gait set: at each heel strike it measures the "
+                        "ground's slope from its posture and walks the gait designed nearest to it (not told the "
+                        "ground); written to DIR/slope_S.json and into DIR/gait.toml")
+    p.add_argument("--with", dest="members", action="append", default=[], metavar="DESIGN.json",
+                   help="a design of the same walker for another slope to add to the gait set (repeatable)")
     p.add_argument("--clearance", type=float, default=0.02, metavar="M",
                    help="swing-foot clearance [m] from 20 %% to 80 %% of the step (default 0.02; not for N = 2)")
     p.add_argument("--tau-max", type=float, default=60.0, metavar="NM", help="torque limit [N m] (default 60)")
@@ -225,6 +297,12 @@ def _atomic_write(path: Path, text: str) -> None:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    if args.robust:
+        for k, v in ROBUST.items():
+            if getattr(args, k) is None:
+                setattr(args, k, v)
+    if args.momentum_margin is None:
+        args.momentum_margin = 0.25
     from .gait_design import GaitDesignError, GaitRequest, design_gait, store_design
 
     n = args.links
@@ -240,11 +318,20 @@ def main(argv=None) -> int:
     if out.exists() and not out.is_dir():
         _err(f"--out {str(out)!r} is not a folder")
         return EXIT_BAD_INPUT
+    near = None
+    if args.near is not None:
+        try:
+            dn = json.loads(Path(args.near).read_text())
+            near = {"q": dn["start_posture"], "qd": dn["start_rates"]}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            _err(f"--near {args.near!r}: not a design.json with start_posture and start_rates ({exc})")
+            return EXIT_BAD_INPUT
     try:
         plant = _plant_parameters(n, args.set)
         req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, landing=args.landing,
                           momentum_margin=args.momentum_margin, touchdown_speed=args.touchdown_speed,
-                          path_curvature=args.path_curvature, tau_max=args.tau_max,
+                          path_curvature=args.path_curvature, near=near,
+                          tau_max=args.tau_max,
                           mu=args.mu, plant=plant)
     except (GaitDesignError, ValueError) as exc:
         _err(str(exc))
@@ -257,6 +344,39 @@ def main(argv=None) -> int:
         except (OSError, ValueError, KeyError, TypeError) as exc:
             _err(f"--from {f!r}: not a design.json with a design_vector ({exc})")
             return EXIT_BAD_INPUT
+    from .gait_design import GaitDesign
+    from .runtime import GAIT_SET_MAX
+    slopes = []
+    if args.slopes is not None and args.slopes.strip().lower() not in ("", "none"):
+        try:
+            slopes = [float(v) for v in args.slopes.split(",")]
+        except ValueError:
+            _err(f"--slopes {args.slopes!r}: give slopes in rad separated by commas, e.g. -0.05,-0.025,0.025,0.05")
+            return EXIT_BAD_INPUT
+        bad = [v for v in slopes if not (math.isfinite(v) and abs(v) <= 0.2) or v == args.slope]
+        if bad or len(set(slopes)) != len(slopes):
+            _err(f"--slopes {args.slopes!r}: each slope must be a number in [-0.2, 0.2] rad, distinct, and not the "
+                 f"gait's own --slope {args.slope:g}")
+            return EXIT_BAD_INPUT
+    given = []
+    for f in args.members:
+        try:
+            given.append(GaitDesign.from_summary(json.loads(Path(f).read_text())))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            _err(f"--with {f!r}: not a design.json of a gait ({type(exc).__name__}: {exc})")
+            return EXIT_BAD_INPUT
+    for f, d in zip(args.members, given):
+        if d.request.n != req.n or d.request.plant != req.plant:
+            _err(f"--with {f!r}: a design of another walker ({d.request.n} links, plant {d.request.plant}) than "
+                 f"this one ({req.n} links, plant {req.plant})")
+            return EXIT_BAD_INPUT
+        if d.request.slope == req.slope or d.request.slope in slopes:
+            _err(f"--with {f!r}: its slope {d.request.slope:g} rad is already in the set")
+            return EXIT_BAD_INPUT
+    if len(slopes) + len(given) > GAIT_SET_MAX:
+        _err(f"--slopes and --with: a gait set holds at most {GAIT_SET_MAX} further gaits, got "
+             f"{len(slopes) + len(given)}")
+        return EXIT_BAD_INPUT
     design = design_gait(req, progress=say, cache=not args.no_cache, warm_start=warm)
     if design.gait is not None and design.figures.get("max_abs_eigenvalue") is None and design.status != 2:
         say("gait design: the closed loop's step-to-step map at its fixed point (library loop, "
@@ -272,8 +392,18 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     summary = design.summary()
     _atomic_write(out / "design.json", json.dumps(summary, indent=1) + "\n")
+    members = list(given)
+    if slopes and design.gait is not None and design.status == 0:
+        designed = _design_members(design, req, slopes, summary, say, not args.no_cache, out)
+        if designed is None:
+            return EXIT_LIMITS
+        members += designed
     if design.gait is not None and design.status != 2:
-        _atomic_write(out / "gait.toml", system_toml(design, args.step))
+        try:
+            _atomic_write(out / "gait.toml", system_toml(design, args.step, members))
+        except ValueError as exc:          # a --with design of another walker
+            _err(str(exc))
+            return EXIT_BAD_INPUT
     f = design.figures
     print(design.message)
     if f:

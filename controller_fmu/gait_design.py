@@ -58,6 +58,9 @@ CLEARANCE_MARGIN = 2.5e-3
 #: the touchdown speed limit covers the last 10 % of the step's phase
 TOUCHDOWN_PHASE = 0.9
 
+#: ``near``'s default tolerances: 0.05 rad on the joints, 0.5 rad/s on the rates
+NEAR_TOLERANCE = (0.05, 0.5)
+
 #: the landing window covers the last 30 % of the step's phase
 LANDING_PHASE = 0.7
 
@@ -130,6 +133,13 @@ class GaitRequest:
         gait's pace (a push, a gait switched in, lower ground) gets that acceleration times the square of the
         ratio, so a sharp turn of the path (the least-work gait's hip reverses right after the strike, ``H''``
         about 120) makes every off-design step's torque spike.
+    near : dict or None
+        ``{"q": start posture, "qd": start rates, "tolerance": [rad, rad/s]}`` (default None): the gait's
+        post-impact joint angles ``q[2..n]`` and rates within the tolerances (per joint; default
+        :data:`NEAR_TOLERANCE`) of another gait's (the pivot angle ``q1`` is free: a slope turns it), so that the two are members of one
+        family between which a walker can switch at a heel strike (a gait set over slopes); without it the optimizer
+        may find a gait of another family for another slope (a straight stance knee on a downhill), and the step
+        that switches starts far from it.
     """
 
     n: int = 4
@@ -153,6 +163,7 @@ class GaitRequest:
     momentum_margin: float = 0.25
     touchdown_speed: Optional[float] = None
     path_curvature: Optional[float] = None
+    near: Optional[dict] = None
 
     def __post_init__(self):
         n = self.n
@@ -212,6 +223,20 @@ class GaitRequest:
                 raise GaitDesignError(f"path_curvature = {self.path_curvature!r} rad per rad^2 must be a number in "
                                       f"(0, 1e4] or None")
             object.__setattr__(self, "path_curvature", float(self.path_curvature))
+        if self.near is not None:
+            try:
+                nq = [float(v) for v in self.near["q"]]
+                nqd = [float(v) for v in self.near["qd"]]
+                tol = [float(v) for v in self.near.get("tolerance", NEAR_TOLERANCE)]
+            except (KeyError, TypeError, ValueError):
+                raise GaitDesignError(f"near = {self.near!r} must be a dict with the keys q, qd (the other gait's "
+                                      f"start posture and rates, {n} numbers each) and optionally tolerance "
+                                      f"[rad, rad/s]") from None
+            if len(nq) != n or len(nqd) != n or len(tol) != 2 or not all(
+                    math.isfinite(v) for v in nq + nqd + tol) or not min(tol) > 0:
+                raise GaitDesignError(f"near: q and qd need {n} finite numbers each, tolerance two numbers > 0; got "
+                                      f"{len(nq)}, {len(nqd)} and {tol}")
+            object.__setattr__(self, "near", {"q": nq, "qd": nqd, "tolerance": tol})
         if self.output not in ("qga", "xi3"):
             raise GaitDesignError(f"output = {self.output!r} must be 'qga' (the GA joint's path) or 'xi3' "
                                   f"(the paper's linearization)")
@@ -230,8 +255,9 @@ class GaitRequest:
         designs anew; the shipped gaits are matched by the request alone (``code=False``; their test checks
         them against the current code)."""
         req = asdict(self)
-        if req["path_curvature"] is None:       # (added later: the keys of the requests without it are kept)
-            del req["path_curvature"]
+        for name in ("path_curvature", "near"):      # (added later: the keys of the requests without them are kept)
+            if req[name] is None:
+                del req[name]
         body = {"version": DESIGN_VERSION, "request": req}
         if code:
             body["code"] = _designer_code()
@@ -417,6 +443,11 @@ class _Problem:
             out["touchdown speed"] = self._touchdown(pr)
         if req.path_curvature is not None:
             out["path curvature"] = (req.path_curvature - np.abs(self._path_curvature(pr))) / req.path_curvature
+        if req.near is not None:
+            tq, tqd = req.near["tolerance"]
+            # the joints (not the pivot angle q1, which a slope turns with the ground) and the rates
+            out["near"] = np.concatenate([(tq - np.abs(pr.q[0][1:] - req.near["q"][1:])) / tq,
+                                          (tqd - np.abs(pr.qd[0] - req.near["qd"])) / tqd])
         out["normal force"] = (pr.grf_normal - req.normal_min * self.W) / self.W
         # 2 % inside the cone on the grid: the check on the fine grid then holds (the sharpest force changes,
         # right after the heel strike, fall between the points of a coarse grid)

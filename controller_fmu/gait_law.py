@@ -57,6 +57,10 @@ HOLD_END_SPAN = 0.15
 #: the post-impact correction lasts at least this fraction of a step (a strike late in the correction's phase)
 MIN_CORRECTION_SPAN = 0.2
 
+#: the path tables' Chebyshev-Lobatto points: the first that fits the gait to SAMPLES_FIT (else the last)
+SAMPLES = (201, 401)
+SAMPLES_FIT = 1e-10
+
 #: the law's outputs for the GA's remaining degree of freedom: the GA joint's path q_ga = H(xi1) (the GA's
 #: collocated linearization; needs det B != 0) or the paper's xi3 = P(xi1) (needs det J != 0 too)
 OUTPUTS = ("qga", "xi3")
@@ -121,8 +125,10 @@ class GaitLaw:
         Keep the model's ground force in the friction cone by limiting ``w``.
     stride_gain : float
         Fraction of the way to the fixed point that each step's speed control aims for (0: off; default 0.8).
-    samples : int
-        Chebyshev-Lobatto points of the gait for the path tables (default 401).
+    samples : int or None
+        Chebyshev-Lobatto points of the gait for the path tables (default None: 201, or 401 when 201 fit the gait
+        worse than :data:`SAMPLES_FIT`; 201 fit most gaits to about 1e-12, and with 401 the tables' second
+        derivatives at the ends carry more of the series' rounding).
 
     Raises
     ------
@@ -134,8 +140,19 @@ class GaitLaw:
     law_name = "designed-gait path law"
 
     def __init__(self, chain: LinkChain, gait: Gait, kp: float = 1600.0, kd: float = 80.0, pole: float = 20.0,
-                 blend_rate: float = 0.0, contact=None, stride_gain: float = 0.8, samples: int = 401,
+                 blend_rate: float = 0.0, contact=None, stride_gain: float = 0.8, samples: int = None,
                  output: str = "qga", hold: float = 0.0, correction: float = 0.0):
+        if samples is None:
+            for samples in SAMPLES[:-1]:
+                try:
+                    trial = GaitLaw(chain, gait, kp, kd, pole, blend_rate, contact, stride_gain, samples, output,
+                                    hold, correction)
+                except DesignError:
+                    continue
+                if trial.fit_error <= SAMPLES_FIT:
+                    self.__dict__.update(trial.__dict__)
+                    return
+            samples = SAMPLES[-1]
         if not isinstance(chain, LinkChain):
             raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
         if not isinstance(gait, Gait):

@@ -1,7 +1,8 @@
 """The project's designed gaits, shipped with the package: the defaults of the designed-gait law.
 
 ``controller_fmu/gaits/*.json`` holds one :class:`~controller_fmu.gait_design.GaitDesign` summary per file
-(``design.json`` of ``ga-walker design-gait``), each for the plant's default chain.  :func:`library_gaits`
+(``design.json`` of ``ga-walker design-gait``), each for the plant's default chain; ``links4_robust.json`` and its
+gait set ``links4_robust_slope*.json`` are the walker of ``ga-walker walk`` (``design-gait --robust``).  :func:`library_gaits`
 lists them; :func:`default_gait` is the one for ``n`` links that the controller FMU's gait parameters
 default to (``law = 3`` then walks it); ``tests/test_gait_library.py`` checks every file against a fresh
 evaluation of its gait (periodic, hybrid invariant, inside its limits).
@@ -11,11 +12,11 @@ from __future__ import annotations
 import json
 from functools import lru_cache
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Dict, List, Optional
 
 from .gait import GAIT_DEGREE, Gait
 
-__all__ = ["GAIT_FOLDER", "library_gaits", "default_gait", "default_gait_parameters", "library_design"]
+__all__ = ["GAIT_FOLDER", "library_gaits", "default_gait", "default_gait_parameters", "library_design", "gait_set_of"]
 
 GAIT_FOLDER = Path(__file__).with_name("gaits")
 
@@ -36,6 +37,14 @@ def library_design(name: str) -> dict:
     if name not in lib:
         raise KeyError(f"no shipped gait {name!r}; available: {sorted(lib)}")
     return lib[name]
+
+
+def gait_set_of(name: str) -> List[dict]:
+    """The shipped gait set of the shipped gait ``name``: the summaries ``<name>_slope<S>.json`` (its further gaits
+    for other slopes, ``design-gait --slopes``), by slope; empty when it has none."""
+    lib = library_gaits()
+    out = [d for stem, d in lib.items() if stem.startswith(f"{name}_slope")]
+    return sorted(out, key=lambda d: d["request"]["slope"])
 
 
 def default_gait(n: int) -> Optional[Gait]:

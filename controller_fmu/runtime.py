@@ -39,6 +39,7 @@ from .constraints import Poly63
 from .controller import ControllerOutput, GAController, InputError
 from .gait import GAIT_DEGREE, Gait
 from .gait_law import GaitLaw
+from .gait_set import GaitSet
 from .gait_library import default_gait_parameters
 from .phase import PhaseLaw
 from .reference import DesignError, StepSpec
@@ -117,6 +118,17 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
         for k in range(1, GAIT_COEFFS + 1):
             kinds[f"gait_phi[{j},{k}]"] = "Real"
     kinds["correction_phase"] = "Real"
+    # the gait set (law 3): further gaits for other ground slopes, chosen at each heel strike (gait_set.py)
+    kinds["gait_slope"] = "Real"
+    kinds["gait_set"] = "Integer"
+    for m in range(1, GAIT_SET_MAX + 1):
+        kinds[f"gait_set_slope[{m}]"] = "Real"
+        for name in ("gait_set_q1", "gait_set_qga"):
+            for k in range(1, GAIT_COEFFS + 1):
+                kinds[f"{name}[{m},{k}]"] = "Real"
+        for j in range(2, n + 1):
+            for k in range(1, GAIT_COEFFS + 1):
+                kinds[f"gait_set_phi[{m},{j},{k}]"] = "Real"
     return kinds
 
 
@@ -129,6 +141,8 @@ LAWS = {LAW_THEOREM3: "Theorem 3 (the paper's continuous-time law)", LAW_LQR: "s
         LAW_PHASE: "phase-indexed path law", LAW_GAIT: "designed-gait law (hybrid zero dynamics)"}
 #: Bezier coefficients per curve of a designed gait (``gait_q1[k]``, ``gait_qga[k]``, ``gait_phi[j,k]``)
 GAIT_COEFFS = GAIT_DEGREE + 1
+#: largest number of further gaits in a gait set (``gait_set``)
+GAIT_SET_MAX = 4
 
 
 def default_parameters(n: int) -> dict:
@@ -185,6 +199,12 @@ def default_parameters(n: int) -> dict:
     p["stride_gain"] = 0.8
     p.update(default_gait_parameters(n))
     p["correction_phase"] = 0.0
+    p["gait_slope"] = 0.0
+    p["gait_set"] = 0
+    for m in range(1, GAIT_SET_MAX + 1):
+        p[f"gait_set_slope[{m}]"] = 0.0
+        p.update({k.replace("gait_", "gait_set_").replace("[", f"[{m},"): 0.0
+                  for k in default_gait_parameters(n)})
     assert list(p) == list(parameter_kinds(n))
     return p
 
@@ -302,8 +322,9 @@ def validate_parameters(params: Mapping, n: int) -> dict:
     if p["lqr_normal_min"] < 0:
         raise ParameterError(f"parameter lqr_normal_min = {p['lqr_normal_min']} N must be >= 0")
     for name in kinds:
-        if name.startswith("gait_"):
+        if name.startswith("gait_") and kinds[name] == "Real":
             p[name] = _real(p, name, "rad")
+    _check_gait_set(p)
     if p["law"] == LAW_GAIT:
         if n % 2:
             raise ParameterError(f"parameter law = 3 (designed gait) needs a walker: an even number of links, "
@@ -313,6 +334,29 @@ def validate_parameters(params: Mapping, n: int) -> dict:
                                  f"{p['gait_qga[1]']} rad (the GA joint does not move); design one with "
                                  f"`ga-walker design-gait --links {n}` and use its gait.toml")
     return p
+
+
+def _check_gait_set(p: dict) -> None:
+    """The gait set's count, and its slopes (|slope| <= 0.2 rad, distinct, the main gait's too)."""
+    m = p["gait_set"]
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or not 0 <= m <= GAIT_SET_MAX:
+        raise ParameterError(f"parameter gait_set = {m!r} must be an integer in [0, {GAIT_SET_MAX}] (the number of "
+                             f"further gaits gait_set_*[m, ...], m = 1..gait_set)")
+    slopes = [("gait_slope", p["gait_slope"])] + [(f"gait_set_slope[{i}]", p[f"gait_set_slope[{i}]"])
+                                                  for i in range(1, m + 1)]
+    for name, v in slopes:
+        if abs(v) > 0.2:
+            raise ParameterError(f"parameter {name} = {v} rad is out of range: a gait is designed for |slope| <= 0.2")
+    for i, (name, v) in enumerate(slopes):
+        for other, w in slopes[:i]:
+            if v == w:
+                raise ParameterError(f"parameter {name} = {v} rad repeats {other}: each gait of the set is for "
+                                     f"another slope")
+    if p["law"] == LAW_GAIT:
+        for i in range(1, m + 1):
+            if p[f"gait_set_qga[{i},1]"] == p[f"gait_set_qga[{i},{GAIT_COEFFS}]"]:
+                raise ParameterError(f"parameter gait_set = {m}: member {i} has no gait (gait_set_qga[{i},1] = "
+                                     f"gait_set_qga[{i},{GAIT_COEFFS}]: the GA joint does not move)")
 
 
 def lqr_weights(p: Mapping, n: int) -> LQRWeights:
@@ -358,10 +402,14 @@ def design_controller(params: Mapping, n: int):
     shape = [p[f"xi3_shape[{k}]"] for k in range(1, N_SHAPE + 1)]
     if p["law"] == LAW_GAIT:
         try:
-            gait = Gait.from_parameters(p, n, ga)
-            return GaitLaw(chain, gait, kp=p["kp"], kd=p["kd"], pole=p["phase_pole"], blend_rate=p["blend_rate"],
-                           contact=contact_bound(p), stride_gain=p["stride_gain"], hold=p["sample_period"],
-                           correction=p["correction_phase"])
+            gaits = [Gait.from_parameters(p, n, ga)] + [Gait.from_parameters(p, n, ga, member=m)
+                                                         for m in range(1, p["gait_set"] + 1)]
+            laws = [GaitLaw(chain, gait, kp=p["kp"], kd=p["kd"], pole=p["phase_pole"], blend_rate=p["blend_rate"],
+                            contact=contact_bound(p), stride_gain=p["stride_gain"], hold=p["sample_period"],
+                            correction=p["correction_phase"]) for gait in gaits]
+            if len(laws) == 1:
+                return laws[0]
+            return GaitSet(laws, [p["gait_slope"]] + [p[f"gait_set_slope[{m}]"] for m in range(1, p["gait_set"] + 1)])
         except (DesignError, ParameterError):
             raise
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
@@ -743,6 +791,8 @@ class ControllerCore:
                     c = bl[3]
                     core._blend.append(None if c is None else
                                        [float(c[0]), float(c[1]), [tuple(float(v) for v in e) for e in c[2]]])
+                if len(bl) > 4:      # a gait set's member of the step
+                    core._blend.append(None if bl[4] is None else int(bl[4]))
             else:
                 core._blend = (float(bl[0]), [tuple(float(v) for v in e) for e in bl[1]])
         if core._held is not None:

@@ -181,7 +181,12 @@ def test_the_shipped_gaits_are_what_their_files_say():
         assert np.max(np.abs(pr.tau)) <= req["tau_max"], name
         ratio = np.abs(pr.grf_tangential) / pr.grf_normal
         assert ratio.max() <= req["mu"] + 1e-6 and pr.grf_normal.min() > 0, name
-        assert pr.margin >= 0.25 - 1e-6, name
+        assert pr.margin >= req.get("momentum_margin", 0.25) - 1e-6, name
+        near = req.get("near")
+        if near:                # a gait set's member: the post-impact joints and rates near the main gait's
+            tq, tqd = near["tolerance"]
+            assert np.all(np.abs(pr.q[0][1:] - near["q"][1:]) <= tq + 1e-6), name
+            assert np.all(np.abs(pr.qd[0] - near["qd"]) <= tqd + 1e-6), name
         err = hybrid_invariance_error(g, b)
         assert err["angle"] < 1e-10 and err["rate"] < 1e-9 * err["rate_scale"], name
         if g.n >= 4:

@@ -53,6 +53,14 @@ def _cli(*args, env=None, timeout=600):
     (["--set", "plant.mhip=2"], "did you mean 'plant.m_hip'"),
     (["--set", "plant.slope=0.1"], "use --slope"),
     (["--set", "m[2]=1"], "expected plant.VAR=VALUE"),
+    (["--slopes=-0.05,x"], "--slopes '-0.05,x'"),
+    (["--slopes", "0.3"], "in [-0.2, 0.2] rad"),
+    (["--slopes", "0"], "not the gait's own --slope"),
+    (["--slopes=-0.05,-0.05"], "distinct"),
+    (["--slopes=-0.04,-0.03,-0.02,-0.01,0.01"], "at most 4 further gaits"),
+    (["--with", "no-such-design.json"], "--with 'no-such-design.json'"),
+    (["--near", "no-such-design.json"], "--near 'no-such-design.json'"),
+    (["--path-curvature", "-1"], "path_curvature"),
 ])
 def test_the_command_refuses_bad_input_with_exit_2(tmp_path, args, words):
     p = _cli(*args, "--out", str(tmp_path / "g"))

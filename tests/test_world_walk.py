@@ -186,3 +186,32 @@ def test_the_path_curvature_is_the_laws_own():
     assert np.abs(H2[early]).max() == pytest.approx(np.abs(H2_law[early]).max(), rel=0.02)
     mid = (pr.s > 0.05) & (pr.s < 0.95)
     assert np.max(np.abs(H2[mid] - H2_law[mid])) <= 0.02 * np.abs(H2_law).max()
+
+
+@pytest.fixture(scope="module")
+def robust():
+    from controller_fmu.gait_library import gait_set_of
+    return library_design("links4_robust"), gait_set_of("links4_robust")
+
+
+def test_the_robust_walker_ships_a_gait_set_over_slopes(robust):
+    main, members = robust
+    assert [m["request"]["slope"] for m in members] == [-0.05, -0.025, 0.025]
+    for m in members:
+        for k in ("n", "speed", "plant", "touchdown_speed", "path_curvature"):
+            assert m["request"][k] == main["request"][k], k
+    # the downhill gait is one family with the main gait (its post-impact state near the main gait's)
+    assert members[2]["request"]["near"]["q"] == main["start_posture"]
+
+
+@pytest.mark.slow
+def test_the_gait_set_walks_the_untold_uphill_that_its_main_gait_alone_cannot(world, robust):
+    """A 0.05 rad uphill the controller is not told: the main gait alone stalls in its second step; with the set (the
+    slope measured from the posture at each strike, the uphill gait run) it walks 10 strikes at the gait's speed."""
+    main, members = robust
+    alone = world.run_case(main, 10, slope=-0.05)
+    assert alone["steps"] < 3, alone
+    r = world.run_case(main, 10, slope=-0.05, members=members)
+    assert r["steps"] == 10, r
+    assert r["speed"] == pytest.approx(0.8, rel=0.05)
+    assert r["min_normal"] > 0
