@@ -1,5 +1,10 @@
 """Plant -> sensor -> controller -> plant (issue 27): the standard wiring with a sensor, the one-step target on
-measured angles alone, the sensed walk, and libcosim running the exported three-FMU system like our master.
+measured angles alone, the sensed walk, and libcosim and OMSimulator running the exported three-FMU system like our
+master (and fmuCheck on the sensor FMU).
+
+OMSimulator and fmuCheck are native executables built from source (docs/fmi_other_tools.md); they are found under
+``$FMI_TOOLS/install/oms/bin/OMSimulator`` and ``$FMI_TOOLS/install/fmuchk/fmuCheck.linux64`` or on PATH, and
+their tests are skipped (saying so) without them.
 
 The FMUs run in this process through the orchestrator (which imports no project package; the FMUs' code is
 bundled under unique names) or in subprocesses (the CLI, libcosim).
@@ -7,7 +12,9 @@ bundled under unique names) or in subprocesses (the CLI, libcosim).
 from __future__ import annotations
 
 import math
+import os
 import re
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -144,6 +151,92 @@ def test_libcosim_runs_the_three_fmu_ssp_like_our_master(tmp_path):
     dm = max(float(np.max(np.abs(a[f"q_meas[{i}]"] - b[f"q_meas[{i}]"]))) for i in range(1, 5))
     print(f"libcosim vs ours (three FMUs, Jacobi): max |dq| = {dq:.3e} rad, |dq_meas| = {dm:.3e} rad")
     assert dq <= 1e-9 and dm <= 1e-9
+
+
+def _tool(rel: str, exe: str):
+    """A native FMI tool: ``$FMI_TOOLS/install/<rel>`` if FMI_TOOLS is set and it exists, else ``exe`` on PATH."""
+    root = os.environ.get("FMI_TOOLS")
+    if root and os.access(Path(root) / "install" / rel, os.X_OK):
+        return str(Path(root) / "install" / rel)
+    return shutil.which(exe)
+
+
+OMSIMULATOR = _tool("oms/bin/OMSimulator", "OMSimulator")
+FMUCHECK = _tool("fmuchk/fmuCheck.linux64", "fmuCheck.linux64")
+_NOT_FOUND = ("not found: set FMI_TOOLS to the folder it was built into ($FMI_TOOLS/install/{}) or put {} on PATH "
+              "(the build: docs/fmi_other_tools.md)")
+
+
+def _native_host_env():
+    """The environment `ga-walker env` prints (the pythonfmu FMUs in a native host); skip if there is none."""
+    from orchestrator.hostenv import HostEnvError, host_environment
+    try:
+        return dict(os.environ, **host_environment())
+    except HostEnvError as exc:  # pragma: no cover
+        pytest.skip(f"no environment for a native FMI host: {exc}")
+
+
+def _read_oms_mat(path):
+    """OMSimulator's result file (MATLAB v4, OpenModelica's layout): {variable name: values}, and the times."""
+    from scipy.io import loadmat
+    m = loadmat(str(path), chars_as_strings=False)
+    names = ["".join(c).rstrip("\x00 ") for c in m["name"].T]
+    info = m["dataInfo"]
+    out = {}
+    for j, name in enumerate(names):
+        k, idx = int(info[0, j]), int(info[1, j])
+        row = m[f"data_{k or 2}"][abs(idx) - 1]
+        out[name] = -row if idx < 0 else row
+    return out
+
+
+@pytest.mark.skipif(OMSIMULATOR is None, reason="OMSimulator " + _NOT_FOUND.format("oms/bin/OMSimulator", "OMSimulator"))
+def test_omsimulator_runs_the_three_fmu_ssp_like_our_master(tmp_path):
+    """OMSimulator's fixed-step master ("oms-ma") on the exported archive, unmodified (Gauss-Seidel, the
+    controller's meas_delay = the sensor's delay): q[1..4] equal to our master's run at every communication point
+    to 1e-9 rad, the measured angles identical (measured: 2.4e-13 rad, q_meas 0; 6-8 s for the run, as ours)."""
+    env = _native_host_env()
+    toml = _step_toml(tmp_path, True, "sensed")
+    ssp = tmp_path / "sensed.ssp"
+    for args in (["export-ssp", str(toml), "--output", str(ssp)],
+                 ["run", str(toml), "--out", str(tmp_path / "ours"), "--no-plots", "-q"]):
+        p = subprocess.run([PY, "-m", "orchestrator", *args], capture_output=True, text=True, timeout=600)
+        assert p.returncode == 0, p.stderr[-3000:]
+    work = tmp_path / "oms"
+    work.mkdir()
+    # OMSimulator's command line overrides the archive's stop time (default 1 s): give it
+    p = subprocess.run([OMSIMULATOR, "--stopTime=0.5", str(ssp)], capture_output=True, text=True, timeout=600,
+                       cwd=work, env=env)
+    log = p.stdout + p.stderr
+    assert p.returncode == 0, log[-3000:]
+    assert not re.search(r"^(error|warning):", log, re.M), log[-3000:]
+    res = _read_oms_mat(work / "ga_walker_system_res.mat")
+    from fmpy.util import read_csv
+    ours = read_csv(str(tmp_path / "ours" / "results.csv"))
+    assert len(ours) == 501
+    t = res["time"]
+    # OMSimulator records every inner point twice (before and after the step's exchange): take the last row of
+    # each communication point, where the exchange is done
+    rows = np.array([np.nonzero(np.abs(t - tk) <= 1e-12)[0][-1] for tk in ours["time"]])
+    pre = "ga_walker_system.ga_walker_system."
+    dq = max(float(np.max(np.abs(res[f"{pre}plant.q[{i}]"][rows] - ours[f"q[{i}]"]))) for i in range(1, 5))
+    dm = max(float(np.max(np.abs(res[f"{pre}sensor.q_meas[{i}]"][rows] - ours[f"q_meas[{i}]"]))) for i in range(1, 5))
+    print(f"OMSimulator vs ours (three FMUs, Gauss-Seidel): max |dq| = {dq:.3e} rad, |dq_meas| = {dm:.3e} rad")
+    assert dq <= 1e-9 and dm <= 1e-9
+
+
+@pytest.mark.skipif(FMUCHECK is None, reason="fmuCheck " + _NOT_FOUND.format("fmuchk/fmuCheck.linux64", "fmuCheck.linux64"))
+def test_fmucheck_passes_the_sensor_fmu(tmp_path):
+    """The FMU Compliance Checker over 0.5 s at 1 ms: no warning, no error, exit status 0."""
+    from orchestrator.builtin import builtin_fmu
+    env = _native_host_env()
+    p = subprocess.run([FMUCHECK, "-s", "0.5", "-h", "1e-3", "-o", str(tmp_path / "sensor.csv"),
+                        str(builtin_fmu("sensor", 4))], capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                       env=env)
+    log = p.stdout + p.stderr
+    assert p.returncode == 0, log[-3000:]
+    assert re.search(r"Checker reported:\s*0 Warning\(s\)\s*0 Error\(s\)", log), log[-3000:]
+    assert "Simulation finished successfully at time 0.5" in log, log[-3000:]
 
 
 def test_a_bad_sensor_parameter_is_refused_with_its_name(tmp_path):
