@@ -109,7 +109,8 @@ def run_case(design, steps, h=1e-3, push=None, overrides=None, members=(), **wal
 
 
 CASES = {
-    "slope": [dict(name=f"slope {s:+.2f} rad, not told", slope=s) for s in (-0.05, -0.04, -0.03, -0.02, 0.02, 0.03, 0.04, 0.05)],
+    "slope": [dict(name=f"slope {s:+.2f} rad, not told", slope=s) for s in (-0.05, -0.04, -0.03, -0.02, -0.01, 0.01, 0.02,
+                                                                              0.03, 0.04, 0.05)],
     "mass": [dict(name=f"masses x{a}/{b} (shins/thighs)", mass=(a, b)) for a, b in ((0.9, 0.9), (1.1, 1.1), (1.1, 0.9), (0.9, 1.1))]
             + [dict(name=f"inertias x{a}", inertia=a) for a in (0.9, 1.1)] + [dict(name=f"lc x{a}", lc=a) for a in (0.95, 1.05)],
     "push": [dict(name=f"push {F:+.0f} N x 0.1 s at {int(100 * f)} % of a step", push=(f, F, 0.1))

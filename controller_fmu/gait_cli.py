@@ -38,7 +38,7 @@ CORRECTION_PHASE = 0.5
 #: ``--robust``: the options of the shipped 4-link walker (docs/walking_world.md): swing-leg retraction, a bounded
 #: path curvature, a wider momentum margin, and a gait set over slopes (each option given explicitly wins)
 ROBUST = {"touchdown_speed": 1.0, "path_curvature": 30.0, "momentum_margin": 0.25,
-          "slopes": "-0.05,-0.025,0.025"}
+          "slopes": "-0.05,-0.025,0.0125,0.025"}
 #: the gait set's members: a downhill gait is designed near the main gait (else the optimizer finds a straight stance
 #: knee, and the step that switches to it peaks at 24000 N m, measured); an uphill one is not (near the main gait the
 #: uphill gaits break their limits), and from this slope up it keeps at least UPHILL_MARGIN of its momentum: a walker
@@ -213,7 +213,7 @@ def _parser() -> argparse.ArgumentParser:
                         "none; the shipped 4-link gait: 0.025)")
     p.add_argument("--robust", action="store_true",
                    help="the shipped walker's options for walking in the world (the ground untold, pushes, a plant "
-                        "that is not the model): --touchdown-speed 1.0 --path-curvature 30 --slopes=-0.05,-0.025,0.025 "
+                        "that is not the model): --touchdown-speed 1.0 --path-curvature 30 --slopes=-0.05,-0.025,0.0125,0.025 "
                         "(an option given explicitly wins); `ga-walker walk` walks it for 4 links")
     p.add_argument("--momentum-margin", type=float, default=None, metavar="F",
                    help="least H^2/2 along the step as a fraction of the post-impact one (default 0.25); more survives "

@@ -619,9 +619,12 @@ def designed_gait_config(n: int, speed=None, step_size: float = 1e-3, quiet: boo
                            f"for another chain give a CONFIG"])
     if speed is not None and not (math.isfinite(speed) and speed > 0):
         raise ConfigError([f"--speed must be a finite number > 0 m/s, got {speed}"])
-    tag = f"walk-{n}links-" + ("default" if speed is None else f"{speed:.6g}ms") + f"-h{step_size:g}"
+    tag = (f"walk-{n}links-" + ("default" if speed is None else f"{speed:.6g}ms") + f"-h{step_size:g}"
+           + ("-robust" if n == 4 else ""))
     out = cache_folder("gaits") / tag
     cmd = ["controller_fmu", "design-gait", "--links", str(n), "--out", str(out), "--step", repr(step_size)]
+    if n == 4:
+        cmd.append("--robust")        # the shipped walker: retraction, bounded curvature, a gait set over slopes
     if speed is not None:
         cmd += ["--speed", repr(float(speed))]
     if quiet:

@@ -32,7 +32,10 @@ def test_readme_is_short_and_links_every_docs_page():
     for page in (ROOT / "docs").glob("*.md"):
         assert f"docs/{page.name}" in linked, f"README does not link docs/{page.name}"
     assert "docs/paper_notes.md" in linked and "## Where to go next" in text
-    assert "python -m pytest" in text and "minutes" in text        # the test command and how long it takes
+    # the test commands, the whole suite and -m 'not slow', each with how long it takes (issue 25, item 9)
+    commands = [line for line in text.splitlines() if line.startswith("python -m pytest")]
+    assert any("-m 'not slow'" in c for c in commands) and any("not slow" not in c for c in commands), commands
+    assert all(re.search(r"# .*\b\d+ minutes\b", c) for c in commands), commands
 
 
 def _help(command: str) -> str:

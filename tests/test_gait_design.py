@@ -123,3 +123,23 @@ def test_a_request_out_of_reach_names_the_binding_limit(tmp_path):
     assert d["status"] in (1, 2)
     text = json.dumps(d["violations"])
     assert "torque" in text and "torque" in p.stdout          # the binding limit is named
+
+
+def test_robust_writes_the_shipped_walker_and_its_gait_set(tmp_path):
+    """--robust is the shipped walker's recipe: the main gait and its four slope gaits come from the shipped files (no
+    design), gait.toml carries them as the controller's gait set, each also written as slope_S.json."""
+    import tomllib
+    from controller_fmu.gait_library import gait_set_of, library_design
+    p = _cli("--robust", "--out", str(tmp_path / "r"))
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "the shipped gait 'links4_robust'" in p.stderr and "SLSQP" not in p.stderr
+    cfg = tomllib.loads((tmp_path / "r" / "gait.toml").read_text())
+    c = cfg["components"]["controller"]["parameters"]
+    members = gait_set_of("links4_robust")
+    assert c["gait_set"] == len(members) == 4 and c["gait_slope"] == 0.0
+    for m, d in enumerate(members, 1):
+        assert c[f"gait_set_slope[{m}]"] == d["request"]["slope"]
+        assert c[f"gait_set_qga[{m},1]"] == pytest.approx(d["gait"]["qga"][0], abs=1e-12)
+        written = json.loads((tmp_path / "r" / f"slope_{d['request']['slope']:+g}.json").read_text())
+        assert written["gait"] == d["gait"]
+    assert json.loads((tmp_path / "r" / "design.json").read_text())["gait"] == library_design("links4_robust")["gait"]

@@ -105,15 +105,18 @@ def test_model_structure_declares_no_algebraic_loop(fmus):
     outs = {u.variable.name for u in plant.outputs}
     assert outs == {v.name for v in plant.modelVariables if v.causality == "output"}
     assert all(u.dependencies == [] for u in plant.outputs)
-    # the controller: tau[i] depends directly on every q, qd (feedthrough) and on the plant's heel strikes
-    # (steps, t_impact restart the step), the reference on the heel strikes only
+    # the controller: tau[i] depends directly on every q, qd (feedthrough), on the sensor's q_meas (measurement = 1)
+    # and on the plant's heel strikes (steps, t_impact restart the step), the reference on the heel strikes (and
+    # q_meas: with measurement = 1 the state it is taken at is the observer's)
     deps = {u.variable.name: {d.name for d in u.dependencies} for u in ctrl.outputs}
     walk = {"steps", "t_impact"}
-    qs = {f"q[{i}]" for i in range(1, 5)} | {f"qd[{i}]" for i in range(1, 5)} | walk
+    qs = ({f"q[{i}]" for i in range(1, 5)} | {f"qd[{i}]" for i in range(1, 5)} | {f"q_meas[{i}]" for i in range(1, 5)}
+          | walk)
     for i in range(2, 5):
         assert deps[f"tau[{i}]"] == qs
     for i in range(1, 5):
-        assert deps[f"q_ref[{i}]"] == walk and deps[f"qd_ref[{i}]"] == walk
+        meas = {f"q_meas[{j}]" for j in range(1, 5)}
+        assert deps[f"q_ref[{i}]"] == walk | meas and deps[f"qd_ref[{i}]"] == walk | meas
     graph = dependency_graph(mds, standard_wiring())
     assert find_cycle(graph) is None
     # the evaluation order that follows: plant outputs -> controller -> plant inputs

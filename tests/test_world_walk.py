@@ -196,12 +196,12 @@ def robust():
 
 def test_the_robust_walker_ships_a_gait_set_over_slopes(robust):
     main, members = robust
-    assert [m["request"]["slope"] for m in members] == [-0.05, -0.025, 0.025]
+    assert [m["request"]["slope"] for m in members] == [-0.05, -0.025, 0.0125, 0.025]
     for m in members:
         for k in ("n", "speed", "plant", "touchdown_speed", "path_curvature"):
             assert m["request"][k] == main["request"][k], k
     # the downhill gait is one family with the main gait (its post-impact state near the main gait's)
-    assert members[2]["request"]["near"]["q"] == main["start_posture"]
+    assert members[2]["request"]["near"]["q"] == members[3]["request"]["near"]["q"] == main["start_posture"]
 
 
 @pytest.mark.slow
