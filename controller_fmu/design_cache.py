@@ -23,7 +23,8 @@ Key
 File
     ``GAW-DESIGN 1`` + a JSON header line (the key, the payload's size and SHA-256) + the
     payload, a pickle of the :class:`~controller_fmu.GAController`,
-    :class:`~controller_fmu.sampled.SampledLQR` or :class:`~controller_fmu.phase.PhaseLaw`. The generated functions a
+    :class:`~controller_fmu.sampled.SampledLQR`, :class:`~controller_fmu.phase.PhaseLaw`,
+    :class:`~controller_fmu.gait_law.GaitLaw` or :class:`~controller_fmu.gait_set.GaitSet`. The generated functions a
     :class:`~plant_fmu.mechanics.LinkChain` caches lazily are left out (they are regenerated on
     first use). A file is used only when its header names the key asked for, its payload has the
     recorded size and SHA-256, and the unpickled object is a design of this code: the unpickler
@@ -177,7 +178,7 @@ def dumps(design, key: str) -> bytes:
 def loads(data: bytes, key: str):
     """The design in the bytes of a cache file; :class:`CorruptDesign` (saying why) unless it is the
     intact design stored under ``key``."""
-    from .runtime import GAController, GaitLaw, PhaseLaw, SampledLQR
+    from .runtime import GAController, GaitLaw, GaitSet, PhaseLaw, SampledLQR
     if not data.startswith(MAGIC):
         raise CorruptDesign("it does not start as a design cache file")
     line_end = data.find(b"\n", len(MAGIC))
@@ -200,7 +201,7 @@ def loads(data: bytes, key: str):
         raise
     except Exception as e:
         raise CorruptDesign(f"its design cannot be read ({type(e).__name__}: {e})") from None
-    if type(design) not in (GAController, SampledLQR, PhaseLaw, GaitLaw):
+    if type(design) not in (GAController, SampledLQR, PhaseLaw, GaitLaw, GaitSet):
         raise CorruptDesign(f"it holds a {type(design).__name__}, not a controller design")
     return design
 

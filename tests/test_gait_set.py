@@ -89,3 +89,17 @@ def test_a_member_needs_a_gait_only_when_it_is_used():
     p["gait_set_qga[2,1]"] = p["gait_set_qga[2,8]"] = 0.0      # member 2 unused (gait_set = 1)
     validate_parameters(p, 4)
     assert math.isfinite(ControllerCore(p, 4).outputs().tau[0])
+
+
+def test_a_gait_set_goes_through_the_design_cache():
+    """The FMU's design cache (a pickle, read back by a restricted unpickler that checks the design's type) keeps a gait
+    set: the same gaits, the same torques."""
+    from controller_fmu.design_cache import dumps, loads
+    core = ControllerCore(_gait_params([0.0, -0.05]), 4)
+    gs = core.controller
+    back = loads(dumps(gs, "k" * 64), "k" * 64)
+    assert isinstance(back, GaitSet) and list(back.slopes) == [0.0, -0.05]
+    q = np.array(gs.main.gait.posture(0.3))
+    qd = np.array([-1.0, 1.0, -1.0, 1.0])
+    state = gs.step_start(q, qd)
+    assert back._evaluate(0.1, q, qd, blend=list(state)).tau.tolist() == gs._evaluate(0.1, q, qd, blend=state).tau.tolist()
