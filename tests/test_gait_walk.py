@@ -13,7 +13,7 @@ import pytest
 
 from controller_fmu.gait_cli import gait_system
 from controller_fmu.gait_design import GaitDesign
-from controller_fmu.gait_library import library_design
+from controller_fmu.gait_library import gait_set_of, library_design
 from controller_fmu.runtime import default_parameters
 from controller_fmu.walk import walk
 from plant_fmu.walking import Biped
@@ -52,7 +52,8 @@ def test_the_default_walk_is_the_shipped_gait_and_meets_its_targets(tmp_path):
     p = _walk("--steps", "20", "--out", str(out), "--no-plots")
     assert p.returncode == 0, p.stdout + p.stderr
     assert "designed gait (no CONFIG): the 4-link walker" in p.stdout
-    _check_targets(_summary(out), library_design("links4_default"), 4, 20)
+    # the 4-link walk is the robust walker (design-gait --robust): its main gait runs on flat ground
+    _check_targets(_summary(out), library_design("links4_robust"), 4, 20)
     head = (out / "results.csv").read_text().splitlines()[0]
     assert '"q_plus[1]"' in head and '"qd_plus[4]"' in head
 
@@ -66,8 +67,8 @@ def test_the_fmus_walk_the_designed_gait_as_the_library_loop_does(tmp_path):
     rows = list(csv.DictReader(open(out / "results.csv")))
     q = np.array([[float(r[f"q[{i}]"]) for i in range(1, 5)] for r in rows])
     qd = np.array([[float(r[f"qd[{i}]"]) for i in range(1, 5)] for r in rows])
-    d = GaitDesign.from_summary(library_design("links4_default"))
-    sysd = gait_system(d)
+    d = GaitDesign.from_summary(library_design("links4_robust"))
+    sysd = gait_system(d, members=[GaitDesign.from_summary(m) for m in gait_set_of("links4_robust")])
     params = default_parameters(4)
     params.update(sysd["controller"])
     pl = sysd["plant"]

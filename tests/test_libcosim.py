@@ -287,9 +287,9 @@ def test_the_default_walker_in_libcosim_equals_our_jacobi_walk(tmp_path):
     leaves out of the SSD changes nothing."""
     cfg = ROOT / "examples" / "walking_world.toml"
     ssp = tmp_path / "walk.ssp"
-    p = run(["-m", "orchestrator", "export-ssp", cfg, "--ordering", "jacobi", "--stop", "6.0", "--output", ssp])
+    p = run(["-m", "orchestrator", "export-ssp", cfg, "--ordering", "jacobi", "--stop", "7.0", "--output", ssp])
     assert p.returncode == 0, p.stderr
-    ours = run(["-m", "orchestrator", "run", cfg, "--ordering", "jacobi", "--stop", "6.0", "--out", tmp_path / "ours",
+    ours = run(["-m", "orchestrator", "run", cfg, "--ordering", "jacobi", "--stop", "7.0", "--out", tmp_path / "ours",
                 "--no-plots", "-q"])
     cosim = run(["-m", "orchestrator.libcosim_run", ssp, "--out", tmp_path / "cosim", "--no-plots", "-q"])
     assert ours.returncode == 0 and cosim.returncode == 0, ours.stderr[-2000:] + cosim.stderr[-2000:]

@@ -350,7 +350,7 @@ def test_unwritable_output_folder(tmp_path, capsys, fmus):
     cfg = foreign_pair_config(tmp_path, fmus)
     blocker = tmp_path / "afile"
     blocker.write_text("x")
-    _expect_error(capsys, ["run", cfg, "--out", blocker / "sub"], "output folder", "not writable")
+    _expect_error(capsys, ["run", cfg, "--out", blocker / "sub"], "output folder", "is a file, not a folder")
     _expect_error(capsys, ["run", cfg, "--out", blocker], "exists and is not a folder")
 
 
