@@ -36,7 +36,7 @@ STRIDE_GAIN = 0.6
 CORRECTION_PHASE = 0.5
 
 #: ``--robust``: the options of the shipped 4-link walker (docs/walking_world.md): swing-leg retraction, a bounded
-#: path curvature, a wider momentum margin, and a gait set over slopes (each option given explicitly wins)
+#: path curvature and a gait set over slopes (each option given explicitly wins)
 ROBUST = {"touchdown_speed": 1.0, "path_curvature": 30.0, "momentum_margin": 0.25,
           "slopes": "-0.05,-0.025,0.0125,0.025"}
 #: the gait set's members: a downhill gait is designed near the main gait (else the optimizer finds a straight stance
@@ -165,8 +165,9 @@ def closed_loop_figures(design, step_size: float = 1e-3) -> dict:
 
 
 def _design_members(design, req, slopes, summary, say, cache: bool, out: Path):
-    """The gait set's members: a gait for each slope, near the main gait (one family), each warm-started from its
-    neighbour towards the main gait (a continuation outwards); written to ``out/slope_S.json``.  None (after saying
+    """The gait set's members: a gait for each slope (a downhill one near the main gait, a steep uphill one with a
+    wider momentum margin: :data:`UPHILL_MARGIN`), each warm-started from its neighbour towards the main gait (a
+    continuation outwards); written to ``out/slope_S.json``.  None (after saying
     why) when one cannot be designed."""
     from dataclasses import replace
 
@@ -188,7 +189,7 @@ def _design_members(design, req, slopes, summary, say, cache: bool, out: Path):
             sm = d.summary()
             _atomic_write(out / f"slope_{s_:+g}.json", json.dumps(sm, indent=1) + "\n")
             if d.gait is None or d.status != 0:
-                _err(f"gait set: no gait for the slope {s_:+g} rad near the main gait ({d.message}); "
+                _err(f"gait set: no gait for the slope {s_:+g} rad ({d.message}); "
                      f"{out / f'slope_{s_:+g}.json'} says which limit binds")
                 return None
             members[s_] = d

@@ -15,7 +15,7 @@ main gait's, so the main gait runs).  The post-impact correction of each law sta
 the walker, so the switch needs no other transition.
 
 A family of gaits switches smoothly only if its members are alike (their start postures and rates close): the
-designer's continuation (``ga-walker design-gait --from``) from one slope to the next keeps a family.
+designer's ``near`` limit (``ga-walker design-gait --near``) keeps one; a warm start alone did not (docs/walking_world.md).
 """
 from __future__ import annotations
 
@@ -29,16 +29,11 @@ from .gait_law import GaitLaw
 __all__ = ["GaitSet", "ground_slope"]
 
 
-def ground_slope(l, q) -> float:
-    """The slope [rad] of the chord from the swing foot to the stance foot (positive downhill) for the link
-    lengths ``l`` and the joint angles ``q`` (relative, ``q[0]`` absolute from the upward vertical)."""
-    th = 0.0
-    px = py = 0.0
-    for li, qi in zip(l, q):
-        th += float(qi)
-        px -= li * math.sin(th)
-        py += li * math.cos(th)
-    return math.atan2(py, -px)
+def ground_slope(biped, q) -> float:
+    """The slope [rad] of the chord from the swing foot to the stance foot (positive downhill) of the
+    :class:`~plant_fmu.walking.Biped` ``biped`` at the joint angles ``q`` (its swing foot from :meth:`Biped.foot`)."""
+    p, _ = biped.foot(q, np.zeros(len(q)))
+    return math.atan2(float(p[1]), -float(p[0]))
 
 
 class GaitSet:
@@ -82,17 +77,16 @@ class GaitSet:
         self.laws = laws
         self.slopes = np.array(slopes)
         self.main = laws[0]
-        self._l = [float(v) for v in self.main.chain.l]
 
     # the main law's design (period, chain, reference, ...) stands for the set
     def __getattr__(self, name):
-        if name.startswith("__") or name in ("laws", "main", "slopes", "_l"):
+        if name.startswith("__") or name in ("laws", "main", "slopes"):
             raise AttributeError(name)
         return getattr(self.main, name)
 
     def ground_slope(self, q) -> float:
         """The slope [rad] measured by the posture ``q`` (:func:`ground_slope`)."""
-        return ground_slope(self._l, q)
+        return ground_slope(self.main.model, q)
 
     def select(self, slope: float) -> int:
         """The index of the gait designed nearest to ``slope`` (the first of two equally near)."""

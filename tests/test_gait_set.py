@@ -28,7 +28,7 @@ def test_a_posture_with_both_feet_on_the_ground_measures_its_slope(slope):
     p, _ = b.foot(q, np.zeros(4))
     # independent: the swing foot lies on the ground line through the stance foot
     assert float(np.dot(p, b.normal)) == pytest.approx(0.0, abs=1e-12)
-    assert ground_slope(b.chain.l, q) == pytest.approx(slope, abs=1e-12)
+    assert ground_slope(b, q) == pytest.approx(slope, abs=1e-12)
 
 
 def _gait_params(slopes):
