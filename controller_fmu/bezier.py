@@ -17,7 +17,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["bernstein", "bernstein_grid", "bezier", "elevate", "BezierConstraint"]
+__all__ = ["bernstein", "bernstein_at", "bernstein_grid", "bezier", "elevate", "BezierConstraint"]
 
 
 @lru_cache(maxsize=64)
@@ -61,6 +61,43 @@ def bernstein(M: int, u, derivatives: int = 2):
             B[:, i:i + m + 1] += w * base
         out.append(B)
     return tuple(out)
+
+
+def bernstein_at(M: int, u: float, derivatives: int = 1) -> tuple:
+    """:func:`bernstein` at one point ``u`` as lists of floats: ``derivatives + 1`` lists of ``M + 1`` values,
+    ``B[d][k]`` the ``d``-th derivative of the ``k``-th basis polynomial at ``u``.
+
+    The same arithmetic in the same order as :func:`bernstein` (each basis value ``C(m, k) u^k (1 - u)^(m - k)``,
+    the derivatives' weighted differences added in the same sequence), so the values are bitwise equal; for a
+    per-sample hot path, where numpy's per-call overhead on vectors of a few entries dominates.
+    """
+    u = float(u)
+    v = 1.0 - u
+    out = []
+    for d in range(derivatives + 1):
+        m = M - d
+        B = [0.0] * (M + 1)
+        if m < 0:
+            out.append(B)
+            continue
+        c = _binomials(m)
+        base = [c[k] * u ** k * v ** (m - k) for k in range(m + 1)]
+        scale = float(math.perm(M, d))
+        for i in range(d + 1):
+            w = scale * (-1) ** (d - i) * math.comb(d, i)
+            for k in range(m + 1):
+                B[i + k] += w * base[k]
+        out.append(B)
+    return tuple(out)
+
+
+def dot(b, a) -> float:
+    """``sum_k b[k] a[k]`` of two float sequences, added from the first term on (as numpy adds a short
+    basis row times coefficients)."""
+    r = 0.0
+    for x, y in zip(b, a):
+        r += x * y
+    return r
 
 
 def bezier(a, u):

@@ -39,6 +39,7 @@ from numpy.polynomial import chebyshev as C
 from plant_fmu.mechanics import LinkChain
 from plant_fmu.walking import Biped
 
+from .bezier import bernstein_at, dot
 from .controller import ControllerOutput, check_state, check_time, embedding
 from .gait import Gait, GaitError, chebyshev_coefficients, chebyshev_grid, gait_profile
 from .reference import DesignError, StepSpec
@@ -99,6 +100,30 @@ def _bump(sig: float):
     u = sig * (1.0 - sig)
     up = 1.0 - 2.0 * sig
     return 64.0 * u * u * u, 192.0 * u * u * up, 384.0 * u * (up * up - u)
+
+
+def _curve_point(gait: Gait, s: float):
+    """``(q, q')`` of the gait at one phase ``s``, lists of floats: ``gait.curve([s])``'s first two rows, bitwise
+    (the same Bernstein values and sums, :func:`~controller_fmu.bezier.bernstein_at`), without numpy's per-call
+    cost on vectors of a few entries."""
+    n, g = gait.n, gait.ga_joint - 1
+    q, d1 = [0.0] * n, [0.0] * n
+    B0, B1 = bernstein_at(len(gait.q1) - 1, s)
+    q[0], d1[0] = dot(B0, gait.q1), dot(B1, gait.q1)
+    if len(gait.qga) != len(gait.q1):
+        B0, B1 = bernstein_at(len(gait.qga) - 1, s)
+    q[g], d1[g] = dot(B0, gait.qga), dot(B1, gait.qga)
+    dh = gait.hT - gait.h0
+    u, u1 = (q[g] - gait.h0) / dh, d1[g] / dh
+    basis = {}
+    for j, a in gait.phi.items():
+        M = len(a) - 1
+        if M not in basis:
+            basis[M] = bernstein_at(M, u)
+        C0, C1 = basis[M]
+        q[j - 1] = dot(C0, a)
+        d1[j - 1] = dot(C1, a) * u1
+    return q, d1
 
 
 def _bump_many(x):
@@ -509,8 +534,9 @@ class GaitLaw:
         return ControllerOutput(np.array(tau), e, np.array([xi1, xi2, xi3, xi4]), V, q_ref, qd_ref, w, "step")
 
     def _reference_at(self, s_: float, sdot=None):
-        qq, d1, _, _ = self.gait.curve([min(1.0, max(0.0, s_))])
-        return qq[0], d1[0] * (self._tab_sdot(s_) if sdot is None else sdot)
+        q, d1 = _curve_point(self.gait, min(1.0, max(0.0, s_)))
+        r = self._tab_sdot(s_) if sdot is None else sdot
+        return np.array(q), np.array([v * r for v in d1])
 
     def _tab_sdot(self, s_: float) -> float:
         if not self.fixed_point:
