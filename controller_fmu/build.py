@@ -193,16 +193,17 @@ def controller_variable_meta(n: int) -> dict:
                                      "the default; a designed gait's gait.toml sets 0.5)")
     K = GAIT_COEFFS
     for k in range(1, K + 1):
-        meta[f"gait_q1[{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the pivot angle q1(s) "
-                                        f"along the step's phase s in [0, 1] (first: the start, last: the end)")
+        meta[f"gait_q1[{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the pivot "
+                                        f"angle q1(s) along the step's phase s in [0, 1] (first: the start, last: the "
+                                        f"end)")
     for k in range(1, K + 1):
-        meta[f"gait_qga[{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the GA joint's angle "
-                                         f"q_ga(s) (first: h0 at the start, last: hT at the end)")
+        meta[f"gait_qga[{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the GA "
+                                         f"joint's angle q_ga(s) (first: h0 at the start, last: hT at the end)")
     for j in range(2, n + 1):
         for k in range(1, K + 1):
             meta[f"gait_phi[{j},{k}]"] = ("rad", f"designed gait (law 3): Bezier coefficient {k} of {K} of the virtual "
-                                                 f"constraint q[{j}] = phi_{j}(u), u = (q_ga - h0)/(hT - h0) (unused for "
-                                                 f"the GA joint)")
+                                                 f"constraint q[{j}] = phi_{j}(u), u = (q_ga - h0)/(hT - h0) "
+                                                 f"(unused for the GA joint)")
     meta["gait_slope"] = ("rad", "designed gait (law 3): the ground slope the gait gait_* is designed for (+ downhill; "
                                  "default 0); with a gait set the law runs, in each step, the gait designed nearest "
                                  "to the slope measured at the step's start")

@@ -41,7 +41,7 @@ from typing import Mapping, NamedTuple, Union
 
 import numpy as np
 
-from plant_fmu.mechanics import LinkChain, ShapeError
+from plant_fmu.mechanics import LinkChain
 
 from .constraints import bind_constraints
 from .coordinates import GACoordinates

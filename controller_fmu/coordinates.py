@@ -27,7 +27,6 @@ constraint joint j is ``-phi_j'`` in column 0 and 1 in its own column.
 """
 from __future__ import annotations
 
-import math
 from typing import Mapping
 
 import numpy as np

@@ -58,7 +58,8 @@ from plant_fmu.walking import Biped, relabel
 
 from .bezier import BezierConstraint, bernstein, bernstein_grid, elevate
 
-__all__ = ["GAIT_DEGREE", "Gait", "GaitError", "GaitProfile", "gait_profile", "chebyshev_grid", "chebyshev_coefficients",
+__all__ = ["GAIT_DEGREE", "Gait", "GaitError", "GaitProfile", "gait_profile", "chebyshev_grid",
+           "chebyshev_coefficients",
            "hybrid_invariance_error", "symmetric_posture", "ground_pivot_angle"]
 
 #: degree of the Bezier polynomials of a gait in the controller FMU's parameters (8 coefficients each)

@@ -214,7 +214,8 @@ def _parser() -> argparse.ArgumentParser:
                         "none; the shipped 4-link gait: 0.025)")
     p.add_argument("--robust", action="store_true",
                    help="the shipped walker's options for walking in the world (the ground untold, pushes, a plant "
-                        "that is not the model): --touchdown-speed 1.0 --path-curvature 30 --slopes=-0.05,-0.025,0.0125,0.025 "
+                        "that is not the model): --touchdown-speed 1.0 --path-curvature 30 "
+                        "--slopes=-0.05,-0.025,0.0125,0.025 "
                         "(an option given explicitly wins); `ga-walker walk` walks it for 4 links")
     p.add_argument("--momentum-margin", type=float, default=None, metavar="F",
                    help="least H^2/2 along the step as a fraction of the post-impact one (default 0.25); more survives "
@@ -228,10 +229,12 @@ def _parser() -> argparse.ArgumentParser:
                         "least-work 4-link gait turns at 120 right after the strike): a bounded curvature keeps "
                         "the torques of a step entered off the gait's pace (a push, a gait switch) near the gait's")
     p.add_argument("--near", default=None, metavar="DESIGN.json",
-                   help="keep the gait's post-impact joint angles and rates within 0.05 rad and 0.5 rad/s (per joint) of this design's "
+                   help="keep the gait's post-impact joint angles and rates within 0.05 rad and 0.5 rad/s (per joint) "
+                        "of this design's "
                         "(one family: a walker can switch between the two at a heel strike; a gait set over slopes)")
     p.add_argument("--slopes", default=None, metavar="S1,S2,...",
-                   help="(write --slopes=-0.05,... for a list that starts with a minus) also design the gait for these ground slopes [rad] (at most 4, each near this gait: one "
+                   help="(write --slopes=-0.05,... for a list that starts with a minus) "
+                        "also design the gait for these ground slopes [rad] (at most 4, each near this gait: one "
                         "family) and walk them as the controller's gait set: at each heel strike it measures the "
                         "ground's slope from its posture and walks the gait designed nearest to it (not told the "
                         "ground); written to DIR/slope_S.json and into DIR/gait.toml")
@@ -415,7 +418,8 @@ def main(argv=None) -> int:
         print(f"  step map: max |lambda| = {'n/a' if lam is None else format(lam, '.3g')} (the zero dynamics' "
               f"delta^2 = {f['zero_dynamics_eigenvalue']:.3g}), hybrid invariance error "
               f"{f['hybrid_invariance_error']['angle']:.2g} rad, {f['hybrid_invariance_error']['rate']:.2g} rad/s")
-    print(f"wrote: {out / 'design.json'}" + (f", {out / 'gait.toml'}" if design.gait is not None and design.status != 2 else ""))
+    print(f"wrote: {out / 'design.json'}"
+          + (f", {out / 'gait.toml'}" if design.gait is not None and design.status != 2 else ""))
     if design.status == 0 and f.get("max_abs_eigenvalue") is None:
         return EXIT_LIMITS
     return EXIT_OK if design.status == 0 else EXIT_LIMITS

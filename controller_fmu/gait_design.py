@@ -38,10 +38,10 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 
-from plant_fmu.mechanics import LinkChain, ParameterError, default_parameters
+from plant_fmu.mechanics import ParameterError, default_parameters
 from plant_fmu.walking import Biped
 
-from .gait import (Gait, GaitError, chebyshev_grid, gait_profile, hybrid_invariance_error,
+from .gait import (Gait, GaitError, GaitProfile, chebyshev_grid, gait_profile, hybrid_invariance_error,
                    symmetric_posture)
 
 __all__ = ["GaitRequest", "GaitDesign", "GaitDesignError", "design_gait", "store_design", "speed_range",
@@ -136,10 +136,10 @@ class GaitRequest:
     near : dict or None
         ``{"q": start posture, "qd": start rates, "tolerance": [rad, rad/s]}`` (default None): the gait's
         post-impact joint angles ``q[2..n]`` and rates within the tolerances (per joint; default
-        :data:`NEAR_TOLERANCE`) of another gait's (the pivot angle ``q1`` is free: a slope turns it), so that the two are members of one
-        family between which a walker can switch at a heel strike (a gait set over slopes); without it the optimizer
-        may find a gait of another family for another slope (a straight stance knee on a downhill), and the step
-        that switches starts far from it.
+        :data:`NEAR_TOLERANCE`) of another gait's (the pivot angle ``q1`` is free: a slope turns it), so that the
+        two are members of one family between which a walker can switch at a heel strike (a gait set over slopes);
+        without it the optimizer may find a gait of another family for another slope (a straight stance knee on a
+        downhill), and the step that switches starts far from it.
     """
 
     n: int = 4
@@ -401,7 +401,7 @@ class _Problem:
         v = float(work / (self.W * pr.step_length))
         return v if math.isfinite(v) else 1e3
 
-    def groups(self, x, fine: GaitProfile = None) -> Dict[str, np.ndarray]:
+    def groups(self, x, fine: Optional[GaitProfile] = None) -> Dict[str, np.ndarray]:
         """Each limit as an array that is >= 0 where the limit holds (scaled to be of order 1)."""
         req = self.req
         gait, pr = self.evaluate(x) if fine is None else (None, fine)
@@ -662,7 +662,8 @@ def _violations(prob: _Problem, gait: Gait, fine) -> dict:
         mid = (tf >= 0.2) & (tf <= 0.8)
         c = float(np.min(fine.foot_height[mid]))
         if c < req.clearance - 1e-4:
-            out["clearance"] = f"swing foot {c * 1e3:.1f} mm above the ground at its lowest from 20 % to 80 % of the step < {req.clearance * 1e3:g} mm"
+            out["clearance"] = (f"swing foot {c * 1e3:.1f} mm above the ground at its lowest from 20 % to 80 % of the "
+                                f"step < {req.clearance * 1e3:g} mm")
         kn = float(np.min(fine.knee_offset))
         if kn < -1e-4:
             out["knee"] = f"a knee {-kn * 1e3:.1f} mm behind its leg's hip-foot line"
@@ -682,7 +683,8 @@ def _violations(prob: _Problem, gait: Gait, fine) -> dict:
         w = prob._landing(fine)
         if w.size and float(np.min(w)) < -1e-3:
             out["landing window"] = (f"a heel strike up to {req.landing * 1e3:g} mm higher than designed is not valid "
-                                     f"everywhere in the last 30 % of the step (worst scaled margin {float(np.min(w)):.2f})")
+                                     f"everywhere in the last 30 % of the step "
+                                     f"(worst scaled margin {float(np.min(w)):.2f})")
     if abs(fine.speed - req.speed) > 0.02 * req.speed:
         out["speed"] = f"speed {fine.speed:.3f} m/s against {req.speed:g} m/s"
     return out
@@ -831,7 +833,8 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
         worst = _worst_groups(prob, x)
         if worst:
             viol["closest"] = worst
-        d = GaitDesign(2, "no periodic gait found inside the limits: " + "; ".join(f"{k}: {v}" for k, v in viol.items()),
+        d = GaitDesign(2, "no periodic gait found inside the limits: "
+                          + "; ".join(f"{k}: {v}" for k, v in viol.items()),
                        req, gait, {}, [], viol, elapsed, iters, prob.evaluations)
         say(f"gait design: failed ({d.message})")
         return d

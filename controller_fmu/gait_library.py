@@ -2,9 +2,9 @@
 
 ``controller_fmu/gaits/*.json`` holds one :class:`~controller_fmu.gait_design.GaitDesign` summary per file
 (``design.json`` of ``ga-walker design-gait``), each for the plant's default chain; ``links4_robust.json`` and its
-gait set ``links4_robust_slope*.json`` are the walker of ``ga-walker walk`` (``design-gait --robust``).  :func:`library_gaits`
-lists them; :func:`default_gait` is the one for ``n`` links that the controller FMU's gait parameters
-default to (``law = 3`` then walks it); ``tests/test_gait_library.py`` checks every file against a fresh
+gait set ``links4_robust_slope*.json`` are the walker of ``ga-walker walk`` (``design-gait --robust``).
+:func:`library_gaits` lists them; :func:`default_gait` is the one for ``n`` links that the controller FMU's gait
+parameters default to (``law = 3`` then walks it); ``tests/test_gait_library.py`` checks every file against a fresh
 evaluation of its gait (periodic, hybrid invariant, inside its limits).
 """
 from __future__ import annotations

@@ -15,7 +15,8 @@ main gait's, so the main gait runs).  The post-impact correction of each law sta
 the walker, so the switch needs no other transition.
 
 A family of gaits switches smoothly only if its members are alike (their start postures and rates close): the
-designer's ``near`` limit (``ga-walker design-gait --near``) keeps one; a warm start alone did not (docs/walking_world.md).
+designer's ``near`` limit (``ga-walker design-gait --near``) keeps one; a warm start alone did not
+(docs/walking_world.md).
 """
 from __future__ import annotations
 

@@ -96,7 +96,7 @@ from scipy.linalg import expm
 
 from plant_fmu.integrate import step as plant_step
 
-from .controller import ControllerOutput, GAController, InputError
+from .controller import ControllerOutput, GAController
 from .reference import DesignError
 
 __all__ = ["ContactBound", "LQRWeights", "SampledLQR", "error_jacobian", "inner_linearization",

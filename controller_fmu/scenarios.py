@@ -197,8 +197,8 @@ def controller_from_parameters(m, l, lc, J, g, ga_joint, T, q1_0, q1_T, qga_0, q
     """Build a :class:`GAController` from flat parameters (see :func:`flat_parameters`).
 
     Every actuated joint other than the GA joint gets ``Poly63(k0[j-1], b[j-1], s0[j-1],
-    sT[j-1])`` bound to the step (end slopes 0 where ``s0``, ``sT`` are not given).  Raises :class:`ValueError` subclasses naming the bad parameter (``ParameterError``
-    for the chain, ``DesignError`` for the step, ...).
+    sT[j-1])`` bound to the step (end slopes 0 where ``s0``, ``sT`` are not given).  Raises :class:`ValueError`
+    subclasses naming the bad parameter (``ParameterError`` for the chain, ``DesignError`` for the step, ...).
     """
     chain = LinkChain(m, l, lc, J, g)
     n = chain.n

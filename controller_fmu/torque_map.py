@@ -120,7 +120,7 @@ class TorqueMap:
         n, g = self.n, self._g
         m = n - 1
         Dred, bred, D12, d11, b0 = self.reduced(q, qd) if reduced is None else reduced
-        h, hd = q[g], qd[g]
+        hd = qd[g]
         q1d = qd[0]
         g0, g1 = grad
         H00, H01, H11 = hess

@@ -249,7 +249,8 @@ def find_closed_loop_gait(params: Mapping, n: int, biped: Biped, z0, h: float = 
     z = np.asarray(z0, dtype=float).copy()
     res = math.inf
     it = 0
-    for it in range(1, max_iter + 1):
+    while it < max_iter:
+        it += 1
         r = closed_loop_step_map(params, n, biped, z, h, cache=cache)
         res = float(np.max(np.abs(r.z - z)))
         z = r.z

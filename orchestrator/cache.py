@@ -161,7 +161,8 @@ def describe(check_fmu: Callable[[Path], str | None] | None = None) -> str:
             lines.append(f"  {p.name:<40} {_human(_size(p)):>9}  {stamp}  {state}".rstrip())
         leftovers = [p for p in folder.iterdir() if p.name.startswith(_TMP)] if folder.is_dir() else []
         if leftovers:
-            lines.append(f"  ({len(leftovers)} leftover(s) of interrupted builds: {_human(sum(map(_size, leftovers)))})")
+            size = _human(sum(map(_size, leftovers)))
+            lines.append(f"  ({len(leftovers)} leftover(s) of interrupted builds: {size})")
     lines.append(f"total {_human(total)}; `ga-walker cache clear` empties it (FMUs are rebuilt when next needed)")
     return "\n".join(lines)
 

@@ -326,7 +326,8 @@ def _resolve_inputs(config: SystemConfig, comps: dict, driven: dict, problems: l
                     warnings.append(f"{what} starts or ends between communication points: it is applied at "
                                     f"t = {_grid_time(sim, k_on):.6g} s to {_grid_time(sim, k_off - 1):.6g} s, held "
                                     f"over {n} step{'s' * (n != 1)} of h = {h:g} s ({n * h:.6g} s in all, impulse "
-                                    f"{float(spec.value) * n * h:.6g} instead of {float(spec.value) * spec.duration:.6g})")
+                                    f"{float(spec.value) * n * h:.6g} instead of "
+                                    f"{float(spec.value) * spec.duration:.6g})")
             elif spec.kind == "step" and abs((spec.start - t0) / h - round((spec.start - t0) / h)) > 1e-6:
                 warnings.append(f"{what} starts between communication points: it applies from "
                                 f"t = {_grid_time(sim, k_on):.6g} s on")
@@ -423,7 +424,8 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     plant = next((c for c in comps.values() if c.spec.role == "plant"), None)
     ctrl = next((c for c in comps.values() if c.spec.role == "controller"), None)
     sensor = next((c for c in comps.values() if c.spec.role == "sensor"), None)
-    if sensor is not None and plant is not None and sensor.n_links and plant.n_links and sensor.n_links != plant.n_links:
+    if (sensor is not None and plant is not None and sensor.n_links and plant.n_links
+            and sensor.n_links != plant.n_links):
         problems.append(f"plant and sensor have a different number of links: {plant.name} has N = {plant.n_links}, "
                         f"{sensor.name} has N = {sensor.n_links} (inputs q[1]..q[{sensor.n_links}])")
     n_links = None
@@ -496,7 +498,8 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
                 continue
             if var.causality != causality:
                 problems.append(f"{where}: causality mismatch: {comp_name}.{var.name} is {var.causality}, "
-                                f"a connection {'starts at an output' if causality == 'output' else 'ends at an input'}")
+                                "a connection " + ("starts at an output" if causality == "output"
+                                                   else "ends at an input"))
                 ends.append(None)
                 continue
             ends.append((comp_name, var))

@@ -29,7 +29,7 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
 
 from .errors import ConfigError, suggest as _suggest
 from .inputs import InputSpec, parse_inputs, set_input_field
-from .names import NameMap, expand_endpoint, split_endpoint
+from .names import NameMap, expand_endpoint
 from .ssp import read_ssp
 
 __all__ = [
@@ -232,7 +232,8 @@ class SystemConfig:
         names = {s.name: s.where for s in new.inputs if s.name}
         for s in specs:
             if s.name and s.name in names:
-                problems.append(f"{s.where}: name = {s.name!r} is already the name of {names[s.name]}; names must differ")
+                problems.append(f"{s.where}: name = {s.name!r} is already the name of {names[s.name]}; "
+                                "names must differ")
             names.setdefault(s.name, s.where)
         if problems:
             raise ConfigError(problems)
@@ -486,7 +487,8 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
         if val is not None and not math.isfinite(val):
             problems.append(f"initialization.perturbation.{k} must be finite, got {v!r}")
     if pert and init.plant is None:
-        problems.append("initialization.perturbation needs a plant (initialization.plant or a component with role plant)")
+        problems.append("initialization.perturbation needs a plant (initialization.plant or a component with "
+                        "role plant)")
     init.perturbation = {k: float(v) for k, v in pert.items() if isinstance(v, (int, float))}
 
     guards = []

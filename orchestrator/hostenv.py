@@ -42,8 +42,8 @@ def _libpython() -> str:
 def _site_dirs() -> list:
     paths = sysconfig.get_paths()
     dirs = []
-    for d in [paths.get("purelib"), paths.get("platlib")] + [p for p in sys.path
-                                                            if p.rstrip(os.sep).endswith(("site-packages", "dist-packages"))]:
+    found = [p for p in sys.path if p.rstrip(os.sep).endswith(("site-packages", "dist-packages"))]
+    for d in [paths.get("purelib"), paths.get("platlib")] + found:
         if d and os.path.isdir(d) and os.path.realpath(d) not in [os.path.realpath(x) for x in dirs]:
             dirs.append(d)
     return dirs

@@ -291,7 +291,7 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
     # per-step checks: every recorded Real and every guard variable, read in one call per component and type
     checks: dict[str, list] = {}
     ichecks: dict[str, list] = {}
-    for col, comp, var, integer in rec:
+    for _col, comp, var, integer in rec:
         if not integer:
             checks.setdefault(comp, []).append(var)
     guard_pos = []
@@ -453,14 +453,14 @@ def _preflight(cfg: SystemConfig, resolve_system):
 
 def _first_values(series, rec, idx):
     out = {}
-    for col, comp, var, integer in rec:
+    for _col, comp, var, integer in rec:
         steps, vals = _samples(series.ptr(), idx[comp], var.valueReference, 2, integer)
         out[(comp, var.name)] = vals[0] if steps and steps[0] == 0 else float("nan")
     return out
 
 
 def _check_first(first, rec, sys_, t0):
-    for col, comp, var, integer in rec:
+    for _col, comp, var, integer in rec:
         x = first[(comp, var.name)]
         if not integer and not math.isfinite(x):
             return -1, f"non-finite output {comp}.{var.name} = {x} at t = {t0:.6g} s"

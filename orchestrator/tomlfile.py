@@ -19,7 +19,8 @@ def read_toml_file(path, what: str) -> dict:
     path = Path(path)
     shown = str(path)
     if not path.is_file():
-        raise ConfigError(f"{what} {shown!r} does not exist" if not path.exists() else f"{what} {shown!r} is not a file")
+        raise ConfigError(f"{what} {shown!r} does not exist" if not path.exists()
+                          else f"{what} {shown!r} is not a file")
     try:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as e:

@@ -212,7 +212,8 @@ def format_gait(result, biped) -> str:
     """The human-readable table of a :class:`plant_fmu.gait.GaitResult` (what ``gait`` prints)."""
     p = biped.parameters()
     rows = []
-    head = (f"periodic gait of a {biped.n}-link biped: m = {_fmt_list(p['m'], '{:g}')} kg, l = {_fmt_list(p['l'], '{:g}')} m, "
+    head = (f"periodic gait of a {biped.n}-link biped: m = {_fmt_list(p['m'], '{:g}')} kg, "
+            f"l = {_fmt_list(p['l'], '{:g}')} m, "
             f"lc = {_fmt_list(p['lc'], '{:g}')} m, J = {_fmt_list(p['J'], '{:g}')} kg m^2, g = {p['g']:g} m/s^2, "
             f"m_hip = {p['m_hip']:g} kg, slope = {p['slope']:g} rad, mu = {p['mu']:g}")
 
@@ -231,7 +232,7 @@ def format_gait(result, biped) -> str:
     ev = list(result.eigenvalues)
     if ev:
         rows.append(f"  {'eigenvalues of dP/dz':<28} {'lambda':>26}   |lambda|")
-        for i, v in enumerate(ev, start=1):
+        for v in ev:
             v = complex(v)
             text = f"{v.real:.6g}" + (f" {'+-'[v.imag < 0]} {abs(v.imag):.6g}i" if v.imag != 0 else "")
             rows.append(f"  {'':<28} {text:>26}   {abs(v):.6g}")

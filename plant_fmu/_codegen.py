@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["Symbol", "dp5_substep_source", "hip_links", "make_dp5_substep", "make_mass_bias", "make_outputs", "make_state_derivative",
-           "mass_bias_source", "outputs_source", "state_derivative_source"]
+__all__ = ["Symbol", "dp5_substep_source", "hip_links", "make_dp5_substep", "make_mass_bias", "make_outputs",
+           "make_state_derivative", "mass_bias_source", "outputs_source", "state_derivative_source"]
 
 
 class Symbol:

@@ -6,7 +6,6 @@ The interface (documented variable by variable in README_fmi.md) is given by
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +13,7 @@ import numpy as np
 from .contact import CONTACT_WARN, check_contact_mode
 from .fmubuild import FmuBuildError, build_fmu
 from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL
-from .mechanics import LinkChain, ParameterError, ShapeError, default_parameters
+from .mechanics import ParameterError, ShapeError, default_parameters
 from .simulate import PlantModel, default_start
 from .terrain import MAX_SPREAD, check_terrain, parse_heights
 
@@ -223,8 +222,8 @@ def build_plant_fmu(n: int, output, **param_overrides) -> Path:
     start = plant_start_values(n, **param_overrides)
     n = int(n)
     meta = plant_variable_meta(n)
-    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy", "q_plus", "qd_plus") or k in _WALK_OUTPUTS
-               or k in _CONTACT_OUTPUTS or k in _GROUND_OUTPUTS]
+    outputs = [k for k in meta if k.split("[")[0] in ("q", "qd", "x", "y", "energy", "q_plus", "qd_plus")
+               or k in _WALK_OUTPUTS or k in _CONTACT_OUTPUTS or k in _GROUND_OUTPUTS]
     return build_fmu(
         SLAVE_SOURCE, "PlantSlave", output,
         bundled_packages=("plant_fmu",),

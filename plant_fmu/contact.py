@@ -18,8 +18,8 @@ and with ``M c_com = sum_a s_a u(theta_a)`` (``s = r^T m``, :mod:`plant_fmu.mech
 * :func:`ground_force` -- the instantaneous force at a state under given torques (the
   accelerations from the forward dynamics).
 * :func:`mean_ground_force` -- the mean of the force over a communication step,
-  ``(p(t + h) - p(t) - sum of impulses) / h + (0, M g) - F_ext`` (the push is held over the step): exact (the time integral of the force
-  is the momentum change), a function of the states at both ends of the step only.  This is what
+  ``(p(t + h) - p(t) - sum of impulses) / h + (0, M g) - F_ext`` (the push is held over the step): exact (the time
+  integral of the force is the momentum change), a function of the states at both ends of the step only.  This is what
   the plant FMU outputs (``grf_x``, ``grf_y``; no direct feed-through, see docs/contact.md).  A
   heel strike inside the step is an impulse on the new stance foot: it is subtracted, so the mean
   is that of the regular (finite) force -- the old stance foot's before the impact, the new one's

@@ -40,10 +40,10 @@ cannot be unloaded early (it has ``STB_GNU_UNIQUE`` symbols), so both teardowns 
 
 :func:`install_exit_guard` registers a Python ``atexit`` handler.  Python runs it during
 ``Py_FinalizeEx``, before the C library's exit handlers; it finds every mapped copy of the
-**exact** pythonfmu binary (by the GNU build ID of the mapped image, see ``_KNOWN_BINARIES``), checks that the global holds
-a ``make_shared`` control block (pointer = control block + 16; the block itself is not read: in a
-native host another copy's block may already be freed), and zeroes the global's 16 bytes.  Both teardowns then see an empty
-``shared_ptr`` and do nothing; the PyState object (a finished thread handle and a mutex) is not
+**exact** pythonfmu binary (by the GNU build ID of the mapped image, see ``_KNOWN_BINARIES``), checks that the global
+holds a ``make_shared`` control block (pointer = control block + 16; the block itself is not read: in a
+native host another copy's block may already be freed), and zeroes the global's 16 bytes.  Both teardowns then see an
+empty ``shared_ptr`` and do nothing; the PyState object (a finished thread handle and a mutex) is not
 freed, which at process exit costs nothing.  Any other binary, or a layout that does not match,
 is left untouched.  A native host that lets pythonfmu finalize the interpreter runs the handler
 inside that finalization; zeroing the global is safe there too (the static destructor has
@@ -70,8 +70,8 @@ import struct
 import sys
 from pathlib import Path
 
-__all__ = ["CONFIG_FILE", "read_config", "MasterLog", "guard_fatal", "install_exit_guard", "exit_guard_report", "STATUS_OK", "STATUS_WARNING", "STATUS_DISCARD", "STATUS_ERROR",
-           "STATUS_FATAL"]
+__all__ = ["CONFIG_FILE", "read_config", "MasterLog", "guard_fatal", "install_exit_guard", "exit_guard_report",
+           "STATUS_OK", "STATUS_WARNING", "STATUS_DISCARD", "STATUS_ERROR", "STATUS_FATAL"]
 
 STATUS_OK, STATUS_WARNING, STATUS_DISCARD, STATUS_ERROR, STATUS_FATAL = 0, 1, 2, 3, 4
 

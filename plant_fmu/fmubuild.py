@@ -184,7 +184,7 @@ def rewrite_imports(source: str, renames: Mapping[str, str]) -> str:
     edits = []  # (row, col_start, col_end, new)
     for tok in tokenize.generate_tokens(io.StringIO(source).readline):
         if tok.type == tokenize.NAME and tok.string in renames:
-            (r0, c0), (r1, c1) = tok.start, tok.end
+            (r0, c0), (_, c1) = tok.start, tok.end
             edits.append((r0, c0, c1, renames[tok.string]))
     for row, c0, c1, new in sorted(edits, reverse=True):
         line = lines[row - 1]

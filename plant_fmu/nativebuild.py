@@ -158,7 +158,9 @@ def python_to_c(source: str, c_signature: str, outputs: int) -> str:
 def _symbols(n: int):
     from ._codegen import Symbol
     P = [[Symbol(f"_P[{a}][{b}]") for b in range(n)] for a in range(n)]
-    vec = lambda name: [Symbol(f"{name}[{a}]") for a in range(n)]
+
+    def vec(name):
+        return [Symbol(f"{name}[{a}]") for a in range(n)]
     return P, vec("_s"), vec("_J"), Symbol("_g"), vec("_l")
 
 

@@ -338,7 +338,7 @@ class PlantModel:
             return f"(q[1..{self.n}], qd[1..{self.n}])"
         names = [f"q[{i}]" for i, v in enumerate(np.asarray(q), 1) if not math.isfinite(v)]
         names += [f"qd[{i}]" for i, v in enumerate(np.asarray(qd), 1) if not math.isfinite(v)]
-        return ", ".join(names) or f"(q, qd)"
+        return ", ".join(names) or "(q, qd)"
 
     # ------------------------------------------------------------------ state save/restore
     def get_state(self) -> dict:
