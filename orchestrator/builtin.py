@@ -25,6 +25,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -137,7 +138,8 @@ def check_entry(entry: Path) -> str | None:
 
 
 def builtin_fmu(kind: str, links: int, warn=None) -> Path:
-    """Path of the cached builtin FMU, checked; built first when missing or damaged.
+    """Path of the cached builtin FMU, checked; built first when missing or damaged, which is said on stderr
+    (``ga-walker: building the plant FMU for N = 4 (first use; ...) ...``, then the time the build took).
 
     Parameters
     ----------
@@ -172,6 +174,10 @@ def builtin_fmu(kind: str, links: int, warn=None) -> Path:
     except OSError as e:
         raise BuildError(f"cannot write the FMU cache folder {str(folder)!r}: {e} (set GA_WALKER_CACHE to "
                          "another folder)") from None
+    first = not entry.exists()
+    started = time.monotonic()
+    why = "first use: none in the cache for this source" if first else "the cached one is damaged"
+    _say(f"building the {kind} FMU for N = {int(links)} ({why}; kept in the cache for the next runs) ...")
     try:
         fmu = build_fmu(kind, links, tmp / name)
         record = {"file": name, "size": fmu.stat().st_size, "sha256": _sha256(fmu), "kind": kind,
@@ -185,7 +191,13 @@ def builtin_fmu(kind: str, links: int, warn=None) -> Path:
     except OSError as e:
         raise BuildError(f"cannot write the FMU cache folder {str(folder)!r}: {e}") from None
     prune(folder, f"{stem}-", keep=KEEP_VERSIONS)
+    _say(f"built the {kind} FMU for N = {int(links)} in {time.monotonic() - started:.1f} s")
     return entry / name
+
+
+def _say(text: str) -> None:
+    """A line about a build on stderr (the user waits for it), at once."""
+    print(f"ga-walker: {text}", file=sys.stderr, flush=True)
 
 
 #: cached builds kept per kind and N (older source versions are deleted, newest first kept)

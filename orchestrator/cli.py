@@ -16,6 +16,7 @@ signal, its results written: 128 + the signal's number (SIGHUP 129, SIGINT
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import subprocess
 import sys
@@ -266,6 +267,52 @@ def _progress_bar(quiet: bool):
     return update, close
 
 
+def _picture_progress(quiet: bool):
+    """``(update, close)`` of the drawing's progress line on stderr (``update`` as the ``progress`` of
+    :func:`orchestrator.plots.make_plots`), shown when the drawing lasts over half a second."""
+    if quiet:
+        return None, lambda: None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None, lambda: None
+    state = {"bar": None}
+
+    def update(name, k, n, frame, frames):
+        if state["bar"] is None:
+            state["bar"] = tqdm(total=n, delay=0.5, file=sys.stderr, leave=False, desc="drawing",
+                                bar_format="{desc} {bar} {percentage:3.0f}% [{elapsed}]")
+        bar = state["bar"]
+        bar.set_description_str(f"drawing {name} ({k}/{n})" + (f", frame {frame}/{frames}" if frames > 1 else ""),
+                                refresh=False)
+        bar.update(k - 1 + frame / max(frames, 1) - bar.n)
+
+    def close():
+        if state["bar"] is not None:
+            state["bar"].close()
+
+    return update, close
+
+
+def _draw(draw, files: dict, quiet: bool) -> dict:
+    """``files`` and the pictures ``draw(progress)`` writes, drawn with a progress line; a signal during the drawing
+    raises :class:`orchestrator.plots.PicturesInterrupted` (a second signal is not waited for)."""
+    from .supervise import Supervisor
+    update, close = _picture_progress(quiet)
+    with Supervisor(signals=True) as watch:      # SIGINT, SIGTERM, SIGHUP raise in the main thread from now on
+        watch.run_ended()
+        try:
+            made = draw(update)
+        finally:
+            close()
+    files = dict(files)
+    skipped = files.pop("skipped", []) + made.pop("skipped", [])
+    files.update(made)
+    if skipped:
+        files["skipped"] = skipped
+    return files
+
+
 def _max_links() -> int:
     from .config import MAX_LINKS
     return MAX_LINKS
@@ -285,8 +332,6 @@ def _cmd_run(args) -> int:
     from .api import check_output_dir, run_to_folder
     from .check import resolve_system
     from .config import load_config
-    from .results import format_summary, summarize
-    from .supervise import exit_code
 
     for name, val in (("--step", args.step), ("--stop", args.stop), ("--start", args.start)):
         if val is not None and not math.isfinite(val):
@@ -339,14 +384,25 @@ def _cmd_run(args) -> int:
         print(textwrap.fill(f"scenario (--links {n}): {links_scenario(n).describe()}", 110, subsequent_indent="  "))
     for w in system.warnings:
         print(f"ga-walker: warning: {w}", file=sys.stderr)
-    update, close = _progress_bar(args.quiet)
-    try:
-        result, files = run_to_folder(system, out, plots=not args.no_plots, gif=not args.no_gif, progress=update,
-                                      stream=not args.no_stream, timeout=args.timeout, own_process=True)
-    finally:
-        if close:
-            close()
+    from .drawer import Drawer
+    # the pictures are drawn in a process started now: it loads matplotlib while the co-simulation runs
+    with Drawer() if not args.no_plots else contextlib.nullcontext() as drawer:
+        update, close = _progress_bar(args.quiet)
+        try:
+            result, files = run_to_folder(system, out, plots=False, progress=update, stream=not args.no_stream,
+                                          timeout=args.timeout, own_process=True)
+        finally:
+            if close:
+                close()
+        return _report_run(args, result, files, drawer, out)
+
+
+def _report_run(args, result, files, drawer, out) -> int:
+    """The run's summary (at once), then its pictures (``drawer``, None for none), then how it ended."""
+    from .plots import PicturesInterrupted
+    from .results import format_summary, summarize
     from .scenarios import foot_warning
+    from .supervise import exit_code
     from .results import run_foot_warning
     for warning in (foot_warning(result), run_foot_warning(result)):
         if warning:
@@ -355,7 +411,15 @@ def _cmd_run(args) -> int:
         summary = summarize(result)
         if result.status != 0:     # the reason is printed once, last, on stderr
             summary["message"] = f"stopped at t = {result.t_stop:.6g} s (the reason follows below)"
-        print(format_summary(summary))
+        print(format_summary(summary), flush=True)
+    if drawer is not None and len(result.time):
+        try:
+            files = _draw(lambda progress: drawer.draw(result, out, gif=not args.no_gif, progress=progress), files,
+                          args.quiet)
+        except PicturesInterrupted as e:
+            _err(f"{e.text()}; results.csv, summary.json and timing.json are written")
+            return e.exit_code
+    if not args.quiet:
         for reason in files.get("skipped", []):
             print(f"ga-walker: note: skipped {reason}", file=sys.stderr)
         print("wrote: " + ", ".join(str(v) for k, v in files.items() if k != "skipped"))
@@ -517,7 +581,7 @@ def _cmd_export_ssp(args) -> int:
 
 
 def _cmd_plot(args) -> int:
-    from .plots import make_plots, remove_stale_pictures
+    from .plots import PicturesInterrupted, make_plots, remove_stale_pictures
     from .results import read_results
     csv = Path(args.csv)
     if not csv.is_file():
@@ -532,7 +596,12 @@ def _cmd_plot(args) -> int:
     from .api import check_output_dir
     check_output_dir(out)
     out.mkdir(parents=True, exist_ok=True)
-    made = make_plots(result, out, gif=not args.no_gif)
+    try:
+        made = _draw(lambda progress: make_plots(result, out, gif=not args.no_gif, progress=progress), {}, False)
+    except PicturesInterrupted as e:
+        remove_stale_pictures(out, keep=e.kept)
+        _err(e.text())
+        return e.exit_code
     remove_stale_pictures(out, keep=made)     # only the pictures: the CSV and the JSON files stay
     for reason in made.pop("skipped", []):
         print(f"ga-walker: note: skipped {reason}", file=sys.stderr)

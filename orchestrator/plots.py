@@ -34,7 +34,8 @@ import numpy as np
 
 __all__ = ["chain_points", "plot_errors", "errors_figure", "stick_figure", "stopped_at", "symlog_threshold", "arc_length_indices", "playback",
            "speed_text", "plot_ground_force", "plot_stick_figures", "animate_step", "plot_limit_cycle", "make_plots",
-           "link_lengths", "is_walking", "is_phase_indexed", "phase_errors_figure", "PLOT_FILES", "WALKING_PLOT_FILES", "remove_stale_pictures"]
+           "link_lengths", "is_walking", "is_phase_indexed", "phase_errors_figure", "PLOT_FILES", "WALKING_PLOT_FILES", "remove_stale_pictures",
+           "picture_plan", "PicturesInterrupted"]
 
 
 def _plt():
@@ -626,8 +627,10 @@ def walk_stick_figure(result, count: int = 8):
     return fig
 
 
-#: the most frames a walk's GIF takes (25 frames/s in real time up to 12 s of walking)
+#: the most frames a walk's GIF takes (:data:`WALK_GIF_FPS` frames/s in real time up to 30 s of walking)
 WALK_GIF_FRAMES = 300
+#: the frame rate of a walk's GIF (real time)
+WALK_GIF_FPS = 10
 
 
 def _walker_height(result, lengths) -> float:
@@ -646,16 +649,17 @@ PLAYBACK_SPEEDS = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01)
 GIF_FPS = (25, 20, 10, 5, 4, 2, 1)
 
 
-def playback(duration: float, speed: float | None = None, min_seconds: float = 2.5, max_frames: int = 150):
+def playback(duration: float, speed: float | None = None, min_seconds: float = 2.5, max_frames: int = 150,
+             max_fps: int = GIF_FPS[0]):
     """``(speed, fps)`` of the GIF of a run lasting ``duration`` s: ``speed`` (1 = real time) as given or
     the fastest of :data:`PLAYBACK_SPEEDS` that plays at least ``min_seconds`` (a 0.5 s step: 1/5 of real
-    time), and the highest of :data:`GIF_FPS` within ``max_frames``."""
+    time), and the highest of :data:`GIF_FPS` up to ``max_fps`` within ``max_frames``."""
     if speed is None:
         speed = next((v for v in PLAYBACK_SPEEDS if duration / v >= min_seconds), PLAYBACK_SPEEDS[-1])
     if not (speed > 0 and math.isfinite(speed)):
         raise ValueError(f"playback speed must be a finite number > 0, got {speed}")
     play = duration / speed
-    fps = next((f for f in GIF_FPS if play * f + 1 <= max_frames), GIF_FPS[-1])
+    fps = next((f for f in GIF_FPS if f <= max_fps and play * f + 1 <= max_frames), GIF_FPS[-1])
     return float(speed), int(fps)
 
 
@@ -668,30 +672,66 @@ def speed_text(speed: float) -> str:
     return f"{speed:g}x real time"
 
 
-def animate_step(result, path, speed: float | None = None, max_frames: int = 150) -> Path | None:
-    """An animated GIF of the run (PillowWriter), actual solid, reference dashed, axes in metres.
+def animate_step(result, path, speed: float | None = None, max_frames: int = 150, progress=None) -> Path | None:
+    """An animated GIF of the run, actual solid, reference dashed, axes in metres.
 
     Frames are equally spaced in simulated time and played at ``speed`` (1 = real time; None: real
     time when the run lasts 2.5 s or more, else the slow motion of :func:`playback`, 1/5 for a 0.5 s
-    step), stated on every frame; the last frame is the end posture."""
+    step), stated on every frame; the last frame is the end posture. A walk plays in real time at
+    :data:`WALK_GIF_FPS` frames/s (fewer for walks longer than :data:`WALK_GIF_FRAMES` frames), the
+    window following its hip. The figure is drawn once; each frame redraws only what moves (blitting:
+    the chain and the time, and for a walk its axes and ground) and all frames share one
+    colour table.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    path : path
+        The GIF written.
+    speed : float, optional
+        Playback speed (1 = real time).
+    max_frames : int
+        The most frames of a single step's GIF (a walk's: at least :data:`WALK_GIF_FRAMES`).
+    progress : callable(k, n), optional
+        Called after frame ``k`` of ``n`` (1-based) is drawn.
+
+    Returns
+    -------
+    Path or None
+        ``path``; None without x[i], y[i] (or q[i] with l[i]) recorded.
+    """
     lengths = link_lengths(result)
     if _n_links(result) == 0 or _actual_points(result, 0, lengths) is None:
         return None
-    plt = _plt()
-    from matplotlib.animation import FuncAnimation, PillowWriter
-
     t = np.asarray(result.time, dtype=float)
     walking = is_walking(result)
     duration = float(t[-1] - t[0])
     if walking:
-        max_frames = max(max_frames, WALK_GIF_FRAMES)      # a walk in real time at up to 25 frames/s
-    speed, fps = playback(duration, speed, max_frames=max_frames)
+        max_frames = max(max_frames, WALK_GIF_FRAMES)
+    speed, fps = playback(duration, speed, max_frames=max_frames,
+                          max_fps=WALK_GIF_FPS if walking else GIF_FPS[0])
     marks = t[0] + np.arange(int(np.floor(duration * fps / speed + 1e-9)) + 1) * (speed / fps)
     idx = [int(np.argmin(np.abs(t - m))) for m in marks]
     if idx[-1] != len(t) - 1:
         idx.append(len(t) - 1)
+    title = f"playback: {speed_text(speed)}, {fps} frames/s" + ("" if speed == 1.0 else
+                                                               f" ({duration:.3g} s of motion in {duration / speed:.3g} s)")
+    fig, update, moving = _gif_scene(result, lengths, walking, title)
+    try:
+        frames = _blit_frames(fig, update, moving, idx, progress)
+    finally:
+        _plt().close(fig)
+    _write_gif(frames, path, fps)
+    return Path(path)
+
+
+def _gif_scene(result, lengths, walking: bool, title: str):
+    """The GIF's figure, ``update(k)`` that puts the moving artists at point ``k``, and the moving artists in the
+    order they are drawn (a walk's axes first: its window follows the hip)."""
+    plt = _plt()
+    t = np.asarray(result.time, dtype=float)
     xl, yl = _limits(result, lengths)
-    reach = float(np.sum(lengths)) if lengths is not None else 2.0
+    x0g, y0g, slope = _ground(result)
     if walking:                      # follow the walker: a tight window around its hip, its height H high
         height = _walker_height(result, lengths)
         half = 0.8 * height
@@ -711,14 +751,13 @@ def animate_step(result, path, speed: float | None = None, max_frames: int = 150
     (act,) = ax.plot([], [], "-o", lw=2, color="C0", label="actual")
     (ref,) = ax.plot([], [], "--", lw=1, color="C1", label="reference")
     label = ax.text(0.02, 0.95, "", transform=ax.transAxes, fontsize=9)
-    ax.legend(loc="upper right", fontsize=8)
-    ax.set_title(f"playback: {speed_text(speed)}, {fps} frames/s" + ("" if speed == 1.0 else
-                 f" ({duration:.3g} s of motion in {duration / speed:.3g} s)"), fontsize=9)
+    # the legend below the axes, where the chain (clipped to the axes) never covers it: drawn once
+    ax.legend(loc="upper right", bbox_to_anchor=(1.0, -0.09), fontsize=8, ncol=2, frameon=False)
+    ax.set_title(title, fontsize=9)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     fig.tight_layout()
-
-    x0g, y0g, slope = _ground(result)
+    moving = ([ax.xaxis] + ([ax.yaxis] if slope != 0.0 else []) + [ground] if walking else []) + [ref, act, label]
 
     def update(k):
         xa, ya = _actual_points(result, k, lengths)
@@ -737,12 +776,38 @@ def animate_step(result, path, speed: float | None = None, max_frames: int = 150
             label.set_text(f"t = {t[k]:.2f} s{steps}")
         else:
             label.set_text(f"t = {t[k]:.3f} s")
-        return act, ref, label, ground
 
-    anim = FuncAnimation(fig, update, frames=idx, blit=False)
-    anim.save(str(path), writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    return Path(path)
+    return fig, update, moving
+
+
+def _blit_frames(fig, update, moving, idx, progress=None) -> list:
+    """The frames at the points ``idx`` as palette images: the figure drawn once without the ``moving`` artists,
+    then for each frame that background restored and only the moving artists drawn over it."""
+    from PIL import Image
+    for a in moving:
+        a.set_animated(True)
+    canvas = fig.canvas
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
+    frames, palette = [], None
+    for j, k in enumerate(idx, 1):
+        canvas.restore_region(background)
+        update(k)
+        for a in moving:
+            fig.draw_artist(a)
+        rgb = Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy(), "RGB")
+        if palette is None:            # one colour table for all frames: the first frame holds every colour
+            palette = rgb.quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+        frames.append(rgb.quantize(palette=palette, dither=Image.Dither.NONE))
+        if progress is not None:
+            progress(j, len(idx))
+    return frames
+
+
+def _write_gif(frames, path, fps: int) -> None:
+    """Write the palette images ``frames`` as a GIF looping forever, each shown 1/fps s."""
+    frames[0].save(str(path), format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps),
+                   loop=0)
 
 
 def plot_limit_cycle(result, path) -> Path | None:
@@ -872,49 +937,119 @@ def remove_stale_pictures(out_dir, keep=()) -> None:
             path.unlink()
 
 
-def make_plots(result, out_dir, gif: bool = True) -> dict:
+class PicturesInterrupted(KeyboardInterrupt):
+    """A signal stopped :func:`make_plots`: the pictures in ``kept`` are written whole, those in ``missing``
+    are not written (no half-written file is left).
+
+    Parameters
+    ----------
+    kept, missing : list of str
+        File names of :data:`PLOT_FILES`.
+    signame : str
+        ``"SIGINT"``, ``"SIGTERM"`` or ``"SIGHUP"``.
+    """
+
+    def __init__(self, kept, missing, signame: str = "SIGINT"):
+        self.kept, self.missing, self.signame = list(kept), list(missing), signame
+        super().__init__(f"{signame} received while the pictures were drawn")
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal's number (SIGINT: 130)."""
+        import signal
+        return 128 + int(getattr(signal, self.signame))
+
+    def text(self) -> str:
+        """What was kept and what not, in words."""
+        kept = ", ".join(self.kept) if self.kept else "none"
+        missing = ", ".join(self.missing) if self.missing else "none"
+        return f"{self.signame} received while the pictures were drawn: kept (complete) {kept}; not written {missing}"
+
+
+def picture_plan(result, gif: bool = True) -> list:
+    """The pictures :func:`make_plots` draws for ``result``, in order: ``(file name, draw, why)`` with
+    ``draw(result, path)`` writing the picture (None when the data do not allow it) and ``why`` the reason
+    given for a picture not drawn (None: left out silently)."""
+    no_chain = "no x[i], y[i] (or q[i] with l[i]) recorded"
+    plan = [("fig3_errors.png", plot_errors, "e[1]..e[4] not recorded"),
+            ("fig3_ground_force.png", plot_ground_force, None),
+            ("fig4_stick_figures.png", plot_stick_figures, no_chain)]
+    if is_walking(result):
+        plan += [("fig_limit_cycle.png", plot_limit_cycle, None), ("fig3_errors_per_step.png", plot_step_errors, None),
+                 ("fig_post_impact_error.png", plot_post_impact_error, None)]
+    if gif:
+        plan.append(("step.gif", animate_step, no_chain))
+    return plan
+
+
+def _draw_whole(draw, result, path: Path, frames=None) -> Path | None:
+    """``draw(result, tmp)`` into a temporary name beside ``path`` (same suffix), then renamed to ``path``
+    (``os.replace``): ``path`` is the whole picture or untouched, also when a signal stops the drawing."""
+    import os
+    import secrets
+    tmp = path.with_name(f".{path.stem}.part-{os.getpid()}-{secrets.token_hex(4)}{path.suffix}")
+    try:
+        made = draw(result, tmp, progress=frames) if frames is not None else draw(result, tmp)
+        if made is None:
+            return None
+        os.replace(tmp, path)
+        return path
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def make_plots(result, out_dir, gif: bool = True, progress=None) -> dict:
     """Write the pictures of :data:`PLOT_FILES` that the recorded data allow: fig3_errors.png,
     fig3_ground_force.png, fig4_stick_figures.png, step.gif, and for a walking run fig_limit_cycle.png,
-    fig3_errors_per_step.png, fig_post_impact_error.png.
+    fig3_errors_per_step.png, fig_post_impact_error.png (:func:`picture_plan`).
+
+    Each picture is written to a temporary name and renamed into place once whole, one after the
+    other: a signal during the drawing leaves the pictures before it complete and no partial file.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    out_dir : path
+        An existing folder.
+    gif : bool
+        Draw step.gif.
+    progress : callable(name, k, n, frame, frames), optional
+        Called as picture ``k`` of ``n`` (1-based), ``name``, is begun (``frame`` 0) and after each frame
+        of the GIF (``frame`` of ``frames``); PNGs count one frame.
 
     Returns
     -------
     dict
         File name -> Path for what was written, and ``skipped`` -> reasons.
+
+    Raises
+    ------
+    PicturesInterrupted
+        A signal (KeyboardInterrupt or :class:`orchestrator.supervise.RunInterrupted`) during the drawing;
+        it names the pictures kept and those not written.
     """
     out_dir = Path(out_dir)
-    written, skipped = {}, []
     if len(result.time) < 2:
         return {"skipped": ["fewer than two recorded points: nothing to plot"]}
-    p = plot_errors(result, out_dir / "fig3_errors.png")
-    if p:
-        written["fig3_errors.png"] = p
-    else:
-        skipped.append("fig3_errors.png: e[1]..e[4] not recorded")
-    p = plot_ground_force(result, out_dir / "fig3_ground_force.png")
-    if p:
-        written["fig3_ground_force.png"] = p
-    p = plot_stick_figures(result, out_dir / "fig4_stick_figures.png")
-    if p:
-        written["fig4_stick_figures.png"] = p
-    else:
-        skipped.append("fig4_stick_figures.png: no x[i], y[i] (or q[i] with l[i]) recorded")
-    if is_walking(result):
-        p = plot_limit_cycle(result, out_dir / "fig_limit_cycle.png")
-        if p:
-            written["fig_limit_cycle.png"] = p
-        p = plot_step_errors(result, out_dir / "fig3_errors_per_step.png")
-        if p:
-            written["fig3_errors_per_step.png"] = p
-        p = plot_post_impact_error(result, out_dir / "fig_post_impact_error.png")
-        if p:
-            written["fig_post_impact_error.png"] = p
-    if gif:
-        p = animate_step(result, out_dir / "step.gif")
-        if p:
-            written["step.gif"] = p
-        else:
-            skipped.append("step.gif: no x[i], y[i] (or q[i] with l[i]) recorded")
+    plan = picture_plan(result, gif)
+    written, skipped = {}, []
+    for k, (name, draw, why) in enumerate(plan, 1):
+        frames = None
+        if progress is not None:
+            progress(name, k, len(plan), 0, 1)
+            if name == "step.gif":
+                def frames(j, n, _k=k):
+                    progress("step.gif", _k, len(plan), j, n)
+        try:
+            path = _draw_whole(draw, result, out_dir / name, frames)
+        except KeyboardInterrupt as e:
+            raise PicturesInterrupted(list(written), [n for n, _, _ in plan[k - 1:]],
+                                      getattr(e, "signame", "SIGINT")) from None
+        if path is not None:
+            written[name] = path
+        elif why:
+            skipped.append(f"{name}: {why}")
     if skipped:
         written["skipped"] = skipped
     return written

@@ -236,12 +236,13 @@ def test_step_coloured_walk_pictures_have_a_colour_bar_and_integer_strikes(tmp_p
 
 @pytest.mark.slow
 def test_walk_gif_follows_the_walker_in_a_tight_frame_in_real_time(tmp_path):
-    """make_plots writes it as step.gif (PLOT_FILES); 640 x 586 px, 25 frames/s in real time (about 30 s)."""
+    """make_plots writes it as step.gif (PLOT_FILES); 640 x 586 px, WALK_GIF_FPS (10) frames/s in real time."""
     from PIL import Image
     r = _walking_result(steps=5)                       # 3 s: played in real time
     made = plots.make_plots(r, tmp_path)
     assert sorted(made) == sorted(plots.PLOT_FILES)
     path = made["step.gif"]
     with Image.open(path) as im:
-        assert im.size[0] >= 600 and im.size[1] >= 500 and im.info["duration"] == 40     # 25 frames/s
-        assert im.n_frames == pytest.approx(25 * (r.time[-1] - r.time[0]) + 1, abs=1)      # real time
+        fps = plots.WALK_GIF_FPS
+        assert im.size[0] >= 600 and im.size[1] >= 500 and im.info["duration"] == 1000 // fps
+        assert im.n_frames == pytest.approx(fps * (r.time[-1] - r.time[0]) + 1, abs=1)      # real time
