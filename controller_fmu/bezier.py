@@ -73,16 +73,30 @@ def bernstein_at(M: int, u: float, derivatives: int = 1) -> tuple:
     """
     u = float(u)
     v = 1.0 - u
+    pu = [u ** k for k in range(M + 1)]
+    pv = [v ** k for k in range(M + 1)]
+    if derivatives == 1 and M >= 1:       # the weights -M, M of the first difference, unrolled
+        c0, c1 = _binomials(M), _binomials(M - 1)
+        b1 = [c1[k] * pu[k] * pv[M - 1 - k] for k in range(M)]
+        w = float(M)
+        B1 = [0.0 + -w * b for b in b1]
+        B1.append(0.0)
+        for k in range(M):
+            B1[k + 1] += w * b1[k]
+        return [0.0 + c0[k] * pu[k] * pv[M - k] for k in range(M + 1)], B1
     out = []
     for d in range(derivatives + 1):
         m = M - d
-        B = [0.0] * (M + 1)
         if m < 0:
-            out.append(B)
+            out.append([0.0] * (M + 1))
             continue
         c = _binomials(m)
-        base = [c[k] * u ** k * v ** (m - k) for k in range(m + 1)]
+        base = [c[k] * pu[k] * pv[m - k] for k in range(m + 1)]
+        if d == 0:                       # the weight is 1.0: 0.0 + 1.0 * b
+            out.append([0.0 + b for b in base])
+            continue
         scale = float(math.perm(M, d))
+        B = [0.0] * (M + 1)
         for i in range(d + 1):
             w = scale * (-1) ** (d - i) * math.comb(d, i)
             for k in range(m + 1):

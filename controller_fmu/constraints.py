@@ -176,10 +176,18 @@ class FunctionConstraint:
 
 
 class _MethodConstraint:
+    """An object with ``value/d1/d2`` as a constraint ``c(h) -> (phi, dphi, ddphi)``; a
+    :class:`~controller_fmu.bezier.BezierConstraint` is called once (its ``value``, ``d1``, ``d2`` are the
+    entries of its call: the same values, a third of the work)."""
+
     def __init__(self, obj):
+        from .bezier import BezierConstraint
         self.obj = obj
+        self._whole = type(obj) is BezierConstraint
 
     def __call__(self, h):
+        if self._whole:
+            return self.obj(h)
         return self.obj.value(h), self.obj.d1(h), self.obj.d2(h)
 
 
@@ -299,5 +307,10 @@ class ConstraintSet:
                 dp.append(2.0 * c * (u * v * (u + v)))
                 ddp.append(2.0 * c * (u * u + 4.0 * u * v + v * v))
             return p, dp, ddp
-        a, b, c = self(h)
-        return a.tolist(), b.tolist(), c.tolist()
+        p, dp, ddp = [], [], []
+        for fn in self.funcs:            # as __call__ fills its array, without it
+            a, b, c = fn(h)
+            p.append(float(a))
+            dp.append(float(b))
+            ddp.append(float(c))
+        return p, dp, ddp

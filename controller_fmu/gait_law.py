@@ -350,10 +350,13 @@ class GaitLaw:
         the GA joint's ``q_ga = H(xi1)`` with their derivatives (continued by their Taylor polynomials outside the
         ends), the gait's phase ``s``, the fixed point's ``zeta``, the stride sensitivity from here on and the fixed
         point's phase rate."""
-        v = self._tab(xi1)
-        z = (xi1 - self._tab.mid) / self._tab.half
+        tab = self._tab
+        z = (xi1 - tab.mid) / tab.half
         zc = 1.0 if z > 1.0 else (-1.0 if z < -1.0 else z)
-        d = np.cos(self._tab.k * math.acos(zc)) @ self._Pd
+        cheb = np.cos(tab.k * math.acos(zc))            # the Chebyshev polynomials at xi1, as _Fit evaluates them
+        v = cheb @ tab.coef                            # = self._tab(xi1)
+        self._last_row = (xi1, v)
+        d = cheb @ self._Pd
         P, P1, P2, H, H1, H2 = float(v[0]), float(d[0]), float(d[1]), float(v[1]), float(d[2]), float(d[3])
         if z != zc:
             e = xi1 - (self._tab.b if z > 1.0 else self._tab.a)
@@ -373,9 +376,19 @@ class GaitLaw:
     def _hold_correction(self, xi1: float, x1d: float):
         """``(hold / 2) d tau_gait / dt`` at the phase: the sample-and-hold compensation of the gait's torques
         (a torque held over ``[t, t + hold]`` equals the gait's mean over the interval to second order)."""
-        v = self._tab(xi1)
+        v = self._row(xi1)
         c = 0.5 * self.hold * x1d
         return [c * float(x) for x in v[6:]]
+
+    def _row(self, xi1: float):
+        """The path table's row at ``xi1`` (the last one kept: :meth:`path` and :meth:`_hold_correction` read
+        the same phase in one evaluation of the law)."""
+        last = self.__dict__.get("_last_row")
+        if last is not None and last[0] == xi1:
+            return last[1]
+        v = self._tab(xi1)
+        self._last_row = (xi1, v)
+        return v
 
     def phase_of(self, q) -> float:
         """``xi1`` at the configuration ``q`` (on its manifold projection)."""
