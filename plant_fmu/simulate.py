@@ -215,7 +215,7 @@ class PlantModel:
         sx, sy = float(w.stance[0]), float(w.stance[1])
         x = [v + sx for v in x]
         y = [v + sy for v in y]
-        e = e + self.chain.total_mass * self.chain.g * sy
+        e = e + self._weight * sy                 # total mass x g, as the ground force's weight
         tr = self.walking.terrain
         return (x, y, e, [w.t_impact, sx, sy, w.impact_loss, w.friction_ratio],
                 w.q_plus.tolist() + w.qd_plus.tolist() + [tr.height(w.steps), tr.height(w.steps + 1)])
@@ -297,7 +297,8 @@ class PlantModel:
         except (FallError, ImpactError) as exc:
             raise PlantStepError(f"{exc}; step refused, state kept at t = {t!r} s") from exc
         # the mean ground force over the step (heel-strike impulses excluded, the push taken out) and its check
-        impulse = (0.0, 0.0) if walk_new is None else sum((r.impulse for _, r in res.impacts), np.zeros(2)).tolist()
+        impulse = ((0.0, 0.0) if walk_new is None or not res.impacts
+                   else sum((r.impulse for _, r in res.impacts), np.zeros(2)).tolist())
         ql, qdl = q.tolist(), qd.tolist()
         mom = _momentum(self._s, ql, qdl)
         grf = _mean_force(self._mom, mom, h, impulse, self._weight, fx, fy)   # = contact.mean_ground_force

@@ -257,6 +257,7 @@ class Biped:
         s, c = math.sin(self.slope), math.cos(self.slope)
         self.normal = np.array([s, c])
         self.tangent = np.array([c, -s])
+        self._floats = (self.chain.l.tolist(), s, c)    # the guard's terms on plain floats (heel_strike_guard)
 
     @classmethod
     def from_chain(cls, chain: LinkChain, slope: float = 0.0, mu: float = 0.8) -> "Biped":
@@ -320,9 +321,27 @@ class Biped:
 
     def heel_strike_guard(self, q, qd):
         """``(d, d_dot, s)``: the swing foot's height above the ground, its rate, its along-slope
-        position (relative to the stance foot) [m], [m/s], [m]."""
-        p, v = self.foot(q, qd)
-        return float(p @ self.normal), float(v @ self.normal), float(p @ self.tangent)
+        position (relative to the stance foot) [m], [m/s], [m].
+
+        Up to 7 links the sums run on plain floats in numpy's order (it adds fewer than 8 terms one after
+        the other from the first), so the values are bitwise those of :meth:`foot`; from 8 links through
+        :meth:`foot`."""
+        l, sn, cn = self._floats
+        if len(l) >= 8:
+            p, v = self.foot(q, qd)
+            return float(p @ self.normal), float(v @ self.normal), float(p @ self.tangent)
+        th = thd = 0.0
+        for i, (a, ad) in enumerate(zip(q, qd)):
+            th, thd = (a, ad) if i == 0 else (th + a, thd + ad)
+            s_, c_ = math.sin(th), math.cos(th)
+            ls, lc = l[i] * s_, l[i] * c_
+            vx, vy = lc * thd, ls * thd
+            if i == 0:
+                sx, sy, svx, svy = ls, lc, vx, vy
+            else:
+                sx, sy, svx, svy = sx + ls, sy + lc, svx + vx, svy + vy
+        px, py, vx, vy = -sx, sy, -svx, -svy
+        return px * sn + py * cn, vx * sn + vy * cn, px * cn + py * -sn
 
     def joint_heights(self, q):
         """Heights above the ground of the joints 2..n (link ends 1..n-1) [m], shape (n-1,)."""
@@ -508,10 +527,10 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
     chain = biped.chain
     n = chain.n
     f, sub, u = push_inputs(chain, tau, f_ext)
-    x = np.concatenate([state.q, state.qd]).tolist()
-    st = WalkState(np.array(state.q), np.array(state.qd), np.array(state.stance), state.steps,
-                   state.t_impact, state.impact_loss, state.scuffs, state.friction_ratio,
-                   np.array(state.q_plus), np.array(state.qd_plus))
+    x = state.q.tolist() + state.qd.tolist()
+    # the new state shares the arrays of the old one until it replaces them (nothing here changes an array in place)
+    st = WalkState(state.q, state.qd, state.stance, state.steps, state.t_impact, state.impact_loss, state.scuffs,
+                   state.friction_ratio, state.q_plus, state.qd_plus)
     impacts, scuffs = [], []
     min_step = MIN_STEP_FRACTION * biped.leg_length
     inv_m = 1.0 / (2 * n)
@@ -536,6 +555,18 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
         pts = biped.points(qq)[:-1]
         return pts @ biped.normal - np.where(pts @ biped.tangent > 0.0, ahead, behind)
 
+    kin = chain._outputs
+    sn, cn = float(biped.normal[0]), float(biped.normal[1])
+
+    def falling(qq):
+        """Whether a joint is below the ground (flat: the slope line): plain floats decide when every joint is
+        more than 1e-9 m above it (numpy's heights differ by rounding only), else :func:`heights_of`."""
+        if flat:
+            xs, ys, _ = kin(qq, qq)
+            if min(a * sn + b * cn for a, b in zip(xs[:-1], ys[:-1])) > 1e-9:
+                return False
+        return bool(np.any(heights_of(qq) < 0.0))
+
     d_prev = guard(x)[0]
     below = d_prev < 0.0
     while tt < h:
@@ -556,11 +587,10 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
             raise IntegrationError("the state became non-finite during the step")
         # ---- events inside the accepted substep [tt, tt + dt]
         d1, dd1, s1 = guard(xi)
-        heights = heights_of(xi[:n])
         event = None
         if d_prev > 0.0 >= d1 and s1 > min_step and dd1 < 0.0:
             event = "impact"
-        elif np.any(heights < 0.0):
+        elif falling(xi[:n]):
             event = "fall"
         if event is None:
             if d1 < 0.0 and not below:
@@ -607,7 +637,7 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
             dt = min(max_substep, max(dt - te, 1e-9))
             continue
         # a fall: the first joint whose height crosses zero inside the substep
-        j = int(np.argmin(heights))
+        j = int(np.argmin(heights_of(xi[:n])))
         hfun = lambda tau_: float(heights_of(state_at(tau_)[:n])[j])
         h0 = hfun(0.0)
         tf = brentq(hfun, 0.0, dt, xtol=EVENT_XTOL) if h0 > 0 else 0.0
