@@ -210,6 +210,43 @@ def _without_repeats(msgs: list) -> list:
     return out
 
 
+def _prepared_get(fmu, kind: str, vrs: list):
+    """``() -> list``: ``fmu.get<kind>(vrs)`` with its value-reference and value arrays made once (fmpy's FMI 2
+    FMUs: the same fmi2Get<kind> call and status check); any other FMU object: its own getter."""
+    from fmpy.fmi2 import _FMU2, fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
+    vrs = list(vrs)
+    if not isinstance(fmu, _FMU2):
+        getter = getattr(fmu, "get" + kind)
+        return lambda: getter(vrs)
+    n = len(vrs)
+    vr = (fmi2ValueReference * n)(*vrs)
+    value = ({"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[kind] * n)()
+    fn = getattr(fmu, "fmi2Get" + kind)
+
+    def get():
+        fn(fmu.component, vr, n, value)
+        return list(value)
+    return get
+
+
+def _prepared_set(fmu, kind: str, vrs: list):
+    """``(values) -> None``: ``fmu.set<kind>(vrs, values)`` with the value-reference array made once (fmpy's
+    FMI 2 FMUs; any other FMU object: its own setter)."""
+    from fmpy.fmi2 import _FMU2, fmi2Boolean, fmi2Integer, fmi2Real, fmi2ValueReference
+    vrs = list(vrs)
+    if not isinstance(fmu, _FMU2):
+        setter = getattr(fmu, "set" + kind)
+        return lambda values: setter(vrs, values)
+    n = len(vrs)
+    vr = (fmi2ValueReference * n)(*vrs)
+    ctype = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}[kind] * n
+    fn = getattr(fmu, "fmi2Set" + kind)
+
+    def set_(values):
+        fn(fmu.component, vr, n, ctype(*values))
+    return set_
+
+
 class _Slave:
     """One FMU instance with its own log buffer and per-type read/write lists."""
 
@@ -279,20 +316,27 @@ class _Slave:
         else:
             self.call(f"setting {var.name}", t, self.fmu.setString, vr, [str(value)])
 
+    def _getter(self, kind: str):
+        """The prepared read of the ``kind`` list (:func:`_prepared_get`), made again when the list grew."""
+        got = self.__dict__.setdefault("_getters", {}).get(kind)
+        if got is None or got[0] != len(self.reads[kind]) or got[1] is not self.fmu:
+            got = (len(self.reads[kind]), self.fmu, _prepared_get(self.fmu, kind, self.reads[kind]))
+            self._getters[kind] = got
+        return got[2]
+
     def read(self, t: float):
         """Read every listed output; raise FMUFailure on a non-finite Real."""
         if self.reads["Real"]:
-            vals = self.call("reading outputs", t, self.fmu.getReal, self.reads["Real"])
+            vals = self.call("reading outputs", t, self._getter("Real"))
             for j, x in ([] if all(map(math.isfinite, vals)) else enumerate(vals)):
                 if not math.isfinite(x):
                     raise FMUFailure(f"non-finite output {self.name}.{self.read_names['Real'][j]} = {x} "
                                      f"at t = {t:.6g} s", t)
             self.values["Real"] = vals
         if self.reads["Integer"]:
-            self.values["Integer"] = self.call("reading outputs", t, self.fmu.getInteger, self.reads["Integer"])
+            self.values["Integer"] = self.call("reading outputs", t, self._getter("Integer"))
         if self.reads["Boolean"]:
-            self.values["Boolean"] = [float(b) for b in
-                                      self.call("reading outputs", t, self.fmu.getBoolean, self.reads["Boolean"])]
+            self.values["Boolean"] = [float(b) for b in self.call("reading outputs", t, self._getter("Boolean"))]
 
     def free(self):
         if self.instantiated:
@@ -346,18 +390,22 @@ class _Exchange:
             vrs, sources = groups.setdefault("Integer" if var.type == "Enumeration" else var.type, ([], []))
             vrs.append(var.valueReference)
             sources.append((src.values, typ, idx))
-        return [(vt, vrs, sources) for vt, (vrs, sources) in groups.items()]
+        return [[vt, vrs, sources] for vt, (vrs, sources) in groups.items()]
 
     @staticmethod
     def _set(dst: _Slave, plan: list, t: float) -> None:
-        for vt, vrs, sources in plan:
+        for entry in plan:
+            vt, vrs, sources = entry[:3]
+            if len(entry) == 3 or entry[3][0] is not dst.fmu:     # the prepared set call (_prepared_set)
+                entry[3:] = [(dst.fmu, _prepared_set(dst.fmu, vt, vrs))]
+            put = entry[3][1]
             vals = [values[typ][idx] for values, typ, idx in sources]
             if vt == "Real":
-                dst.call("setting inputs", t, dst.fmu.setReal, vrs, vals)
+                dst.call("setting inputs", t, put, vals)
             elif vt == "Integer":
-                dst.call("setting inputs", t, dst.fmu.setInteger, vrs, [int(v) for v in vals])
+                dst.call("setting inputs", t, put, [int(v) for v in vals])
             else:
-                dst.call("setting inputs", t, dst.fmu.setBoolean, vrs, [bool(v) for v in vals])
+                dst.call("setting inputs", t, put, [bool(v) for v in vals])
 
     def gauss_seidel(self, t: float) -> None:
         """In evaluation order: set the inputs driven by earlier components, read the outputs;
