@@ -231,7 +231,7 @@ class ControllerSlave(Fmi2Slave):
         try:
             idx = [slot[vr] for vr in vrs]
         except KeyError:
-            return super().set_real(vrs, values)
+            return self._set_each(vrs, values)
         n, core = self.n, self._core
         for k, v in zip(idx, values):
             v = float(v)
@@ -245,6 +245,19 @@ class ControllerSlave(Fmi2Slave):
                     core.qd[k - n] = v
         if core is not None:
             core._out = None
+
+    def _set_each(self, vrs, values):
+        """A set with other variables than q, qd (the walker's t_impact): every value through its variable's
+        setter, in order, as pythonfmu's set_real calls them (q, qd straight to theirs)."""
+        slot, n = self._in_slot, self.n
+        for vr, v in zip(vrs, values):
+            k = slot.get(vr)
+            if k is None:
+                super().set_real([vr], [v])
+            elif k < n:
+                self._set_input("q", k + 1, v)
+            else:
+                self._set_input("qd", k - n + 1, v)
 
     # ------------------------------------------------------------------ FMI calls
     def setup_experiment(self, start_time, *args, **kwargs):
