@@ -1,5 +1,6 @@
-"""Command line: ``python -m controller_fmu build --links N --output FILE.fmu`` and
-``python -m controller_fmu design-gait ...`` (:mod:`controller_fmu.gait_cli`).
+"""Command line: ``python -m controller_fmu build --links N --output FILE.fmu``, ``python -m controller_fmu build
+--native ...`` (the native C FMU, :mod:`controller_fmu.native_cli`) and ``python -m controller_fmu design-gait ...``
+(:mod:`controller_fmu.gait_cli`).
 
 Exit status 0 on success (the FMU path is printed), 2 for bad arguments (argparse), 1 when the
 FMU cannot be built (N < 2, invalid parameter, infeasible design, unwritable output); the
@@ -26,10 +27,13 @@ def main(argv=None) -> int:
     if argv[:1] == ["design-gait"]:
         from .gait_cli import main as design_gait_main
         return design_gait_main(argv[1:])
+    if argv[:1] == ["build"] and "--native" in argv[1:]:
+        from .native_cli import main as native_main
+        return native_main(argv[1:])
     return build_command(argv, prog="python -m controller_fmu",
                          what="the GA-embedding controller FMU",
                          links_help="number of links, N >= 2 (defaults: controller_fmu.scenarios)",
-                         load=_load)
+                         load=_load, load_native=_load)
 
 
 if __name__ == "__main__":

@@ -89,8 +89,9 @@ def source_hash(kind: str) -> str:
 
 
 def build_fmu(kind: str, links: int, output: Path, timeout: float = 600.0, native: bool = False) -> Path:
-    """Build the project's ``kind`` FMU for ``links`` links into ``output`` (a subprocess); ``native``: the
-    plant's native C build (``python -m plant_fmu build --native``, compiled with the machine's C compiler)."""
+    """Build the project's ``kind`` FMU for ``links`` links into ``output`` (a subprocess); ``native``: its native C
+    build (``python -m plant_fmu build --native``, ``python -m controller_fmu build --native``: compiled with the
+    machine's C compiler; the controller's with its default parameters fixed at build)."""
     if not builder_available(kind):
         raise BuildError(f"the builtin {kind} FMU cannot be built: {PACKAGES[kind]}/build.py does not exist yet "
                          f"(use fmu = \"path.fmu\" for the {kind} component instead)")
@@ -98,8 +99,8 @@ def build_fmu(kind: str, links: int, output: Path, timeout: float = 600.0, nativ
     output.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", PACKAGES[kind], "build", "--links", str(int(links)), "--output", str(output)]
     if native:
-        if kind != "plant":
-            raise BuildError(f"only the plant FMU has a native build, not the {kind}")
+        if kind not in ("plant", "controller"):
+            raise BuildError(f"only the plant and the controller FMUs have a native build, not the {kind}")
         cmd.append("--native")
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)

@@ -144,8 +144,10 @@ def _parser() -> argparse.ArgumentParser:
     b.add_argument("--out", "-o", default="fmus", help="output folder (default: ./fmus)")
     b.add_argument("--only", choices=["plant", "controller"], help="build only this FMU")
     b.add_argument("--native", action="store_true",
-                   help="the plant as the native C FMU (plant_native_<N>links.fmu, compiled now with the machine's C "
-                        "compiler; no Python at run time); the controller stays a pythonfmu FMU")
+                   help="the native C FMUs (plant_native_<N>links.fmu, controller_native_<N>links.fmu, compiled now "
+                        "with the machine's C compiler; no Python at run time); the native controller has its default "
+                        "parameters fixed at build (other parameters: python -m controller_fmu build --native "
+                        "--config/--param)")
 
     v = sub.add_parser("validate", help="validate FMUs (fmpy) and check a configuration against them",
                        description="Check a system configuration against its FMUs' model descriptions and run "
@@ -519,7 +521,7 @@ def _cmd_build(args) -> int:
     kinds = [args.only] if args.only else ["plant", "controller"]
     status = EXIT_OK
     for kind in kinds:
-        native = args.native and kind == "plant"
+        native = args.native
         name = f"{kind}_native_{args.links}links.fmu" if native else f"{kind}_{args.links}links.fmu"
         path = build_fmu(kind, args.links, out / name, native=native)
         problems = validate_fmu(str(path))
