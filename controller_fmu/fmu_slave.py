@@ -85,6 +85,7 @@ class ControllerSlave(Fmi2Slave):
                                     variability=Fmi2Variability.continuous,
                                     getter=lambda: self._walk_in["t_impact"],
                                     setter=lambda v: self._set_walk("t_impact", float(v))))
+        self._t_impact_vr = next(vr for vr, v in self.vars.items() if v.name == "t_impact")
         # measurement = 1 (issue 27): the measured angles q_meas[i] and the observer's parameters (registered last)
         self._meas = {k: v for k, (_, v) in MEASUREMENT_PARAMETERS.items()}
         self._q_meas = list(self._q)
@@ -247,9 +248,23 @@ class ControllerSlave(Fmi2Slave):
             core._out = None
 
     def _set_each(self, vrs, values):
-        """A set with other variables than q, qd (the walker's t_impact): every value through its variable's
-        setter, in order, as pythonfmu's set_real calls them (q, qd straight to theirs)."""
-        slot, n = self._in_slot, self.n
+        """A set with other variables than q, qd: q, qd and the walker's t_impact (independent of each other) at
+        once, as their setters would set them one by one; any other mix every value through its variable's setter,
+        in order, as pythonfmu's set_real calls them (q, qd straight to theirs)."""
+        slot, n, core = self._in_slot, self.n, self._core
+        t_vr = self._t_impact_vr
+        if core is not None and all(vr in slot or vr == t_vr for vr in vrs):
+            items = []
+            for vr, v in zip(vrs, values):
+                v = float(v)
+                k = slot.get(vr)
+                if k is None:
+                    self._set_walk("t_impact", v)
+                else:
+                    (self._q, self._qd)[k >= n][k % n] = v
+                    items.append((k, v))
+            core.set_inputs(items)
+            return
         for vr, v in zip(vrs, values):
             k = slot.get(vr)
             if k is None:

@@ -378,7 +378,7 @@ class GaitLaw:
         (a torque held over ``[t, t + hold]`` equals the gait's mean over the interval to second order)."""
         v = self._row(xi1)
         c = 0.5 * self.hold * x1d
-        return [c * float(x) for x in v[6:]]
+        return [c * x for x in v[6:].tolist()]
 
     def _row(self, xi1: float):
         """The path table's row at ``xi1`` (the last one kept: :meth:`path` and :meth:`_hold_correction` read

@@ -511,6 +511,7 @@ class ControllerCore:
         self.params = dict(params)
         self.cache = cache if cache is not None else DesignCache()
         self.controller = self.cache.get(self.params, self.n)
+        self._T = self.controller.T          # the step duration (a gait set forwards it from its main law)
         p = self.params
         self.law = int(p.get("law", LAW_THEOREM3))
         self.sample_period = float(p.get("sample_period", 0.0))
@@ -556,6 +557,21 @@ class ControllerCore:
         self._out = None
         if self._fresh_start and self.law == LAW_GAIT:
             self._blend, self._blend_pending = None, True
+
+    def set_inputs(self, items) -> None:
+        """:meth:`set_input` for several inputs at once: ``items`` of ``(k, value)``, ``k`` = 0..n-1 for ``q[k + 1]``,
+        n..2n-1 for ``qd[k - n + 1]`` (nothing happens for no items)."""
+        n, done = self.n, False
+        for k, v in items:
+            if k < n:
+                self.q[k] = v
+            else:
+                self.qd[k - n] = v
+            done = True
+        if done:
+            self._out = None
+            if self._fresh_start and self.law == LAW_GAIT:
+                self._blend, self._blend_pending = None, True
 
     def set_walk_inputs(self, steps=None, t_impact=None) -> None:
         """The plant's heel-strike count and the time of its last heel strike (the FMU inputs
@@ -604,8 +620,8 @@ class ControllerCore:
         return self._snap(self.time - self.step_start)
 
     def _snap(self, t: float) -> float:
-        if abs(t - self.controller.T) <= T_SNAP:
-            return self.controller.T
+        if abs(t - self._T) <= T_SNAP:
+            return self._T
         return t
 
     def _limit(self, out: ControllerOutput) -> ControllerOutput:
