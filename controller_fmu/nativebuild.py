@@ -55,6 +55,8 @@ __all__ = ["MODEL_IDENTIFIER", "NativeBuildError", "build_native_controller_fmu"
 #: the native FMU's modelIdentifier (names its binary)
 MODEL_IDENTIFIER = "ControllerNative"
 RUNTIME_SOURCE = Path(__file__).with_name("native") / "controller_native.c"
+#: the most Chebyshev terms of a table the native runtime evaluates (controller_native.c, MAX_CHEB)
+MAX_CHEB = 512
 #: the laws the native build has
 NATIVE_LAWS = {1: "sampled-data LQR", 3: "designed-gait law"}
 
@@ -115,6 +117,8 @@ def _embed(prefix: str, coords, lin, kp: float, kd: float, out: list) -> str:
                                    f"(joint {coords.r[k] + 1})")
     if not cons:
         cons = ["{0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0, 0, 0, NULL, NULL, NULL, 0.0}"]
+    if len(lin._Fcoef) > MAX_CHEB:
+        raise NativeBuildError(f"F's Chebyshev series has {len(lin._Fcoef)} terms (the native runtime: <= {MAX_CHEB})")
     out.append(_arr(f"{prefix}_F", lin._Fcoef))
     lo, hi = lin.domain
     r = list(coords.r) if nc else [0]
@@ -129,7 +133,8 @@ def _lqr_design(sl, n: int) -> str:
     out = ["/* law 1: the sampled-data LQR (controller_fmu.sampled.SampledLQR) */\n"]
     em = _embed("E0", ctrl.coords, ctrl.lin, ctrl.kp, ctrl.kd, out)
     tab = np.asarray(ctrl._table.coef, dtype=float)
-    assert tab.shape[1] == 2 * n + 3
+    if tab.shape[0] > MAX_CHEB:
+        raise NativeBuildError(f"the reference table has {tab.shape[0]} Chebyshev terms (the native runtime: <= {MAX_CHEB})")
     out.append(_arr("L_TAB", tab))
     prof = ctrl.ref.profile
     for tag, arr in (("C2", prof.c2), ("C3", prof.c3), ("C4", prof.c4)):
@@ -165,8 +170,11 @@ def _gait_law(prefix: str, law, n: int, out: list) -> str:
     em = _embed(f"{prefix}E", law.coords, law.lin, law.tmap.kp, law.tmap.kd, out)
     tab = np.asarray(law._tab.coef, dtype=float)
     Pd = np.asarray(law._Pd, dtype=float)
-    if tab.shape[1] > 64:
-        raise NativeBuildError(f"the gait's path table has {tab.shape[1]} columns (the native runtime: <= 64)")
+    if max(tab.shape[0], law._d11.coef.shape[0]) > MAX_CHEB:
+        raise NativeBuildError(f"the gait's tables have {tab.shape[0]} Chebyshev terms (the native runtime: <= {MAX_CHEB})")
+    if tab.shape[1] != 6 + n - 1 or Pd.shape != (tab.shape[0], 4):
+        raise NativeBuildError(f"the gait's path table has {tab.shape[1]} columns, the native runtime reads {6 + n - 1} "
+                               f"(P, H, s, zeta, Gamma, sdot and the torques' rates)")
     out.append(_arr(f"{prefix}_TAB", tab))
     out.append(_arr(f"{prefix}_PD", Pd))
     d11 = np.asarray(law._d11.coef, dtype=float)

@@ -171,6 +171,9 @@ def test_a_20_step_walk_equals_the_pythonfmu_pair(fmus, tmp_path):
     dq = _max_dq(a, b)
     print(f"20-step walk, native vs pythonfmu pair: max |dq| = {dq:.3e} rad over {len(a)} points")
     assert dq <= ATOL_RAD
+    for c in a.dtype.names:          # the law's other outputs and the gait's reference at the measured phase
+        if c.split("[")[0] in ("e", "xi", "V", "q_ref", "qd_ref", "saturated"):
+            np.testing.assert_allclose(b[c], a[c], rtol=0, atol=1e-8, err_msg=c)
 
 
 # ------------------------------------------------------------------------------------------ fixed parameters

@@ -134,6 +134,10 @@ typedef struct {
     int warned_period;
     int has_held, held_sat;    /* input_delay = 1: the output computed at the last doStep for the new time */
     double held[NOUT];
+    /* law 3: the reference outputs of out and held are the gait's posture at a phase, evaluated when read:
+       (phase, phase rate, member) of each, and whether out's are filled in */
+    double lazy_out[3], lazy_held[3];
+    int out_ref_done;
 } Core;
 
 typedef struct {
@@ -317,20 +321,56 @@ static void d11_d12(const Embed *em, double h, double *d11, double *d12) {
     *d12 = t.d12;
 }
 
-/* sum_k c_k T_k(x) of column col of a row-major (n, ncols) table, x clamped to [-1, 1] */
+#define MAX_CHEB 512
+
+/* T_0(x) .. T_{n-1}(x) by the three-term recurrence (x in [-1, 1]; equal to cos(k acos x) to rounding) */
+static void cheb_basis(double x, int n, double *T) {
+    T[0] = 1.0;
+    if (n > 1) T[1] = x;
+    double x2 = 2.0 * x;
+    for (int k = 2; k < n; k++) T[k] = x2 * T[k - 1] - T[k - 2];
+}
+
+/* sum_k c_k T_k(x) of column col of a row-major (n, ncols) table, x in [-1, 1] */
 static double cheb_col(const double *coef, int n, int ncols, int col, double x) {
-    double ax = acos(x), v = 0.0;
-    for (int k = 0; k < n; k++) v += cos((double)k * ax) * coef[k * ncols + col];
+    double T[MAX_CHEB], v = 0.0;
+    cheb_basis(x, n, T);
+    for (int k = 0; k < n; k++) v += T[k] * coef[k * ncols + col];
     return v;
 }
 
-static void cheb_all(const double *coef, int n, int ncols, double x, double *out) {
-    double ax = acos(x);
+#define PATH_COLS (6 + NM)      /* the gait law's path table: P, H, s, zeta, Gamma, sdot, dtau/dxi1 (NM) */
+
+/* the path table (PATH_COLS columns) and its derivative table (4 columns) at the basis T: the column counts are
+   known here, so the compiler keeps every column's sum in its own register (the sums' order is unchanged) */
+static void path_rows(const double *tab, const double *Pd, int n, const double *T, double *v, double *d) {
+    double a[PATH_COLS], b[4];
+    for (int c = 0; c < PATH_COLS; c++) a[c] = 0.0;
+    for (int c = 0; c < 4; c++) b[c] = 0.0;
+    for (int k = 0; k < n; k++) {
+        const double *row = tab + (size_t)k * PATH_COLS, *rd = Pd + (size_t)k * 4;
+        double t = T[k];
+        for (int c = 0; c < PATH_COLS; c++) a[c] += t * row[c];
+        for (int c = 0; c < 4; c++) b[c] += t * rd[c];
+    }
+    for (int c = 0; c < PATH_COLS; c++) v[c] = a[c];
+    for (int c = 0; c < 4; c++) d[c] = b[c];
+}
+
+/* every column of a row-major (n, ncols) table at the basis T */
+static void cheb_rows(const double *coef, int n, int ncols, const double *T, double *out) {
     for (int c = 0; c < ncols; c++) out[c] = 0.0;
     for (int k = 0; k < n; k++) {
-        double T = cos((double)k * ax);
-        for (int c = 0; c < ncols; c++) out[c] += T * coef[k * ncols + c];
+        const double *row = coef + (size_t)k * ncols;
+        double t = T[k];
+        for (int c = 0; c < ncols; c++) out[c] += t * row[c];
     }
+}
+
+static void cheb_all(const double *coef, int n, int ncols, double x, double *out) {
+    double T[MAX_CHEB];
+    cheb_basis(x, n, T);
+    cheb_rows(coef, n, ncols, T, out);
 }
 
 /* F(h) of (53): the Chebyshev antiderivative on its domain, Gauss-Legendre quadrature of d12/d11 beyond it */
@@ -571,13 +611,14 @@ static double law_T(const Core *c) { (void)c; return GAITS[0].T; }
 
 typedef struct { double P, P1, P2, H, H1, H2, s, zeta, gam, sdot; } PathPt;
 
-/* GaitLaw.path */
-static void gait_path(const Gait *G, double xi1, PathPt *o) {
-    double v[64], d[4];
+/* GaitLaw.path; v (ncols) the path table's row at the phase (NULL: not wanted) */
+static void gait_path(const Gait *G, double xi1, PathPt *o, double *row) {
+    double vb[PATH_COLS], d[4], T[MAX_CHEB];
+    double *v = row ? row : vb;
     double z = (xi1 - G->tmid) / G->thalf;
     double zc = z > 1.0 ? 1.0 : (z < -1.0 ? -1.0 : z);
-    cheb_all(G->tab, G->ntab, G->ncols, zc, v);
-    cheb_all(G->Pd, G->ntab, 4, zc, d);
+    cheb_basis(zc, G->ntab, T);
+    path_rows(G->tab, G->Pd, G->ntab, T, v, d);
     double P = v[0], P1 = d[0], P2 = d[1], H = v[1], H1 = d[2], H2 = d[3];
     if (z != zc) {
         double e = xi1 - (z > 1.0 ? G->tb : G->ta);
@@ -613,7 +654,7 @@ static void gait_errors(const Gait *G, const double *q, const double *qd, double
     all_terms(em, q[0], q[g], &T);
     double xi1 = q[0] + F_of(em, q[g]);
     PathPt pp;
-    gait_path(G, xi1, &pp);
+    gait_path(G, xi1, &pp, NULL);
     double x1d = (T.d11 * qd[0] + T.d12 * qd[g]) / T.d11;
     err[0][0] = q[g] - pp.H;
     err[0][1] = qd[g] - pp.H1 * x1d;
@@ -658,7 +699,7 @@ static double gait_stride(const Gait *G, double sig, double xi1, const double *q
     double H = 0.0;
     for (int i = 0; i < NL; i++) H += red.D[0][i] * qd[i];
     PathPt pp;
-    gait_path(G, xi1, &pp);
+    gait_path(G, xi1, &pp, NULL);
     double gam = 0.0;
     for (int i = 0; i < G->K; i++) {
         double x = (G->sgrid[i] - sig) / (1.0 - sig);
@@ -735,8 +776,9 @@ static int gait_member(const double *q) {
     return arg;
 }
 
-/* GaitLaw._evaluate with the step state b (NULL: none) */
-static void gait_evaluate(double t, const double *q, const double *qd, Blend *b, double *out) {
+/* GaitLaw._evaluate with the step state b (NULL: none); the reference outputs are left to
+   gait_reference_at with lazy = (phase, phase rate, member) */
+static void gait_evaluate(double t, const double *q, const double *qd, Blend *b, double *out, double *lazy) {
     const Gait *G = &GAITS[b && b->valid ? b->member : 0];
     const Embed *em = &G->em;
     int g = em->g;
@@ -745,7 +787,8 @@ static void gait_evaluate(double t, const double *q, const double *qd, Blend *b,
     all_terms(em, q1, h, &T);
     double xi1 = q1 + F_of(em, h), xi2 = T.d11 * q1d + T.d12 * hd, xi3 = -T.G1, xi4 = -(T.g0 * q1d + T.g1 * hd);
     PathPt pp;
-    gait_path(G, xi1, &pp);
+    double row[PATH_COLS];
+    gait_path(G, xi1, &pp, row);
     double zd = (h - G->dmid) / G->dhalf;
     zd = zd > 1.0 ? 1.0 : (zd < -1.0 ? -1.0 : zd);
     double dd11 = cheb_col(G->d11c, G->nd11, 2, 1, zd);
@@ -814,13 +857,9 @@ static void gait_evaluate(double t, const double *q, const double *qd, Blend *b,
     double *tau = out + O_TAU;
     torque_map(em, &red, q, qd, &T, 0.0, use_kb ? (const double (*)[3])&kb[1] : NULL, G->cone, G->mu, G->fmin, 1,
                v, tau);
-    if (G->hold > 0.0 && G->fixed_point) {
-        double vv[64];
-        double z = (xi1 - G->tmid) / G->thalf;
-        z = z > 1.0 ? 1.0 : (z < -1.0 ? -1.0 : z);
-        cheb_all(G->tab, G->ntab, G->ncols, z, vv);
+    if (G->hold > 0.0 && G->fixed_point) {       /* the path table's row at the phase, as in the path */
         double c = 0.5 * G->hold * x1d;
-        for (int i = 0; i < NM; i++) tau[i] = tau[i] + c * vv[6 + i];
+        for (int i = 0; i < NM; i++) tau[i] = tau[i] + c * row[6 + i];
     }
     double x2s = G->fixed_point ? -sqrt(2.0 * pp.zeta > 0.0 ? 2.0 * pp.zeta : 0.0) : xi2;
     out[O_E] = 0.0;
@@ -829,7 +868,9 @@ static void gait_evaluate(double t, const double *q, const double *qd, Blend *b,
     out[O_E + 3] = xi4 - pp.P1 * x1d;
     out[O_XI] = xi1; out[O_XI + 1] = xi2; out[O_XI + 2] = xi3; out[O_XI + 3] = xi4;
     out[O_V] = y * y + (yd / G->pole) * (yd / G->pole);
-    gait_reference_at(G, pp.s, pp.sdot, out + O_QREF, out + O_QDREF);
+    lazy[0] = pp.s;
+    lazy[1] = pp.sdot;
+    lazy[2] = (double)(b && b->valid ? b->member : 0);
 }
 #endif
 
@@ -933,12 +974,13 @@ static void reference_at(Core *c, double t, double *qr, double *qdr) {
 }
 
 /* the law at the local time t for (q, qd) into out (law 3: with the step state when use_blend) */
-static void law_evaluate(Core *c, double t, const double *q, const double *qd, int use_blend, double *out) {
+static void law_evaluate(Core *c, double t, const double *q, const double *qd, int use_blend, double *out,
+                         double *lazy) {
 #if LAW == LAW_LQR
-    (void)c; (void)use_blend;
+    (void)c; (void)use_blend; (void)lazy;
     lqr_evaluate(t, q, qd, out);
 #else
-    gait_evaluate(t, q, qd, use_blend ? &c->blend : NULL, out);
+    gait_evaluate(t, q, qd, use_blend ? &c->blend : NULL, out, lazy);
 #endif
 }
 
@@ -989,6 +1031,8 @@ static int core_outputs(Ctrl *p, Core *c) {
     if (c->out_valid) return 1;
     if (c->has_held) {                       /* input_delay = 1: no feed-through */
         memcpy(c->out, c->held, sizeof c->out);
+        memcpy(c->lazy_out, c->lazy_held, sizeof c->lazy_out);
+        c->out_ref_done = LAW != LAW_GAIT;
         c->saturated = c->held_sat;
         c->out_valid = 1;
         return 1;
@@ -1011,7 +1055,8 @@ static int core_outputs(Ctrl *p, Core *c) {
         c->blend_pending = 0;
     }
 #endif
-    law_evaluate(c, t, c->q, c->qd, direct, c->out);
+    law_evaluate(c, t, c->q, c->qd, direct, c->out, c->lazy_out);
+    c->out_ref_done = LAW != LAW_GAIT;
     if (!check_limit(p, c, c->out, c->time, &c->saturated)) return 0;
     c->out_valid = 1;
     return 1;
@@ -1021,6 +1066,13 @@ static int core_outputs(Ctrl *p, Core *c) {
 static int core_reference(Ctrl *p, Core *c) {
     if (c->ref_valid) return 1;
     if (c->out_valid && !(c->fresh && LAW == LAW_GAIT)) {
+#if LAW == LAW_GAIT
+        if (!c->out_ref_done) {
+            gait_reference_at(&GAITS[(int)c->lazy_out[2]], c->lazy_out[0], c->lazy_out[1], c->out + O_QREF,
+                              c->out + O_QDREF);
+            c->out_ref_done = 1;
+        }
+#endif
         memcpy(c->ref, c->out + O_QREF, sizeof(double) * 2 * NL);
     } else {
         if (!sync_walk(p, c)) return 0;
@@ -1078,7 +1130,7 @@ static fmi2Status core_advance(Ctrl *p, double t, double h) {
             return fmi2Discard;
         }
         double tn = snap(c, t + h - c->step_start);
-        law_evaluate(c, tn, qp, qdp, 1, c->held);
+        law_evaluate(c, tn, qp, qdp, 1, c->held, c->lazy_held);
         if (!check_limit(p, c, c->held, t + h, &c->held_sat)) return fmi2Discard;
         held = 1;
     }
