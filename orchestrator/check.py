@@ -263,91 +263,117 @@ def _resolve_inputs(config: SystemConfig, comps: dict, driven: dict, problems: l
     ends between points (then it is applied on the points inside its window: the impulse is the value times a
     whole number of steps), a pulse or step after the stop time."""
     sim = config.simulation
-    t0, h, K = sim.start_time, sim.step_size, sim.n_steps
     by_var: dict = {}
     for spec in config.inputs:
-        where = spec.label
-        found = _endpoint_component(spec.variable, where, comps, problems)
+        found = _signal_target(spec, comps, driven, problems)
         if found is None:
             continue
-        comp_name, var_name, comp = found
-        var = comp.find(var_name)
-        if var is None:
-            inputs = [v.name for v in comp.variables.values() if v.causality == "input"]
-            near = _suggest(comp.spec.name_map.to_actual(var_name), inputs)
-            problems.append(f"{where}: unknown variable {comp_name}.{var_name}"
-                            + (near or f"; the inputs of {comp.path.name}: {', '.join(inputs) or 'none'}"))
-            continue
-        if var.causality != "input":
-            problems.append(f"{where}: causality mismatch: {comp_name}.{var.name} is {var.causality}; [[inputs]] drive "
-                            f"inputs (causality input) only")
-            continue
-        if var.type not in ("Real", "Integer", "Enumeration", "Boolean"):
-            problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}; an input signal drives a "
-                            f"Real, Integer or Boolean input")
-            continue
-        key = (comp_name, var.name)
-        if key in driven:
-            problems.append(f"{where}: {comp_name}.{var.name} is already driven by the connection from {driven[key]}; "
-                            f"an input takes either a connection or [[inputs]] signals")
-            continue
-        values = [spec.value] if spec.kind != "table" else [r[1] for r in spec.rows]
-        bad = next((x for x in values if not _signal_value_ok(var.type, x)), None)
-        if bad is not None:
-            need = {"Real": "a number", "Integer": "a whole number", "Enumeration": "a whole number",
-                    "Boolean": "true or false (in a CSV table 0 or 1)"}[var.type]
-            problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}, its signal values must be "
-                            f"{need}, got {bad!r}")
-            continue
+        comp_name, comp, var = found
         cast = {"Real": float, "Integer": int, "Enumeration": int, "Boolean": bool}[var.type]
         continuous = var.type == "Real" and var.variability not in ("discrete", "tunable")
-        sig = Signal(spec, t0, h, continuous=continuous, cast=cast)
-        entry = by_var.setdefault(key, (comp, var, []))
+        sig = Signal(spec, sim.start_time, sim.step_size, continuous=continuous, cast=cast)
+        entry = by_var.setdefault((comp_name, var.name), (comp, var, []))
         if entry[2] and spec.kind == "table":
-            problems.append(f"{where}: a table drives {comp_name}.{var.name} at every time, so the [[inputs]] before "
-                            f"it on that variable ({', '.join(s.spec.label for s in entry[2])}) would never apply: "
-                            f"declare the table first (the pulses and steps after it replace it on their windows)")
+            problems.append(f"{spec.label}: a table drives {comp_name}.{var.name} at every time, so the [[inputs]] "
+                            f"before it on that variable ({', '.join(s.spec.label for s in entry[2])}) would never "
+                            f"apply: declare the table first (the pulses and steps after it replace it on their "
+                            f"windows)")
             continue
         entry[2].append(sig)
         if spec.kind in ("pulse", "step"):
-            k_on, k_off = sig.steps()
-            what = f"{where}: {spec.describe()} on {comp_name}.{var.name}"
-            if k_on > K or (k_off is not None and k_off <= 0):
-                warnings.append(f"{what} lies outside the run (t = {t0:g} to {_grid_time(sim, K):g} s): it never "
-                                f"applies")
-            elif spec.kind == "pulse" and k_off <= k_on:
-                warnings.append(f"{what} falls between two communication points (h = {h:g} s): no step sees it, it "
-                                f"is not applied")
-            elif spec.kind == "pulse":
-                on_grid = all(abs((x - t0) / h - round((x - t0) / h)) <= 1e-6
-                              for x in (spec.start, spec.start + spec.duration))
-                if not on_grid:
-                    n = k_off - k_on
-                    warnings.append(f"{what} starts or ends between communication points: it is applied at "
-                                    f"t = {_grid_time(sim, k_on):.6g} s to {_grid_time(sim, k_off - 1):.6g} s, held "
-                                    f"over {n} step{'s' * (n != 1)} of h = {h:g} s ({n * h:.6g} s in all, impulse "
-                                    f"{float(spec.value) * n * h:.6g} instead of "
-                                    f"{float(spec.value) * spec.duration:.6g})")
-            elif spec.kind == "step" and abs((spec.start - t0) / h - round((spec.start - t0) / h)) > 1e-6:
-                warnings.append(f"{what} starts between communication points: it applies from "
-                                f"t = {_grid_time(sim, k_on):.6g} s on")
+            _warn_off_grid(sim, sig, f"{spec.label}: {spec.describe()} on {comp_name}.{var.name}", warnings)
     out = []
     for (comp_name, vname), (comp, var, sigs) in by_var.items():
-        given = {comp.find(k).name: v for k, v in comp.spec.parameters.items() if comp.find(k) is not None}
-        base = given.get(var.name, var.start if var.start is not None else 0)
-        try:
-            base = {"Real": float, "Integer": int, "Enumeration": int, "Boolean": _to_bool}[var.type](base)
-        except (TypeError, ValueError):
-            base = 0
-        pulses = [s for s in sigs if s.spec.kind == "pulse"]
-        for i, a in enumerate(pulses):
-            for b in pulses[i + 1:]:
-                (a0, a1), (b0, b1) = a.steps(), b.steps()
-                if max(a0, b0) < min(a1, b1):
-                    warnings.append(f"{a.spec.label} and {b.spec.label} overlap on {comp_name}.{vname}: where both "
-                                    f"are active the later one, {b.spec.label}, applies (they do not add up)")
-        out.append(ResolvedInput(component=comp_name, variable=var, signals=sigs, base=base))
+        _warn_overlaps(sigs, f"{comp_name}.{vname}", warnings)
+        out.append(ResolvedInput(component=comp_name, variable=var, signals=sigs, base=_signal_base(comp, var)))
     return out
+
+
+def _signal_target(spec, comps: dict, driven: dict, problems: list):
+    """``(component name, component, variable)`` that one ``[[inputs]]`` signal drives, checked (an input no
+    connection drives, a type a signal can drive, values of that type); None with the problem noted."""
+    where = spec.label
+    found = _endpoint_component(spec.variable, where, comps, problems)
+    if found is None:
+        return None
+    comp_name, var_name, comp = found
+    var = comp.find(var_name)
+    if var is None:
+        inputs = [v.name for v in comp.variables.values() if v.causality == "input"]
+        near = _suggest(comp.spec.name_map.to_actual(var_name), inputs)
+        problems.append(f"{where}: unknown variable {comp_name}.{var_name}"
+                        + (near or f"; the inputs of {comp.path.name}: {', '.join(inputs) or 'none'}"))
+        return None
+    if var.causality != "input":
+        problems.append(f"{where}: causality mismatch: {comp_name}.{var.name} is {var.causality}; [[inputs]] drive "
+                        f"inputs (causality input) only")
+        return None
+    if var.type not in ("Real", "Integer", "Enumeration", "Boolean"):
+        problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}; an input signal drives a "
+                        f"Real, Integer or Boolean input")
+        return None
+    key = (comp_name, var.name)
+    if key in driven:
+        problems.append(f"{where}: {comp_name}.{var.name} is already driven by the connection from {driven[key]}; "
+                        f"an input takes either a connection or [[inputs]] signals")
+        return None
+    values = [spec.value] if spec.kind != "table" else [r[1] for r in spec.rows]
+    bad = next((x for x in values if not _signal_value_ok(var.type, x)), None)
+    if bad is not None:
+        need = {"Real": "a number", "Integer": "a whole number", "Enumeration": "a whole number",
+                "Boolean": "true or false (in a CSV table 0 or 1)"}[var.type]
+        problems.append(f"{where}: type mismatch: {comp_name}.{var.name} is {var.type}, its signal values must be "
+                        f"{need}, got {bad!r}")
+        return None
+    return comp_name, comp, var
+
+
+def _warn_off_grid(sim, sig, what: str, warnings: list) -> None:
+    """A warning for a pulse or step outside the run, between two points, or starting or ending off the grid."""
+    t0, h, K = sim.start_time, sim.step_size, sim.n_steps
+    spec = sig.spec
+    k_on, k_off = sig.steps()
+    if k_on > K or (k_off is not None and k_off <= 0):
+        warnings.append(f"{what} lies outside the run (t = {t0:g} to {_grid_time(sim, K):g} s): it never "
+                        f"applies")
+    elif spec.kind == "pulse" and k_off <= k_on:
+        warnings.append(f"{what} falls between two communication points (h = {h:g} s): no step sees it, it "
+                        f"is not applied")
+    elif spec.kind == "pulse":
+        on_grid = all(abs((x - t0) / h - round((x - t0) / h)) <= 1e-6
+                      for x in (spec.start, spec.start + spec.duration))
+        if not on_grid:
+            n = k_off - k_on
+            warnings.append(f"{what} starts or ends between communication points: it is applied at "
+                            f"t = {_grid_time(sim, k_on):.6g} s to {_grid_time(sim, k_off - 1):.6g} s, held "
+                            f"over {n} step{'s' * (n != 1)} of h = {h:g} s ({n * h:.6g} s in all, impulse "
+                            f"{float(spec.value) * n * h:.6g} instead of "
+                            f"{float(spec.value) * spec.duration:.6g})")
+    elif spec.kind == "step" and abs((spec.start - t0) / h - round((spec.start - t0) / h)) > 1e-6:
+        warnings.append(f"{what} starts between communication points: it applies from "
+                        f"t = {_grid_time(sim, k_on):.6g} s on")
+
+
+def _warn_overlaps(sigs: list, name: str, warnings: list) -> None:
+    """A warning for each two pulses on one variable whose windows overlap (the later one applies)."""
+    pulses = [s for s in sigs if s.spec.kind == "pulse"]
+    for i, a in enumerate(pulses):
+        for b in pulses[i + 1:]:
+            (a0, a1), (b0, b1) = a.steps(), b.steps()
+            if max(a0, b0) < min(a1, b1):
+                warnings.append(f"{a.spec.label} and {b.spec.label} overlap on {name}: where both "
+                                f"are active the later one, {b.spec.label}, applies (they do not add up)")
+
+
+def _signal_base(comp: ResolvedComponent, var):
+    """The value of a signalled input where no signal is active: the configured parameter value, else its start
+    value, else 0, of the variable's type."""
+    given = {comp.find(k).name: v for k, v in comp.spec.parameters.items() if comp.find(k) is not None}
+    base = given.get(var.name, var.start if var.start is not None else 0)
+    try:
+        return {"Real": float, "Integer": int, "Enumeration": int, "Boolean": _to_bool}[var.type](base)
+    except (TypeError, ValueError):
+        return 0
 
 
 def _signal_value_ok(vtype: str, x) -> bool:
@@ -390,6 +416,12 @@ def _topological_order(config: SystemConfig, comps: dict, conns: list, problems:
 def resolve_system(config: SystemConfig) -> ResolvedSystem:
     """Read every FMU and check the configuration against the model descriptions.
 
+    Returns
+    -------
+    ResolvedSystem
+        The components with their model descriptions, the connections, the parameters to set,
+        the initialization variables, the guards, the recorded columns and the stepping order.
+
     Raises
     ------
     ConfigError
@@ -400,6 +432,31 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
     """
     problems: list[str] = []
     warnings: list[str] = []
+    comps = _read_components(config, warnings)
+    roles = _Roles(comps)
+    n_links = _link_counts(comps, roles, problems)
+    pairs = _connection_pairs(config, comps, roles, n_links, problems, warnings)
+    conns, driven = _resolve_connections(pairs, comps, problems)
+    resolved_inputs = _resolve_inputs(config, comps, driven, problems, warnings)
+    _warn_unconnected(config, comps, driven, resolved_inputs, roles.sensor is not None, warnings)
+    params = _resolve_parameters(comps, problems)
+    _standard_parameters(config, comps, params)
+    if config.connections is None and roles.sensor is not None and roles.ctrl is not None:
+        _sensed_parameters(config, roles.ctrl, roles.sensor, params)
+    resolved = ResolvedSystem(config=config, components=comps, connections=conns, order=[], parameters=params,
+                              n_links=n_links, warnings=warnings, inputs=resolved_inputs)
+    _resolve_initialization(resolved, problems)
+    _resolve_guards(resolved, problems)
+    resolved.record = _resolve_record(config, comps, resolved_inputs, problems)
+    resolved.order = _topological_order(config, comps, conns, problems)
+    if problems:
+        raise ConfigError(problems)
+    return resolved
+
+
+def _read_components(config: SystemConfig, warnings: list) -> dict:
+    """Every component's FMU read (its model description and variables); raise with every unreadable one."""
+    problems: list[str] = []
     comps: dict[str, ResolvedComponent] = {}
     for name, spec in config.components.items():
         where = f"[components.{name}]"
@@ -414,21 +471,31 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
                                         feedthrough=_has_feedthrough(md))
     if problems:
         raise ConfigError(problems)
+    return comps
 
-    # Number of links of the plant (outputs q[i]) and of the controller (inputs q[i]).
+
+class _Roles:
+    """The first plant, controller and sensor among the components (None where there is none)."""
+
+    def __init__(self, comps: dict):
+        def first(role):
+            return next((c for c in comps.values() if c.spec.role == role), None)
+        self.plant, self.ctrl, self.sensor = first("plant"), first("controller"), first("sensor")
+
+
+def _link_counts(comps: dict, roles: _Roles, problems: list):
+    """Count each component's links (a plant's outputs q[i], a controller's or a sensor's inputs q[i]), check
+    that they agree and return the system's N (the plant's, else the controller's; None if neither tells)."""
     for comp in comps.values():
         if comp.spec.role == "plant":
             comp.n_links = _count_links(comp, "output")
         elif comp.spec.role in ("controller", "sensor"):
             comp.n_links = _count_links(comp, "input")
-    plant = next((c for c in comps.values() if c.spec.role == "plant"), None)
-    ctrl = next((c for c in comps.values() if c.spec.role == "controller"), None)
-    sensor = next((c for c in comps.values() if c.spec.role == "sensor"), None)
+    plant, ctrl, sensor = roles.plant, roles.ctrl, roles.sensor
     if (sensor is not None and plant is not None and sensor.n_links and plant.n_links
             and sensor.n_links != plant.n_links):
         problems.append(f"plant and sensor have a different number of links: {plant.name} has N = {plant.n_links}, "
                         f"{sensor.name} has N = {sensor.n_links} (inputs q[1]..q[{sensor.n_links}])")
-    n_links = None
     if plant is not None and ctrl is not None and plant.n_links and ctrl.n_links and plant.n_links != ctrl.n_links:
         problems.append(f"plant and controller have a different number of links: {plant.name} has N = "
                         f"{plant.n_links} (outputs q[1]..q[{plant.n_links}]), {ctrl.name} has N = {ctrl.n_links} "
@@ -437,72 +504,88 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
         if c is not None and c.spec.links is not None and c.n_links and c.n_links != c.spec.links:
             problems.append(f"[components.{c.name}]: links = {c.spec.links} but the FMU has N = {c.n_links}")
     if plant is not None and plant.n_links:
-        n_links = plant.n_links
-    elif ctrl is not None and ctrl.n_links:
-        n_links = ctrl.n_links
+        return plant.n_links
+    if ctrl is not None and ctrl.n_links:
+        return ctrl.n_links
+    return None
 
-    # Connections.
+
+def _connection_pairs(config: SystemConfig, comps: dict, roles: _Roles, n_links, problems: list,
+                      warnings: list) -> list:
+    """The connections as ``("comp.var", "comp.var")`` pairs: the configured ones expanded, or the standard
+    wiring of a plant and a controller (and a sensor)."""
+    if config.connections is not None:
+        return _configured_pairs(config, problems)
+    plant, ctrl, sensor = roles.plant, roles.ctrl, roles.sensor
+    if plant is not None and ctrl is None and len(comps) == 1:
+        warnings.append(f"no controller: {plant.name} runs alone, its inputs keep their start values"
+                        + (" (but those [[inputs]] signals drive)" if config.inputs else ""))
+        return []                # the plant alone (e.g. passive walking): its inputs keep their starts
+    if plant is None or ctrl is None or (sensor is not None and len(comps) != 3):
+        problems.append("no [[connections]] given and no plant/controller pair (and at most a sensor) for the "
+                        "standard wiring: "
+                        "add [[connections]] tables with from = \"a.y\", to = \"b.u\"")
+        return []
+    if sensor is not None:
+        return _sensed_wiring(plant, sensor, ctrl, n_links or 0)
+    n = n_links or 0
+    pairs = [(f"{plant.name}.q[{i}]", f"{ctrl.name}.q[{i}]") for i in range(1, n + 1)]
+    pairs += [(f"{plant.name}.qd[{i}]", f"{ctrl.name}.qd[{i}]") for i in range(1, n + 1)]
+    pairs += [(f"{ctrl.name}.tau[{i}]", f"{plant.name}.tau[{i}]") for i in range(2, n + 1)]
+    # walking: the plant's heel strikes restart the controller's step (when both FMUs have them)
+    for name in ("steps", "t_impact"):
+        pv, cv = plant.find(name), ctrl.find(name)         # through each one's names table
+        if pv is not None and cv is not None and pv.causality == "output" and cv.causality == "input":
+            pairs.append((f"{plant.name}.{name}", f"{ctrl.name}.{name}"))
+    return pairs
+
+
+def _configured_pairs(config: SystemConfig, problems: list) -> list:
+    """The ``[[connections]]`` tables expanded (``q[1:4]`` ranges) into single-variable pairs."""
+    pairs = []
+    for i, cs in enumerate(config.connections):
+        where = f"connections[{i}]"
+        try:
+            src, dst = expand_endpoint(cs.source, where), expand_endpoint(cs.target, where)
+        except ConfigError as e:
+            problems.extend(e.problems)
+            continue
+        if len(src) != len(dst):
+            problems.append(f"{where}: {cs.source!r} expands to {len(src)} variables but {cs.target!r} "
+                            f"to {len(dst)}")
+            continue
+        pairs += [(f"{a}.{b}", f"{c}.{d}") for (a, b), (c, d) in zip(src, dst)]
+    return pairs
+
+
+def _connection_end(comps: dict, endpoint: str, causality: str, where: str, problems: list):
+    """``(component, variable)`` of one end of a connection, or None with the problem noted."""
+    comp_name, var_name = split_endpoint(endpoint, where)
+    if comp_name not in comps:
+        problems.append(f"{where}: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
+        return None
+    comp = comps[comp_name]
+    var = comp.find(var_name)
+    if var is None:
+        problems.append(_unknown(comp, var_name, where))
+        return None
+    if var.causality != causality:
+        problems.append(f"{where}: causality mismatch: {comp_name}.{var.name} is {var.causality}, "
+                        "a connection " + ("starts at an output" if causality == "output"
+                                           else "ends at an input"))
+        return None
+    return comp_name, var
+
+
+def _resolve_connections(pairs: list, comps: dict, problems: list):
+    """The pairs checked (ends exist, causality, type, each input driven once): the connections and the
+    ``{(component, input): "source"}`` map of what drives each input."""
     conns: list[ResolvedConnection] = []
-    if config.connections is None:
-        if plant is not None and ctrl is None and len(comps) == 1:
-            pairs = []               # the plant alone (e.g. passive walking): its inputs keep their starts
-            warnings.append(f"no controller: {plant.name} runs alone, its inputs keep their start values"
-                            + (" (but those [[inputs]] signals drive)" if config.inputs else ""))
-        elif plant is None or ctrl is None or (sensor is not None and len(comps) != 3):
-            problems.append("no [[connections]] given and no plant/controller pair (and at most a sensor) for the "
-                            "standard wiring: "
-                            "add [[connections]] tables with from = \"a.y\", to = \"b.u\"")
-            pairs = []
-        elif sensor is not None:
-            pairs = _sensed_wiring(plant, sensor, ctrl, n_links or 0)
-        else:
-            n = n_links or 0
-            pairs = [(f"{plant.name}.q[{i}]", f"{ctrl.name}.q[{i}]") for i in range(1, n + 1)]
-            pairs += [(f"{plant.name}.qd[{i}]", f"{ctrl.name}.qd[{i}]") for i in range(1, n + 1)]
-            pairs += [(f"{ctrl.name}.tau[{i}]", f"{plant.name}.tau[{i}]") for i in range(2, n + 1)]
-            # walking: the plant's heel strikes restart the controller's step (when both FMUs have them)
-            for name in ("steps", "t_impact"):
-                pv, cv = plant.find(name), ctrl.find(name)         # through each one's names table
-                if (pv is not None and cv is not None and pv.causality == "output"
-                        and cv.causality == "input"):
-                    pairs.append((f"{plant.name}.{name}", f"{ctrl.name}.{name}"))
-    else:
-        pairs = []
-        for i, cs in enumerate(config.connections):
-            where = f"connections[{i}]"
-            try:
-                src, dst = expand_endpoint(cs.source, where), expand_endpoint(cs.target, where)
-            except ConfigError as e:
-                problems.extend(e.problems)
-                continue
-            if len(src) != len(dst):
-                problems.append(f"{where}: {cs.source!r} expands to {len(src)} variables but {cs.target!r} "
-                                f"to {len(dst)}")
-                continue
-            pairs += [(f"{a}.{b}", f"{c}.{d}") for (a, b), (c, d) in zip(src, dst)]
     driven: dict[tuple, str] = {}
     for src, dst in pairs:
         where = f"connection {src} -> {dst}"
-        ends = []
-        for endpoint, causality in ((src, "output"), (dst, "input")):
-            comp_name, var_name = split_endpoint(endpoint, where)
-            if comp_name not in comps:
-                problems.append(f"{where}: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
-                ends.append(None)
-                continue
-            comp = comps[comp_name]
-            var = comp.find(var_name)
-            if var is None:
-                problems.append(_unknown(comp, var_name, where))
-                ends.append(None)
-                continue
-            if var.causality != causality:
-                problems.append(f"{where}: causality mismatch: {comp_name}.{var.name} is {var.causality}, "
-                                "a connection " + ("starts at an output" if causality == "output"
-                                                   else "ends at an input"))
-                ends.append(None)
-                continue
-            ends.append((comp_name, var))
+        ends = [_connection_end(comps, src, "output", where, problems),
+                _connection_end(comps, dst, "input", where, problems)]
         if None in ends:
             continue
         (sc, sv), (tc, tv) = ends
@@ -515,21 +598,30 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             continue
         driven[key] = f"{sc}.{sv.name}"
         conns.append(ResolvedConnection(sc, sv, tc, tv))
-    resolved_inputs = _resolve_inputs(config, comps, driven, problems, warnings)
+    return conns, driven
+
+
+def _warn_unconnected(config: SystemConfig, comps: dict, driven: dict, resolved_inputs: list, with_sensor: bool,
+                      warnings: list) -> None:
+    """A warning for each input that neither a connection nor an ``[[inputs]]`` signal drives (but those the
+    standard wiring leaves alone on purpose)."""
     signalled = {(ri.component, ri.variable.name) for ri in resolved_inputs}
     for comp in comps.values():
         for v in comp.variables.values():
-            if v.causality == "input" and (comp.name, v.name) not in driven and (comp.name, v.name) not in signalled:
-                if (config.connections is None and comp.spec.role == "plant"
-                        and comp.canonical(v.name) in PUSH_INPUTS):
-                    continue       # the standard wiring leaves the push at the hip to [[inputs]] (0 without)
-                if (config.connections is None and comp.spec.role == "controller"
-                        and _unused_by_standard_wiring(comp.canonical(v.name) or v.name, sensor is not None)):
-                    continue       # without a sensor the measured angles, with one the exact state (issue 27)
-                warnings.append(f"input {comp.name}.{v.name} is not connected: it keeps its start value "
-                                f"{v.start if v.start is not None else '(none)'}")
+            if v.causality != "input" or (comp.name, v.name) in driven or (comp.name, v.name) in signalled:
+                continue
+            if (config.connections is None and comp.spec.role == "plant"
+                    and comp.canonical(v.name) in PUSH_INPUTS):
+                continue       # the standard wiring leaves the push at the hip to [[inputs]] (0 without)
+            if (config.connections is None and comp.spec.role == "controller"
+                    and _unused_by_standard_wiring(comp.canonical(v.name) or v.name, with_sensor)):
+                continue       # without a sensor the measured angles, with one the exact state
+            warnings.append(f"input {comp.name}.{v.name} is not connected: it keeps its start value "
+                            f"{v.start if v.start is not None else '(none)'}")
 
-    # Parameters and start values.
+
+def _resolve_parameters(comps: dict, problems: list) -> dict:
+    """Each component's ``parameters`` table checked against its variables: ``{name: [(variable, value)]}``."""
     params: dict[str, list] = {name: [] for name in comps}
     for name, comp in comps.items():
         for key, value in comp.spec.parameters.items():
@@ -547,10 +639,13 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
                 problems.append(msg)
                 continue
             params[name].append((var, value))
+    return params
 
-    # The sampled-data controller is designed for the master's step and ordering: a controller
-    # with the parameters sample_period (Real) and input_delay (Integer) gets the step size and 1
-    # under Jacobi ordering (the torque one step late), 0 otherwise, unless they are set explicitly.
+
+def _standard_parameters(config: SystemConfig, comps: dict, params: dict) -> None:
+    """The sampled-data controller is designed for the master's step and ordering: a controller with the
+    parameters ``sample_period`` (Real) and ``input_delay`` (Integer) gets the step size and 1 under Jacobi
+    ordering (the torque one step late), 0 otherwise, unless they are set explicitly."""
     for name, comp in comps.items():
         if comp.spec.role != "controller":
             continue
@@ -563,13 +658,11 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
                     and vname not in given):
                 params[name].append((var, value))
 
-    if config.connections is None and sensor is not None and ctrl is not None:
-        _sensed_parameters(config, ctrl, sensor, params)
 
-    # Initialization sequence.
-    init = config.initialization
-    resolved = ResolvedSystem(config=config, components=comps, connections=conns, order=[], parameters=params,
-                              n_links=n_links, warnings=warnings, inputs=resolved_inputs)
+def _resolve_initialization(resolved: ResolvedSystem, problems: list) -> None:
+    """The initialization sequence's variables: the reference's ``q_ref``/``qd_ref`` and the plant's
+    ``q_start``/``qd_start`` (into ``resolved.reference_vars`` and ``resolved.start_vars``)."""
+    init, comps, n_links = resolved.config.initialization, resolved.components, resolved.n_links
     plant_c = comps.get(init.plant) if init.plant else None
     ref_c = comps.get(init.reference) if init.reference else None
     if ref_c is not None:
@@ -579,50 +672,65 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             problems.append(f"initialization: cannot tell the number of links of {plant_c.name} (no outputs "
                             "q[1], q[2], ...: map them in [components.NAME.names])")
         else:
-            refs = []
-            for i in range(1, n_links + 1):
-                pair = []
-                for base in ("q_ref", "qd_ref"):
-                    v = ref_c.find(f"{base}[{i}]")
-                    if v is None:
-                        problems.append(_unknown(ref_c, f"{base}[{i}]", "initialization (reference start)")
-                                        + "; map it in [components.%s.names] or set initialization.reference = "
-                                        "\"none\" to start the plant from its own start values" % ref_c.name)
-                    elif v.type != "Real":
-                        problems.append(f"initialization: {ref_c.name}.{v.name} is {v.type}, expected Real")
-                    pair.append(v)
-                refs.append(tuple(pair))
-            resolved.reference_vars = refs
+            resolved.reference_vars = _reference_vars(ref_c, n_links, problems)
     if plant_c is not None and (ref_c is not None or init.perturbation):
-        n = n_links or 0
-        starts = []
-        for i in range(1, n + 1):
-            pair = []
-            for base in ("q_start", "qd_start"):
-                v = plant_c.find(f"{base}[{i}]")
-                needed = ref_c is not None or f"{base[:-6]}[{i}]" in init.perturbation
-                if v is None:
-                    if needed:
-                        problems.append(_unknown(plant_c, f"{base}[{i}]", "initialization (plant start)"))
-                elif v.causality != "parameter" or v.type != "Real":
-                    problems.append(f"initialization: causality mismatch: {plant_c.name}.{v.name} is "
-                                    f"{v.causality} {v.type}; the plant's start must be a Real parameter")
-                    v = None
-                pair.append(v)
-            starts.append(tuple(pair))
-        resolved.start_vars = starts
-        for key in init.perturbation:
-            idx = int(key[key.index("[") + 1:-1])
-            if idx < 1 or idx > n:
-                problems.append(f"initialization.perturbation: {key} is out of range: the plant has N = {n} links")
-        if ref_c is not None:
-            for var, _ in params[plant_c.name]:
-                if any(var is v for pair in starts for v in pair):
-                    warnings.append(f"{plant_c.name}.{var.name} set in parameters is overridden by the "
-                                    f"initialization sequence (reference start of {ref_c.name})")
+        _start_vars(resolved, plant_c, ref_c, problems)
 
-    # Guards.
-    for i, g in enumerate(config.guards):
+
+def _reference_vars(ref_c: ResolvedComponent, n_links: int, problems: list) -> list:
+    """``[(q_ref[i], qd_ref[i])]`` of the reference component (None where missing, with the problem noted)."""
+    refs = []
+    for i in range(1, n_links + 1):
+        pair = []
+        for base in ("q_ref", "qd_ref"):
+            v = ref_c.find(f"{base}[{i}]")
+            if v is None:
+                problems.append(_unknown(ref_c, f"{base}[{i}]", "initialization (reference start)")
+                                + "; map it in [components.%s.names] or set initialization.reference = "
+                                "\"none\" to start the plant from its own start values" % ref_c.name)
+            elif v.type != "Real":
+                problems.append(f"initialization: {ref_c.name}.{v.name} is {v.type}, expected Real")
+            pair.append(v)
+        refs.append(tuple(pair))
+    return refs
+
+
+def _start_vars(resolved: ResolvedSystem, plant_c: ResolvedComponent, ref_c, problems: list) -> None:
+    """The plant's ``[(q_start[i], qd_start[i])]`` into ``resolved.start_vars``; the perturbation's indices
+    checked; a warning for a start value set in parameters that the reference start overrides."""
+    init = resolved.config.initialization
+    n = resolved.n_links or 0
+    starts = []
+    for i in range(1, n + 1):
+        pair = []
+        for base in ("q_start", "qd_start"):
+            v = plant_c.find(f"{base}[{i}]")
+            needed = ref_c is not None or f"{base[:-6]}[{i}]" in init.perturbation
+            if v is None:
+                if needed:
+                    problems.append(_unknown(plant_c, f"{base}[{i}]", "initialization (plant start)"))
+            elif v.causality != "parameter" or v.type != "Real":
+                problems.append(f"initialization: causality mismatch: {plant_c.name}.{v.name} is "
+                                f"{v.causality} {v.type}; the plant's start must be a Real parameter")
+                v = None
+            pair.append(v)
+        starts.append(tuple(pair))
+    resolved.start_vars = starts
+    for key in init.perturbation:
+        idx = int(key[key.index("[") + 1:-1])
+        if idx < 1 or idx > n:
+            problems.append(f"initialization.perturbation: {key} is out of range: the plant has N = {n} links")
+    if ref_c is not None:
+        for var, _ in resolved.parameters[plant_c.name]:
+            if any(var is v for pair in starts for v in pair):
+                resolved.warnings.append(f"{plant_c.name}.{var.name} set in parameters is overridden by the "
+                                         f"initialization sequence (reference start of {ref_c.name})")
+
+
+def _resolve_guards(resolved: ResolvedSystem, problems: list) -> None:
+    """Each ``[[guards]]`` variable found and of a numeric type (into ``resolved.guards``)."""
+    comps = resolved.components
+    for i, g in enumerate(resolved.config.guards):
         where = f"guards[{i}]"
         found = _endpoint_component(g.variable, where, comps, problems)
         if found is None:
@@ -638,10 +746,41 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             continue
         resolved.guards.append((g, comp_name, var))
 
-    # Recording: outputs by default; column = canonical name, prefixed when ambiguous.
+
+_RECORDABLE = ("Real", "Integer", "Boolean", "Enumeration")
+
+
+def _record_hits(comps: dict, comp_name: str, var_pat: str, problems: list) -> list:
+    """The variables of ``comp_name`` that one ``record`` pattern names (only ``*`` and ``?`` are wildcards:
+    brackets are part of names such as q[1]; a bare ``*`` means the outputs)."""
+    comp = comps[comp_name]
+    if "*" in var_pat or "?" in var_pat:
+        rx = re.compile("^" + re.escape(var_pat).replace(r"\*", ".*").replace(r"\?", ".") + "$")
+        hits = [v for v in comp.variables.values() if rx.match(v.name) or rx.match(comp.canonical(v.name))]
+        if var_pat == "*":
+            hits = [v for v in hits if v.causality == "output"]
+        if not hits:
+            problems.append(f"record: {comp_name}.{var_pat} matches no variable")
+        return hits
+    v = comp.find(var_pat)
+    if v is None:
+        problems.append(_unknown(comp, var_pat, "record"))
+        return []
+    return [v]
+
+
+def _resolve_record(config: SystemConfig, comps: dict, resolved_inputs: list, problems: list) -> list:
+    """The recorded ``[(column, component, variable)]``: every output by default (then the applied input
+    signals), a column named by the canonical name, prefixed with the component where two would clash."""
     picked = []
     patterns = config.record if config.record is not None else [f"{n}.*" for n in comps]
     seen: set = set()
+
+    def pick(comp_name, v):
+        key = (comp_name, v.name)
+        if v.type in _RECORDABLE and key not in seen:
+            seen.add(key)
+            picked.append((comp_name, v))
     for pat in patterns:
         try:
             expanded = expand_endpoint(pat, "record")
@@ -652,49 +791,23 @@ def resolve_system(config: SystemConfig) -> ResolvedSystem:
             if comp_name not in comps:
                 problems.append(f"record: unknown component {comp_name!r}{_suggest(comp_name, comps)}")
                 break
-            comp = comps[comp_name]
-            if "*" in var_pat or "?" in var_pat:
-                # only * and ? are wildcards: brackets are part of names such as q[1]
-                rx = re.compile("^" + re.escape(var_pat).replace(r"\*", ".*").replace(r"\?", ".") + "$")
-                hits = [v for v in comp.variables.values() if rx.match(v.name) or rx.match(comp.canonical(v.name))]
-                if var_pat == "*":
-                    hits = [v for v in hits if v.causality == "output"]
-                if not hits:
-                    problems.append(f"record: {comp_name}.{var_pat} matches no variable")
-            else:
-                v = comp.find(var_pat)
-                if v is None:
-                    problems.append(_unknown(comp, var_pat, "record"))
-                    continue
-                hits = [v]
-            for v in hits:
-                key = (comp_name, v.name)
-                if v.type in ("Real", "Integer", "Boolean", "Enumeration") and key not in seen:
-                    seen.add(key)
-                    picked.append((comp_name, v))
+            for v in _record_hits(comps, comp_name, var_pat, problems):
+                pick(comp_name, v)
     if config.record is None:      # by default the applied input signals too, after the outputs
         for ri in resolved_inputs:
-            key = (ri.component, ri.variable.name)
-            if ri.variable.type in ("Real", "Integer", "Boolean", "Enumeration") and key not in seen:
-                seen.add(key)
-                picked.append((ri.component, ri.variable))
+            pick(ri.component, ri.variable)
     counts: dict[str, int] = {}
     for comp_name, v in picked:
         col = comps[comp_name].canonical(v.name)
         counts[col] = counts.get(col, 0) + 1
+    record = []
     for comp_name, v in picked:
         col = comps[comp_name].canonical(v.name)
-        if counts[col] > 1:
-            col = f"{comp_name}.{col}"
-        resolved.record.append((col, comp_name, v))
-
-    resolved.order = _topological_order(config, comps, conns, problems)
-    if problems:
-        raise ConfigError(problems)
-    return resolved
+        record.append((f"{comp_name}.{col}" if counts[col] > 1 else col, comp_name, v))
+    return record
 
 
-# ---------------------------------------------------------------------------------- a sensor (issue 27)
+# ------------------------------------------------------------------------------------------------ a sensor
 
 _Q_MEAS = re.compile(r"^q_meas\[\d+\]$")
 _EXACT = re.compile(r"^qd?\[\d+\]$")

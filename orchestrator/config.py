@@ -340,6 +340,15 @@ _GUARD_OUTCOMES = ("stop", "done")
 def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str = "<mapping>") -> SystemConfig:
     """Build a :class:`SystemConfig` from the parsed TOML mapping (format 1).
 
+    Parameters
+    ----------
+    data : Mapping
+        The parsed TOML document.
+    base_dir : Path, optional
+        The folder that relative FMU and table paths are read from (default: the working directory).
+    source : str
+        What to call the document in messages (its file name).
+
     Raises
     ------
     ConfigError
@@ -354,8 +363,28 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
     fmt = data.get("format", 1)
     if fmt != 1:
         problems.append(f"{source}: format = {fmt!r} is not supported (this orchestrator reads format 1)")
+    sim = _simulation_from(data.get("simulation", {}), problems)
+    components = _components_from(data.get("components"), base_dir, source, problems)
+    _check_order(sim, components, problems)
+    connections = _connections_from(data["connections"], problems) if "connections" in data else None
+    init = _initialization_from(data.get("initialization", {}), components, problems)
+    guards = _guards_from(data.get("guards", []), problems)
+    record = _record_from(data.get("record"), problems)
+    inputs = parse_inputs(data["inputs"], base_dir, problems) if "inputs" in data else []
+    for spec in inputs:
+        comp = spec.variable.partition(".")[0]
+        if components and comp not in components:
+            problems.append(f"{spec.where}.variable: unknown component {comp!r}{_suggest(comp, components)} in "
+                            f"{spec.variable!r}; components: {', '.join(components)}")
+    if problems:
+        raise ConfigError(problems)
+    return SystemConfig(components=components, simulation=sim, connections=connections,
+                        initialization=init, guards=guards, record=record, base_dir=base_dir, source=source,
+                        inputs=inputs)
 
-    sim_t = data.get("simulation", {})
+
+def _simulation_from(sim_t, problems: list) -> SimulationSpec:
+    """The ``[simulation]`` table checked (times, step, ordering, order, record_every)."""
     sim = SimulationSpec()
     if not isinstance(sim_t, Mapping):
         problems.append("[simulation] must be a table")
@@ -373,101 +402,124 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
     if "record_every" in sim_t:
         sim.record_every = sim_t["record_every"]
     _check_simulation(sim, problems)
+    return sim
 
-    comps_t = data.get("components")
+
+def _components_from(comps_t, base_dir: Path, source: str, problems: list) -> dict:
+    """The ``[components.NAME]`` tables checked, and at most one component per role."""
     components: dict[str, ComponentSpec] = {}
     if not isinstance(comps_t, Mapping) or not comps_t:
         problems.append(f"{source}: [components] is missing or empty: name at least one FMU "
                         "([components.plant] with fmu = \"...\" or builtin = \"plant\")")
         comps_t = {}
     for name, ct in comps_t.items():
-        where = f"[components.{name}]"
-        if not isinstance(ct, Mapping):
-            problems.append(f"{where} must be a table")
-            continue
-        if "." in name:
-            problems.append(f"{where}: a component name must not contain '.'")
-        _check_keys(ct, _COMP_KEYS, where, problems)
-        spec = ComponentSpec(name=name)
-        has_fmu, has_builtin = "fmu" in ct, "builtin" in ct
-        if has_fmu == has_builtin:
-            problems.append(f"{where}: give exactly one of fmu = \"path.fmu\" or builtin = \"plant\"|\"controller\"")
-        if has_fmu:
-            p = Path(str(ct["fmu"])).expanduser()
-            spec.fmu = p if p.is_absolute() else (base_dir / p)
-        if has_builtin:
-            kind = ct["builtin"]
-            if kind not in BUILTIN_KINDS:
-                problems.append(f"{where}: builtin = {kind!r} is not one of {', '.join(BUILTIN_KINDS)}"
-                                f"{_suggest(str(kind), BUILTIN_KINDS)}")
-            spec.builtin = kind
-            links = ct.get("links")
-            if isinstance(links, bool) or not isinstance(links, int) or links < 2:
-                problems.append(f"{where}: builtin components need links = N, an integer >= 2, got {links!r}")
-            elif links > MAX_LINKS:
-                problems.append(f"{where}: links = {links}: {links_limit_text()}")
-            spec.links = links
-        elif "links" in ct:
-            problems.append(f"{where}: links applies to builtin components only (an FMU file has its own N)")
-        role = ct.get("role", spec.builtin if spec.builtin in BUILTIN_KINDS else None)
-        if role is None:
-            role = name if name in ("plant", "controller", "sensor") else "other"
-        if role not in ROLES:
-            problems.append(f"{where}: role = {role!r} is not one of {', '.join(ROLES)}{_suggest(str(role), ROLES)}")
-        spec.role = role
-        params = ct.get("parameters", {})
-        if not isinstance(params, Mapping):
-            problems.append(f"{where}.parameters must be a table")
-            params = {}
-        for k, v in params.items():
-            if not isinstance(v, (bool, int, float, str)):
-                problems.append(f"{where}.parameters: {k!r} = {v!r} is not a number, boolean or string")
-        spec.parameters = dict(params)
-        names = ct.get("names", {})
-        if not isinstance(names, Mapping) or not all(isinstance(v, str) for v in names.values()):
-            problems.append(f"{where}.names must be a table of strings (canonical name = \"its name\")")
-            names = {}
-        spec.names = dict(names)
-        try:
-            NameMap(spec.names)
-        except ConfigError as e:
-            problems.extend(f"{where}.{p}" for p in e.problems)
-        components[name] = spec
-
+        spec = _component_from(name, ct, base_dir, problems)
+        if spec is not None:
+            components[name] = spec
     for role in ("plant", "controller", "sensor"):
         having = [n for n, c in components.items() if c.role == role]
         if len(having) > 1:
             problems.append(f"{source}: more than one component has role {role!r}: {', '.join(having)}")
+    return components
 
-    if sim.order is not None:
-        for n in sim.order:
-            if n not in components:
-                problems.append(f"simulation.order: unknown component {n!r}{_suggest(str(n), components)}")
-        if sorted(sim.order) != sorted(components):
-            problems.append(f"simulation.order must list every component once: {', '.join(components)}")
 
-    connections = None
-    if "connections" in data:
-        connections = []
-        conns = data["connections"]
-        if not isinstance(conns, list):
-            problems.append("connections must be an array of tables ([[connections]] with from = ..., to = ...)")
-            conns = []
-        for i, ct in enumerate(conns):
-            where = f"connections[{i}]"
-            if not isinstance(ct, Mapping) or set(ct) != {"from", "to"}:
-                problems.append(f"{where}: needs exactly the keys from and to, got {ct!r}")
-                continue
-            connections.append(ConnectionSpec(str(ct["from"]), str(ct["to"])))
+def _component_from(name: str, ct, base_dir: Path, problems: list) -> ComponentSpec | None:
+    """One ``[components.NAME]`` table as a :class:`ComponentSpec` (None if it is not a table)."""
+    where = f"[components.{name}]"
+    if not isinstance(ct, Mapping):
+        problems.append(f"{where} must be a table")
+        return None
+    if "." in name:
+        problems.append(f"{where}: a component name must not contain '.'")
+    _check_keys(ct, _COMP_KEYS, where, problems)
+    spec = ComponentSpec(name=name)
+    has_fmu, has_builtin = "fmu" in ct, "builtin" in ct
+    if has_fmu == has_builtin:
+        problems.append(f"{where}: give exactly one of fmu = \"path.fmu\" or builtin = \"plant\"|\"controller\"")
+    if has_fmu:
+        p = Path(str(ct["fmu"])).expanduser()
+        spec.fmu = p if p.is_absolute() else (base_dir / p)
+    if has_builtin:
+        _builtin_from(spec, ct, where, problems)
+    elif "links" in ct:
+        problems.append(f"{where}: links applies to builtin components only (an FMU file has its own N)")
+    role = ct.get("role", spec.builtin if spec.builtin in BUILTIN_KINDS else None)
+    if role is None:
+        role = name if name in ("plant", "controller", "sensor") else "other"
+    if role not in ROLES:
+        problems.append(f"{where}: role = {role!r} is not one of {', '.join(ROLES)}{_suggest(str(role), ROLES)}")
+    spec.role = role
+    params = ct.get("parameters", {})
+    if not isinstance(params, Mapping):
+        problems.append(f"{where}.parameters must be a table")
+        params = {}
+    for k, v in params.items():
+        if not isinstance(v, (bool, int, float, str)):
+            problems.append(f"{where}.parameters: {k!r} = {v!r} is not a number, boolean or string")
+    spec.parameters = dict(params)
+    names = ct.get("names", {})
+    if not isinstance(names, Mapping) or not all(isinstance(v, str) for v in names.values()):
+        problems.append(f"{where}.names must be a table of strings (canonical name = \"its name\")")
+        names = {}
+    spec.names = dict(names)
+    try:
+        NameMap(spec.names)
+    except ConfigError as e:
+        problems.extend(f"{where}.{p}" for p in e.problems)
+    return spec
 
-    init_t = data.get("initialization", {})
+
+def _builtin_from(spec: ComponentSpec, ct: Mapping, where: str, problems: list) -> None:
+    """A builtin component's kind and its ``links`` (an integer from 2 to the limit)."""
+    kind = ct["builtin"]
+    if kind not in BUILTIN_KINDS:
+        problems.append(f"{where}: builtin = {kind!r} is not one of {', '.join(BUILTIN_KINDS)}"
+                        f"{_suggest(str(kind), BUILTIN_KINDS)}")
+    spec.builtin = kind
+    links = ct.get("links")
+    if isinstance(links, bool) or not isinstance(links, int) or links < 2:
+        problems.append(f"{where}: builtin components need links = N, an integer >= 2, got {links!r}")
+    elif links > MAX_LINKS:
+        problems.append(f"{where}: links = {links}: {links_limit_text()}")
+    spec.links = links
+
+
+def _check_order(sim: SimulationSpec, components: dict, problems: list) -> None:
+    """``simulation.order``, where given, lists every component once."""
+    if sim.order is None:
+        return
+    for n in sim.order:
+        if n not in components:
+            problems.append(f"simulation.order: unknown component {n!r}{_suggest(str(n), components)}")
+    if sorted(sim.order) != sorted(components):
+        problems.append(f"simulation.order must list every component once: {', '.join(components)}")
+
+
+def _connections_from(conns, problems: list) -> list:
+    """The ``[[connections]]`` tables (each exactly ``from`` and ``to``)."""
+    connections = []
+    if not isinstance(conns, list):
+        problems.append("connections must be an array of tables ([[connections]] with from = ..., to = ...)")
+        conns = []
+    for i, ct in enumerate(conns):
+        where = f"connections[{i}]"
+        if not isinstance(ct, Mapping) or set(ct) != {"from", "to"}:
+            problems.append(f"{where}: needs exactly the keys from and to, got {ct!r}")
+            continue
+        connections.append(ConnectionSpec(str(ct["from"]), str(ct["to"])))
+    return connections
+
+
+def _initialization_from(init_t, components: dict, problems: list) -> InitializationSpec:
+    """The ``[initialization]`` table: the plant and the reference (by default the components with those roles;
+    ``"none"``: no reference start) and the perturbation ``q[i]``/``qd[i]`` offsets."""
     init = InitializationSpec()
     if not isinstance(init_t, Mapping):
         problems.append("[initialization] must be a table")
         init_t = {}
     _check_keys(init_t, _INIT_KEYS, "[initialization]", problems)
-    plants, ctrls = [n for n, c in components.items() if c.role == "plant"], \
-        [n for n, c in components.items() if c.role == "controller"]
+    plants = [n for n, c in components.items() if c.role == "plant"]
+    ctrls = [n for n, c in components.items() if c.role == "controller"]
     init.plant = init_t.get("plant", plants[0] if plants else None) or None
     init.reference = init_t.get("reference", ctrls[0] if ctrls else None) or None
     if init.reference in ("none", "None"):
@@ -490,9 +542,12 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
         problems.append("initialization.perturbation needs a plant (initialization.plant or a component with "
                         "role plant)")
     init.perturbation = {k: float(v) for k, v in pert.items() if isinstance(v, (int, float))}
+    return init
 
+
+def _guards_from(guards_t, problems: list) -> list:
+    """The ``[[guards]]`` tables (a variable, min and/or max, an outcome)."""
     guards = []
-    guards_t = data.get("guards", [])
     if not isinstance(guards_t, list):
         problems.append("guards must be an array of tables ([[guards]] with variable, min and/or max)")
         guards_t = []
@@ -515,28 +570,21 @@ def config_from_mapping(data: Mapping, base_dir: Path | None = None, source: str
         if g.min is None and g.max is None:
             problems.append(f"{where}: give min and/or max")
         guards.append(g)
+    return guards
 
-    record = data.get("record")
-    if record is not None:
-        if isinstance(record, Mapping):
-            _check_keys(record, ("variables",), "[record]", problems)
-            record = record.get("variables")
-        if not isinstance(record, list) or not all(isinstance(r, str) for r in record):
-            problems.append("record.variables must be an array of \"component.pattern\" strings")
-            record = None
 
-    inputs = parse_inputs(data["inputs"], base_dir, problems) if "inputs" in data else []
-    for spec in inputs:
-        comp = spec.variable.partition(".")[0]
-        if components and comp not in components:
-            problems.append(f"{spec.where}.variable: unknown component {comp!r}{_suggest(comp, components)} in "
-                            f"{spec.variable!r}; components: {', '.join(components)}")
-
-    if problems:
-        raise ConfigError(problems)
-    return SystemConfig(components=components, simulation=sim, connections=connections,
-                        initialization=init, guards=guards, record=record, base_dir=base_dir, source=source,
-                        inputs=inputs)
+def _record_from(record, problems: list):
+    """The ``record`` list of ``component.pattern`` strings (``[record] variables = [...]`` or a bare list;
+    None: the default)."""
+    if record is None:
+        return None
+    if isinstance(record, Mapping):
+        _check_keys(record, ("variables",), "[record]", problems)
+        record = record.get("variables")
+    if not isinstance(record, list) or not all(isinstance(r, str) for r in record):
+        problems.append("record.variables must be an array of \"component.pattern\" strings")
+        return None
+    return record
 
 
 def default_config() -> SystemConfig:

@@ -182,12 +182,7 @@ def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None
 
     if not libcosim_available():
         raise LibcosimError("libcosimpy is not installed (pip install libcosimpy)")
-    from libcosimpy.CosimEnums import CosimVariableType
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-    from libcosimpy._internal import get_last_error_message
-
+    lib = _Lib()
     tmpdir = None
     is_ssp = isinstance(system, (str, Path)) and Path(system).suffix.lower() == ".ssp"
     if is_ssp:
@@ -209,8 +204,7 @@ def run_libcosim(system=None, *, step_size=None, stop_time=None, parameters=None
         ssp = export_ssp(cfg, Path(tmpdir.name) / "system.ssp")
         cfg = load_config(ssp)
     try:
-        return _run(cfg, ssp, resolve_system, echo_log, log_level, progress, CosimVariableType, CosimExecution,
-                    CosimLogLevel, log_output_level, CosimObserver, get_last_error_message)
+        return _run(cfg, ssp, resolve_system, echo_log, log_level, progress, lib)
     finally:
         if tmpdir is not None:
             tmpdir.cleanup()
@@ -225,17 +219,17 @@ def _check_ns(h) -> int:
     return h_ns
 
 
-def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, progress, CosimVariableType,
-         CosimExecution, CosimLogLevel, log_output_level, CosimObserver, get_last_error_message):
+def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, progress, lib) -> SimulationResult:
+    """Run the exported system ``ssp`` in libcosim (``lib``: its imported names, :class:`_Lib`)."""
     sys_ = resolve_system(cfg)
     sim = cfg.simulation
     t0, h, K = sim.start_time, sim.step_size, sim.n_steps
     h_ns = _check_ns(h)
-    levels = {"trace": CosimLogLevel.TRACE, "debug": CosimLogLevel.DEBUG, "info": CosimLogLevel.INFO,
-              "warning": CosimLogLevel.WARNING, "error": CosimLogLevel.ERROR, "fatal": CosimLogLevel.FATAL}
+    levels = {"trace": lib.LogLevel.TRACE, "debug": lib.LogLevel.DEBUG, "info": lib.LogLevel.INFO,
+              "warning": lib.LogLevel.WARNING, "error": lib.LogLevel.ERROR, "fatal": lib.LogLevel.FATAL}
     if log_level not in levels:
         raise ConfigError(f"log_level must be one of {', '.join(levels)}, got {log_level!r}")
-    log_output_level(levels[log_level])
+    lib.log_output_level(levels[log_level])
 
     pre = _preflight(cfg, resolve_system)
     if pre is not None:
@@ -249,46 +243,93 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
             "fmus": {n: str(c.path) for n, c in sys_.components.items()}}
     cap = _LogCapture(echo=False)
     wall0 = _time.perf_counter()
-    status, message, t_stop = 0, "", None
-    last_good = -1  # last step index whose values are all good
-    done = False    # a guard of outcome "done" ended the run
+    ex, idx, vrs = _load_execution(ssp, h_ns, sys_, cap, echo_log, lib)
+    series = lib.Observer.create_time_series(buffer_size=K + 2)
+    last = lib.Observer.create_last_value()
+    ex.add_observer(series)
+    ex.add_observer(last)
+    signalled = {(ri.component, ri.variable.name): ri for ri in sys_.inputs}
+    rec = _start_series(series, sys_, idx, signalled, info, lib)
+    check = _guard_check(sys_, rec, last, idx, t0, h)
+    loop = _StepLoop(ex, series, rec, idx, sys_, check, progress, t0, h, K, lib)
+    with cap:
+        loop.run(_input_signals(ex, sys_, idx, t0, h))
+    status, message = loop.status, loop.message
+    if status == -1 and cap.errors():
+        message += f"; log: {cap.errors()}"
+    if echo_log and cap.text:
+        sys.stderr.write(cap.text)
+        sys.stderr.flush()
+    if status == 0 and not loop.done:
+        message = f"reached the stop time t = {t0 + K * h:.6g} s ({K} steps of h = {h:g} s, libcosim)"
+    wall = _time.perf_counter() - wall0
+    times, values, columns = _collect(series, rec, idx, sys_, signalled, loop.last_good + 1, t0, h, K)
+    lengths = _link_lengths(last, sys_, idx, vrs)
+    info["parameters"] = {"link_lengths": lengths} if lengths else {}
+    info["wall_time"] = wall
+    info["real_time_factor"] = (times[-1] - t0) / wall if len(times) and wall > 0 else None
+    info["log"] = cap.text[-4000:]
+    del ex
+    return SimulationResult(time=times, values=values, status=status, message=message, t_stop=loop.t_stop,
+                            columns=columns, info=info)
+
+
+class _Lib:
+    """The names of libcosimpy that a run uses, imported once (libcosimpy is an optional dependency)."""
+
+    def __init__(self):
+        from libcosimpy.CosimEnums import CosimVariableType
+        from libcosimpy.CosimExecution import CosimExecution
+        from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+        from libcosimpy.CosimObserver import CosimObserver
+        from libcosimpy._internal import get_last_error_message
+        self.VariableType, self.Execution, self.LogLevel = CosimVariableType, CosimExecution, CosimLogLevel
+        self.log_output_level, self.Observer = log_output_level, CosimObserver
+        self.last_error = get_last_error_message
+
+
+def _load_execution(ssp: Path, h_ns: int, sys_, cap, echo_log, lib):
+    """libcosim's execution of ``ssp``, its slaves' indices by name and their value references by name."""
     with cap:
         try:
-            ex = CosimExecution.from_ssp_file(str(ssp), step_size=h_ns)
+            ex = lib.Execution.from_ssp_file(str(ssp), step_size=h_ns)
         except AssertionError:
             ex = None
-        if ex is None:
-            pass
-        else:
+        if ex is not None:
             idx = {s.name.decode(): s.index for s in ex.slave_infos()}
             vrs = {name: {v.name.decode(): v.reference for v in ex.slave_variables(i)} for name, i in idx.items()}
     if ex is None:
         if echo_log and cap.text:
             sys.stderr.write(cap.text)
-        raise LibcosimError(f"libcosim could not load {str(ssp)!r}: {get_last_error_message()}"
+        raise LibcosimError(f"libcosim could not load {str(ssp)!r}: {lib.last_error()}"
                             + (f"; log: {cap.errors()}" if cap.errors() else ""))
     missing = [n for n in sys_.components if n not in idx]
     if missing:
         raise LibcosimError(f"libcosim loaded {str(ssp)!r} without the components {', '.join(missing)}")
+    return ex, idx, vrs
 
-    series = CosimObserver.create_time_series(buffer_size=K + 2)
-    last = CosimObserver.create_last_value()
-    ex.add_observer(series)
-    ex.add_observer(last)
-    apply_inputs = _input_signals(ex, sys_, idx, t0, h)
-    signalled = {(ri.component, ri.variable.name): ri for ri in sys_.inputs}
-    rec = []  # (column, component, var, integer?)
+
+def _start_series(series, sys_, idx, signalled, info, lib) -> list:
+    """Start a time series for every recorded Real/Integer/Enumeration output: ``[(column, component, variable,
+    integer?)]`` (the ``[[inputs]]`` signals are recorded as applied, as our master records them)."""
+    rec = []
     for col, comp, var in sys_.record:
         if (comp, var.name) in signalled:
-            continue                     # recorded as the values applied (below), as our master records them
+            continue
         if var.type in ("Real", "Integer", "Enumeration"):
             integer = var.type != "Real"
             series.start_time_series(idx[comp], var.valueReference,
-                                     CosimVariableType.INTEGER if integer else CosimVariableType.REAL)
+                                     lib.VariableType.INTEGER if integer else lib.VariableType.REAL)
             rec.append((col, comp, var, integer))
         else:
             info["warnings"].append(f"{comp}.{var.name} ({var.type}) is not recorded by the libcosim run")
-    # per-step checks: every recorded Real and every guard variable, read in one call per component and type
+    return rec
+
+
+def _guard_check(sys_, rec, last, idx, t0: float, h: float):
+    """``check(k)``: None, or ``(status, message)`` for the values at t_k (status 0: a guard's "done", 1: a guard
+    violated, -1: a non-finite output); every recorded Real and every guard variable read in one call per
+    component and type."""
     checks: dict[str, list] = {}
     ichecks: dict[str, list] = {}
     for _col, comp, var, integer in rec:
@@ -303,7 +344,6 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
         guard_pos.append((g, comp, var, var.type == "Real", lst.index(var)))
 
     def check(k: int):
-        """None, or (status, message) for the values at t_k (status 0: a guard's "done")."""
         t = t0 + k * h
         values = {}
         ivalues = {}
@@ -326,50 +366,59 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
                 return 1, (f"guard {label}({comp}.{var.name} {bound}) violated at t = {t:.6g} s: "
                            f"{var.name} = {x:.6g}")
         return None
+    return check
 
-    with cap:
+
+class _StepLoop:
+    """libcosim's steps from t0 to the stop time, checked after each one; ``status``, ``message``, ``t_stop``,
+    ``last_good`` (the last step index whose values are all good) and ``done`` (a guard of outcome "done")."""
+
+    def __init__(self, ex, series, rec, idx, sys_, check, progress, t0, h, K, lib):
+        self.ex, self.series, self.rec, self.idx, self.sys_ = ex, series, rec, idx, sys_
+        self.check, self.progress, self.t0, self.h, self.K, self.lib = check, progress, t0, h, K, lib
+        self.status, self.message, self.t_stop, self.last_good, self.done = 0, "", None, -1, False
+
+    def run(self, apply_inputs) -> None:
+        t0, h = self.t0, self.h
         try:
-            for k in range(1, K + 1):
+            for k in range(1, self.K + 1):
                 apply_inputs(k - 1)      # the signals' values at t_k-1, held over the step to t_k
-                ok = ex.step(1)
-                if not ok:
-                    err = get_last_error_message()
-                    status, t_stop = -1, t0 + (k - 1) * h
-                    message = (f"libcosim step from t = {t_stop:.6g} s failed: {err.strip()}")
-                    break
-                if k == 1:
-                    # the values at t0 (after initialization) are in the series; check them too
-                    first = _first_values(series, rec, idx)
-                    bad = _check_first(first, rec, sys_, t0)
-                    if bad is not None:
-                        status, message = bad
-                        t_stop = t0
-                        last_good = 0 if status == 1 else -1
-                        break
-                    last_good = 0
-                res = check(k)
+                if not self.ex.step(1):
+                    err = self.lib.last_error()
+                    self.status, self.t_stop = -1, t0 + (k - 1) * h
+                    self.message = f"libcosim step from t = {self.t_stop:.6g} s failed: {err.strip()}"
+                    return
+                if k == 1 and not self._first_ok():
+                    return
+                res = self.check(k)
                 if res is not None:
-                    status, message = res
-                    t_stop = t0 + k * h
-                    last_good = k if status in (0, 1) else k - 1
-                    done = status == 0
-                    break
-                last_good = k
-                if progress is not None and (k % 50 == 0 or k == K):
-                    progress(k, K)
+                    self.status, self.message = res
+                    self.t_stop = t0 + k * h
+                    self.last_good = k if self.status in (0, 1) else k - 1
+                    self.done = self.status == 0
+                    return
+                self.last_good = k
+                if self.progress is not None and (k % 50 == 0 or k == self.K):
+                    self.progress(k, self.K)
         except KeyboardInterrupt:
-            status, t_stop = -1, t0 + max(last_good, 0) * h
-            message = f"interrupted by the user after t = {t_stop:.6g} s"
-    if status == -1 and cap.errors():
-        message += f"; log: {cap.errors()}"
-    if echo_log and cap.text:
-        sys.stderr.write(cap.text)
-        sys.stderr.flush()
-    if status == 0 and not done:
-        message = f"reached the stop time t = {t0 + K * h:.6g} s ({K} steps of h = {h:g} s, libcosim)"
-    wall = _time.perf_counter() - wall0
+            self.status, self.t_stop = -1, t0 + max(self.last_good, 0) * h
+            self.message = f"interrupted by the user after t = {self.t_stop:.6g} s"
 
-    n = last_good + 1
+    def _first_ok(self) -> bool:
+        """The values at t0 (after initialization, in the series after the first step) checked too."""
+        first = _first_values(self.series, self.rec, self.idx)
+        bad = _check_first(first, self.rec, self.sys_, self.t0)
+        if bad is not None:
+            self.status, self.message = bad
+            self.t_stop = self.t0
+            self.last_good = 0 if self.status == 1 else -1
+            return False
+        self.last_good = 0
+        return True
+
+
+def _collect(series, rec, idx, sys_, signalled, n: int, t0: float, h: float, K: int):
+    """The times, the recorded columns' values over the ``n`` good points and the columns' names."""
     values = {}
     for col, comp, var, integer in rec:
         steps, vals = _samples(series.ptr(), idx[comp], var.valueReference, K + 2, integer)
@@ -385,15 +434,7 @@ def _run(cfg: SystemConfig, ssp: Path, resolve_system, echo_log, log_level, prog
             values[col] = np.array([float(ri.value_at(k, t0 + k * h)) for k in range(max(n, 0))], dtype=float)
     columns = {col: f"{comp}.{var.name}" for col, comp, var in sys_.record
                if (comp, var.name) in signalled or any(col == r[0] for r in rec)}
-    lengths = _link_lengths(last, sys_, idx, vrs)
-    info["parameters"] = {"link_lengths": lengths} if lengths else {}
-    info["wall_time"] = wall
-    info["real_time_factor"] = (times[-1] - t0) / wall if len(times) and wall > 0 else None
-    info["log"] = cap.text[-4000:]
-    values = {col: values[col] for col in columns}
-    del ex
-    return SimulationResult(time=times, values=values, status=status, message=message, t_stop=t_stop,
-                            columns=columns, info=info)
+    return times, {col: values[col] for col in columns}, columns
 
 
 def _input_signals(ex, sys_, idx, t0: float, h: float):
