@@ -323,12 +323,15 @@ static void d11_d12(const Embed *em, double h, double *d11, double *d12) {
 
 #define MAX_CHEB 512
 
-/* T_0(x) .. T_{n-1}(x) by the three-term recurrence (x in [-1, 1]; equal to cos(k acos x) to rounding) */
+/* T_0(x) .. T_{n-1}(x) (x in [-1, 1]; equal to cos(k acos x) to rounding): T_2, T_3 by the three-term recurrence,
+   then the even and the odd ones as two independent chains, T_{k+2} = 2 T_2 T_k - T_{k-2} */
 static void cheb_basis(double x, int n, double *T) {
     T[0] = 1.0;
     if (n > 1) T[1] = x;
-    double x2 = 2.0 * x;
-    for (int k = 2; k < n; k++) T[k] = x2 * T[k - 1] - T[k - 2];
+    if (n > 2) T[2] = 2.0 * x * x - 1.0;
+    if (n > 3) T[3] = 2.0 * x * T[2] - x;
+    double c = 2.0 * T[n > 2 ? 2 : 0];
+    for (int k = 4; k < n; k++) T[k] = c * T[k - 2] - T[k - 4];
 }
 
 /* sum_k c_k T_k(x) of column col of a row-major (n, ncols) table, x in [-1, 1] */
@@ -350,7 +353,9 @@ static void path_rows(const double *tab, const double *Pd, int n, const double *
     for (int k = 0; k < n; k++) {
         const double *row = tab + (size_t)k * PATH_COLS, *rd = Pd + (size_t)k * 4;
         double t = T[k];
+#pragma GCC unroll 64
         for (int c = 0; c < PATH_COLS; c++) a[c] += t * row[c];
+#pragma GCC unroll 4
         for (int c = 0; c < 4; c++) b[c] += t * rd[c];
     }
     for (int c = 0; c < PATH_COLS; c++) v[c] = a[c];
