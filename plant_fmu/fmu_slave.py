@@ -56,6 +56,8 @@ class PlantSlave(Fmi2Slave):
             self.register_variable(Real(
                 name, causality=Fmi2Causality.input, variability=Fmi2Variability.continuous,
                 getter=lambda k=k: self._fext[k], setter=lambda v, k=k: self._set_fext(k, v)))
+        # value reference of each torque input -> its slot in _tau (set_real's fast path)
+        self._tau_slot = {vr: int(v.name[4:-1]) - 2 for vr, v in self.vars.items() if v.name.startswith("tau[")}
         for name in ("q", "qd", "x", "y"):
             for i in range(1, n + 1):
                 self.register_variable(Real(
@@ -202,6 +204,17 @@ class PlantSlave(Fmi2Slave):
             return [flat[slot[vr]] for vr in vrs]
         except KeyError:
             return super().get_real(vrs)
+
+    def set_real(self, vrs, values):
+        """The torques straight into their slots (as their setters put them); anything else by its setter, in
+        order."""
+        slot, tau = self._tau_slot, self._tau
+        for vr, v in zip(vrs, values):
+            k = slot.get(vr)
+            if k is None:
+                super().set_real([vr], [v])
+            else:
+                tau[k] = v
 
     def setup_experiment(self, start_time, *args, **kwargs):
         if self._initialized:  # FMI allows it only before initialization: ignore
