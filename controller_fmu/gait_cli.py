@@ -299,7 +299,19 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+class _BadInput(ValueError):
+    """A command-line value refused (its message names the option)."""
+
+
 def main(argv=None) -> int:
+    """``design-gait``: design the gait the arguments ask for, write ``design.json`` and ``gait.toml``.
+
+    Returns
+    -------
+    int
+        ``EXIT_OK`` (a gait inside every limit), ``EXIT_LIMITS`` (the best gait breaks a limit, or the closed
+        loop does not walk it) or ``EXIT_BAD_INPUT`` (a bad argument, named).
+    """
     args = _parser().parse_args(argv)
     if args.robust:
         for k, v in ROBUST.items():
@@ -307,92 +319,19 @@ def main(argv=None) -> int:
                 setattr(args, k, v)
     if args.momentum_margin is None:
         args.momentum_margin = 0.25
-    from .gait_design import GaitDesignError, GaitRequest, design_gait, store_design
+    from .gait_design import design_gait
 
-    n = args.links
-    if n < 2 or n % 2:
-        _err(f"--links {n}: a walker has two legs of equal length, so an even number of links >= 2 "
-             f"(2: the compass gait with the hip actuated, 4: the knee walker, 6, ...)")
-        return EXIT_BAD_INPUT
-    speed = DEFAULT_SPEEDS.get(n, 0.8) if args.speed is None else args.speed
-    if not (math.isfinite(args.step) and 0 < args.step <= 0.01):
-        _err(f"--step {args.step!r} s must be in (0, 0.01]")
-        return EXIT_BAD_INPUT
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        _err(f"--out {str(out)!r} is not a folder")
-        return EXIT_BAD_INPUT
-    near = None
-    if args.near is not None:
-        try:
-            dn = json.loads(Path(args.near).read_text())
-            near = {"q": dn["start_posture"], "qd": dn["start_rates"]}
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            _err(f"--near {args.near!r}: not a design.json with start_posture and start_rates ({exc})")
-            return EXIT_BAD_INPUT
     try:
-        plant = _plant_parameters(n, args.set)
-        req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, landing=args.landing,
-                          momentum_margin=args.momentum_margin, touchdown_speed=args.touchdown_speed,
-                          path_curvature=args.path_curvature, near=near,
-                          tau_max=args.tau_max,
-                          mu=args.mu, plant=plant)
-    except (GaitDesignError, ValueError) as exc:
+        req, out = _request_from(args)
+        warm = _warm_starts(args)
+        slopes = _set_slopes(args)
+        given = _given_members(args, req, slopes)
+    except _BadInput as exc:
         _err(str(exc))
         return EXIT_BAD_INPUT
     say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
-    warm = []
-    for f in args.start_from:
-        try:
-            warm.append(json.loads(Path(f).read_text())["design_vector"])
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            _err(f"--from {f!r}: not a design.json with a design_vector ({exc})")
-            return EXIT_BAD_INPUT
-    from .gait_design import GaitDesign
-    from .runtime import GAIT_SET_MAX
-    slopes = []
-    if args.slopes is not None and args.slopes.strip().lower() not in ("", "none"):
-        try:
-            slopes = [float(v) for v in args.slopes.split(",")]
-        except ValueError:
-            _err(f"--slopes {args.slopes!r}: give slopes in rad separated by commas, e.g. -0.05,-0.025,0.025,0.05")
-            return EXIT_BAD_INPUT
-        bad = [v for v in slopes if not (math.isfinite(v) and abs(v) <= 0.2) or v == args.slope]
-        if bad or len(set(slopes)) != len(slopes):
-            _err(f"--slopes {args.slopes!r}: each slope must be a number in [-0.2, 0.2] rad, distinct, and not the "
-                 f"gait's own --slope {args.slope:g}")
-            return EXIT_BAD_INPUT
-    given = []
-    for f in args.members:
-        try:
-            given.append(GaitDesign.from_summary(json.loads(Path(f).read_text())))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            _err(f"--with {f!r}: not a design.json of a gait ({type(exc).__name__}: {exc})")
-            return EXIT_BAD_INPUT
-    for f, d in zip(args.members, given):
-        if d.request.n != req.n or d.request.plant != req.plant:
-            _err(f"--with {f!r}: a design of another walker ({d.request.n} links, plant {d.request.plant}) than "
-                 f"this one ({req.n} links, plant {req.plant})")
-            return EXIT_BAD_INPUT
-        if d.request.slope == req.slope or d.request.slope in slopes:
-            _err(f"--with {f!r}: its slope {d.request.slope:g} rad is already in the set")
-            return EXIT_BAD_INPUT
-    if len(slopes) + len(given) > GAIT_SET_MAX:
-        _err(f"--slopes and --with: a gait set holds at most {GAIT_SET_MAX} further gaits, got "
-             f"{len(slopes) + len(given)}")
-        return EXIT_BAD_INPUT
     design = design_gait(req, progress=say, cache=not args.no_cache, warm_start=warm)
-    if design.gait is not None and design.figures.get("max_abs_eigenvalue") is None and design.status != 2:
-        say("gait design: the closed loop's step-to-step map at its fixed point (library loop, "
-            f"h = {args.step:g} s) ...")
-        try:
-            design.figures.update(closed_loop_figures(design, args.step))
-            design.figures["closed_loop_step_size"] = args.step
-        except (RuntimeError, ArithmeticError, ValueError) as exc:
-            design.figures["max_abs_eigenvalue"] = None
-            design.figures["closed_loop_error"] = str(exc)
-            say(f"gait design: the closed loop does not walk the gait: {exc}")
-        store_design(design)
+    _closed_loop(design, args.step, say)
     out.mkdir(parents=True, exist_ok=True)
     summary = design.summary()
     _atomic_write(out / "design.json", json.dumps(summary, indent=1) + "\n")
@@ -408,6 +347,112 @@ def main(argv=None) -> int:
         except ValueError as exc:          # a --with design of another walker
             _err(str(exc))
             return EXIT_BAD_INPUT
+    _report(design, out)
+    if design.status == 0 and design.figures.get("max_abs_eigenvalue") is None:
+        return EXIT_LIMITS
+    return EXIT_OK if design.status == 0 else EXIT_LIMITS
+
+
+def _request_from(args):
+    """The :class:`GaitRequest` of the arguments and the output folder (:class:`_BadInput` names a bad one)."""
+    from .gait_design import GaitDesignError, GaitRequest
+    n = args.links
+    if n < 2 or n % 2:
+        raise _BadInput(f"--links {n}: a walker has two legs of equal length, so an even number of links >= 2 "
+                        f"(2: the compass gait with the hip actuated, 4: the knee walker, 6, ...)")
+    speed = DEFAULT_SPEEDS.get(n, 0.8) if args.speed is None else args.speed
+    if not (math.isfinite(args.step) and 0 < args.step <= 0.01):
+        raise _BadInput(f"--step {args.step!r} s must be in (0, 0.01]")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise _BadInput(f"--out {str(out)!r} is not a folder")
+    near = None
+    if args.near is not None:
+        try:
+            dn = json.loads(Path(args.near).read_text())
+            near = {"q": dn["start_posture"], "qd": dn["start_rates"]}
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise _BadInput(f"--near {args.near!r}: not a design.json with start_posture and start_rates "
+                            f"({exc})") from None
+    try:
+        plant = _plant_parameters(n, args.set)
+        req = GaitRequest(n=n, speed=speed, slope=args.slope, clearance=args.clearance, landing=args.landing,
+                          momentum_margin=args.momentum_margin, touchdown_speed=args.touchdown_speed,
+                          path_curvature=args.path_curvature, near=near, tau_max=args.tau_max, mu=args.mu,
+                          plant=plant)
+    except (GaitDesignError, ValueError) as exc:
+        raise _BadInput(str(exc)) from None
+    return req, out
+
+
+def _warm_starts(args) -> list:
+    """The design vectors of the ``--from`` designs."""
+    warm = []
+    for f in args.start_from:
+        try:
+            warm.append(json.loads(Path(f).read_text())["design_vector"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise _BadInput(f"--from {f!r}: not a design.json with a design_vector ({exc})") from None
+    return warm
+
+
+def _set_slopes(args) -> list:
+    """The ``--slopes`` of the gait set (distinct, in [-0.2, 0.2] rad, not the gait's own)."""
+    if args.slopes is None or args.slopes.strip().lower() in ("", "none"):
+        return []
+    try:
+        slopes = [float(v) for v in args.slopes.split(",")]
+    except ValueError:
+        raise _BadInput(f"--slopes {args.slopes!r}: give slopes in rad separated by commas, e.g. "
+                        f"-0.05,-0.025,0.025,0.05") from None
+    bad = [v for v in slopes if not (math.isfinite(v) and abs(v) <= 0.2) or v == args.slope]
+    if bad or len(set(slopes)) != len(slopes):
+        raise _BadInput(f"--slopes {args.slopes!r}: each slope must be a number in [-0.2, 0.2] rad, distinct, and "
+                        f"not the gait's own --slope {args.slope:g}")
+    return slopes
+
+
+def _given_members(args, req, slopes: list) -> list:
+    """The ``--with`` designs: of this walker, of slopes not yet in the set, at most GAIT_SET_MAX in all."""
+    from .gait_design import GaitDesign
+    from .runtime import GAIT_SET_MAX
+    given = []
+    for f in args.members:
+        try:
+            given.append(GaitDesign.from_summary(json.loads(Path(f).read_text())))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise _BadInput(f"--with {f!r}: not a design.json of a gait ({type(exc).__name__}: {exc})") from None
+    for f, d in zip(args.members, given):
+        if d.request.n != req.n or d.request.plant != req.plant:
+            raise _BadInput(f"--with {f!r}: a design of another walker ({d.request.n} links, plant "
+                            f"{d.request.plant}) than this one ({req.n} links, plant {req.plant})")
+        if d.request.slope == req.slope or d.request.slope in slopes:
+            raise _BadInput(f"--with {f!r}: its slope {d.request.slope:g} rad is already in the set")
+    if len(slopes) + len(given) > GAIT_SET_MAX:
+        raise _BadInput(f"--slopes and --with: a gait set holds at most {GAIT_SET_MAX} further gaits, got "
+                        f"{len(slopes) + len(given)}")
+    return given
+
+
+def _closed_loop(design, step: float, say) -> None:
+    """The closed loop's step-to-step map at the gait's fixed point (library loop at ``step``) into the design's
+    figures, and the design stored again (once per design: skipped where the figures have it)."""
+    from .gait_design import store_design
+    if design.gait is None or design.figures.get("max_abs_eigenvalue") is not None or design.status == 2:
+        return
+    say(f"gait design: the closed loop's step-to-step map at its fixed point (library loop, h = {step:g} s) ...")
+    try:
+        design.figures.update(closed_loop_figures(design, step))
+        design.figures["closed_loop_step_size"] = step
+    except (RuntimeError, ArithmeticError, ValueError) as exc:
+        design.figures["max_abs_eigenvalue"] = None
+        design.figures["closed_loop_error"] = str(exc)
+        say(f"gait design: the closed loop does not walk the gait: {exc}")
+    store_design(design)
+
+
+def _report(design, out: Path) -> None:
+    """The design's message, its figures and the files written, on stdout."""
     f = design.figures
     print(design.message)
     if f:
@@ -420,6 +465,3 @@ def main(argv=None) -> int:
               f"{f['hybrid_invariance_error']['angle']:.2g} rad, {f['hybrid_invariance_error']['rate']:.2g} rad/s")
     print(f"wrote: {out / 'design.json'}"
           + (f", {out / 'gait.toml'}" if design.gait is not None and design.status != 2 else ""))
-    if design.status == 0 and f.get("max_abs_eigenvalue") is None:
-        return EXIT_LIMITS
-    return EXIT_OK if design.status == 0 else EXIT_LIMITS

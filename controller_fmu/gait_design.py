@@ -741,18 +741,35 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
     if request is not None and kwargs:
         req = replace(req, **kwargs)
     say = progress or (lambda msg: None)
+    if cache:
+        found = _known_design(req, say)
+        if found is not None:
+            return found
+    t0 = time.perf_counter()
+    prob = _Problem(req, req.samples)
+    say(f"gait design: n = {req.n}, speed {req.speed:g} m/s, slope {req.slope:g} rad, clearance "
+        f"{req.clearance:g} m, tau_max {req.tau_max:g} N m, mu {req.mu:g}; {prob.nx} free numbers, SLSQP")
+    x, iters = _search(prob, req, warm_start, time_budget, say, t0)
+    d = _outcome(prob, req, x, t0, iters)
+    say(f"gait design: failed ({d.message})" if d.status == 2 else f"gait design: {d.message} ({d.elapsed:.1f} s)")
+    if cache and d.status != 2:
+        store_design(d)
+    return d
+
+
+def _known_design(req: GaitRequest, say) -> Optional[GaitDesign]:
+    """The design of ``req`` from the shipped gaits or the cache folder, or None."""
+    from .gait_library import library_gaits
+    for name, d in library_gaits().items():
+        try:
+            if GaitRequest(**d["request"]).key(code=False) == req.key(code=False):
+                say(f"gait design: the shipped gait {name!r} (controller_fmu/gaits/{name}.json)")
+                return GaitDesign.from_summary(d, cached=True)
+        except (GaitDesignError, KeyError, TypeError):
+            continue
     key = req.key()
     path = _cache_dir() / f"gait-{key}.json"
-    if cache:
-        from .gait_library import library_gaits
-        for name, d in library_gaits().items():
-            try:
-                if GaitRequest(**d["request"]).key(code=False) == req.key(code=False):
-                    say(f"gait design: the shipped gait {name!r} (controller_fmu/gaits/{name}.json)")
-                    return GaitDesign.from_summary(d, cached=True)
-            except (GaitDesignError, KeyError, TypeError):
-                continue
-    if cache and _cache_enabled() and path.is_file():
+    if _cache_enabled() and path.is_file():
         try:
             d = json.loads(path.read_text())
             if d.get("key") == key:
@@ -760,40 +777,42 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
                 return GaitDesign.from_summary(d["design"], cached=True)
         except (OSError, ValueError, KeyError, TypeError, GaitError):
             pass
+    return None
+
+
+def _solve(prob: "_Problem", req: GaitRequest, x0, label: str, say, t0: float):
+    """One SLSQP run from ``x0``: ``(x, largest violation, cost, iterations)``; progress every 25 iterations."""
     from scipy.optimize import minimize
+    count = [0]
 
-    t0 = time.perf_counter()
-    prob = _Problem(req, req.samples)
-    best = None
-    iters = 0
-    say(f"gait design: n = {req.n}, speed {req.speed:g} m/s, slope {req.slope:g} rad, clearance "
-        f"{req.clearance:g} m, tau_max {req.tau_max:g} N m, mu {req.mu:g}; {prob.nx} free numbers, SLSQP")
-    def solve(x0, label):
-        count = [0]
+    def cb(xk):
+        count[0] += 1
+        if count[0] % 25 == 0:
+            viol = -min(0.0, float(np.min(prob.inequalities(xk))))
+            eq = float(np.max(np.abs(prob.equalities(xk))))
+            say(f"  {label}: iteration {count[0]}, cost of transport {prob.cost(xk):.4f}, "
+                f"largest violation {max(viol, eq):.2e}")
 
-        def cb(xk):
-            count[0] += 1
-            if count[0] % 25 == 0:
-                viol = -min(0.0, float(np.min(prob.inequalities(xk))))
-                eq = float(np.max(np.abs(prob.equalities(xk))))
-                say(f"  {label}: iteration {count[0]}, cost of transport {prob.cost(xk):.4f}, "
-                    f"largest violation {max(viol, eq):.2e}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = minimize(prob.cost, x0, method="SLSQP", bounds=prob.bounds(), callback=cb,
+                       constraints=[{"type": "ineq", "fun": prob.inequalities},
+                                    {"type": "eq", "fun": prob.equalities}],
+                       options=dict(maxiter=req.max_iterations, ftol=1e-10))
+    x = res.x
+    viol = max(-min(0.0, float(np.min(prob.inequalities(x)))), float(np.max(np.abs(prob.equalities(x)))))
+    c = prob.cost(x)
+    say(f"  {label}: {res.message.strip().rstrip('.').lower()} after {res.nit} iterations: cost of "
+        f"transport {c:.4f}, largest violation {viol:.2e} ({time.perf_counter() - t0:.1f} s)")
+    return x, viol, c, int(res.nit)
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            res = minimize(prob.cost, x0, method="SLSQP", bounds=prob.bounds(), callback=cb,
-                           constraints=[{"type": "ineq", "fun": prob.inequalities},
-                                        {"type": "eq", "fun": prob.equalities}],
-                           options=dict(maxiter=req.max_iterations, ftol=1e-10))
-        x = res.x
-        viol = max(-min(0.0, float(np.min(prob.inequalities(x)))), float(np.max(np.abs(prob.equalities(x)))))
-        c = prob.cost(x)
-        say(f"  {label}: {res.message.strip().rstrip('.').lower()} after {res.nit} iterations: cost of "
-            f"transport {c:.4f}, largest violation {viol:.2e} ({time.perf_counter() - t0:.1f} s)")
-        return x, viol, c, int(res.nit)
 
+def _search(prob: "_Problem", req: GaitRequest, warm_start, time_budget: float, say, t0: float):
+    """The best design vector over the starts (the warm starts first, within the time budget), then, with a
+    torque-rate limit, from the two best first-stage solutions; ``(x, iterations)``."""
     stage1 = []
     extra = []
+    iters = 0
     for v in (warm_start or []):
         v = np.asarray(v, dtype=float)
         if v.shape == (prob.nx,) and np.all(np.isfinite(v)):
@@ -802,42 +821,44 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
     for i, x0 in enumerate(extra + prob.starts(), 1):
         if i > 1 and time.perf_counter() - t0 > time_budget * 0.35:
             break
-        x, viol, c, nit = solve(x0, f"start {i}")
+        x, viol, c, nit = _solve(prob, req, x0, f"start {i}", say, t0)
         iters += nit
         stage1.append((viol > 1e-6, c if viol <= 1e-6 else viol, x))
     stage1.sort(key=lambda r: r[:2])
     if req.torque_rate is None:
-        best = stage1[0]
-    else:
-        # the torque-rate limit from the best first-stage solutions (a narrow feasible set is found from inside
-        # the good basin, not from a rough start)
-        prob.with_rate = True
-        prob._memo.clear()
-        for i, (_, _, x1) in enumerate(stage1[:2], 1):
-            if i > 1 and time.perf_counter() - t0 > time_budget * 0.7:
-                break
-            x, viol, c, nit = solve(x1, f"with the torque-rate limit, from solution {i}")
-            iters += nit
-            cand = (viol > 1e-6, c if viol <= 1e-6 else viol, x)
-            if best is None or cand[:2] < best[:2]:
-                best = cand
-    x = best[2]
+        return stage1[0][2], iters
+    # the torque-rate limit from the best first-stage solutions (a narrow feasible set is found from inside
+    # the good basin, not from a rough start)
+    best = None
+    prob.with_rate = True
+    prob._memo.clear()
+    for i, (_, _, x1) in enumerate(stage1[:2], 1):
+        if i > 1 and time.perf_counter() - t0 > time_budget * 0.7:
+            break
+        x, viol, c, nit = _solve(prob, req, x1, f"with the torque-rate limit, from solution {i}", say, t0)
+        iters += nit
+        cand = (viol > 1e-6, c if viol <= 1e-6 else viol, x)
+        if best is None or cand[:2] < best[:2]:
+            best = cand
+    return best[2], iters
+
+
+def _outcome(prob: "_Problem", req: GaitRequest, x, t0: float, iters: int) -> GaitDesign:
+    """The design of the vector ``x`` checked on the fine grid: status 0 (inside every limit), 1 (breaks some)
+    or 2 (not periodic: what it breaks at its own post-impact momentum, and the closest limits); its time
+    counted from ``t0``."""
     gait = prob.decode(x)
     fine = gait_profile(gait, prob.biped, samples=req.check_samples)
     elapsed = time.perf_counter() - t0
     if not fine.exists:
-        # the optimizer's best point is not periodic: what it breaks, at its own post-impact momentum
         at = gait_profile(gait, prob.biped, zeta_plus=prob.zeta(x), samples=req.check_samples)
         viol = {"periodic": fine.message}
         viol.update(_violations(prob, gait, at))
         worst = _worst_groups(prob, x)
         if worst:
             viol["closest"] = worst
-        d = GaitDesign(2, "no periodic gait found inside the limits: "
-                          + "; ".join(f"{k}: {v}" for k, v in viol.items()),
-                       req, gait, {}, [], viol, elapsed, iters, prob.evaluations)
-        say(f"gait design: failed ({d.message})")
-        return d
+        msg = "no periodic gait found inside the limits: " + "; ".join(f"{k}: {v}" for k, v in viol.items())
+        return GaitDesign(2, msg, req, gait, {}, [], viol, elapsed, iters, prob.evaluations)
     figs = _figures(prob, gait, fine)
     figs["design_vector"] = [float(v) for v in x]
     viol = _violations(prob, gait, fine)
@@ -851,11 +872,7 @@ def design_gait(request: GaitRequest = None, progress: Callable[[str], None] = N
         msg = (f"gait found: {figs['speed']:.3f} m/s, step {figs['step_length']:.3f} m in "
                f"{figs['step_period']:.3f} s, cost of transport {figs['cost_of_transport']:.3f}, peak torque "
                f"{figs['peak_torque']:.1f} N m" + (f"; binding: {', '.join(binding)}" if binding else ""))
-    d = GaitDesign(status, msg, req, gait, figs, binding, viol, elapsed, iters, prob.evaluations)
-    say(f"gait design: {msg} ({elapsed:.1f} s)")
-    if cache:
-        store_design(d)
-    return d
+    return GaitDesign(status, msg, req, gait, figs, binding, viol, elapsed, iters, prob.evaluations)
 
 
 def store_design(design: GaitDesign) -> Optional[Path]:

@@ -208,6 +208,7 @@ def _check_rows(rows, where: str, shown: str, problems: list, lines=None) -> boo
 
 
 def _parse_one(t, i: int, base_dir: Path, problems: list) -> InputSpec | None:
+    """One ``[[inputs]]`` table as an :class:`InputSpec`, or None with its problems noted."""
     where = f"inputs[{i}]"
     if not isinstance(t, Mapping):
         problems.append(f"{where} must be a table ([[inputs]] with variable = \"component.input\" and one of "
@@ -234,61 +235,77 @@ def _parse_one(t, i: int, base_dir: Path, problems: list) -> InputSpec | None:
     if "column" in t and kind != "table":
         problems.append(f"{where}: column applies to a CSV table only")
     if kind in _FIELDS:
-        body = t[kind]
-        if not isinstance(body, Mapping):
-            problems.append(f"{where}.{kind} must be a table {{ {', '.join(f'{f} = ...' for f in _FIELDS[kind])} }}, "
-                            f"got {body!r}")
+        if not _parse_fields(spec, kind, t[kind], where, problems):
             return None
-        _check_keys(body, _FIELDS[kind], f"{where}.{kind}", problems)
-        for f in _FIELDS[kind]:
-            if f not in body:
-                problems.append(f"{where}.{kind}: missing {f}")
-                continue
-            if f == "value":
-                spec.value = _value(body[f], f"{where}.{kind}.value", problems)
-            else:
-                setattr(spec, f, _num(body[f], f"{where}.{kind}.{f}", problems))
-        if spec.duration is not None and spec.duration < 0:
-            problems.append(f"{where}.pulse.duration must be >= 0, got {spec.duration!r}")
     elif kind == "table":
-        body = t["table"]
-        column = t.get("column")
-        if column is not None and not isinstance(column, str):
-            problems.append(f"{where}.column must be a string, got {column!r}")
-            column = None
-        if isinstance(body, str):
-            p = Path(body).expanduser()
-            path = p if p.is_absolute() else base_dir / p
-            got = _read_csv(path, body, column, where, problems)
-            rows, lines = got if got is not None else (None, None)
-            spec.table, spec.column = body, column
-            shown = repr(body)
-        elif isinstance(body, list):
-            if column is not None:
-                problems.append(f"{where}: column applies to a CSV table, not to inline rows")
-            rows = []
-            for j, row in enumerate(body):
-                if (not isinstance(row, list) or len(row) != 2):
-                    problems.append(f"{where}.table[{j}] must be a row [time, value], got {row!r}")
-                    rows = None
-                    break
-                tt = _num(row[0], f"{where}.table[{j}][0] (the time)", problems)
-                vv = _value(row[1], f"{where}.table[{j}][1] (the value)", problems)
-                if tt is None or vv is None:
-                    rows = None
-                    break
-                rows.append((tt, vv))
-            if rows is not None and not rows:
-                problems.append(f"{where}.table is empty: give at least one row [time, value]")
-                rows = None
-            shown, lines = "", None
-        else:
-            problems.append(f"{where}.table must be the path of a CSV file (columns time and value) or an array of "
-                            f"rows [time, value], got {body!r}")
-            rows, shown, lines = None, "", None
-        if rows is not None and _check_rows(rows, where, shown, problems, lines):
-            spec.rows = rows
+        _parse_table(spec, t, base_dir, where, problems)
     return spec if len(problems) == n0 else None
+
+
+def _parse_fields(spec: InputSpec, kind: str, body, where: str, problems: list) -> bool:
+    """A pulse's or a step's fields into ``spec``; False if ``body`` is not a table."""
+    if not isinstance(body, Mapping):
+        problems.append(f"{where}.{kind} must be a table {{ {', '.join(f'{f} = ...' for f in _FIELDS[kind])} }}, "
+                        f"got {body!r}")
+        return False
+    _check_keys(body, _FIELDS[kind], f"{where}.{kind}", problems)
+    for f in _FIELDS[kind]:
+        if f not in body:
+            problems.append(f"{where}.{kind}: missing {f}")
+            continue
+        if f == "value":
+            spec.value = _value(body[f], f"{where}.{kind}.value", problems)
+        else:
+            setattr(spec, f, _num(body[f], f"{where}.{kind}.{f}", problems))
+    if spec.duration is not None and spec.duration < 0:
+        problems.append(f"{where}.pulse.duration must be >= 0, got {spec.duration!r}")
+    return True
+
+
+def _parse_table(spec: InputSpec, t: Mapping, base_dir: Path, where: str, problems: list) -> None:
+    """A table signal's rows into ``spec``: from a CSV file (a path, relative to ``base_dir``, and its
+    ``column``) or inline ``[time, value]`` rows."""
+    body = t["table"]
+    column = t.get("column")
+    if column is not None and not isinstance(column, str):
+        problems.append(f"{where}.column must be a string, got {column!r}")
+        column = None
+    if isinstance(body, str):
+        p = Path(body).expanduser()
+        path = p if p.is_absolute() else base_dir / p
+        got = _read_csv(path, body, column, where, problems)
+        rows, lines = got if got is not None else (None, None)
+        spec.table, spec.column = body, column
+        shown = repr(body)
+    elif isinstance(body, list):
+        if column is not None:
+            problems.append(f"{where}: column applies to a CSV table, not to inline rows")
+        rows = _inline_rows(body, where, problems)
+        shown, lines = "", None
+    else:
+        problems.append(f"{where}.table must be the path of a CSV file (columns time and value) or an array of "
+                        f"rows [time, value], got {body!r}")
+        rows, shown, lines = None, "", None
+    if rows is not None and _check_rows(rows, where, shown, problems, lines):
+        spec.rows = rows
+
+
+def _inline_rows(body: list, where: str, problems: list):
+    """Inline ``[time, value]`` rows as ``[(time, value)]``, or None with the problem noted."""
+    rows = []
+    for j, row in enumerate(body):
+        if not isinstance(row, list) or len(row) != 2:
+            problems.append(f"{where}.table[{j}] must be a row [time, value], got {row!r}")
+            return None
+        tt = _num(row[0], f"{where}.table[{j}][0] (the time)", problems)
+        vv = _value(row[1], f"{where}.table[{j}][1] (the value)", problems)
+        if tt is None or vv is None:
+            return None
+        rows.append((tt, vv))
+    if not rows:
+        problems.append(f"{where}.table is empty: give at least one row [time, value]")
+        return None
+    return rows
 
 
 def parse_inputs(data, base_dir: Path, problems: list) -> list[InputSpec]:

@@ -19,6 +19,7 @@ import math
 import os
 import tempfile
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -351,7 +352,8 @@ def summarize(result: SimulationResult, foot_window=(0.05, 0.95)) -> dict:
         # the largest |tau| [N m] (one key per figure: steps and speed have no second name)
         taus = [np.asarray(v[k], dtype=float) for k in v if k.split(".")[-1].startswith("tau[")]
         taus = [a[np.isfinite(a)] for a in taus]
-        out["peak_torque"] = float(max(np.max(np.abs(a)) for a in taus if a.size)) if any(a.size for a in taus) else None
+        out["peak_torque"] = (float(max(np.max(np.abs(a)) for a in taus if a.size)) if any(a.size for a in taus)
+                              else None)
         out.update(walking_steps(result))
         # laws 2 and 3 index the reference by the measured phase: e[1] = 0 throughout, and e[2] (the angular
         # momentum against the gait's) and V are not what they track (their path error e[3] and the constraints)
@@ -396,24 +398,52 @@ def walking_steps(result) -> dict:
     sx = np.asarray(v["stance_x"], dtype=float)
     sy = np.asarray(v["stance_y"], dtype=float)
     params = result.info.get("parameters", {}) or {}
-    slope = float(params.get("slope", 0.0) or 0.0)
+    q = _joint_array(v, "q", n)
+    qd = _joint_array(v, "qd", n)
+    taus = {k.split(".")[-1]: np.asarray(v[k], dtype=float) for k in v if k.split(".")[-1].startswith("tau[")}
+    jumps = np.nonzero(np.diff(steps) > 0)[0] + 1          # first point of each new step
+    out["per_step"] = _step_rows(v, t, n, q, sx, sy, float(params.get("slope", 0.0) or 0.0), taus, jumps)
+    if out["per_step"]:
+        out["step_length"] = float(np.mean([r["length"] for r in out["per_step"]]))
+        kb = [r["knee_behind"] for r in out["per_step"] if r["knee_behind"] is not None]
+        out["max_knee_behind"] = float(max(kb)) if kb else None
+    if len(jumps) >= 6:
+        a, b = jumps[3], jumps[-1]        # from the 4th heel strike (the start of step 5) to the last
+        out["steady_speed"] = float((sx[b] - sx[a]) / (t[b] - t[a])) if t[b] > t[a] else None
+        out["steady_step_period"] = float(np.mean(np.diff(t[jumps[3:]])))
+    out.update(_transport_costs(t, qd, sx, sy, taus, jumps, params.get("total_mass")))
+    exact = all(f"q_plus[{i}]" in v and f"qd_plus[{i}]" in v for i in range(1, n + 1))
+    if exact:
+        z = np.hstack([_joint_array(v, "q_plus", n), _joint_array(v, "qd_plus", n)])[jumps]   # exact
+    else:
+        z = np.hstack([q[jumps], qd[jumps]]) if len(jumps) else np.zeros((0, 2 * n))
+    out["post_impact_source"] = ("the plant's q_plus, qd_plus (exact)" if exact
+                                 else "the sampled state after each heel strike")
+    if len(z) >= 2:
+        out["post_impact_error"] = [float(x) for x in np.max(np.abs(z - z[-1]), axis=1)]
+    out.update(step_map_estimate(z))
+    return out
+
+
+def _joint_array(v: Mapping, base: str, n: int) -> np.ndarray:
+    """The recorded ``base[1..n]`` columns as an array of shape (points, n)."""
+    return np.array([np.asarray(v[f"{base}[{i}]"], dtype=float) for i in range(1, n + 1)]).T
+
+
+def _step_rows(v: Mapping, t, n: int, q, sx, sy, slope: float, taus: dict, jumps) -> list:
+    """One row per step that ended in a heel strike (see :func:`walking_steps`)."""
     nrm = np.array([math.sin(slope), math.cos(slope)])
-    have_xy = all(f"x[{i}]" in v and f"y[{i}]" in v for i in range(1, n + 1))
-    if have_xy:
-        X = np.array([np.asarray(v[f"x[{i}]"], dtype=float) for i in range(1, n + 1)]).T - sx[:, None]
-        Y = np.array([np.asarray(v[f"y[{i}]"], dtype=float) for i in range(1, n + 1)]).T - sy[:, None]
+    if all(f"x[{i}]" in v and f"y[{i}]" in v for i in range(1, n + 1)):
+        X = _joint_array(v, "x", n) - sx[:, None]
+        Y = _joint_array(v, "y", n) - sy[:, None]
         height = X[:, -1] * nrm[0] + Y[:, -1] * nrm[1]          # swing foot above the ground line
         knee = _knee_offsets(X, Y, n)
     else:
         height = knee = None
-    q = np.array([np.asarray(v[f"q[{i}]"], dtype=float) for i in range(1, n + 1)]).T
-    qd = np.array([np.asarray(v[f"qd[{i}]"], dtype=float) for i in range(1, n + 1)]).T
     has_ref = all(f"q_ref[{i}]" in v for i in range(1, n + 1))
-    qr = np.array([np.asarray(v[f"q_ref[{i}]"], dtype=float) for i in range(1, n + 1)]).T if has_ref else None
-    taus = {k.split(".")[-1]: np.asarray(v[k], dtype=float) for k in v if k.split(".")[-1].startswith("tau[")}
-    jumps = np.nonzero(np.diff(steps) > 0)[0] + 1          # first point of each new step
-    starts = np.concatenate([[0], jumps])
-    for a, b in zip(starts[:-1], jumps):
+    qr = _joint_array(v, "q_ref", n) if has_ref else None
+    rows = []
+    for a, b in zip(np.concatenate([[0], jumps])[:-1], jumps):
         seg = slice(a, b)
         dur = float(t[b] - t[a])
         row = {"start": float(t[a]), "duration": dur, "length": float(np.hypot(sx[b] - sx[a], sy[b] - sy[a])),
@@ -430,42 +460,28 @@ def walking_steps(result) -> dict:
             row["knee_behind"] = float(max(0.0, -np.min(knee[seg]))) if knee is not None and knee.size else 0.0
         pk = [np.nanmax(np.abs(x[seg])) for x in taus.values() if np.isfinite(x[seg]).any()]
         row["peak_torque"] = float(max(pk)) if pk else None
-        out["per_step"].append(row)
-    if out["per_step"]:
-        out["step_length"] = float(np.mean([r["length"] for r in out["per_step"]]))
-        kb = [r["knee_behind"] for r in out["per_step"] if r["knee_behind"] is not None]
-        out["max_knee_behind"] = float(max(kb)) if kb else None
-    if len(jumps) >= 6:
-        a, b = jumps[3], jumps[-1]        # from the 4th heel strike (the start of step 5) to the last
-        out["steady_speed"] = float((sx[b] - sx[a]) / (t[b] - t[a])) if t[b] > t[a] else None
-        out["steady_step_period"] = float(np.mean(np.diff(t[jumps[3:]])))
-    mass = params.get("total_mass")
+        rows.append(row)
+    return rows
+
+
+def _transport_costs(t, qd, sx, sy, taus: dict, jumps, mass) -> dict:
+    """``cost_of_transport`` over the run and ``steady_cost_of_transport`` from the 4th heel strike on: the joint
+    work ``sum |tau_j qd_j| dt`` (trapezoids) over ``M g distance``; absent without the mass or the torques."""
+    out = {}
     dist = float(np.hypot(sx[-1] - sx[0], sy[-1] - sy[0]))
-    if mass and dist > 0 and taus:
-        power = np.zeros(len(t))
-        for k, x in taus.items():
-            j = int(k[4:-1])
-            power += np.abs(np.nan_to_num(x) * qd[:, j - 1])
-        seg_work = 0.5 * (power[1:] + power[:-1]) * np.diff(t)
-        work = float(np.sum(seg_work))
-        out["cost_of_transport"] = work / (mass * 9.81 * dist)
-        if len(jumps) >= 6:
-            a, b = jumps[3], jumps[-1]
-            d5 = float(np.hypot(sx[b] - sx[a], sy[b] - sy[a]))
-            if d5 > 0:
-                out["steady_cost_of_transport"] = float(np.sum(seg_work[a:b])) / (mass * 9.81 * d5)
-    exact = all(f"q_plus[{i}]" in v and f"qd_plus[{i}]" in v for i in range(1, n + 1))
-    if exact:
-        zq = np.array([np.asarray(v[f"q_plus[{i}]"], dtype=float) for i in range(1, n + 1)]).T
-        zv = np.array([np.asarray(v[f"qd_plus[{i}]"], dtype=float) for i in range(1, n + 1)]).T
-        z = np.hstack([zq, zv])[jumps]          # every post-impact state (exact)
-    else:
-        z = np.hstack([q[jumps], qd[jumps]]) if len(jumps) else np.zeros((0, 2 * n))
-    out["post_impact_source"] = "the plant's q_plus, qd_plus (exact)" if exact else "the sampled state after each heel strike"
-    if len(z) >= 2:
-        out["post_impact_error"] = [float(x) for x in np.max(np.abs(z - z[-1]), axis=1)]
-    est = step_map_estimate(z)
-    out.update(est)
+    if not (mass and dist > 0 and taus):
+        return out
+    power = np.zeros(len(t))
+    for k, x in taus.items():
+        j = int(k[4:-1])
+        power += np.abs(np.nan_to_num(x) * qd[:, j - 1])
+    seg_work = 0.5 * (power[1:] + power[:-1]) * np.diff(t)
+    out["cost_of_transport"] = float(np.sum(seg_work)) / (mass * 9.81 * dist)
+    if len(jumps) >= 6:
+        a, b = jumps[3], jumps[-1]
+        d5 = float(np.hypot(sx[b] - sx[a], sy[b] - sy[a]))
+        if d5 > 0:
+            out["steady_cost_of_transport"] = float(np.sum(seg_work[a:b])) / (mass * 9.81 * d5)
     return out
 
 
@@ -640,7 +656,8 @@ def format_summary(summary: dict) -> str:
             rows.append(("knees behind their hip-foot line", "never" if kb == 0 else f"up to {1000 * kb:.1f} mm"))
         for k, r in enumerate(summary.get("per_step") or [], 1):
             ee = "" if r.get("end_error") is None else f", |q - q_ref| at the strike {r['end_error']:.2e} rad"
-            cl = "" if r.get("min_clearance") is None else f", clearance (20-80 %) >= {1000 * r['min_clearance']:.1f} mm"
+            cl = ("" if r.get("min_clearance") is None
+                  else f", clearance (20-80 %) >= {1000 * r['min_clearance']:.1f} mm")
             lo = "" if r.get("min_height") is None else f", lowest {1000 * r['min_height']:+.1f} mm"
             rows.append((f"  step {k}", f"{r['duration']:.3f} s, {r['length']:.3f} m{ee}{cl}{lo}"))
     else:

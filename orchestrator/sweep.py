@@ -254,15 +254,7 @@ def load_sweep(source) -> SweepSpec:
             problems.append(f"{name}: unknown key {key!r}{suggest(key, _TOP_KEYS)}; allowed: {', '.join(_TOP_KEYS)}")
     if data.get("format", FORMAT) != FORMAT:
         problems.append(f"{name}: format = {data.get('format')!r} is not supported (sweep files are format {FORMAT})")
-    base = data.get("base")
-    if isinstance(base, SystemConfig) or base is None:
-        pass
-    elif isinstance(base, str):
-        p = Path(base).expanduser()
-        base = p if p.is_absolute() else base_dir / p
-    else:
-        problems.append(f"base must be the path of a system configuration, got {base!r}")
-        base = None
+    base = _sweep_base(data.get("base"), base_dir, problems)
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         problems.append(f"seed must be an integer >= 0, got {seed!r}")
@@ -272,15 +264,8 @@ def load_sweep(source) -> SweepSpec:
         problems.append(f"samples must be an integer >= 1, got {samples!r}")
         samples = 1
     axes_t = data.get("axes", {})
-    axes = []
-    if not isinstance(axes_t, Mapping) or not axes_t:
-        problems.append(f"{name}: [axes] is missing or empty: name at least one axis, e.g. "
-                        "\"controller.theta\" = { values = [10, 20] }")
-        axes_t = {}
-    for axis_name, table in axes_t.items():
-        axis = _axis(str(axis_name), table, problems)
-        if axis is not None:
-            axes.append(axis)
+    axes = _sweep_axes(axes_t, name, problems)
+    axes_t = axes_t if isinstance(axes_t, Mapping) else {}
     if "samples" in data and not any(a.random for a in axes):
         problems.append("samples applies to random axes (distribution = ...), and no axis is random")
     fixed = data.get("set", {})
@@ -290,11 +275,49 @@ def load_sweep(source) -> SweepSpec:
     for key in fixed:
         if key in axes_t:
             problems.append(f"set.{key} is also an axis: give it in one place")
-    passes = data.get("pass", {})
+    passes = _sweep_passes(data.get("pass", {}), problems)
+    plots = _sweep_plots(data.get("plots", {}), axes, problems)
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        problems.append("description must be a string")
+        description = ""
+    if problems:
+        raise ConfigError(problems)
+    return SweepSpec(base=base, axes=axes, fixed=dict(fixed), seed=seed, samples=samples, passes=passes,
+                     plots=plots, source=name, description=description)
+
+
+def _sweep_base(base, base_dir: Path, problems: list):
+    """The sweep's base system: a :class:`SystemConfig`, a path (relative to the sweep file) or None."""
+    if isinstance(base, SystemConfig) or base is None:
+        return base
+    if isinstance(base, str):
+        p = Path(base).expanduser()
+        return p if p.is_absolute() else base_dir / p
+    problems.append(f"base must be the path of a system configuration, got {base!r}")
+    return None
+
+
+def _sweep_axes(axes_t, name: str, problems: list) -> list:
+    """The ``[axes]`` table as :class:`Axis` objects (at least one)."""
+    if not isinstance(axes_t, Mapping) or not axes_t:
+        problems.append(f"{name}: [axes] is missing or empty: name at least one axis, e.g. "
+                        "\"controller.theta\" = { values = [10, 20] }")
+        return []
+    axes = []
+    for axis_name, table in axes_t.items():
+        axis = _axis(str(axis_name), table, problems)
+        if axis is not None:
+            axes.append(axis)
+    return axes
+
+
+def _sweep_passes(passes, problems: list) -> dict:
+    """The ``[pass]`` table: ``{metric: {"min": ..., "max": ...}}`` over known metrics."""
     if not isinstance(passes, Mapping):
         problems.append("[pass] must be a table of metric = { min = ..., max = ... }")
-        passes = {}
-    clean_passes = {}
+        return {}
+    clean = {}
     for metric, bounds in passes.items():
         if metric not in METRICS:
             problems.append(f"pass: unknown metric {metric!r}{suggest(metric, METRICS)}; metrics: {', '.join(METRICS)}")
@@ -302,31 +325,28 @@ def load_sweep(source) -> SweepSpec:
         if not isinstance(bounds, Mapping) or not bounds or any(k not in _BOUND_KEYS for k in bounds):
             problems.append(f"pass.{metric} must be a table with min and/or max, got {bounds!r}")
             continue
-        clean_passes[metric] = {k: _num(v, f"pass.{metric}.{k}", problems) for k, v in bounds.items()}
-    plots = data.get("plots", {})
+        clean[metric] = {k: _num(v, f"pass.{metric}.{k}", problems) for k, v in bounds.items()}
+    return clean
+
+
+def _sweep_plots(plots, axes: list, problems: list) -> dict:
+    """The ``[plots]`` table (x and y among the grid axes, a known metric)."""
     if not isinstance(plots, Mapping):
         problems.append("[plots] must be a table (x, y, metric)")
-        plots = {}
+        return {}
+    grids = [a.name for a in axes if not a.random]
     for key, value in plots.items():
         if key not in _PLOT_KEYS:
             problems.append(f"plots: unknown key {key!r}{suggest(key, _PLOT_KEYS)}; allowed: {', '.join(_PLOT_KEYS)}")
         elif key == "metric" and value not in METRICS:
             problems.append(f"plots.metric: unknown metric {value!r}{suggest(str(value), METRICS)}")
-        elif key in ("x", "y") and value not in [a.name for a in axes if not a.random]:
-            grids = [a.name for a in axes if not a.random]
+        elif key in ("x", "y") and value not in grids:
             # the [plots] entry may be the right name and the axis the misspelt one: say which two differ
             close = suggest(str(value), grids).replace(" (did you mean ", "").rstrip("?)")
             hint = (f" ([axes] has {close}: one of the two names is misspelt)" if close else "")
             problems.append(f"plots.{key} = {value!r} is not a grid axis{hint}; grid axes: "
                             f"{', '.join(grids) or 'none'}")
-    description = data.get("description", "")
-    if not isinstance(description, str):
-        problems.append("description must be a string")
-        description = ""
-    if problems:
-        raise ConfigError(problems)
-    return SweepSpec(base=base, axes=axes, fixed=dict(fixed), seed=seed, samples=samples, passes=clean_passes,
-                     plots=dict(plots), source=name, description=description)
+    return dict(plots)
 
 
 @dataclass
@@ -359,51 +379,67 @@ def check_sweep(spec: SweepSpec) -> _Plan:
     for name, values in names.items():
         where = f"set.{name}" if name in spec.fixed else f"axes.{name}"
         vals = [values] if name in spec.fixed else values
-        if name in GROUPS:
-            if name == "plant_mass_scale" and (plant is None or not system.n_links):
-                problems.append(f"{where}: the base system has no plant with links to scale")
-            for v in vals or []:
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                    problems.append(f"{where}: a scale must be a number > 0, got {v!r}")
-            continue
-        if name.startswith("inputs.") and "inputs" not in system.components:
-            problems.extend(_input_axis_problems(base, system, name, vals, values is None, where))
-            continue
-        if name.startswith("simulation."):
-            if name not in SIMULATION_AXES:
-                problems.append(f"{where}: unknown simulation setting {name!r}{suggest(name, SIMULATION_AXES)}; "
-                                f"sweepable: {', '.join(SIMULATION_AXES)}")
-            elif name == "simulation.ordering":
-                for v in vals or [None]:
-                    if v not in ORDERINGS:
-                        problems.append(f"{where}: ordering {v!r} is not one of {', '.join(ORDERINGS)}"
-                                        f"{suggest(str(v), ORDERINGS)}")
-            continue
-        comp_name, _, var_name = name.partition(".")
-        if comp_name not in system.components or not var_name:
-            from .inputs import input_fields
-            known = (list(system.components) + list(GROUPS) + list(SIMULATION_AXES)
-                     + [f"inputs.{i.name}.{f}" for i in base.inputs if i.name for f in input_fields(i)])
-            problems.append(f"{where}: unknown name {name!r}: expected component.variable with a component among "
-                            f"{', '.join(system.components)}, a simulation setting or a group"
-                            f"{suggest(name, known) or suggest(comp_name, known)}")
-            continue
-        comp = system.components[comp_name]
-        var = comp.find(var_name)
-        settable = [v.name for v in comp.variables.values() if v.causality in ("parameter", "input")]
-        if var is None or var.causality not in ("parameter", "input"):
-            what = "unknown variable" if var is None else f"{var.causality} (not a parameter or input)"
-            problems.append(f"{where}: {what} {name!r}"
-                            f"{suggest(var_name, settable) or ' (no similar name in ' + comp.path.name + ')'}")
-            continue
-        if values is None:          # random: real numbers
-            if var.type != "Real":
-                problems.append(f"{where}: a random axis draws real numbers; {name} is {var.type}")
-            continue
-        for v in vals:
-            problem = _type_problem(var, v)
-            if problem:
-                problems.append(f"{where}: {problem}")
+        problems.extend(_name_problems(base, system, plant, name, values, vals, where))
+    masses = _nominal_masses(system, plant)
+    if not problems:             # every point's simulation settings, as `run` checks them
+        problems.extend(_point_simulation_problems(spec, base))
+    if problems:
+        raise ConfigError(problems)
+    return _Plan(base=base, plant=plant, masses=masses, fixed=dict(spec.fixed))
+
+
+def _name_problems(base: SystemConfig, system, plant, name: str, values, vals, where: str) -> list:
+    """The problems of one axis or ``[set]`` name and its values (``values`` None: a random axis)."""
+    problems: list[str] = []
+    if name in GROUPS:
+        if name == "plant_mass_scale" and (plant is None or not system.n_links):
+            problems.append(f"{where}: the base system has no plant with links to scale")
+        for v in vals or []:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                problems.append(f"{where}: a scale must be a number > 0, got {v!r}")
+        return problems
+    if name.startswith("inputs.") and "inputs" not in system.components:
+        return _input_axis_problems(base, system, name, vals, values is None, where)
+    if name.startswith("simulation."):
+        if name not in SIMULATION_AXES:
+            problems.append(f"{where}: unknown simulation setting {name!r}{suggest(name, SIMULATION_AXES)}; "
+                            f"sweepable: {', '.join(SIMULATION_AXES)}")
+        elif name == "simulation.ordering":
+            for v in vals or [None]:
+                if v not in ORDERINGS:
+                    problems.append(f"{where}: ordering {v!r} is not one of {', '.join(ORDERINGS)}"
+                                    f"{suggest(str(v), ORDERINGS)}")
+        return problems
+    comp_name, _, var_name = name.partition(".")
+    if comp_name not in system.components or not var_name:
+        from .inputs import input_fields
+        known = (list(system.components) + list(GROUPS) + list(SIMULATION_AXES)
+                 + [f"inputs.{i.name}.{f}" for i in base.inputs if i.name for f in input_fields(i)])
+        problems.append(f"{where}: unknown name {name!r}: expected component.variable with a component among "
+                        f"{', '.join(system.components)}, a simulation setting or a group"
+                        f"{suggest(name, known) or suggest(comp_name, known)}")
+        return problems
+    comp = system.components[comp_name]
+    var = comp.find(var_name)
+    settable = [v.name for v in comp.variables.values() if v.causality in ("parameter", "input")]
+    if var is None or var.causality not in ("parameter", "input"):
+        what = "unknown variable" if var is None else f"{var.causality} (not a parameter or input)"
+        problems.append(f"{where}: {what} {name!r}"
+                        f"{suggest(var_name, settable) or ' (no similar name in ' + comp.path.name + ')'}")
+        return problems
+    if values is None:          # random: real numbers
+        if var.type != "Real":
+            problems.append(f"{where}: a random axis draws real numbers; {name} is {var.type}")
+        return problems
+    for v in vals:
+        problem = _type_problem(var, v)
+        if problem:
+            problems.append(f"{where}: {problem}")
+    return problems
+
+
+def _nominal_masses(system, plant) -> dict:
+    """The plant's nominal ``m[i]`` and ``J[i]`` (its configured values, else its start values)."""
     masses = {}
     if plant is not None and system.n_links:
         comp = system.components[plant]
@@ -413,22 +449,25 @@ def check_sweep(spec: SweepSpec) -> _Plan:
                 var = comp.find(f"{base_name}[{i}]")
                 if var is not None:
                     masses[f"{plant}.{base_name}[{i}]"] = float(overrides.get(var.name, var.start or 0.0))
-    if not problems:             # every point's simulation settings, as `run` checks them
-        seen = set()
-        for values in sweep_points(spec):
-            sim = _simulation_overrides({**spec.fixed, **values})
-            key = tuple(sorted(sim.items()))
-            if key in seen:
-                continue
-            seen.add(key)
-            try:
-                base.with_overrides(**sim)
-            except ConfigError as e:
-                where = ", ".join(f"{k} = {v!r}" for k, v in values.items() if k.startswith("simulation."))
-                problems.extend(f"the point {where or 'of [set]'}: {p}" for p in e.problems)
-    if problems:
-        raise ConfigError(problems)
-    return _Plan(base=base, plant=plant, masses=masses, fixed=dict(spec.fixed))
+    return masses
+
+
+def _point_simulation_problems(spec: SweepSpec, base: SystemConfig) -> list:
+    """Each distinct set of simulation settings among the points, checked as ``run`` checks them."""
+    problems: list[str] = []
+    seen = set()
+    for values in sweep_points(spec):
+        sim = _simulation_overrides({**spec.fixed, **values})
+        key = tuple(sorted(sim.items()))
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            base.with_overrides(**sim)
+        except ConfigError as e:
+            where = ", ".join(f"{k} = {v!r}" for k, v in values.items() if k.startswith("simulation."))
+            problems.extend(f"the point {where or 'of [set]'}: {p}" for p in e.problems)
+    return problems
 
 
 def _input_axis_problems(base: SystemConfig, system, name: str, vals, random: bool, where: str) -> list:
