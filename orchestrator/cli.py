@@ -315,6 +315,15 @@ def _draw(draw, files: dict, quiet: bool) -> dict:
     return files
 
 
+def _exit_now(code: int) -> None:
+    """End the process with ``code`` at once, its output flushed: a Ctrl-C must end a run within a second, and
+    the interpreter's teardown after a co-simulation (its modules, the FMUs' libraries) takes about half of one."""
+    import os
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _max_links() -> int:
     from .config import MAX_LINKS
     return MAX_LINKS
@@ -420,7 +429,7 @@ def _report_run(args, result, files, drawer, out) -> int:
                           args.quiet)
         except PicturesInterrupted as e:
             _err(f"{e.text()}; results.csv, summary.json and timing.json are written")
-            return e.exit_code
+            _exit_now(e.exit_code)
     if not args.quiet:
         for reason in files.get("skipped", []):
             print(f"ga-walker: note: skipped {reason}", file=sys.stderr)

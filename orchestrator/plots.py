@@ -32,10 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["chain_points", "plot_errors", "errors_figure", "stick_figure", "stopped_at", "symlog_threshold", "arc_length_indices", "playback",
-           "speed_text", "plot_ground_force", "plot_stick_figures", "animate_step", "plot_limit_cycle", "make_plots",
-           "link_lengths", "is_walking", "is_phase_indexed", "phase_errors_figure", "PLOT_FILES", "WALKING_PLOT_FILES", "remove_stale_pictures",
-           "picture_plan", "PicturesInterrupted"]
+__all__ = ["chain_points", "plot_errors", "errors_figure", "stick_figure", "stopped_at", "symlog_threshold",
+           "arc_length_indices", "playback", "speed_text", "plot_ground_force", "plot_stick_figures", "animate_step",
+           "plot_limit_cycle", "make_plots", "link_lengths", "is_walking", "is_phase_indexed", "phase_errors_figure",
+           "PLOT_FILES", "WALKING_PLOT_FILES", "remove_stale_pictures", "picture_plan", "PicturesInterrupted"]
 
 
 def _plt():
@@ -714,8 +714,9 @@ def animate_step(result, path, speed: float | None = None, max_frames: int = 150
     idx = [int(np.argmin(np.abs(t - m))) for m in marks]
     if idx[-1] != len(t) - 1:
         idx.append(len(t) - 1)
-    title = f"playback: {speed_text(speed)}, {fps} frames/s" + ("" if speed == 1.0 else
-                                                               f" ({duration:.3g} s of motion in {duration / speed:.3g} s)")
+    title = f"playback: {speed_text(speed)}, {fps} frames/s"
+    if speed != 1.0:
+        title += f" ({duration:.3g} s of motion in {duration / speed:.3g} s)"
     fig, update, moving = _gif_scene(result, lengths, walking, title)
     try:
         frames = _blit_frames(fig, update, moving, idx, progress)
@@ -982,17 +983,29 @@ def picture_plan(result, gif: bool = True) -> list:
     return plan
 
 
-def _draw_whole(draw, result, path: Path, frames=None) -> Path | None:
+def _draw_whole(draw, result, path: Path, frames=None, done=None) -> Path | None:
     """``draw(result, tmp)`` into a temporary name beside ``path`` (same suffix), then renamed to ``path``
-    (``os.replace``): ``path`` is the whole picture or untouched, also when a signal stops the drawing."""
+    (``os.replace``) and ``done(path)`` called, signals held back from the rename until ``done`` returns: ``path``
+    is the whole picture or untouched, and told to ``done`` exactly when it was written, also when a signal stops
+    the drawing."""
     import os
     import secrets
+    import signal
     tmp = path.with_name(f".{path.stem}.part-{os.getpid()}-{secrets.token_hex(4)}{path.suffix}")
     try:
         made = draw(result, tmp, progress=frames) if frames is not None else draw(result, tmp)
         if made is None:
             return None
-        os.replace(tmp, path)
+        held = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+        mask = getattr(signal, "pthread_sigmask", None)
+        old = mask(signal.SIG_BLOCK, held) if mask else None
+        try:
+            os.replace(tmp, path)
+            if done is not None:
+                done(path)
+        finally:
+            if mask:
+                mask(signal.SIG_SETMASK, old)
         return path
     finally:
         if tmp.exists():
@@ -1034,22 +1047,21 @@ def make_plots(result, out_dir, gif: bool = True, progress=None) -> dict:
         return {"skipped": ["fewer than two recorded points: nothing to plot"]}
     plan = picture_plan(result, gif)
     written, skipped = {}, []
-    for k, (name, draw, why) in enumerate(plan, 1):
-        frames = None
-        if progress is not None:
-            progress(name, k, len(plan), 0, 1)
-            if name == "step.gif":
-                def frames(j, n, _k=k):
-                    progress("step.gif", _k, len(plan), j, n)
-        try:
-            path = _draw_whole(draw, result, out_dir / name, frames)
-        except KeyboardInterrupt as e:
-            raise PicturesInterrupted(list(written), [n for n, _, _ in plan[k - 1:]],
-                                      getattr(e, "signame", "SIGINT")) from None
-        if path is not None:
-            written[name] = path
-        elif why:
-            skipped.append(f"{name}: {why}")
+    k = 0
+    try:
+        for k, (name, draw, why) in enumerate(plan, 1):
+            frames = None
+            if progress is not None:
+                progress(name, k, len(plan), 0, 1)
+                if name == "step.gif":
+                    def frames(j, n, _k=k):
+                        progress("step.gif", _k, len(plan), j, n)
+            path = _draw_whole(draw, result, out_dir / name, frames, done=lambda p, _n=name: written.update({_n: p}))
+            if path is None and why:
+                skipped.append(f"{name}: {why}")
+    except KeyboardInterrupt as e:
+        missing = [n for n, _, _ in plan[max(k - 1, 0):] if n not in written]
+        raise PicturesInterrupted(list(written), missing, getattr(e, "signame", "SIGINT")) from None
     if skipped:
         written["skipped"] = skipped
     return written

@@ -212,7 +212,8 @@ def test_walk_stick_figure_one_step_large_with_the_walk_above_and_a_colour_bar()
 def test_phase_indexed_walk_errors_show_what_the_law_tracks_over_the_data():
     fig = plots.errors_figure(_phase_walk())
     assert [a.get_ylabel() for a in fig.axes] == ["e3 [N m]", "e4 [N m/s]", "q − q_ref [mrad]"]
-    assert "path error" in fig.axes[0].get_title(loc="left") and "constraint errors" in fig.axes[2].get_title(loc="left")
+    assert "path error" in fig.axes[0].get_title(loc="left")
+    assert "constraint errors" in fig.axes[2].get_title(loc="left")
     assert "e2" in fig._suptitle.get_text() and "not tracked" in fig._suptitle.get_text()
     assert fig.axes[-1].get_xlim()[1] == pytest.approx(_phase_walk().time[-1])     # the data, not the cap
     # a walk under a law that tracks e1..e4 keeps the four panels, its axis over the data too
