@@ -225,7 +225,7 @@ def controller_variable_meta(n: int) -> dict:
     meta["steps"] = (None, "walking: the plant's heel strikes so far; when it grows the controller restarts its "
                            "step at t_impact (unconnected: one step, as without walking)")
     meta["t_impact"] = ("s", "walking: time of the plant's last heel strike")
-    # measurement = 1 (issue 27): the sensor's angles, the observer (controller_fmu.observer, docs/sensor.md)
+    # measurement = 1: the sensor's angles, the observer (controller_fmu.observer, docs/sensor.md)
     for i in range(1, n + 1):
         meta[f"q_meas[{i}]"] = ("rad", f"measurement = 1: the sensor's measured angle q_meas[{i}] (quantized, noisy, "
                                        f"meas_delay points late); unused with measurement = 0")

@@ -1,4 +1,4 @@
-"""Virtual constraints q_j = phi_j(q_ga) of the GA embedding (issue 3, item 1).
+"""Virtual constraints q_j = phi_j(q_ga) of the GA embedding.
 
 A constraint is anything that gives, at a scalar GA angle ``h``, the value and the first two
 derivatives ``(phi(h), phi'(h), phi''(h))``.  Two shapes are accepted (see :func:`as_constraint`):
@@ -14,7 +14,7 @@ with ``phi(h0) = phi(hT) = k0`` and ``phi((h0 + hT)/2) = k0 + b`` (:class:`Poly6
 prescribed end slopes ``phi'(h0) = s0``, ``phi'(hT) = sT`` (the quartic that also meets those; the paper's
 polynomial has both slopes 0, which walking needs to change: see :mod:`controller_fmu.periodic`).  Its end angles
 ``h0, hT`` are normally those of the step; an unbound ``Poly63(k0, b)`` is bound to the step by
-:func:`bind_constraints` (done by the controller).  ERRATA item 9: the quartic grows fast outside
+:func:`bind_constraints` (done by the controller).  docs/paper_notes.md §9: the quartic grows fast outside
 ``[h0, hT]``; the library never evaluates it far outside the step.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The n-link walking controller of Theorem 1 built on the GA embedding (issue 3, items 7-8).
+"""The n-link walking controller of Theorem 1 built on the GA embedding.
 
 Design (once, in :class:`GAController`'s constructor)
 ------------------------------------------------------
@@ -8,7 +8,7 @@ Design (once, in :class:`GAController`'s constructor)
 3. Sample the reference at Chebyshev nodes of ``[0, T]``: ``q_ref``, ``qd_ref`` (constraint joints
    from ``phi``), ``xi1_r`` and ``mu1, mu2, mu3`` (57)-(59); fit Chebyshev series and differentiate
    them for ``mu1', mu2', mu3', mu3''``; form ``N`` and ``mutilde1`` (60)-(62) and ``M1``.
-4. Check over ``[0, T]`` (ERRATA items 8-9): ``N`` keeps one sign away from zero, ``det B`` of (35)
+4. Check over ``[0, T]`` (docs/paper_notes.md §8-9): ``N`` keeps one sign away from zero, ``det B`` of (35)
    along the reference and ``det J``, ``J = d(xi1, xi3)/d(qbar1, qbar2)``, stay away from zero
    (each ``|x| >= check_rel_tol * max |x|`` and no sign change).  A violation raises
    :class:`DesignError` naming the condition, its value and the time.
@@ -203,7 +203,7 @@ class GAController:
         Poles of ``A_hat`` (default all -1).
     theta : float or "bound"
         Gain scale of Theorem 3 (default 20).  ``"bound"`` uses ``1.01`` times the proof's bound
-        (certified, but far too stiff for sampled control, ERRATA item 9b).
+        (certified, but far too stiff for sampled control, docs/paper_notes.md §9b).
     kp, kd : float
         PD gains of the constraint coordinates (default 1600, 80).
     hold_kp, hold_kd : float, optional
@@ -322,7 +322,7 @@ class GAController:
         mut = M0[:, 0] - (M1_[:, 0] * M0[:, 2] + M0[:, 0] * M1_[:, 2] - M2_[:, 2] + M1_[:, 1]) / Nn
         self._mu_tab, self._mu_d1, self._mu_d2 = mu_tab, d1, d2
 
-        # ---- conditions of ERRATA items 8-9 on a fine grid (fits) and at the nodes (direct)
+        # ---- conditions of docs/paper_notes.md §8-9 on a fine grid (fits) and at the nodes (direct)
         tg = np.linspace(0.0, T, 401)
         G0, G1_, G2_ = mu_tab.many(tg), d1.many(tg), d2.many(tg)
         Ng = G0[:, 0] * G0[:, 2] - G1_[:, 2] + G0[:, 1]

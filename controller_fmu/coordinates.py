@@ -1,4 +1,4 @@
-"""The coordinate change (25)-(26) of the n-link and its inverse (37)-(38) (issue 3, item 2).
+"""The coordinate change (25)-(26) of the n-link and its inverse (37)-(38).
 
 Orderings
 ---------
@@ -13,7 +13,7 @@ second and the constraint joints ``r = {2..n} \\ {ga}`` after it in increasing o
                                               taubar_j = qdd_j - phi_j' qdd_ga - phi_j'' qd_ga^2
 
 with ``qdd`` from the forward dynamics (26).  The inverse (37)-(38) uses Spong's reduced
-matrices (32)-(33) (ERRATA item 6: the D, C, G of (31), (37) are the reduced ones)
+matrices (32)-(33) (docs/paper_notes.md §6: the D, C, G of (31), (37) are the reduced ones)
 
     Dred = D2 - D12^T D12 / d11,    bred = Cred qd + Gred = b_{2..n} - D12^T b_1 / d11,
 

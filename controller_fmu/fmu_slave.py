@@ -86,7 +86,7 @@ class ControllerSlave(Fmi2Slave):
                                     getter=lambda: self._walk_in["t_impact"],
                                     setter=lambda v: self._set_walk("t_impact", float(v))))
         self._t_impact_vr = next(vr for vr, v in self.vars.items() if v.name == "t_impact")
-        # measurement = 1 (issue 27): the measured angles q_meas[i] and the observer's parameters (registered last)
+        # measurement = 1: the measured angles q_meas[i] and the observer's parameters (registered last)
         self._meas = {k: v for k, (_, v) in MEASUREMENT_PARAMETERS.items()}
         self._q_meas = list(self._q)
         for i in range(1, n + 1):

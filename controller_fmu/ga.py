@@ -1,4 +1,4 @@
-"""The generalized Acrobot (GA) embedded in the n-link (Theorem 2; issue 3, item 3).
+"""The generalized Acrobot (GA) embedded in the n-link (Theorem 2).
 
 Two independent constructions, both evaluated on the constraint manifold
 ``q = q(qbar) = (qbar1, qbar2 at the GA joint, phi_j(qbar2) at the constraint joints)``,
@@ -11,7 +11,7 @@ Two independent constructions, both evaluated on the constraint manifold
       Gbar = Ga
 
   (the bracket adds to the second column).  Its second row belongs to the equation whose input
-  is ``taubar_2 = tau_ga`` (44); the matrix is not symmetric in general (ERRATA item 7).
+  is ``taubar_2 = tau_ga`` (44); the matrix is not symmetric in general (docs/paper_notes.md §7).
 * the reduced Lagrangian of Remark 2, (52) (:meth:`GeneralizedAcrobot.lagrangian_matrices`):
 
       D_L = Jphi^T D Jphi,   C_L = Christoffel matrix of D_L,   G_L = Jphi^T G = dV_L/dqbar.

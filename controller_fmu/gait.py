@@ -406,7 +406,7 @@ def gait_profile(gait: Gait, biped: Biped, zeta_plus: Optional[float] = None, sa
     grav_a = -grav * sv[None] * sn                 # dV/dtheta_a
     G1 = grav_a.sum(axis=1)
     m = (Mth @ ths[:, :, None]).sum(axis=(1, 2))           # H = m sd
-    # the GA's regularity along the gait (ERRATA item 9): det J = det d(xi1, xi3)/d(q1, q_ga) and det B of (35)
+    # the GA's regularity along the gait (docs/paper_notes.md §9): det J = det d(xi1, xi3)/d(q1, q_ga) and det B of (35)
     tth = np.cumsum(tg, axis=1)                    # d theta / d q_ga on the manifold
     colM = Mth.sum(axis=1)                         # (K, n): sum_a M_ab
     d11 = colM.sum(axis=1)

@@ -1,10 +1,10 @@
-"""Partial exact linearization (53)-(54) of the GA and its inverse map (issue 3, item 4).
+"""Partial exact linearization (53)-(54) of the GA and its inverse map.
 
 With ``dbar11, dbar12`` the first row of the GA inertia matrix and ``Gbar1`` the first entry of the
-GA gravity vector (both rows agree between the paper's and the Lagrangian GA, ERRATA item 7),
+GA gravity vector (both rows agree between the paper's and the Lagrangian GA, docs/paper_notes.md §7),
 evaluated on the manifold at ``qbar = (qbar1, qbar2)``:
 
-    xi1 = qbar1 + F(qbar2),     F(h) = int_{h0}^{h} dbar12(s) / dbar11(s) ds     (ERRATA item 4)
+    xi1 = qbar1 + F(qbar2),     F(h) = int_{h0}^{h} dbar12(s) / dbar11(s) ds     (docs/paper_notes.md §4)
     xi2 = dbar11 qbar1_dot + dbar12 qbar2_dot        (angular momentum about the pivot)
     xi3 = -Gbar1(qbar)                                (= -M g x_com)
     xi4 = -grad Gbar1 . qbar_dot
@@ -16,7 +16,7 @@ lower limit ``h0`` (start of the step) only shifts xi1 by a constant.
 ``F`` is precomputed once as the antiderivative of a Chebyshev interpolant of ``dbar12/dbar11`` on
 a domain slightly wider than the step (:class:`PartialLinearization`).  Outside that domain it is
 continued by Gauss-Legendre quadrature of the exact integrand from the nearest domain end, so it
-stays correct, just slower (ERRATA item 9: the constraints must not be evaluated far outside).
+stays correct, just slower (docs/paper_notes.md §9: the constraints must not be evaluated far outside).
 
 The inverse map ``(xi1, xi3) -> (qbar1, qbar2)`` is local (a second pre-image lies near the start
 of the default step): :meth:`PartialLinearization.inverse` is Newton's method from a warm start with
@@ -143,7 +143,7 @@ class PartialLinearization:
         """``(qbar1, qbar2)`` with ``xi1(qbar) = xi1``, ``xi3(qbar) = xi3``, by Newton from ``guess``.
 
         Use a warm start (the previous solution along a trajectory): the map is only locally
-        invertible (ERRATA item 9).
+        invertible (docs/paper_notes.md §9).
 
         Raises
         ------

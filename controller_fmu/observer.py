@@ -1,4 +1,4 @@
-"""The controller's state estimate from measured angles alone (issue 27, ``measurement = 1``).
+"""The controller's state estimate from measured angles alone (``measurement = 1``).
 
 A sensor (``sensor_fmu``) gives the angles ``q_meas`` quantized, noisy and ``delay`` communication points late,
 and no rates.  :class:`AngleObserver` estimates ``(q, qd)`` at the current time for the control law:

@@ -1,4 +1,4 @@
-"""The reference step: the pseudo-passive step (55) (issue 3, item 5) and steps with a virtual input.
+"""The reference step: the pseudo-passive step (55) and steps with a virtual input.
 
 A reference is ``xi2..xi4`` in closed form (:class:`XiProfile`: ``xi3_r(t)`` a polynomial, ``xi2_r`` its
 integral, ``w_r = xi3_r''``) and ``(qbar1, qbar2, xi1)`` integrated along it.  :func:`design_reference`
@@ -6,7 +6,7 @@ finds ``xi2(0)`` for a given ``xi3`` shape (:func:`shape_coefficients`; none: th
 :func:`reference_from_profile` takes a whole profile designed elsewhere
 (:func:`controller_fmu.periodic.periodic_profile`).
 
-With ``w_r = 0`` (ERRATA item 5):
+With ``w_r = 0`` (docs/paper_notes.md §5):
 
     xi4_r = (xi3(T) - xi3(0)) / T                       (constant)
     xi3_r(t) = xi3(0) + xi4_r t                         (linear: x_com moves at constant speed)
@@ -20,7 +20,7 @@ and the one free number ``xi2(0)`` (the initial angular momentum) is found so th
     J(qbar) qbar_dot = (xi2_r(t) / dbar11(qbar2), xi4_r),
 
 with ``solve_ivp`` (DOP853, rtol 1e-12), so that continuity selects the right pre-image
-(ERRATA item 9).  ``xi2(0)`` is bracketed by a scan (an estimate from a constant-``dbar11``
+(docs/paper_notes.md §9).  ``xi2(0)`` is bracketed by a scan (an estimate from a constant-``dbar11``
 model, then geometrically growing steps towards the root) and refined by ``scipy.optimize.brentq``.
 If no sign change is found, :class:`NoBracketError` says so and what to change.
 

@@ -1,89 +1,22 @@
 """The sampled-data LQR outer law: tracking that survives sampling, delay and model error.
 
-The paper's Theorem 3 law ``w = K . et`` is designed in continuous time with high gains; under a
-zero-order hold at the communication period ``h``, a one-step input delay (a Jacobi master) or a
-plant that is not a bit-exact copy of the model it diverges.  This module keeps everything else of
-the controller -- the reference, the coordinate change (25), the Theorem 1 torque map that realizes
-``xi4' = w`` and the PD of the constraint coordinates -- and replaces only the outer law by a
-finite-horizon, discrete-time, time-varying LQR designed for the loop that a master actually runs.
+The paper's Theorem 3 law is designed in continuous time with high gains and diverges under a zero-order
+hold, a one-step input delay or a plant that is not the model.  This module keeps the rest of the
+controller (the reference, the coordinate change (25), the Theorem 1 torque map realizing ``xi4' = w``, the
+PD of the constraint coordinates) and replaces the outer law by a finite-horizon, discrete-time,
+time-varying LQR designed for the loop a master runs:
 
-Design (once, :class:`SampledLQR`)
-----------------------------------
-Grid ``t_k = min(k h, T)``, ``k = 0..N``, ``N = ceil(T/h)``; ``x = (q, qd)`` (2n), ``x_k^r`` the
-reference, ``tau_k^r`` the torque of the inner map at the reference with ``w = 0``.
+* :func:`inner_linearization` -- the torque map's exact derivatives (implicit function theorem);
+* :class:`SampledLQR` -- the zero-order-hold discretization on the grid ``t_k = min(k h, T)``, the
+  affine Riccati recursion and the gains in the controller's error coordinates ``z``
+  (:func:`error_jacobian`); the law ``w_k = w_r(t_k) - K_z[k] . z - kff_k``;
+* :class:`LQRWeights` -- Bryson's-rule weights in joint-space units;
+* :class:`ContactBound` -- ``w`` moved as little as possible into the friction cone of the model's
+  ground force;
+* :meth:`SampledLQR.predict` -- the one-step delay compensation (a second-order Taylor step).
 
-1. **Inner map, linearized** (:func:`inner_linearization`).  The torque map solves, for the
-   unknowns ``u = (qdd, tau)``, the ``2n - 1`` equations that are linear in ``u``:
-
-   * the model, ``D(q) qdd + b(q, qd) - S tau = 0`` (``S = [0; I]``);
-   * the PD of every constraint coordinate ``qbar_j = q_j - phi_j(q_g)``,
-     ``qdd_j - phi_j' qdd_g - phi_j'' qd_g^2 + kp qbar_j + kd (qd_j - phi_j' qd_g) = 0``;
-   * ``xi4' = w``: ``-(qd1, qd_g) Hess(Gbar1) (qd1, qd_g)^T - dGbar1/dq1 qdd_1 - dGbar1/dq_g qdd_g = w``.
-
-   So ``E(x, u, w) = M_u(x) u + e(x, w) = 0`` and, by the implicit function theorem,
-   ``du/d(x, w) = -M_u^{-1} dE/d(x, w)``: exact derivatives from closed forms (the inverse dynamics'
-   own derivatives :meth:`plant_fmu.mechanics.LinkChain.inverse_dynamics_derivatives`, the third
-   derivatives of ``Gbar1`` and of the constraints), no finite differences.  ``K_x = dtau/dx``,
-   ``K_w = dtau/dw``.
-2. **Plant, linearized**: ``A = [[0, I], [-D^{-1} du/dq, -D^{-1} du/dqd]]``, ``B = [0; D^{-1} S]``
-   at ``(x_k^r, tau_k^r)`` (the same derivatives).
-3. **Zero-order hold over one period**: ``[Phi_k, Gamma_k] = expm([[Abar, Bbar], [0, 0]] h_k)`` with
-   ``Abar, Bbar`` the means of the two ends of the interval (second order in ``h``, like the
-   trapezoidal rule); the affine term ``c_k = F_h(x_k^r, tau_k^r) - x_{k+1}^r`` integrates the model
-   one period with the held torque (:func:`plant_fmu.integrate.step`): it is where the sampled model
-   and the reference differ.  The one-sample map of the model's closed loop is
-   ``dx_{k+1} = A_k dx_k + B_k w_k + c_k``, ``A_k = Phi_k + Gamma_k K_x``, ``B_k = Gamma_k K_w``.
-4. **Riccati** backward over the grid with the cost
-   ``sum_k (h_k / T) (dx_k^T Q dx_k + r w_k^2) + dx_N^T Q_N dx_N`` (the running cost is the time
-   average over the step, so the design does not change with ``h`` and ``Q_N = terminal Q`` weighs
-   the end of the step ``terminal`` times the mean along it) and the affine term:
-   ``S = a_k r + B^T P B``, ``K_k = B^T P A / S``, ``g = P c + p``, ``kff_k = B^T g / S``,
-   ``P <- a_k Q + A^T P (A - B K_k)``, ``p <- (A - B K_k)^T g``, ``a_k = h_k / T``; ``P_N = Q_N``,
-   ``p_N = 0``.
-
-5. **The law's coordinates.**  The Riccati recursion runs on ``dx``; the law is applied in the
-   controller's error coordinates ``z = (e1..e4, rho_j, rhod_j)`` (``e = xi - xi_r`` of (53),
-   ``rho_j = q_j - phi_j(q_g)``, ``rhod_j = qd_j - phi_j' qd_g``): ``K_z = K P^{-1}`` with
-   ``P = dz/dx`` at the reference (:func:`error_jacobian`), the same linear problem.  To first order
-   the two laws are one; for larger errors the GA coordinates, in which the inner loop makes the
-   dynamics a chain of integrators, keep the loop in its linear regime (measured: the default step
-   with twice the default perturbation diverges with the joint-space law and tracks to ~2 mrad at
-   ``T`` with this one).
-
-Law (per call): ``w_k = w_r(t_k) - K_z[k] . z - kff_k`` (``w_r`` the reference's virtual input, 0
-for the pseudo-passive step; the linearization is taken at it, and the table's feedforward holds
-``kff_k - w_r(t_k)``), then the Theorem 1 torque map
-(:meth:`controller_fmu.controller.GAController._evaluate` with the gain table).  After ``T`` the
-posture hold of the controller is unchanged.
-
-Weights (:class:`LQRWeights`, Bryson's rule in joint-space units): ``Q = diag(1/angle^2 (n
-entries), 1/rate^2 (n))``, ``r = 1/w_scale^2``, ``Q_N = terminal Q``.  ``angle`` [rad] and ``rate``
-[rad/s] are the state errors that cost as much as ``w_scale`` [N m/s^2] of virtual input
-(``xi4' = w``: ``xi3 = -Gbar1`` is the gravity torque about the stance foot, so ``w`` is its second
-time derivative).  The terminal weight stresses the state at the end of the step, where the next
-step (and the posture hold) starts.
-
-Contact bound (:class:`ContactBound`, on by default): the stance foot is pinned in the model, so
-nothing in the cost keeps the ground force physical; from twice the default perturbation the
-unbounded law asks for a friction ratio of 12 (the earlier weights) or for a ground that pulls (the
-default weights) in its first milliseconds.  At every call on ``[0, T]`` the
-model's ground force at the measured state, ``F = M a_com + (0, M g)``, is affine in ``w`` (the
-torque map is affine in ``w`` at a given state), so the ``w`` of the table is moved as little as
-possible into the interval where ``F_y >= normal_min`` and ``|F_x| <= mu F_y``
-(:func:`controller_fmu.controller.cone_limit`; no such ``w``: the smallest largest violation).  The
-gains are unchanged: where the bound is inactive the law is the LQR's.  (A quadratic cost on the
-force in the Riccati recursion, a force cost on the first part of the step only, LQR-owned
-constraint joints and a constrained plan from the measured initial state were measured and
-rejected: ``docs/contact.md``.)
-
-One-step input delay (Jacobi masters, :meth:`SampledLQR.predict`): the torque applied over
-``[t_k, t_{k+1}]`` is computed at ``t_k`` from ``x_{k-1}``; the controller then evaluates its law
-on the one-step prediction of the model from the measured state with the torque it applied itself
-(a second-order Taylor step with the model's accelerations; certainty equivalence: for an exact
-prediction the same loop as without the delay).  Until issue 17 the prediction was the design's
-one-sample map ``x_k^r + Phi_{k-1} dx_{k-1} + Gamma_{k-1} (tau_{k-1} - tau_{k-1}^r) + c_{k-1}``,
-linear in the error; under the contact bound the motion goes far enough from the reference for that
-to fail (4 x the default perturbation, h = 5 ms: divergence).
+The derivation, the choice of weights and the measured figures: ``docs/sampled_lqr.md``; the contact
+bound and the alternatives to it: ``docs/contact.md``.
 """
 from __future__ import annotations
 
@@ -181,10 +114,9 @@ class ContactBound:
     Parameters
     ----------
     mu : float
-        Friction ratio ``|F_x| / F_y`` the law allows (default 0.55: below issue 17's target 0.6 by
-        a margin for the mean over a communication step, which the plant reports, against the value
-        at its start, which the law bounds; 0.5 costs tracking under model error, 0.6 meets the
-        target without margin: ``docs/contact.md``); > 0.
+        Friction ratio ``|F_x| / F_y`` the law allows (default 0.55: a margin below 0.6 for the mean
+        over a communication step, which the plant reports, against the value at its start, which the
+        law bounds; ``docs/contact.md``); > 0.
     normal_min : float
         Least vertical force [N] (default 10 N, 8.5 % of the default walker's weight); >= 0.
 
@@ -518,12 +450,8 @@ class SampledLQR:
     def predict(self, t: float, q, qd, tau):
         """The model's state one period after ``t`` from ``(q, qd)`` with ``tau`` held (the delay
         compensation): a second-order Taylor step with the model's accelerations, over the grid's
-        period on ``[0, T)`` and ``h`` after ``T``.
-
-        (Until issue 17 the design's one-sample map ``x_{k+1}^r + Phi_k dx + Gamma_k (tau - tau_k^r)
-        + c_k`` on ``[0, T)``: linear in the error, it is wrong where the contact bound lets the motion
-        go far from the reference; from 4 x the default perturbation at h = 5 ms under Jacobi the loop
-        then diverged, with the Taylor step it ends 28-43 mrad off as under Gauss-Seidel.)"""
+        period on ``[0, T)`` and ``h`` after ``T`` (why not the design's linear one-sample map:
+        ``docs/sampled_lqr.md``, "Delay compensation")."""
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
         h = self.h

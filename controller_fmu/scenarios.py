@@ -4,7 +4,7 @@ Every scenario uses the plant's default chain (:meth:`plant_fmu.mechanics.LinkCh
 all four poles of ``A_hat`` at -1 and ``kp = 1600``, ``kd = 80``, and starts the plant from the
 reference's initial state plus a perturbation of the angles (velocities unperturbed).
 
-* ``n = 4`` (default, issue 3): knee walker; GA joint 3 (hip); stance knee (joint 2)
+* ``n = 4`` (default): knee walker; GA joint 3 (hip); stance knee (joint 2)
   ``Poly63(k0=-0.1, b=0.1)``, swing knee (joint 4) ``Poly63(k0=+0.1, b=0.2)``;
   ``T = 0.5 s``, ``q1: 0.3 -> -0.2``, hip ``pi - 0.5 -> pi + 0.5``; ``theta = 20``; perturbation
   ``dq1 = +0.005, dq_hip = -0.005, dq_knees = +0.005`` rad.
@@ -121,7 +121,7 @@ _STEP4 = StepSpec(T=0.5, q1_0=0.3, q1_T=-0.2, qga_0=math.pi - 0.5, qga_T=math.pi
 
 
 def default_scenario() -> Scenario:
-    """The default scenario of issue 3 (the paper's Example 2 on the default 4-link)."""
+    """The default scenario (the paper's Example 2 on the default 4-link)."""
     return scenario(4)
 
 
@@ -217,7 +217,7 @@ def controller_from_parameters(m, l, lc, J, g, ga_joint, T, q1_0, q1_T, qga_0, q
                         kd=kd, **controller_options)
 
 
-#: The walking design of the default 4-link knee walker (issue 12; docs/walking.md, "The walking
+#: The walking design of the default 4-link knee walker (docs/walking.md, "The walking
 #: design"): a symmetric step with the knees bent the other way than the one-step scenario's
 #: (stance knee +0.16 rad, straightening by 0.1 rad at mid-step; swing knee -0.16 rad), a swing knee
 #: that starts flexing at once (slope 3 rad/rad: the swing foot clears the ground by 2.8 mm at its

@@ -1,4 +1,4 @@
-"""Theorem 3: the tracking feedback of the error dynamics (56) (issue 3, item 6).
+"""Theorem 3: the tracking feedback of the error dynamics (56).
 
 Along the reference, with ``phi2(xi1, xi3) = qbar2`` the local inverse of (53),
 
@@ -6,7 +6,7 @@ Along the reference, with ``phi2(xi1, xi3) = qbar2`` the local inverse of (53),
                                                                                   (57)-(59)
 
 where ``d qbar2 / d(xi1, xi3)`` is the second row of ``J^{-1}``, ``J = d(xi1, xi3)/d(qbar1, qbar2)``
-(:func:`mu_along`).  With ``N = mu1 mu3 - mu3' + mu2`` (ERRATA item 8: it must keep one sign away
+(:func:`mu_along`).  With ``N = mu1 mu3 - mu3' + mu2`` (docs/paper_notes.md §8: it must keep one sign away
 from zero on ``[0, T]``),
 
     et1 = (e1 - mu3 e2) / N                                                        (60)
@@ -18,7 +18,7 @@ from zero on ``[0, T]``),
 ``K_hat = -(a0, a1, a2, a3)`` with ``prod (s - p_i) = s^4 + a3 s^3 + a2 s^2 + a1 s + a0``, exact
 for repeated poles too.  That closed form is the default because importing python-control costs
 seconds (it would be paid by every FMU instantiation); ``method="control"`` uses
-``control.acker`` (``A_hat = A0 - B K``, so ``K_hat = -K``, ERRATA item 8), and the tests check
+``control.acker`` (``A_hat = A0 - B K``, so ``K_hat = -K``, docs/paper_notes.md §8), and the tests check
 that the two agree.  ``S`` solves
 ``S A_hat + A_hat^T S = -I``; the proof's bound is ``theta > M1 (2|s11| + |s12| + |s13| + |s14|)``,
 ``M1 = max |mutilde1|``.  The feedback is ``w = K . (et1, e2, e3, e4)``,

@@ -65,7 +65,7 @@ def links_limit_text() -> str:
 
 
 ORDERINGS = ("gauss-seidel", "jacobi")
-BUILTIN_KINDS = ("plant", "controller", "sensor")   # sensor: sensor_fmu (issue 27), between plant and controller
+BUILTIN_KINDS = ("plant", "controller", "sensor")   # sensor: sensor_fmu, between plant and controller
 ROLES = ("plant", "controller", "sensor", "other")
 
 

@@ -1,4 +1,4 @@
-"""Ground reaction force at the stance foot, Coulomb friction and lift-off (issue 17).
+"""Ground reaction force at the stance foot, Coulomb friction and lift-off.
 
 The plant is pinned at its stance foot: the pin carries whatever force the motion needs.  This
 module says which force that is and whether a real floor could supply it.

@@ -49,7 +49,7 @@ is left untouched.  A native host that lets pythonfmu finalize the interpreter r
 inside that finalization; zeroing the global is safe there too (the static destructor has
 already loaded the control block's address).
 
-In a native host a second fault remains (issue 14, cause B): pythonfmu's worker thread runs ``Py_FinalizeEx``
+In a native host a second fault remains (cause B): pythonfmu's worker thread runs ``Py_FinalizeEx``
 from the static destructor, and scipy's bundled ``_uarray`` extension (imported by the controller through
 scipy) releases its ``BackendNotImplementedError`` exception type during that finalization while scipy's Python
 modules still hold it; the garbage collector then frees memory through the dead type (SIGSEGV, or glibc's heap
@@ -323,7 +323,7 @@ def _embedded() -> bool:
 
 
 def _keep_uarray_error_type(report) -> None:
-    """Cause B of the native hosts' exit crashes (issue 14): in an embedded interpreter, scipy's ``_uarray``
+    """Cause B of the native hosts' exit crashes: in an embedded interpreter, scipy's ``_uarray``
     extension releases its ``BackendNotImplementedError`` type while finalizing although modules still hold it,
     and the garbage collector later reads the freed type (SIGSEGV, heap corruption).  One extra reference,
     taken here (during ``Py_FinalizeEx``, before the modules are torn down), keeps the type alive to the end of

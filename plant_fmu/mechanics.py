@@ -26,7 +26,7 @@ change of coordinates, so the joint-space quantities are exactly
     D(q) = T^T M T,   C(q, qd) = T^T Cth T,   G(q) = dV/dq = T^T dV/dtheta.
 
 ``D - 2C`` is skew-symmetric along motions (Christoffel form), ``D`` does not depend on
-``q_1`` (only angle differences enter), and ``G = +dV/dq`` (ERRATA item 2).
+``q_1`` (only angle differences enter), and ``G = +dV/dq`` (docs/paper_notes.md §2).
 
 All evaluations are O(n^2) numpy operations with no symbolic work per call.
 """
