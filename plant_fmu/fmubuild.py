@@ -340,26 +340,11 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
     import pythonfmu  # build-time only
     from pythonfmu.osutil import get_platform  # noqa: F401  (ensures a pythonfmu with binaries)
 
-    slave_source = Path(slave_source)
-    if not slave_source.is_file() or slave_source.suffix != ".py":
-        raise FmuBuildError(f"slave_source must be an existing .py file, got {slave_source}")
-    if not re.fullmatch(r"[A-Za-z_]\w*", class_name or ""):
-        raise FmuBuildError(f"class_name must be a Python/C identifier, got {class_name!r}")
-    output = Path(output)
-    if output.suffix != ".fmu":
-        raise FmuBuildError(f"output must be a .fmu file path, got {output}")
-    slave_text = slave_source.read_text(encoding="utf-8")
-    pattern = re.compile(r"^class (\w+)\(\s*Fmi2Slave\s*\)\s*:", re.M)
-    found = pattern.findall(slave_text)
-    if not found or found[0] != class_name:
-        raise FmuBuildError(
-            f"pythonfmu's binary takes the first line matching 'class X(Fmi2Slave):' in "
-            f"{slave_source.name}; found {found}, need {class_name!r} first")
-
+    slave_text = _check_build_args(slave_source, class_name, output)
+    slave_source, output = Path(slave_source), Path(output)
     config = {} if config is None else dict(config)
-    packages = {name: _package_files(name) for name in bundled_packages}
     pfmu_root = Path(pythonfmu.__file__).parent
-    packages_all = dict(packages)
+    packages_all = {name: _package_files(name) for name in bundled_packages}
     packages_all["pythonfmu"] = [(f.relative_to(pfmu_root), f.read_text(encoding="utf-8"))
                                  for f in sorted(pfmu_root.glob("*.py"))]
     digest = _build_hash(slave_text, packages_all, config)
@@ -378,42 +363,8 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
 
     with tempfile.TemporaryDirectory(prefix="gaw_fmubuild_") as tmp:
         res = Path(tmp)
-        for name, files in packages_all.items():
-            for rel, text in files:
-                dest = res / renames[name] / rel
-                dest.parent.mkdir(parents=True, exist_ok=True)
-                dest.write_text(rewrite_imports(text, renames), encoding="utf-8")
-        (res / f"{module_name}.py").write_text(rewrite_imports(slave_text, renames),
-                                               encoding="utf-8")
-        (res / CONFIG_FILE).write_text(json.dumps(config, indent=1, sort_keys=True),
-                                       encoding="utf-8")
-        (res / "slavemodule.txt").write_text(module_name, encoding="utf-8")
-        for name, data in (resource_files or {}).items():
-            if Path(name).name != name or name in (CONFIG_FILE, "slavemodule.txt"):
-                raise FmuBuildError(f"resource_files: {name!r} must be a plain file name other than the builder's own")
-            (res / name).write_bytes(data)
-
-        # instantiate once from the bundled copy to get pythonfmu's XML
-        sys.path.insert(0, str(res))
-        try:
-            importlib.invalidate_caches()
-            mod = importlib.import_module(module_name)
-            cls = getattr(mod, class_name)
-            instance = cls(instance_name="build", resources=str(res))
-            root = instance.to_xml({k: v for k, v in options.items()})
-            # pythonfmu writes Real starts with 16 significant digits, which does not
-            # round-trip every double: keep the exact values (repr) instead
-            starts = {v.name: v.start for v in instance.vars.values()
-                      if type(v).__name__ == "Real" and getattr(v, "start", None) is not None}
-        except FmuBuildError:
-            raise
-        except Exception as exc:
-            raise FmuBuildError(f"instantiating {class_name} at build time failed: "
-                                f"{type(exc).__name__}: {exc}") from exc
-        finally:
-            sys.path.remove(str(res))
-            for key in [k for k in sys.modules if k.startswith(prefix)]:
-                del sys.modules[key]
+        _write_resources(res, packages_all, renames, slave_text, module_name, config, resource_files)
+        root, starts = _pythonfmu_description(res, module_name, class_name, options, prefix)
         model_identifier = root.find("CoSimulation").get("modelIdentifier")
         # a guid that identifies the model description: derived from the code and config
         # hash and the description data (pythonfmu's default is a fresh uuid1 per build)
@@ -429,24 +380,7 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
                                     initial_unknown_dependencies, options, default_experiment,
                                     description, model_name, units_table)
         xml = parseString(tostring(root, "UTF-8")).toprettyxml(encoding="UTF-8")
-
-        try:
-            output.parent.mkdir(parents=True, exist_ok=True)
-            tmp_out = output.with_name(output.name + ".part")
-            with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as zf:
-                zf.writestr("modelDescription.xml", xml)
-                for f in sorted(res.rglob("*")):
-                    if f.is_file() and "__pycache__" not in f.parts:
-                        zf.write(f, arcname=(Path("resources") / f.relative_to(res)).as_posix())
-                bins = pfmu_root / "resources" / "binaries"
-                for f in sorted(bins.rglob("*")):
-                    if f.suffix in (".so", ".dll", ".dylib"):
-                        rel = f.relative_to(bins)
-                        zf.write(f, arcname=(Path("binaries") / rel.parent /
-                                             f"{model_identifier}{f.suffix}").as_posix())
-            tmp_out.replace(output)
-        except OSError as exc:
-            raise FmuBuildError(f"cannot write the FMU to {output}: {exc.strerror or exc}") from exc
+        _write_archive(output, xml, res, pfmu_root / "resources" / "binaries", model_identifier)
 
     if validate:
         from fmpy.validation import validate_fmu
@@ -454,6 +388,89 @@ def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequen
         if problems:
             raise FmuBuildError(f"{output} fails fmpy validation: {problems}")
     return output
+
+
+def _check_build_args(slave_source, class_name: str, output) -> str:
+    """The slave's source text, after checking the arguments (pythonfmu's binary takes the first
+    ``class X(Fmi2Slave):`` of the file, so the class must come first)."""
+    slave_source = Path(slave_source)
+    if not slave_source.is_file() or slave_source.suffix != ".py":
+        raise FmuBuildError(f"slave_source must be an existing .py file, got {slave_source}")
+    if not re.fullmatch(r"[A-Za-z_]\w*", class_name or ""):
+        raise FmuBuildError(f"class_name must be a Python/C identifier, got {class_name!r}")
+    if Path(output).suffix != ".fmu":
+        raise FmuBuildError(f"output must be a .fmu file path, got {output}")
+    slave_text = slave_source.read_text(encoding="utf-8")
+    pattern = re.compile(r"^class (\w+)\(\s*Fmi2Slave\s*\)\s*:", re.M)
+    found = pattern.findall(slave_text)
+    if not found or found[0] != class_name:
+        raise FmuBuildError(
+            f"pythonfmu's binary takes the first line matching 'class X(Fmi2Slave):' in "
+            f"{slave_source.name}; found {found}, need {class_name!r} first")
+    return slave_text
+
+
+def _write_resources(res: Path, packages_all: dict, renames: dict, slave_text: str, module_name: str,
+                     config: dict, resource_files) -> None:
+    """The FMU's ``resources/``: the renamed packages, the slave module, the configuration and the extra
+    resource files."""
+    for name, files in packages_all.items():
+        for rel, text in files:
+            dest = res / renames[name] / rel
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.write_text(rewrite_imports(text, renames), encoding="utf-8")
+    (res / f"{module_name}.py").write_text(rewrite_imports(slave_text, renames), encoding="utf-8")
+    (res / CONFIG_FILE).write_text(json.dumps(config, indent=1, sort_keys=True), encoding="utf-8")
+    (res / "slavemodule.txt").write_text(module_name, encoding="utf-8")
+    for name, data in (resource_files or {}).items():
+        if Path(name).name != name or name in (CONFIG_FILE, "slavemodule.txt"):
+            raise FmuBuildError(f"resource_files: {name!r} must be a plain file name other than the builder's own")
+        (res / name).write_bytes(data)
+
+
+def _pythonfmu_description(res: Path, module_name: str, class_name: str, options: dict, prefix: str):
+    """pythonfmu's model description of the slave, instantiated once from the bundled copy, and the exact
+    Real start values (pythonfmu writes 16 significant digits, which do not round-trip every double)."""
+    sys.path.insert(0, str(res))
+    try:
+        importlib.invalidate_caches()
+        mod = importlib.import_module(module_name)
+        cls = getattr(mod, class_name)
+        instance = cls(instance_name="build", resources=str(res))
+        root = instance.to_xml({k: v for k, v in options.items()})
+        starts = {v.name: v.start for v in instance.vars.values()
+                  if type(v).__name__ == "Real" and getattr(v, "start", None) is not None}
+    except FmuBuildError:
+        raise
+    except Exception as exc:
+        raise FmuBuildError(f"instantiating {class_name} at build time failed: "
+                            f"{type(exc).__name__}: {exc}") from exc
+    finally:
+        sys.path.remove(str(res))
+        for key in [k for k in sys.modules if k.startswith(prefix)]:
+            del sys.modules[key]
+    return root, starts
+
+
+def _write_archive(output: Path, xml: bytes, res: Path, bins: Path, model_identifier: str) -> None:
+    """The FMU archive: the model description, ``resources/`` and pythonfmu's binaries renamed to the model
+    identifier; written under a temporary name and renamed whole."""
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        tmp_out = output.with_name(output.name + ".part")
+        with zipfile.ZipFile(tmp_out, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("modelDescription.xml", xml)
+            for f in sorted(res.rglob("*")):
+                if f.is_file() and "__pycache__" not in f.parts:
+                    zf.write(f, arcname=(Path("resources") / f.relative_to(res)).as_posix())
+            for f in sorted(bins.rglob("*")):
+                if f.suffix in (".so", ".dll", ".dylib"):
+                    rel = f.relative_to(bins)
+                    zf.write(f, arcname=(Path("binaries") / rel.parent /
+                                         f"{model_identifier}{f.suffix}").as_posix())
+        tmp_out.replace(output)
+    except OSError as exc:
+        raise FmuBuildError(f"cannot write the FMU to {output}: {exc.strerror or exc}") from exc
 
 
 def build_id_of(fmu_path) -> str:
