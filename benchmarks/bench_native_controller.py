@@ -130,7 +130,7 @@ def master_runs(tmp: Path, walk_toml: Path, fmus: dict, strikes: int) -> dict:
             raise RuntimeError(f"ga-walker walk ({kind}) failed: {p.stderr[-2000:]}")
         t = json.loads((d / "timing.json").read_text())
         s = json.loads((d / "summary.json").read_text())
-        out[kind] = (t["wall_time_stepping"], s.get("steps"), s.get("stop_time", None))
+        out[kind] = (t["wall_time_stepping"], s["summary"].get("steps"), s.get("t_stop"))
     return out
 
 

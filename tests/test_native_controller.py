@@ -351,3 +351,47 @@ def test_libcosim_runs_the_native_pairs_ssp(fmus, tmp_path):
     dq = _max_dq(a, b)
     print(f"libcosim (native pair) vs ours (pythonfmu pair), Jacobi: max |dq| = {dq:.3e} rad")
     assert dq <= ATOL_RAD
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(OMSIMULATOR is None or not HAVE_LIBCOSIM, reason="OMSimulator or libcosimpy missing")
+def test_omsimulator_and_libcosim_walk_the_native_pairs_ssp(fmus, tmp_path):
+    """The 20-step walk's SSP of the native pair: OMSimulator (Gauss-Seidel, no environment) and libcosim (Jacobi,
+    the controller built with input_delay = 1) walk the 20 strikes in the time our master takes, q equal to our
+    master's run of the same FMUs to 1e-9 rad (ours equal the pythonfmu pair's: test_a_20_step_walk_...)."""
+    src = _walk_toml()
+    jac = _build(tmp_path / "walk_jacobi.fmu", "--config", src, "--param", "input_delay=1")
+    out = {}
+    for tag, ctrl, order in (("gs", fmus["walk"], "gauss-seidel"), ("jacobi", jac, "jacobi")):
+        cfg = _native_pair(src, fmus, ctrl, tmp_path / f"{tag}.toml")
+        ssp = tmp_path / f"{tag}.ssp"
+        for args in (["export-ssp", cfg, "--ordering", order, "--output", ssp],
+                     ["walk", cfg, "--ordering", order, "--steps", "20", "--out", tmp_path / f"ours_{tag}", "-q",
+                      "--no-plots", "--no-gif"]):
+            p = _cli("-m", "orchestrator", *args, cwd=tmp_path)
+            assert p.returncode == 0, p.stderr[-3000:]
+        out[tag] = (ssp, read_csv(str(tmp_path / f"ours_{tag}" / "results.csv")))
+    ssp, ours = out["gs"]
+    stop = float(ours["time"][-1])
+    work = tmp_path / "oms"
+    work.mkdir()
+    p = subprocess.run([OMSIMULATOR, f"--stopTime={stop!r}", str(ssp)], capture_output=True, text=True, timeout=900,
+                       cwd=work, env=BARE_ENV)
+    log = p.stdout + p.stderr
+    assert p.returncode == 0 and not re.search(r"^(error|warning):", log, re.M), log[-3000:]
+    res = _read_oms_mat(work / "ga_walker_system_res.mat")
+    pre = "ga_walker_system.ga_walker_system."
+    t = res["time"]
+    rows = np.array([np.nonzero(np.abs(t - tk) <= 1e-9)[0][-1] for tk in ours["time"]])
+    assert res[f"{pre}plant.steps"][-1] == 20
+    dq = max(float(np.max(np.abs(res[f"{pre}plant.q[{i}]"][rows] - ours[f"q[{i}]"]))) for i in range(1, 5))
+    ssp, ours = out["jacobi"]
+    p = _cli("-m", "orchestrator.libcosim_run", ssp, "--out", tmp_path / "cosim", "--no-plots", "-q", "--stop",
+             repr(float(ours["time"][-1])), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    cos = read_csv(str(tmp_path / "cosim" / "results.csv"))
+    k = min(len(cos), len(ours))
+    assert cos["steps"][-1] == ours["steps"][-1] == 20 and abs(len(cos) - len(ours)) <= 1
+    dj = max(float(np.max(np.abs(cos[f"q[{i}]"][:k] - ours[f"q[{i}]"][:k]))) for i in range(1, 5))
+    print(f"20-step walk of the native pair: OMSimulator vs ours {dq:.3e} rad, libcosim vs ours (Jacobi) {dj:.3e} rad")
+    assert dq <= ATOL_RAD and dj <= ATOL_RAD
