@@ -176,6 +176,49 @@ def test_a_20_step_walk_equals_the_pythonfmu_pair(fmus, tmp_path):
             np.testing.assert_allclose(b[c], a[c], rtol=0, atol=1e-8, err_msg=c)
 
 
+def test_state_save_restore_and_serialization_replay_a_walk(fmus, tmp_path):
+    """fmi2GetFMUstate at 1.5 s of the native pair's walk (past the first heel strikes, inside a step with its
+    speed control and correction set), run on, restore (also from a serialized copy into a new instance): the
+    same torques bit for bit."""
+    res = run_script(COMMON_PRELUDE, f"""
+        import tomllib
+        cfg = tomllib.loads(open({str(_walk_toml())!r}).read())
+        cp = cfg["components"]["controller"]["parameters"]
+        pp = cfg["components"]["plant"]["parameters"]
+        c = Inst({str(fmus["walk"])!r}, "c", params=cp)
+        qr = c.get(c.names("q_ref", "qd_ref"))
+        start = {{f"q_start[{{i}}]": qr[i - 1] for i in range(1, 5)}}
+        start.update({{f"qd_start[{{i}}]": qr[i + 3] for i in range(1, 5)}})
+        p = Inst({str(fmus["plant"])!r}, "p", params=dict(pp, **start))
+        def step():
+            x = p.get(p.names("q", "qd", "t_impact"))
+            c.set(dict(zip(c.names("q", "qd", "t_impact"), x)))
+            c.fmu.setInteger([c.vr["steps"]], p.fmu.getInteger([p.vr["steps"]]))
+            tau = c.get(c.names("tau"))
+            p.set(dict(zip(p.names("tau"), tau)))
+            p.do_step(1e-3)
+            c.do_step(1e-3)
+            return tau
+        for k in range(1500):
+            step()
+        strikes = p.fmu.getInteger([p.vr["steps"]])[0]
+        sp, sc, t0 = p.fmu.getFMUstate(), c.fmu.getFMUstate(), c.t
+        blob = c.fmu.serializeFMUstate(sc)
+        first = [step() for k in range(400)]
+        p.fmu.setFMUstate(sp); c.fmu.setFMUstate(sc); p.t = c.t = t0
+        again = [step() for k in range(400)]
+        c2 = Inst({str(fmus["walk"])!r}, "c2", params=cp)
+        c2.fmu.setFMUstate(c2.fmu.deSerializeFMUstate(blob)); c2.t = t0
+        p.fmu.setFMUstate(sp); p.t = t0
+        c = c2
+        third = [step() for k in range(400)]
+        done({{"strikes": strikes, "same": first == again, "same_serialized": first == third,
+               "end": p.fmu.getInteger([p.vr["steps"]])[0]}})
+    """, tmp_path, 300)
+    assert res["strikes"] >= 2 and res["end"] > res["strikes"]
+    assert res["same"] and res["same_serialized"]
+
+
 # ------------------------------------------------------------------------------------------ fixed parameters
 
 def test_a_changed_design_parameter_is_refused_with_the_build_command(fmus, tmp_path):

@@ -781,6 +781,44 @@ static int gait_member(const double *q) {
     return arg;
 }
 
+/* the post-impact steering of the step state b at the phase xi1 (GaitLaw._correction, or blend_trajectory when
+   blend_rate > 0): kb[k] = (c, c', c'') of the path error (k = 0) and of each constraint error; 0 when neither */
+static int post_impact(const Gait *G, const Blend *b, double xi1, double x1d, double x1dd, double t, double (*kb)[3]) {
+    if (b->corr) {
+        double u = ((xi1 - G->x1_0) / G->dx - b->sig0) / b->span;
+        if (u >= 1.0) {
+            for (int k = 0; k < NM; k++) kb[k][0] = kb[k][1] = kb[k][2] = 0.0;
+            return 1;
+        }
+        if (u < 0.0) u = 0.0;
+        double ud = x1d / (G->dx * b->span), udd = x1dd / (G->dx * b->span);
+        double u2 = u * u, u3 = u * u * u;
+        double h0 = 1.0 - 10.0 * u3 + 15.0 * u3 * u - 6.0 * u3 * u2;
+        double h0u = -30.0 * u2 + 60.0 * u3 - 30.0 * u3 * u;
+        double h0uu = -60.0 * u + 180.0 * u2 - 120.0 * u3;
+        double h1 = u - 6.0 * u3 + 8.0 * u3 * u - 3.0 * u3 * u2;
+        double h1u = 1.0 - 18.0 * u2 + 32.0 * u3 - 15.0 * u3 * u;
+        double h1uu = -36.0 * u + 96.0 * u2 - 60.0 * u3;
+        for (int k = 0; k < NM; k++) {
+            double e0 = b->cerr[k][0], d0 = b->cerr[k][1], cu = e0 * h0u + d0 * h1u;
+            kb[k][0] = e0 * h0 + d0 * h1;
+            kb[k][1] = cu * ud;
+            kb[k][2] = (e0 * h0uu + d0 * h1uu) * ud * ud + cu * udd;
+        }
+        return 1;
+    }
+    if (!(G->blend_rate > 0)) return 0;
+    double lam = G->blend_rate;
+    for (int k = 0; k < NM; k++) {
+        if (!G->blend_mask[k]) { kb[k][0] = kb[k][1] = kb[k][2] = 0.0; continue; }
+        double e0 = b->err[k][0], e0d = b->err[k][1], bb = e0d + lam * e0, x = exp(-lam * t);
+        kb[k][0] = (e0 + bb * t) * x;
+        kb[k][1] = (e0d - lam * bb * t) * x;
+        kb[k][2] = (-2.0 * lam * bb + lam * lam * (e0 + bb * t)) * x;
+    }
+    return 1;
+}
+
 /* GaitLaw._evaluate with the step state b (NULL: none); the reference outputs are left to
    gait_reference_at with lazy = (phase, phase rate, member) */
 static void gait_evaluate(double t, const double *q, const double *qd, Blend *b, double *out, double *lazy) {
@@ -821,40 +859,7 @@ static void gait_evaluate(double t, const double *q, const double *qd, Blend *b,
         v0 += eps * (b2 * inv * inv * x1d * x1d + b1 * inv * x1dd);
     }
     double kb[NM][3];
-    int use_kb = 0;
-    if (have && b->corr) {
-        double u = ((xi1 - G->x1_0) / G->dx - b->sig0) / b->span;
-        if (u >= 1.0) {
-            for (int k = 0; k < NM; k++) kb[k][0] = kb[k][1] = kb[k][2] = 0.0;
-        } else {
-            if (u < 0.0) u = 0.0;
-            double ud = x1d / (G->dx * b->span), udd = x1dd / (G->dx * b->span);
-            double u2 = u * u, u3 = u * u * u;
-            double h0 = 1.0 - 10.0 * u3 + 15.0 * u3 * u - 6.0 * u3 * u2;
-            double h0u = -30.0 * u2 + 60.0 * u3 - 30.0 * u3 * u;
-            double h0uu = -60.0 * u + 180.0 * u2 - 120.0 * u3;
-            double h1 = u - 6.0 * u3 + 8.0 * u3 * u - 3.0 * u3 * u2;
-            double h1u = 1.0 - 18.0 * u2 + 32.0 * u3 - 15.0 * u3 * u;
-            double h1uu = -36.0 * u + 96.0 * u2 - 60.0 * u3;
-            for (int k = 0; k < NM; k++) {
-                double e0 = b->cerr[k][0], d0 = b->cerr[k][1], cu = e0 * h0u + d0 * h1u;
-                kb[k][0] = e0 * h0 + d0 * h1;
-                kb[k][1] = cu * ud;
-                kb[k][2] = (e0 * h0uu + d0 * h1uu) * ud * ud + cu * udd;
-            }
-        }
-        use_kb = 1;
-    } else if (have && G->blend_rate > 0) {
-        double lam = G->blend_rate;
-        for (int k = 0; k < NM; k++) {
-            if (!G->blend_mask[k]) { kb[k][0] = kb[k][1] = kb[k][2] = 0.0; continue; }
-            double e0 = b->err[k][0], e0d = b->err[k][1], bb = e0d + lam * e0, x = exp(-lam * t);
-            kb[k][0] = (e0 + bb * t) * x;
-            kb[k][1] = (e0d - lam * bb * t) * x;
-            kb[k][2] = (-2.0 * lam * bb + lam * lam * (e0 + bb * t)) * x;
-        }
-        use_kb = 1;
-    }
+    int use_kb = have && post_impact(G, b, xi1, x1d, x1dd, t, kb);
     if (use_kb) { y -= kb[0][0]; yd -= kb[0][1]; v0 += kb[0][2]; }
     double v = v0 + A2 * x1d * x1d + A1 * x1dd - G->kp_y * y - G->kd_y * yd;
     Reduced red;
