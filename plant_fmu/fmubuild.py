@@ -229,6 +229,8 @@ def _deps(spec: Deps, name: str, what: str):
 def _complete_model_description(root: Element, meta, output_dependencies, initial_deps,
                                 options, default_experiment, description, model_name,
                                 units_table) -> None:
+    """pythonfmu's model description completed: names, capability flags, each variable's description and
+    unit, the unit definitions, the default experiment and the model structure (declared dependencies)."""
     root.set("variableNamingConvention", "structured")
     if model_name:
         root.set("modelName", model_name)
@@ -237,18 +239,39 @@ def _complete_model_description(root: Element, meta, output_dependencies, initia
     cs = root.find("CoSimulation")
     for k, v in options.items():
         cs.set(k, str(v).lower())
-
     variables = root.find("ModelVariables")
     svs = list(variables)
+    used_units = _describe_variables(svs, meta, units_table)
+    # FMI 2.0 element order: UnitDefinitions, TypeDefinitions, LogCategories,
+    # DefaultExperiment, VendorAnnotations, ModelVariables, ModelStructure
+    if used_units:
+        ud = Element("UnitDefinitions")
+        for u in used_units:
+            ue = SubElement(ud, "Unit", name=u)
+            SubElement(ue, "BaseUnit", {k: str(v) for k, v in units_table[u].items()})
+        pos = list(root).index(cs) + 1
+        root.insert(pos, ud)
+    if default_experiment:
+        old = root.find("DefaultExperiment")
+        if old is not None:
+            root.remove(old)
+        de = Element("DefaultExperiment", {k: repr(float(v)) for k, v in default_experiment.items()})
+        root.insert(list(root).index(variables), de)
+    _model_structure(root.find("ModelStructure"), svs, output_dependencies, initial_deps)
+    for sv in svs:
+        if sv.get("causality") == "output" and sv.get("initial") is None:
+            sv.set("initial", "calculated")
+
+
+def _describe_variables(svs: list, meta, units_table) -> list:
+    """Each variable's description and unit from ``meta`` (every variable, and only those); the units used."""
     names = [sv.get("name") for sv in svs]
-    index = {n: i + 1 for i, n in enumerate(names)}
     missing = [n for n in names if n not in meta]
     if missing:
         raise FmuBuildError(f"meta has no (unit, description) for variables {missing}")
     extra = sorted(set(meta) - set(names))
     if extra:
         raise FmuBuildError(f"meta names variables the slave does not register: {extra}")
-
     used_units = []
     for sv in svs:
         name = sv.get("name")
@@ -266,52 +289,38 @@ def _complete_model_description(root: Element, meta, output_dependencies, initia
                 used_units.append(unit)
         elif typ.tag != "Real" and unit is not None:
             raise FmuBuildError(f"variable {name!r} is a {typ.tag}: only Reals carry units")
+    return used_units
 
-    # FMI 2.0 element order: UnitDefinitions, TypeDefinitions, LogCategories,
-    # DefaultExperiment, VendorAnnotations, ModelVariables, ModelStructure
-    if used_units:
-        ud = Element("UnitDefinitions")
-        for u in used_units:
-            ue = SubElement(ud, "Unit", name=u)
-            SubElement(ue, "BaseUnit", {k: str(v) for k, v in units_table[u].items()})
-        pos = list(root).index(cs) + 1
-        root.insert(pos, ud)
-    if default_experiment:
-        old = root.find("DefaultExperiment")
-        if old is not None:
-            root.remove(old)
-        de = Element("DefaultExperiment", {k: repr(float(v)) for k, v in default_experiment.items()})
-        root.insert(list(root).index(variables), de)
 
+def _model_structure(structure: Element, svs: list, output_dependencies, initial_deps) -> None:
+    """``ModelStructure``: each output with its direct dependencies (inputs) and its initial dependencies
+    (inputs and parameters)."""
+    index = {sv.get("name"): i + 1 for i, sv in enumerate(svs)}
     outputs = [sv.get("name") for sv in svs if sv.get("causality") == "output"]
     known_initial = {sv.get("name") for sv in svs
                      if sv.get("causality") in ("input", "parameter")}
     inputs = {sv.get("name") for sv in svs if sv.get("causality") == "input"}
-
-    structure = root.find("ModelStructure")
     for child in list(structure):
         structure.remove(child)
-    if outputs:
-        out_el = SubElement(structure, "Outputs")
-        for o in outputs:
-            deps = _deps(output_dependencies, o, "output_dependencies")
-            bad = [d for d in deps if d not in inputs]
-            if bad:
-                raise FmuBuildError(f"output {o!r}: direct dependencies must be inputs, got {bad}")
-            SubElement(out_el, "Unknown", index=str(index[o]),
-                       dependencies=" ".join(str(index[d]) for d in sorted(deps, key=index.get)))
-        init_el = SubElement(structure, "InitialUnknowns")
-        for o in outputs:
-            deps = _deps(initial_deps, o, "initial_unknown_dependencies")
-            bad = [d for d in deps if d not in known_initial]
-            if bad:
-                raise FmuBuildError(f"output {o!r}: initial dependencies must be inputs or "
-                                    f"parameters, got {bad}")
-            SubElement(init_el, "Unknown", index=str(index[o]),
-                       dependencies=" ".join(str(index[d]) for d in sorted(set(deps), key=index.get)))
-    for sv in svs:
-        if sv.get("causality") == "output" and sv.get("initial") is None:
-            sv.set("initial", "calculated")
+    if not outputs:
+        return
+    out_el = SubElement(structure, "Outputs")
+    for o in outputs:
+        deps = _deps(output_dependencies, o, "output_dependencies")
+        bad = [d for d in deps if d not in inputs]
+        if bad:
+            raise FmuBuildError(f"output {o!r}: direct dependencies must be inputs, got {bad}")
+        SubElement(out_el, "Unknown", index=str(index[o]),
+                   dependencies=" ".join(str(index[d]) for d in sorted(deps, key=index.get)))
+    init_el = SubElement(structure, "InitialUnknowns")
+    for o in outputs:
+        deps = _deps(initial_deps, o, "initial_unknown_dependencies")
+        bad = [d for d in deps if d not in known_initial]
+        if bad:
+            raise FmuBuildError(f"output {o!r}: initial dependencies must be inputs or "
+                                f"parameters, got {bad}")
+        SubElement(init_el, "Unknown", index=str(index[o]),
+                   dependencies=" ".join(str(index[d]) for d in sorted(set(deps), key=index.get)))
 
 
 def build_fmu(slave_source, class_name: str, output, *, bundled_packages: Sequence[str] = (),
