@@ -78,14 +78,14 @@ def test_export_ssp_takes_out_and_writes_a_normal_file_mode(tmp_path, flag):
 
 def test_readme_fmi_uses_the_paths_ga_walker_build_writes():
     """``ga-walker build --links N`` writes fmus/plant_<N>links.fmu and fmus/controller_<N>links.fmu
-    (``--native``: fmus/plant_native_<N>links.fmu); README_fmi's and its pages' (docs/fmi_*.md) examples use those
+    (``--native``: fmus/plant_native_<N>links.fmu, fmus/controller_native_<N>links.fmu); README_fmi's and its pages' (docs/fmi_*.md) examples use those
     paths."""
     text = "".join(p.read_text(encoding="utf-8") for p in [ROOT / "README_fmi.md", *(ROOT / "docs").glob("fmi_*.md")])
     project_fmus = re.findall(r"[\w./-]*(?:plant|ctrl|controller)\w*\.fmu\b", text)
     built = [f for f in project_fmus if "/" in f and not f.startswith(("tests/", "other_tool"))]
     assert built, "no FMU path in README_fmi.md"
     for f in built:      # the names `ga-walker build` writes (test_validate_fmu_... builds one of them)
-        assert re.fullmatch(r"fmus/(plant|plant_native|controller)_\d+links\.fmu", f), f
+        assert re.fullmatch(r"fmus/(plant|plant_native|controller|controller_native)_\d+links\.fmu", f), f
 
 
 @needs_builders
