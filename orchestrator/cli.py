@@ -278,16 +278,17 @@ def _picture_progress(quiet: bool):
         from tqdm import tqdm
     except ImportError:  # pragma: no cover
         return None, lambda: None
-    state = {"bar": None}
+    state = {"bar": None, "done": {}}
 
-    def update(name, k, n, frame, frames):
+    def update(name, k, n, frame, frames):      # the pictures may be drawn two at a time: each has its share done
         if state["bar"] is None:
             state["bar"] = tqdm(total=n, delay=0.5, file=sys.stderr, leave=False, desc="drawing",
                                 bar_format="{desc} {bar} {percentage:3.0f}% [{elapsed}]")
         bar = state["bar"]
+        state["done"][name] = frame / max(frames, 1)
         bar.set_description_str(f"drawing {name} ({k}/{n})" + (f", frame {frame}/{frames}" if frames > 1 else ""),
                                 refresh=False)
-        bar.update(k - 1 + frame / max(frames, 1) - bar.n)
+        bar.update(sum(state["done"].values()) - bar.n)
 
     def close():
         if state["bar"] is not None:

@@ -5,10 +5,14 @@
 in the parent, then waits. Once the run's data files are written and its summary printed, the parent
 hands it the result (:meth:`Drawer.draw`), shows its progress and waits for it.
 
+Given the job, the child forks: the fork draws :data:`SECOND` (the stick figures and the GIF), the child the
+other pictures, at the same time (two cores; the fork has matplotlib loaded already).
+
 The child runs in a session of its own: a Ctrl-C at the terminal reaches the parent only, which passes
-one SIGINT on to the child; the child then stops at once, keeps the pictures already written (each is
-written under a temporary name and renamed whole: :func:`orchestrator.plots.make_plots`) and says
-which, and :meth:`Drawer.draw` raises :class:`orchestrator.plots.PicturesInterrupted`.
+one SIGINT on to the child's process group (the child and its fork); they stop at once, keep the
+pictures already written (each is written under a temporary name and renamed whole:
+:func:`orchestrator.plots.make_plots`) and say which, and :meth:`Drawer.draw` raises
+:class:`orchestrator.plots.PicturesInterrupted`.
 
 The protocol: the parent writes one JSON line on the child's stdin, ``{"result": PICKLE, "out": DIR,
 "gif": BOOL}`` (the pickled :class:`~orchestrator.results.SimulationResult`), and closes it; the child
@@ -83,7 +87,7 @@ class Drawer:
                 answer = self._answers(progress)
             except KeyboardInterrupt as e:      # Ctrl-C (or RunInterrupted): pass it on, wait for the report
                 signal.signal(signal.SIGINT, signal.SIG_IGN)
-                self._proc.send_signal(signal.SIGINT)
+                os.killpg(self._proc.pid, signal.SIGINT)        # both drawing processes (their own group)
                 answer = self._answers(None, timeout=STOP_WAIT)
                 kept = answer.get("kept", [])
                 if "written" in answer:
@@ -137,6 +141,75 @@ def _warm_up() -> None:
     plt.close(fig)
 
 
+#: the pictures the second drawing process (a fork of the first) draws; the first draws the others
+SECOND = ("fig4_stick_figures.png", "step.gif")
+
+
+def _say(msg: dict, fd: int = 1) -> None:
+    """One JSON line, written by one ``write`` (two processes share the pipe: lines stay whole)."""
+    os.write(fd, (json.dumps(msg) + "\n").encode())
+
+
+def _draw_part(result, job, names, progress) -> dict:
+    """``make_plots`` of ``names`` only; its report (``written``, ``skipped`` or ``interrupted``, ``kept``,
+    ``missing``)."""
+    from .plots import PicturesInterrupted, make_plots
+    try:
+        made = make_plots(result, Path(job["out"]), gif=job["gif"], progress=progress, only=names)
+    except PicturesInterrupted as e:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        return {"interrupted": e.signame, "kept": e.kept, "missing": e.missing}
+    return {"written": [n for n in made if n != "skipped"], "skipped": made.get("skipped", [])}
+
+
+def _merged(plan: list, reports: list) -> dict:
+    """One report of the two processes' reports, the pictures in the order of the plan."""
+    order = {n: i for i, n in enumerate(plan)}
+    done = sorted((n for r in reports for n in r.get("written", r.get("kept", []))), key=order.get)
+    skipped = [x for r in reports for x in r.get("skipped", [])]
+    signame = next((r["interrupted"] for r in reports if "interrupted" in r), None)
+    if signame is None:
+        return {"written": done, "skipped": skipped}
+    missing = sorted((n for r in reports for n in r.get("missing", [])), key=order.get)
+    return {"interrupted": signame, "kept": done, "missing": missing}
+
+
+def _draw_in_two(result, job) -> dict:
+    """The pictures drawn by this process and a fork of it (:data:`SECOND`), at the same time."""
+    from .plots import picture_plan
+    plan = [n for n, _, _ in picture_plan(result, job["gif"])]
+
+    def progress(name, k, n, frame, frames):
+        _say({"drawing": name, "k": plan.index(name) + 1, "n": len(plan), "frame": frame, "frames": frames})
+
+    second = [n for n in plan if n in SECOND]
+    first = [n for n in plan if n not in SECOND]
+    if not second or not first:
+        return _draw_part(result, job, plan, progress)
+    r, w = os.pipe()
+    sys.stdout.flush()
+    pid = os.fork()
+    if pid == 0:                                   # the second process: its report into the pipe, then out
+        os.close(r)
+        code = 0
+        try:
+            _say(_draw_part(result, job, second, progress), w)
+        except BaseException:                      # noqa: B902 - nothing may run the first process's cleanup
+            import traceback
+            traceback.print_exc()
+            code = 1
+        os._exit(code)
+    os.close(w)
+    reports = [_draw_part(result, job, first, progress)]
+    with os.fdopen(r, "r") as pipe:
+        text = pipe.read()
+    os.waitpid(pid, 0)
+    if not text.strip():
+        raise DrawingFailed("the second drawing process ended without its report")
+    reports.append(json.loads(text))
+    return _merged(plan, reports)
+
+
 def main() -> int:
     """The child's side of the protocol (module docstring); its exit code: 0, or 128 + the signal's number."""
     early = []                                         # a SIGINT before the drawing starts: stop at its start
@@ -148,29 +221,22 @@ def main() -> int:
     job = json.loads(line)
     with open(job["result"], "rb") as f:
         result = pickle.load(f)
-    from .plots import PicturesInterrupted, make_plots, picture_plan
-
-    def say(msg):
-        sys.stdout.write(json.dumps(msg) + "\n")
-        sys.stdout.flush()
-
-    def progress(name, k, n, frame, frames):
-        say({"drawing": name, "k": k, "n": n, "frame": frame, "frames": frames})
-
+    from .plots import picture_plan
     signal.signal(signal.SIGINT, signal.default_int_handler)
     if early:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        say({"interrupted": "SIGINT", "kept": [], "missing": [n for n, _, _ in picture_plan(result, job["gif"])]})
+        _say({"interrupted": "SIGINT", "kept": [], "missing": [n for n, _, _ in picture_plan(result, job["gif"])]})
         return 130
     try:
-        made = make_plots(result, Path(job["out"]), gif=job["gif"], progress=progress)
-    except PicturesInterrupted as e:
+        report = _draw_in_two(result, job)
+    except KeyboardInterrupt:        # between the two processes' reports: what is on disk is what is whole
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        say({"interrupted": e.signame, "kept": e.kept, "missing": e.missing})
-        return e.exit_code
+        plan = [n for n, _, _ in picture_plan(result, job["gif"])]
+        kept = [n for n in plan if (Path(job["out"]) / n).is_file()]
+        report = {"interrupted": "SIGINT", "kept": kept, "missing": [n for n in plan if n not in kept]}
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    say({"written": [n for n in made if n != "skipped"], "skipped": made.get("skipped", [])})
-    return 0
+    _say(report)
+    return 130 if "interrupted" in report else 0
 
 
 if __name__ == "__main__":

@@ -201,12 +201,27 @@ def plot_errors(result, path) -> Path | None:
 
 
 def _save(fig, path, **kw) -> Path | None:
+    """Write ``fig`` to ``path`` and close it: with ``savefig(**kw)`` when options are given, else as
+    :func:`_write_png`."""
     if fig is None:
         return None
     plt = _plt()
-    fig.savefig(path, **kw)
-    plt.close(fig)
+    try:
+        if kw:
+            fig.savefig(path, **kw)
+        else:
+            _write_png(fig, path)
+    finally:
+        plt.close(fig)
     return Path(path)
+
+
+def _write_png(fig, path) -> None:
+    """``fig`` drawn once by Agg and its pixels written as a PNG at the figure's dpi (the image ``savefig`` writes,
+    which draws the figure twice here)."""
+    from PIL import Image
+    fig.canvas.draw()
+    Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).save(path, format="PNG", dpi=(fig.dpi, fig.dpi))
 
 
 def errors_figure(result):
@@ -392,7 +407,7 @@ def plot_ground_force(result, path, mu=None) -> Path | None:
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path)
+    _write_png(fig, path)
     plt.close(fig)
     return Path(path)
 
@@ -833,7 +848,7 @@ def plot_limit_cycle(result, path) -> Path | None:
     ax.legend(fontsize=8)
     _step_colourbar(fig, ax, cmap, norm, len(segs))
     fig.tight_layout()
-    fig.savefig(path)
+    _write_png(fig, path)
     plt.close(fig)
     return Path(path)
 
@@ -888,7 +903,7 @@ def plot_step_errors(result, path) -> Path | None:
         ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     _step_colourbar(fig, list(axes[:, 0]), cmap, norm, len(segs))
-    fig.savefig(path)
+    _write_png(fig, path)
     plt.close(fig)
     return Path(path)
 
@@ -917,7 +932,7 @@ def plot_post_impact_error(result, path) -> Path | None:
     ax.set_title(f"Post-impact state against the last of {len(jumps)} heel strikes")
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path)
+    _write_png(fig, path)
     plt.close(fig)
     return Path(path)
 
@@ -1012,7 +1027,7 @@ def _draw_whole(draw, result, path: Path, frames=None, done=None) -> Path | None
             tmp.unlink()
 
 
-def make_plots(result, out_dir, gif: bool = True, progress=None) -> dict:
+def make_plots(result, out_dir, gif: bool = True, progress=None, only=None) -> dict:
     """Write the pictures of :data:`PLOT_FILES` that the recorded data allow: fig3_errors.png,
     fig3_ground_force.png, fig4_stick_figures.png, step.gif, and for a walking run fig_limit_cycle.png,
     fig3_errors_per_step.png, fig_post_impact_error.png (:func:`picture_plan`).
@@ -1028,8 +1043,10 @@ def make_plots(result, out_dir, gif: bool = True, progress=None) -> dict:
     gif : bool
         Draw step.gif.
     progress : callable(name, k, n, frame, frames), optional
-        Called as picture ``k`` of ``n`` (1-based), ``name``, is begun (``frame`` 0) and after each frame
-        of the GIF (``frame`` of ``frames``); PNGs count one frame.
+        Called as picture ``k`` of ``n`` (1-based), ``name``, is begun (``frame`` 0), after each frame of the
+        GIF (``frame`` of ``frames``) and when a PNG is done (its one frame of one).
+    only : collection of str, optional
+        Draw only these of the pictures (the others of the plan are left to another process).
 
     Returns
     -------
@@ -1045,7 +1062,7 @@ def make_plots(result, out_dir, gif: bool = True, progress=None) -> dict:
     out_dir = Path(out_dir)
     if len(result.time) < 2:
         return {"skipped": ["fewer than two recorded points: nothing to plot"]}
-    plan = picture_plan(result, gif)
+    plan = [job for job in picture_plan(result, gif) if only is None or job[0] in only]
     written, skipped = {}, []
     k = 0
     try:
@@ -1059,6 +1076,8 @@ def make_plots(result, out_dir, gif: bool = True, progress=None) -> dict:
             path = _draw_whole(draw, result, out_dir / name, frames, done=lambda p, _n=name: written.update({_n: p}))
             if path is None and why:
                 skipped.append(f"{name}: {why}")
+            if progress is not None and name != "step.gif":
+                progress(name, k, len(plan), 1, 1)
     except KeyboardInterrupt as e:
         missing = [n for n, _, _ in plan[max(k - 1, 0):] if n not in written]
         raise PicturesInterrupted(list(written), missing, getattr(e, "signame", "SIGINT")) from None

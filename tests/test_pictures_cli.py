@@ -155,8 +155,9 @@ def test_the_drawing_process_writes_what_make_plots_writes(tmp_path):
             from PIL import Image
             with Image.open(out / name) as a, Image.open(tmp_path / "here" / name) as b:
                 assert a.size == b.size
-    begun = [a[:3] for a in seen if a[3] == 0]
+    begun = sorted((a[:3] for a in seen if a[3] == 0), key=lambda a: a[1])      # two processes draw at once
     assert begun == [(n, k, len(names)) for k, n in enumerate(names, 1)]
+    assert sorted(a[0] for a in seen if a[3] == a[4] == 1) == sorted(n for n in names if n.endswith(".png"))
     gif_frames = [a for a in seen if a[0] == "step.gif" and a[3] > 0]
     assert gif_frames[-1][3] == gif_frames[-1][4] == len(gif_frames)
 
