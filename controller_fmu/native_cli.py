@@ -20,7 +20,7 @@ from pathlib import Path
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m controller_fmu build --native",
+        prog="python -m controller_fmu build",
         description="Build the native C controller FMU (compiled now with the machine's C compiler: $CC, gcc or cc; "
                     "no Python at run time). The design (references, gain tables, paths) is done now, so every "
                     "parameter is fixed at the value given here: the FMU refuses another value when it is set. "
