@@ -317,10 +317,11 @@ class _Slave:
             self.call(f"setting {var.name}", t, self.fmu.setString, vr, [str(value)])
 
     def _getter(self, kind: str):
-        """The prepared read of the ``kind`` list (:func:`_prepared_get`), made again when the list grew."""
+        """The prepared read of the ``kind`` list (:func:`_prepared_get`), made again when the list or the FMU
+        object changed (a pooled instance runs another plan)."""
         got = self.__dict__.setdefault("_getters", {}).get(kind)
-        if got is None or got[0] != len(self.reads[kind]) or got[1] is not self.fmu:
-            got = (len(self.reads[kind]), self.fmu, _prepared_get(self.fmu, kind, self.reads[kind]))
+        if got is None or got[0] != self.reads[kind] or got[1] is not self.fmu:
+            got = (list(self.reads[kind]), self.fmu, _prepared_get(self.fmu, kind, self.reads[kind]))
             self._getters[kind] = got
         return got[2]
 

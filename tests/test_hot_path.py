@@ -99,3 +99,22 @@ def test_prepared_fmi_calls_fall_back_to_the_fmus_own_getter_and_setter():
     assert get() == [-1.0, 0.5]
     put([4.0, 5.0])
     assert f.v == {1: 5.0, 2: 4.0}
+
+
+def test_a_slaves_prepared_read_follows_its_read_list():
+    """A pooled FMU instance runs another plan with a read list of the same length: the read follows the list."""
+    from orchestrator.master import _Slave
+
+    class Fake:
+        def getReal(self, vrs):
+            return [10.0 * r for r in vrs]
+
+    s = object.__new__(_Slave)
+    s.fmu, s.reads = Fake(), {"Real": [1, 2], "Integer": [], "Boolean": []}
+    assert s._getter("Real")() == [10.0, 20.0]
+    s.reads["Real"] = [3, 1]
+    assert s._getter("Real")() == [30.0, 10.0]
+    s.reads["Real"].append(2)
+    assert s._getter("Real")() == [30.0, 10.0, 20.0]
+    s.fmu = Fake()
+    assert s._getter("Real")() == [30.0, 10.0, 20.0]
