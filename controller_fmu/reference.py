@@ -362,105 +362,121 @@ def design_reference(lin: PartialLinearization, step: StepSpec, rtol: float = 1e
     c3 = shape_coefficients(xi3_0, xi3_T, T, xi3_shape)
     xi1_0 = step.q1_0 + lin.F(step.qga_0)
     xi1_T = step.q1_T + lin.F(step.qga_T)
-    y0 = np.array([step.q1_0, step.qga_0, xi1_0])
-    count = [0]
-
-    events = _events(lin)
-
-    def run(p, tol, dense=False):
-        count[0] += 1
-        return solve_ivp(_rhs, (0.0, T), y0, method="DOP853", rtol=tol, atol=tol,
-                         args=(lin, XiProfile(p, c3)), events=events,
-                         dense_output=dense)
-
-    def resid(p, tol):
-        s = run(p, tol)
-        if s.status != 0 or s.t[-1] < T:
-            return math.nan
-        return s.y[2, -1] - xi1_T
-
     # estimate with dbar11 frozen at its mean: xi1(T) - xi1(0) ~ (p T + xi3_0 T^2/2 + xi4 T^3/6)/d11
     d11m = np.mean([fast.d11_d12(h)[0] for h in np.linspace(step.qga_0, step.qga_T, 5)])
     p0 = ((xi1_T - xi1_0) * d11m - xi3_0 * T * T / 2 - xi4 * T ** 3 / 6) / T
     scale = max(abs(p0), d11m * abs(step.q1_T - step.q1_0) / T, 1e-3)
-    samples = {}
-
-    def sample(p):
-        r = resid(p, scan_rtol)
-        samples[p] = r
-        return r
-
-    def find_bracket():
-        pts = sorted((p, r) for p, r in samples.items() if math.isfinite(r))
-        best = None
-        for (pa, ra), (pb, rb) in zip(pts[:-1], pts[1:]):
-            if ra * rb <= 0:
-                d = min(abs(pa - p0), abs(pb - p0))
-                if best is None or d < best[0]:
-                    best = (d, (pa, pb))
-        return None if best is None else best[1]
-
-    # 1) secant guess from the estimate (usually brackets within four integrations)
-    delta = 0.05 * scale
-    r0 = sample(p0)
-    r1 = sample(p0 + delta)
-    bracket = find_bracket()
-    if bracket is None and math.isfinite(r0) and math.isfinite(r1) and r1 != r0:
-        ps = p0 - r0 * delta / (r1 - r0)
-        if abs(ps - p0) < 20 * scale:
-            sample(ps - 0.01 * scale)
-            sample(ps + 0.01 * scale)
-            bracket = find_bracket()
-    # 2) symmetric scan with geometrically growing offsets (up to 20 x the momentum scale)
-    k = 0
-    while bracket is None and count[0] < max_scan:
-        off = delta * 1.6 ** k
-        if off > 20 * scale:
-            break
-        sample(p0 + off)
-        sample(p0 - off)
-        bracket = find_bracket()
-        k += 1
-    tried = list(samples.items())
-    if bracket is None:
-        fin = [(p, r) for p, r in tried if math.isfinite(r)]
-        info = (f"end-condition residuals xi1(T) - target ranged over "
-                f"[{min(r for _, r in fin):.3g}, {max(r for _, r in fin):.3g}]" if fin else
-                "every trial trajectory became singular (det d(xi1,xi3)/dqbar = 0) or left the "
-                "domain of the constraints")
-        raise NoBracketError(
-            f"no initial angular momentum xi2(0) brackets the end condition xi1(T) = "
-            f"{xi1_T:.6g} of the pseudo-passive step (tried xi2(0) in "
-            f"[{min(p for p, _ in tried):.4g}, {max(p for p, _ in tried):.4g}] kg m2/s; {info}). "
-            f"Change the step: its duration T, the end angles q1(0), q1(T), q_ga(0), q_ga(T), "
-            f"or the constraint excursions b")
-    a, b = bracket
-    # refine at the scan tolerance, then polish by secant steps at the final tolerance
-    # (the residual is smooth in xi2(0); brentq at the final tolerance is the fallback)
-    p = brentq(lambda v: resid(v, scan_rtol), a, b, xtol=1e-11 * scale, rtol=1e-14, maxiter=100)
-    dp = 1e-7 * scale
-    pa, pb = p, p + dp
-    fa, fb = resid(pa, rtol), resid(pb, rtol)
-    sol = None
-    if math.isfinite(fa) and math.isfinite(fb) and fb != fa:
-        p = pb - fb * (pb - pa) / (fb - fa)
-        sol = run(p, rtol, dense=True)
-        if sol.status != 0 or abs(sol.y[2, -1] - xi1_T) > 1e-11:
-            sol = None
-    if sol is None:
-        fa, fb = resid(a, rtol), resid(b, rtol)
-        if not (math.isfinite(fa) and math.isfinite(fb)) or fa * fb > 0:
-            raise NoBracketError(f"the bracket [{a:.6g}, {b:.6g}] of xi2(0) was lost at tight "
-                                 f"tolerance; change T or the end angles")
-        p = brentq(lambda v: resid(v, rtol), a, b, xtol=1e-15 * max(1.0, abs(a)), rtol=1e-15,
-                   maxiter=100)
-        sol = run(p, rtol, dense=True)
+    shot = _Shooting(lin, step, np.array([step.q1_0, step.qga_0, xi1_0]), c3, xi1_T, p0, scan_rtol)
+    bracket = shot.bracket(scale, max_scan)
+    p, sol = shot.refine(bracket, scale, rtol)
     if sol.status != 0:
         raise DesignError(f"the reference integration failed for xi2(0) = {p}: {sol.message}")
-    ref = Reference(lin, step, XiProfile(p, c3), xi1_0, xi1_T, sol.sol, count[0])
+    ref = Reference(lin, step, XiProfile(p, c3), xi1_0, xi1_T, sol.sol, shot.count)
     if not ref.end_error <= 1e-8:
         raise DesignError(
             f"reference end condition: the step ends {ref.end_error:.3g} rad away from "
             f"(q1(T), q_ga(T)) = ({step.q1_T}, {step.qga_T}) (limit 1e-8 rad); another pre-image "
             f"of (xi1, xi3) was reached: change T or the end angles")
     return ref
+
+
+class _Shooting:
+    """The shooting problem of the pseudo-passive step: the initial momentum ``p = xi2(0)`` for which the
+    integrated step ends at ``xi1(T)``; ``count`` integrations so far."""
+
+    def __init__(self, lin, step, y0, c3, xi1_T: float, p0: float, scan_rtol: float):
+        self.lin, self.step, self.y0, self.c3, self.xi1_T = lin, step, y0, c3, xi1_T
+        self.p0, self.scan_rtol = p0, scan_rtol
+        self.events = _events(lin)
+        self.count = 0
+        self.samples = {}
+
+    def run(self, p, tol, dense=False):
+        self.count += 1
+        return solve_ivp(_rhs, (0.0, self.step.T), self.y0, method="DOP853", rtol=tol, atol=tol,
+                         args=(self.lin, XiProfile(p, self.c3)), events=self.events, dense_output=dense)
+
+    def resid(self, p, tol):
+        s = self.run(p, tol)
+        if s.status != 0 or s.t[-1] < self.step.T:
+            return math.nan
+        return s.y[2, -1] - self.xi1_T
+
+    def sample(self, p):
+        r = self.resid(p, self.scan_rtol)
+        self.samples[p] = r
+        return r
+
+    def _found(self):
+        """The sign change among the samples nearest the estimate, or None."""
+        pts = sorted((p, r) for p, r in self.samples.items() if math.isfinite(r))
+        best = None
+        for (pa, ra), (pb, rb) in zip(pts[:-1], pts[1:]):
+            if ra * rb <= 0:
+                d = min(abs(pa - self.p0), abs(pb - self.p0))
+                if best is None or d < best[0]:
+                    best = (d, (pa, pb))
+        return None if best is None else best[1]
+
+    def bracket(self, scale: float, max_scan: int):
+        """A bracket of the end condition: a secant guess from the estimate (usually within four
+        integrations), then a symmetric scan with geometrically growing offsets (up to 20 x the momentum
+        scale); :class:`NoBracketError` names what was tried."""
+        p0 = self.p0
+        delta = 0.05 * scale
+        r0 = self.sample(p0)
+        r1 = self.sample(p0 + delta)
+        bracket = self._found()
+        if bracket is None and math.isfinite(r0) and math.isfinite(r1) and r1 != r0:
+            ps = p0 - r0 * delta / (r1 - r0)
+            if abs(ps - p0) < 20 * scale:
+                self.sample(ps - 0.01 * scale)
+                self.sample(ps + 0.01 * scale)
+                bracket = self._found()
+        k = 0
+        while bracket is None and self.count < max_scan:
+            off = delta * 1.6 ** k
+            if off > 20 * scale:
+                break
+            self.sample(p0 + off)
+            self.sample(p0 - off)
+            bracket = self._found()
+            k += 1
+        if bracket is None:
+            raise self._no_bracket()
+        return bracket
+
+    def _no_bracket(self) -> "NoBracketError":
+        tried = list(self.samples.items())
+        fin = [(p, r) for p, r in tried if math.isfinite(r)]
+        info = (f"end-condition residuals xi1(T) - target ranged over "
+                f"[{min(r for _, r in fin):.3g}, {max(r for _, r in fin):.3g}]" if fin else
+                "every trial trajectory became singular (det d(xi1,xi3)/dqbar = 0) or left the "
+                "domain of the constraints")
+        return NoBracketError(
+            f"no initial angular momentum xi2(0) brackets the end condition xi1(T) = "
+            f"{self.xi1_T:.6g} of the pseudo-passive step (tried xi2(0) in "
+            f"[{min(p for p, _ in tried):.4g}, {max(p for p, _ in tried):.4g}] kg m2/s; {info}). "
+            f"Change the step: its duration T, the end angles q1(0), q1(T), q_ga(0), q_ga(T), "
+            f"or the constraint excursions b")
+
+    def refine(self, bracket, scale: float, rtol: float):
+        """``(p, dense solution)``: refined at the scan tolerance, then polished by a secant step at the final
+        tolerance (the residual is smooth in ``p``); brentq at the final tolerance is the fallback."""
+        a, b = bracket
+        p = brentq(lambda v: self.resid(v, self.scan_rtol), a, b, xtol=1e-11 * scale, rtol=1e-14, maxiter=100)
+        dp = 1e-7 * scale
+        pa, pb = p, p + dp
+        fa, fb = self.resid(pa, rtol), self.resid(pb, rtol)
+        if math.isfinite(fa) and math.isfinite(fb) and fb != fa:
+            p = pb - fb * (pb - pa) / (fb - fa)
+            sol = self.run(p, rtol, dense=True)
+            if sol.status == 0 and abs(sol.y[2, -1] - self.xi1_T) <= 1e-11:
+                return p, sol
+        fa, fb = self.resid(a, rtol), self.resid(b, rtol)
+        if not (math.isfinite(fa) and math.isfinite(fb)) or fa * fb > 0:
+            raise NoBracketError(f"the bracket [{a:.6g}, {b:.6g}] of xi2(0) was lost at tight "
+                                 f"tolerance; change T or the end angles")
+        p = brentq(lambda v: self.resid(v, rtol), a, b, xtol=1e-15 * max(1.0, abs(a)), rtol=1e-15,
+                   maxiter=100)
+        return p, self.run(p, rtol, dense=True)

@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -30,7 +29,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.builtin import builder_available, builtin_fmu
+from orchestrator.builtin import builder_available
 
 PY = sys.executable
 HERE = Path(__file__).resolve().parent
@@ -42,9 +41,9 @@ TIMEOUT = 300  # s: generous, a hang is what it catches (a run below takes 1-20 
 
 
 @pytest.fixture(scope="module")
-def fmus():
-    return {"plant": str(builtin_fmu("plant", 4)), "controller": str(builtin_fmu("controller", 4)),
-            "plant3": str(builtin_fmu("plant", 3))}
+def fmus(builtin_fmus):
+    return {"plant": builtin_fmus["plant", 4], "controller": builtin_fmus["controller", 4],
+            "plant3": builtin_fmus["plant", 3]}
 
 
 # --------------------------------------------------------------------------------------- FMU driver

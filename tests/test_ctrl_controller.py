@@ -12,8 +12,8 @@ from controller_fmu.scenarios import default_scenario, scenario
 
 
 @pytest.fixture(scope="module")
-def ctrl():
-    return default_scenario().controller()
+def ctrl(default_ctrl):
+    return default_ctrl
 
 
 def _near_reference_state(ctrl, t, rng, size=0.01):

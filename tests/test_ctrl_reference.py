@@ -9,8 +9,8 @@ from controller_fmu.scenarios import default_scenario
 
 
 @pytest.fixture(scope="module")
-def ctrl():
-    return default_scenario().controller()
+def ctrl(default_ctrl):
+    return default_ctrl
 
 
 def test_end_conditions_1e8(ctrl):

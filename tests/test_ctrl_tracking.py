@@ -1,5 +1,4 @@
 """Issue 3, item 6: Theorem 3 -- mu's (57)-(59), their derivatives, (60)-(62), gains, S, theta bound."""
-import math
 
 import numpy as np
 import pytest
@@ -10,8 +9,8 @@ from controller_fmu.tracking import design_gains, mu_along, theta_bound
 
 
 @pytest.fixture(scope="module")
-def ctrl():
-    return default_scenario().controller()
+def ctrl(default_ctrl):
+    return default_ctrl
 
 
 def test_gains_pole_placement_and_lyapunov():

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.builtin import builder_available, builtin_fmu
+from orchestrator.builtin import builder_available
 
 PY = sys.executable
 REPO = Path(__file__).resolve().parents[1]
@@ -26,8 +26,8 @@ pytestmark = pytest.mark.skipif(not (builder_available("plant") and builder_avai
 
 
 @pytest.fixture(scope="module")
-def fmus():
-    return {"plant": str(builtin_fmu("plant", 4)), "controller": str(builtin_fmu("controller", 4))}
+def fmus(builtin_fmus):
+    return {"plant": builtin_fmus["plant", 4], "controller": builtin_fmus["controller", 4]}
 
 
 LOOP = textwrap.dedent(r'''

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import textwrap
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -26,7 +25,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 
-from orchestrator.builtin import builder_available, builtin_fmu
+from orchestrator.builtin import builder_available
 
 PY = sys.executable
 pytestmark = pytest.mark.skipif(not (builder_available("plant") and builder_available("controller")),
@@ -34,8 +33,8 @@ pytestmark = pytest.mark.skipif(not (builder_available("plant") and builder_avai
 
 
 @pytest.fixture(scope="module")
-def fmus():
-    return {"plant": builtin_fmu("plant", 4), "controller": builtin_fmu("controller", 4)}
+def fmus(builtin_fmus):
+    return {"plant": Path(builtin_fmus["plant", 4]), "controller": Path(builtin_fmus["controller", 4])}
 
 
 # ----------------------------------------------------------------------------- dependency analysis
