@@ -411,6 +411,7 @@ def _cmd_run(args) -> int:
 
 def _report_run(args, result, files, drawer, out) -> int:
     """The run's summary (at once), then its pictures (``drawer``, None for none), then how it ended."""
+    from .drawer import DrawingFailed
     from .plots import PicturesInterrupted
     from .results import format_summary, summarize
     from .scenarios import foot_warning
@@ -431,6 +432,9 @@ def _report_run(args, result, files, drawer, out) -> int:
         except PicturesInterrupted as e:
             _err(f"{e.text()}; results.csv, summary.json and timing.json are written")
             _exit_now(e.exit_code)
+        except DrawingFailed as e:
+            _err(f"drawing the pictures failed: {e}; results.csv, summary.json and timing.json are written")
+            return EXIT_RUN_FAILED
     if not args.quiet:
         for reason in files.get("skipped", []):
             print(f"ga-walker: note: skipped {reason}", file=sys.stderr)

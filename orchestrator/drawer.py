@@ -81,8 +81,12 @@ class Drawer:
         try:
             with os.fdopen(fd, "wb") as f:
                 pickle.dump(result, f, protocol=pickle.HIGHEST_PROTOCOL)
-            self._proc.stdin.write(json.dumps({"result": name, "out": str(out), "gif": bool(gif)}) + "\n")
-            self._proc.stdin.close()
+            try:
+                self._proc.stdin.write(json.dumps({"result": name, "out": str(out), "gif": bool(gif)}) + "\n")
+                self._proc.stdin.close()
+            except OSError:                     # the process ended before its job (it said why on stderr)
+                raise DrawingFailed(f"the drawing process ended (exit code {self._proc.wait()}) before it was "
+                                    "given the pictures to draw") from None
             try:
                 answer = self._answers(progress)
             except KeyboardInterrupt as e:      # Ctrl-C (or RunInterrupted): pass it on, wait for the report

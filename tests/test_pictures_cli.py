@@ -237,3 +237,19 @@ def test_run_stops_its_drawing_within_a_second_at_ctrl_c(tmp_path):
     _check_left_pictures(out, kept, missing, kept + missing)
     assert {"results.csv", "summary.json", "timing.json"} <= {p.name for p in out.iterdir()}
     assert "Traceback" not in stderr
+
+
+def test_a_drawing_process_that_fails_is_an_error_after_the_data_files(tmp_path):
+    """A matplotlib that cannot be imported (a fake one first on the path): the run's data are written, the
+    failure is said in one line and the exit code is 1."""
+    fake = tmp_path / "fake"
+    (fake / "matplotlib").mkdir(parents=True)
+    (fake / "matplotlib" / "__init__.py").write_text("raise ImportError('no matplotlib in this test')\n")
+    out = tmp_path / "out"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(fake), os.environ.get("PYTHONPATH", "")]))
+    p = subprocess.run(_passive_run(out, "--stop", "0.2"), capture_output=True, text=True, timeout=PATIENCE, env=env)
+    assert p.returncode == 1, p.stderr
+    assert "ga-walker: error: drawing the pictures failed: the drawing process ended" in p.stderr, p.stderr
+    assert "status " in p.stdout                              # the summary was printed before
+    assert {"results.csv", "summary.json", "timing.json"} <= {x.name for x in out.iterdir()}
+    assert not [x.name for x in out.iterdir() if x.name in plots.PLOT_FILES or x.name.startswith(".")]
