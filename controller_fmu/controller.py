@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import time
+from types import SimpleNamespace
 from dataclasses import dataclass, field
 from typing import Mapping, NamedTuple, Union
 
@@ -266,6 +267,59 @@ class GAController:
                  degree: int = 128, check_rel_tol: float = 1e-3, domain_margin: float = None,
                  profile: "XiProfile" = None, theorem3: bool = True, xi3_shape=()):
         t_start = time.perf_counter()
+        self._check_arguments(chain, step, poles, theta, kp, kd, hold_kp, hold_kd, nodes, degree)
+        self.chain = chain
+        self.n = n = chain.n
+        self.step = step
+        self.T = T = float(step.T)
+        self.coords, self.gam, self.lin = co, _, lin = embedding(chain, ga_joint, constraints, step,
+                                                                 domain_margin)
+        self.ga_joint = co.ga_joint
+        if profile is None:
+            self.ref = ref = design_reference(lin, step, xi3_shape=xi3_shape)
+        else:
+            if not isinstance(profile, XiProfile):
+                raise TypeError(f"profile must be an XiProfile, got {type(profile).__name__}")
+            self.ref = ref = reference_from_profile(lin, step, profile)
+        tn = ChebTable.nodes(T, nodes)
+        at = self._sample_reference(tn, degree)
+        tg = np.linspace(0.0, T, 401)
+        self._check_conditions(at, tn, tg, check_rel_tol, theorem3)
+        # ---- run-time table: q_ref (n), qd_ref (n), xi1_r, mu3, N
+        run_vals = np.column_stack([np.array(at.cols), at.mus[:, 2], at.Nn])
+        self._table = ChebTable.fit(T, tn, run_vals, degree)
+        # ---- gains
+        self.theta_bound = theta_bound(poles, self.M1)
+        if isinstance(theta, str):
+            theta = max(1.0, 1.01 * self.theta_bound)
+        self.gains: TrackingGains = design_gains(poles, theta)
+        self.theta = self.gains.theta
+        self._K = self.gains.K
+        self._S = self.gains.S
+        self._scale = self.gains.scale()
+        # ---- end of step (frozen outputs) and design figures
+        endv = self._table(T)
+        self._q_ref_T = endv[:n].copy()
+        self._qd_ref_T = endv[n:2 * n].copy()
+        self._xi_r_T = np.array([endv[2 * n], ref.xi2(T), ref.xi3(T), ref.xi4_at(T)])
+        self._end_mu3, self._end_N = endv[2 * n + 1], endv[2 * n + 2]
+        tf = np.linspace(0.05 * T, 0.95 * T, 181)
+        Sf = at.state_tab.many(tf)
+        self._foot = float(min(chain.link_ends(Sf[i, :n])[1][-1] for i in range(tf.size)))
+        fit_err = self._fit_error(tn, degree)
+        S = at.state_tab.many(tg)
+        dec = [abs(self._decoupling(S[i, :n], S[i, n:2 * n])) for i in range(0, tg.size, 20)]
+        self._design = dict(
+            N_min_abs=float(min(np.min(np.abs(at.Ng)), np.min(np.abs(at.Nn)))),
+            N_sign=float(np.sign(at.Ng[0])),
+            detB_min_abs=float(min(np.min(np.abs(at.detBg)), np.min(np.abs(at.detB)))),
+            detJ_min_abs=float(min(np.min(np.abs(at.detJg)), np.min(np.abs(at.detJ)))),
+            fit_error=float(fit_err), decoupling_min_abs=float(min(dec)))
+        self.design_time = time.perf_counter() - t_start
+
+    # ------------------------------------------------------------------ design steps
+    def _check_arguments(self, chain, step, poles, theta, kp, kd, hold_kp, hold_kd, nodes, degree) -> None:
+        """The arguments checked before the expensive design; the PD gains stored."""
         if not isinstance(chain, LinkChain):
             raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
         if not isinstance(step, StepSpec):
@@ -283,27 +337,14 @@ class GAController:
                 raise ValueError(f"theta must be a number >= 1 or 'bound', got {theta!r}")
         else:
             design_gains(poles, theta)  # validates theta
-        self.chain = chain
-        self.n = n = chain.n
-        self.step = step
-        self.T = T = float(step.T)
-        self.coords, self.gam, self.lin = co, _, lin = embedding(chain, ga_joint, constraints, step,
-                                                                 domain_margin)
-        self.ga_joint = co.ga_joint
-        if profile is None:
-            self.ref = ref = design_reference(lin, step, xi3_shape=xi3_shape)
-        else:
-            if not isinstance(profile, XiProfile):
-                raise TypeError(f"profile must be an XiProfile, got {type(profile).__name__}")
-            self.ref = ref = reference_from_profile(lin, step, profile)
 
-        # ---- sample the reference at Chebyshev nodes
-        tn = ChebTable.nodes(T, nodes)
+    def _sample_reference(self, tn, degree: int) -> SimpleNamespace:
+        """The reference sampled at the Chebyshev nodes ``tn``: the states and xi1 (``cols``), mu (``mus``),
+        det B, det J; the fitted state and mu tables (``state_tab``, ``self._mu_tab`` and its derivatives) and
+        N and mu-tilde at the nodes (``Nn``, ``mut``)."""
+        lin, co, ref, T = self.lin, self.coords, self.ref, self.T
         Y = ref.sol(tn)                                  # (3, nodes): qbar1, qbar2, xi1
-        cols = []
-        mus = []
-        detB = []
-        detJ = []
+        cols, mus, detB, detJ = [], [], [], []
         for k, t in enumerate(tn):
             y = Y[:, k]
             d = _rhs(t, y, lin, ref.profile)
@@ -321,60 +362,46 @@ class GAController:
         Nn = M0[:, 0] * M0[:, 2] - M1_[:, 2] + M0[:, 1]
         mut = M0[:, 0] - (M1_[:, 0] * M0[:, 2] + M0[:, 0] * M1_[:, 2] - M2_[:, 2] + M1_[:, 1]) / Nn
         self._mu_tab, self._mu_d1, self._mu_d2 = mu_tab, d1, d2
+        return SimpleNamespace(cols=cols, mus=mus, detB=detB, detJ=detJ, state_tab=state_tab, Nn=Nn, mut=mut)
 
-        # ---- conditions of docs/paper_notes.md §8-9 on a fine grid (fits) and at the nodes (direct)
-        tg = np.linspace(0.0, T, 401)
+    def _check_conditions(self, at: SimpleNamespace, tn, tg, check_rel_tol: float, theorem3: bool) -> None:
+        """The conditions of docs/paper_notes.md §8-9 on a fine grid ``tg`` (fits) and at the nodes (direct):
+        det B of (35), det J and, for Theorem 3's law, its denominator N; ``self.M1`` (the bound of mu-tilde).
+        Without Theorem 3 the error transform is not used: mu3 = 0 and N = 1 in ``at``."""
+        n, co, lin = self.n, self.coords, self.lin
+        mu_tab, d1, d2 = self._mu_tab, self._mu_d1, self._mu_d2
         G0, G1_, G2_ = mu_tab.many(tg), d1.many(tg), d2.many(tg)
         Ng = G0[:, 0] * G0[:, 2] - G1_[:, 2] + G0[:, 1]
         mutg = G0[:, 0] - (G1_[:, 0] * G0[:, 2] + G0[:, 0] * G1_[:, 2] - G2_[:, 2] + G1_[:, 1]) / Ng
-        S = state_tab.many(tg)
+        S = at.state_tab.many(tg)
         g = co.g
-        detBg = np.array([np.linalg.det(co.B_A(S[i, :n], S[i, n:2 * n])[0]) for i in range(tg.size)])
-        detJg = np.array([np.linalg.det(lin.jacobian(S[i, 0], S[i, g])) for i in range(tg.size)])
+        at.detBg = np.array([np.linalg.det(co.B_A(S[i, :n], S[i, n:2 * n])[0]) for i in range(tg.size)])
+        at.detJg = np.array([np.linalg.det(lin.jacobian(S[i, 0], S[i, g])) for i in range(tg.size)])
         order = np.argsort(np.concatenate([tg, tn]), kind="stable")
         t_all = np.concatenate([tg, tn])[order]
-        self._check("det B(q_ref) of (35)", t_all, np.concatenate([detBg, detB])[order],
+        self._check("det B(q_ref) of (35)", t_all, np.concatenate([at.detBg, at.detB])[order],
                     check_rel_tol)
         self._check("det J = det d(xi1, xi3)/d(qbar1, qbar2)", t_all,
-                    np.concatenate([detJg, detJ])[order], check_rel_tol)
+                    np.concatenate([at.detJg, at.detJ])[order], check_rel_tol)
         self.theorem3 = bool(theorem3)
         if self.theorem3:
             self._check("Theorem 3 denominator N = mu1 mu3 - mu3' + mu2", t_all,
-                        np.concatenate([Ng, Nn])[order], check_rel_tol)
-            self.M1 = float(max(np.max(np.abs(mutg)), np.max(np.abs(mut))))
+                        np.concatenate([Ng, at.Nn])[order], check_rel_tol)
+            self.M1 = float(max(np.max(np.abs(mutg)), np.max(np.abs(at.mut))))
         else:
             # the law is not Theorem 3's: its error transform (e1 - mu3 e2) / N is not used (N may
             # vanish); e is its own coordinate (mu3 = 0, N = 1) for V
             self.M1 = math.nan
-            mus = mus.copy()
-            mus[:, 2] = 0.0
-            Nn = np.ones_like(Nn)
+            at.mus = at.mus.copy()
+            at.mus[:, 2] = 0.0
+            at.Nn = np.ones_like(at.Nn)
             Ng = np.ones_like(Ng)
+        at.Ng = Ng
 
-        # ---- run-time table: q_ref (n), qd_ref (n), xi1_r, mu3, N
-        run_vals = np.column_stack([np.array(cols), mus[:, 2], Nn])
-        self._table = ChebTable.fit(T, tn, run_vals, degree)
-
-        # ---- gains
-        self.theta_bound = theta_bound(poles, self.M1)
-        if isinstance(theta, str):
-            theta = max(1.0, 1.01 * self.theta_bound)
-        self.gains: TrackingGains = design_gains(poles, theta)
-        self.theta = self.gains.theta
-        self._K = self.gains.K
-        self._S = self.gains.S
-        self._scale = self.gains.scale()
-
-        # ---- end of step (frozen outputs) and design figures
-        endv = self._table(T)
-        self._q_ref_T = endv[:n].copy()
-        self._qd_ref_T = endv[n:2 * n].copy()
-        self._xi_r_T = np.array([endv[2 * n], ref.xi2(T), ref.xi3(T), ref.xi4_at(T)])
-        self._end_mu3, self._end_N = endv[2 * n + 1], endv[2 * n + 2]
-        tf = np.linspace(0.05 * T, 0.95 * T, 181)
-        Sf = state_tab.many(tf)
-        self._foot = float(min(chain.link_ends(Sf[i, :n])[1][-1] for i in range(tf.size)))
-        # fit error: run-time table and mu fits vs direct evaluation between the nodes
+    def _fit_error(self, tn, degree: int) -> float:
+        """The run-time table's (and the mu fit's) largest error against direct evaluation between the nodes;
+        :class:`DesignError` above 1e-7."""
+        n, g, ref, lin = self.n, self.coords.g, self.ref, self.lin
         tm = 0.5 * (tn[1:] + tn[:-1])
         fit_err = 0.0
         for t in tm[::4]:
@@ -382,23 +409,14 @@ class GAController:
             v = self._table(t)
             fit_err = max(fit_err, abs(v[0] - y[0]), abs(v[g] - y[1]), abs(v[2 * n] - y[2]))
             if self.theorem3:
-                fit_err = max(fit_err, float(np.max(np.abs(mu_tab(t) - mu_along(lin, y[0], y[1],
-                                                                                 ref.xi2(t))))))
+                fit_err = max(fit_err, float(np.max(np.abs(self._mu_tab(t) - mu_along(lin, y[0], y[1],
+                                                                                       ref.xi2(t))))))
         if not fit_err <= 1e-7:
             raise DesignError(f"design check failed: the Chebyshev fit of the reference on [0, T] "
                               f"is off by {fit_err:.3g} (limit 1e-7) between its nodes; the "
                               f"reference is not smooth enough for degree {degree}: increase "
                               f"nodes/degree or change the step")
-        dec = []
-        for i in range(0, tg.size, 20):
-            dec.append(abs(self._decoupling(S[i, :n], S[i, n:2 * n])))
-        self._design = dict(
-            N_min_abs=float(min(np.min(np.abs(Ng)), np.min(np.abs(Nn)))),
-            N_sign=float(np.sign(Ng[0])),
-            detB_min_abs=float(min(np.min(np.abs(detBg)), np.min(np.abs(detB)))),
-            detJ_min_abs=float(min(np.min(np.abs(detJg)), np.min(np.abs(detJ)))),
-            fit_error=float(fit_err), decoupling_min_abs=float(min(dec)))
-        self.design_time = time.perf_counter() - t_start
+        return fit_err
 
     # ------------------------------------------------------------------ design helpers
     @staticmethod
