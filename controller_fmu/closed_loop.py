@@ -161,32 +161,45 @@ def simulate(ctrl: GAController, plant_chain: LinkChain, q0, qd0, t_end: float,
             raise ValueError(f"h must be finite and > 0, got {h!r}")
         if input_delay not in (0, 1) or isinstance(input_delay, bool):
             raise ValueError(f"input_delay must be 0 or 1, got {input_delay!r}")
-        compensate = input_delay == 1 and getattr(ctrl, "input_delay", 0) == 1
-        K = int(round(t_end / h))
-        ts, qs, qds, outs = [], [], [], []
-        prev = None
-        for k in range(K + 1):
-            t = k * h
-            if input_delay and prev is not None:
-                qp, qdp, tau_p = prev
-                if compensate:
-                    qp, qdp = ctrl.predict(t - h, qp, qdp, tau_p)
-                out = ctrl._evaluate(t, qp, qdp)
-            else:
-                out = ctrl._evaluate(t, q, qd)
-            prev = (q, qd, out.tau)
-            ts.append(t)
-            qs.append(q)
-            qds.append(qd)
-            outs.append(out)
-            if k == K:
-                break
-            try:
-                q, qd = step(plant_chain, q, qd, out.tau, h, max_substep)
-            except IntegrationError as exc:
-                return _pack(ts, qs, qds, outs, -1, f"plant integration failed at t = {t:.6g} s: {exc}")
-        return _pack(ts, qs, qds, outs, 0, "sample-and-hold loop reached t_end")
+        return _sampled_loop(ctrl, plant_chain, q, qd, t_end, h, max_substep, input_delay)
+    return _continuous_loop(ctrl, plant_chain, q, qd, t_end, rtol, atol, output_dt)
 
+
+def _sampled_loop(ctrl, plant_chain: LinkChain, q, qd, t_end: float, h: float, max_substep: float,
+                  input_delay: int) -> SimulationResult:
+    """The sample-and-hold loop (see :func:`simulate`): the law at ``t_k = k h``, the torque held to
+    ``t_k+1`` (computed from the state at ``t_k-1`` with ``input_delay = 1``)."""
+    compensate = input_delay == 1 and getattr(ctrl, "input_delay", 0) == 1
+    K = int(round(t_end / h))
+    ts, qs, qds, outs = [], [], [], []
+    prev = None
+    for k in range(K + 1):
+        t = k * h
+        if input_delay and prev is not None:
+            qp, qdp, tau_p = prev
+            if compensate:
+                qp, qdp = ctrl.predict(t - h, qp, qdp, tau_p)
+            out = ctrl._evaluate(t, qp, qdp)
+        else:
+            out = ctrl._evaluate(t, q, qd)
+        prev = (q, qd, out.tau)
+        ts.append(t)
+        qs.append(q)
+        qds.append(qd)
+        outs.append(out)
+        if k == K:
+            break
+        try:
+            q, qd = step(plant_chain, q, qd, out.tau, h, max_substep)
+        except IntegrationError as exc:
+            return _pack(ts, qs, qds, outs, -1, f"plant integration failed at t = {t:.6g} s: {exc}")
+    return _pack(ts, qs, qds, outs, 0, "sample-and-hold loop reached t_end")
+
+
+def _continuous_loop(ctrl, plant_chain: LinkChain, q, qd, t_end: float, rtol: float, atol: float,
+                     output_dt: float) -> SimulationResult:
+    """The continuous-time loop (see :func:`simulate`): ``solve_ivp`` (DOP853) on ``[0, T]`` and after ``T``
+    (the law changes there), sampled every ``output_dt``."""
     n = ctrl.n
     fd = plant_chain._forward_dynamics
 
