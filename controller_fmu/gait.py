@@ -49,6 +49,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
+from types import SimpleNamespace
 from typing import Dict, Mapping, Optional
 
 import numpy as np
@@ -392,11 +393,70 @@ def gait_profile(gait: Gait, biped: Biped, zeta_plus: Optional[float] = None, sa
     s, Q, _ = chebyshev_grid(int(samples))
     K = s.size
     q, sig, sig2, u, tg = gait.curve(s, grid=K, tangent=True)
-    P, sv, J, l = ch._d.P, ch._d.s, ch.J, ch.l
-    grav, M = ch.g, ch.total_mass
+    mf = _manifold_terms(ch, q, sig, tg, gait.ga_joint)
+    Mth, m, G1 = mf.Mth, mf.m, mf.G1
+    dV = -(Q @ (G1 * m))                           # zeta(s) - zeta+
+    # the heel strike at the end of the curve
+    Delta, Lam, _ = biped.impact_map(q[-1]) if impact is None else impact
+    v = Delta @ sig[-1]                            # qd+ per unit sd-
+    Hp_unit = float(Mth[0].sum(axis=0) @ np.cumsum(v))
+    delta = Hp_unit / m[-1]
+    gain = float(dV[-1])
+    zeta_plus, status, message = _fixed_point(zeta_plus, delta, gain)
+    zeta_raw = zeta_plus + dV
+    if status == 0 and np.min(zeta_raw) <= 0.0:
+        i = int(np.argmin(zeta_raw))
+        status, message = 1, (f"the walker does not pass over its stance foot: H^2/2 would reach "
+                              f"{zeta_raw[i]:.3g} at s = {s[i]:.3g}")
+    if status == 0 and np.any(m >= 0.0):
+        i = int(np.argmax(m))
+        status, message = 1, (f"the phase is not monotone: the momentum per unit phase rate m(s) = "
+                              f"{m[i]:.3g} >= 0 at s = {s[i]:.3g}")
+    grav, M, l = ch.g, ch.total_mass, ch.l
+    mscale = M * float(l[:biped.k].sum()) ** 2
+    ms = np.minimum(m, -0.01 * mscale)             # m < 0 on a forward step (kept so by the designer)
+    zeta = np.maximum(zeta_raw, 0.05 * zeta_plus)
+    H = -np.sqrt(2.0 * zeta)
+    sd = H / ms
+    t = Q @ (1.0 / sd)
+    T = float(t[-1])
+    dyn = _along_the_gait(ch, mf, sig, sig2, sd, ms)
+    geo = _gait_geometry(biped, mf, dyn.thd)
+    qd = sig * sd[:, None]
+    qdd = sig * dyn.sdd[:, None] + sig2 * (sd ** 2)[:, None]
+    tau = dyn.tau
+    power = np.abs(tau * qd[:, 1:]).sum(axis=1)
+    work = float(Q[-1] @ (power / sd))
+    step = geo.foot[-1]
+    step_length = float(np.hypot(step[0], step[1]))
+    lam = Lam @ sig[-1] * (H[-1] / m[-1] if status == 0 else 1.0)
+    nrm, tan = biped.normal, biped.tangent
+    ln, lt = float(lam @ nrm), float(lam @ tan)
+    periodicity = (delta ** 2 * (zeta_plus + gain) - zeta_plus) / zeta_plus
+    F = dyn.F
+    return GaitProfile(
+        status=status, message=message, s=s, t=t, q=q, qd=qd, qdd=qdd, tau=tau, grf=F, grf_normal=F @ nrm,
+        grf_tangential=F @ tan, foot_height=geo.foot @ nrm, foot_velocity=geo.fvel @ nrm, knee_offset=geo.offs,
+        joint_heights=geo.pts[:, 1:n] @ nrm, zeta=zeta_raw, momentum=H, m=m, sdot=sd, delta=float(delta),
+        gain=gain, zeta_plus=zeta_plus, zeta_minus=zeta_plus + gain, eigenvalue=float(delta ** 2),
+        margin=float(np.min(zeta_raw) / zeta_plus), periodicity=float(periodicity), period=T,
+        step_length=step_length, step_dx=float(step[0]), speed=float(step[0]) / T, work=work,
+        cost_of_transport=work / (M * grav * step_length), impulse=lam, impulse_normal=ln,
+        impulse_tangential=lt, post_impact_direction=v,
+        extras={"u": u, "sigma": sig, "sigma2": sig2, "G1": G1, "points": geo.pts, "detJ": mf.detJ,
+                "detB": mf.detB})
+
+
+def _manifold_terms(ch, q, sig, tg, ga_joint: int) -> SimpleNamespace:
+    """The chain's terms along the curve ``q(s)`` (K points): absolute angles ``th`` and their phase
+    derivatives, the mass matrix in absolute angles ``Mth`` and its ``SP`` (sine) part, the gravity gradient
+    ``grav_a``, ``G1`` (about the stance foot), ``m`` (``H = m sd``), and the GA's regularity along the gait
+    (docs/paper_notes.md §9): ``detJ = det d(xi1, xi3)/d(q1, q_ga)`` and ``det B`` of (35)."""
+    n = q.shape[1]
+    P, sv, J = ch._d.P, ch._d.s, ch.J
+    grav = ch.g
     th = np.cumsum(q, axis=1)
     ths = np.cumsum(sig, axis=1)
-    ths2 = np.cumsum(sig2, axis=1)
     diff = th[:, :, None] - th[:, None, :]
     Mth = P[None] * np.cos(diff)
     idx = np.arange(n)
@@ -406,7 +466,6 @@ def gait_profile(gait: Gait, biped: Biped, zeta_plus: Optional[float] = None, sa
     grav_a = -grav * sv[None] * sn                 # dV/dtheta_a
     G1 = grav_a.sum(axis=1)
     m = (Mth @ ths[:, :, None]).sum(axis=(1, 2))           # H = m sd
-    # the GA's regularity along the gait (docs/paper_notes.md §9): det J = det d(xi1, xi3)/d(q1, q_ga) and det B of (35)
     tth = np.cumsum(tg, axis=1)                    # d theta / d q_ga on the manifold
     colM = Mth.sum(axis=1)                         # (K, n): sum_a M_ab
     d11 = colM.sum(axis=1)
@@ -419,57 +478,50 @@ def gait_profile(gait: Gait, biped: Biped, zeta_plus: Optional[float] = None, sa
     Dfull = np.cumsum(X[:, :, ::-1], axis=2)[:, :, ::-1]
     D12 = Dfull[:, 0, 1:]
     Dred = Dfull[:, 1:, 1:] - D12[:, :, None] * D12[:, None, :] / Dfull[:, 0, 0][:, None, None]
-    gi = gait.ga_joint - 2                         # row of the GA joint in Dred
+    gi = ga_joint - 2                              # row of the GA joint in Dred
     detB = (Dred[:, gi, :] * tg[:, 1:]).sum(axis=1)    # Dred_gg + sum_j Dred_gj phi_j' (structure of (35))
-    dV = -(Q @ (G1 * m))                           # zeta(s) - zeta+
-    # the heel strike at the end of the curve
-    Delta, Lam, _ = biped.impact_map(q[-1]) if impact is None else impact
-    v = Delta @ sig[-1]                            # qd+ per unit sd-
-    Hp_unit = float(Mth[0].sum(axis=0) @ np.cumsum(v))
-    delta = Hp_unit / m[-1]
-    gain = float(dV[-1])
-    status, message = 0, "ok"
-    if zeta_plus is None:
-        if 0.0 < delta < 1.0 and gain > 0.0:
-            zeta_plus = delta ** 2 * gain / (1.0 - delta ** 2)
-        else:
-            status = 1
-            why = (f"the heel strike keeps {delta:.3g} of the angular momentum (needs 0 < delta < 1)"
-                   if not 0.0 < delta < 1.0 else f"a step adds {gain:.3g} to H^2/2 (needs > 0)")
-            message = f"no periodic gait: {why}"
-            zeta_plus = 1.0
-    zeta_plus = float(zeta_plus)
-    zeta_raw = zeta_plus + dV
-    if status == 0 and np.min(zeta_raw) <= 0.0:
-        i = int(np.argmin(zeta_raw))
-        status, message = 1, (f"the walker does not pass over its stance foot: H^2/2 would reach "
-                              f"{zeta_raw[i]:.3g} at s = {s[i]:.3g}")
-    if status == 0 and np.any(m >= 0.0):
-        i = int(np.argmax(m))
-        status, message = 1, (f"the phase is not monotone: the momentum per unit phase rate m(s) = "
-                              f"{m[i]:.3g} >= 0 at s = {s[i]:.3g}")
-    mscale = M * float(l[:biped.k].sum()) ** 2
-    ms = np.minimum(m, -0.01 * mscale)             # m < 0 on a forward step (kept so by the designer)
-    zeta = np.maximum(zeta_raw, 0.05 * zeta_plus)
-    H = -np.sqrt(2.0 * zeta)
-    sd = H / ms
-    t = Q @ (1.0 / sd)
-    T = float(t[-1])
-    # accelerations from the unactuated row: m sdd + (sum_ab M_ab ths2_b + SP_ab ths_b^2) sd^2 + G1 = 0
-    B0 = ((Mth @ ths2[:, :, None]).sum(axis=(1, 2)) + (SP @ (ths ** 2)[:, :, None]).sum(axis=(1, 2))) * sd ** 2 + G1
+    return SimpleNamespace(th=th, ths=ths, Mth=Mth, SP=SP, sn=sn, cs=cs, grav_a=grav_a, G1=G1, m=m,
+                           detJ=detJ, detB=detB)
+
+
+def _fixed_point(zeta_plus, delta: float, gain: float):
+    """``(zeta_plus, status, message)``: the given post-impact ``zeta``, or the fixed point's
+    ``delta^2 gain / (1 - delta^2)`` where one exists (status 1 and ``zeta_plus = 1`` where not)."""
+    if zeta_plus is not None:
+        return float(zeta_plus), 0, "ok"
+    if 0.0 < delta < 1.0 and gain > 0.0:
+        return float(delta ** 2 * gain / (1.0 - delta ** 2)), 0, "ok"
+    why = (f"the heel strike keeps {delta:.3g} of the angular momentum (needs 0 < delta < 1)"
+           if not 0.0 < delta < 1.0 else f"a step adds {gain:.3g} to H^2/2 (needs > 0)")
+    return 1.0, 1, f"no periodic gait: {why}"
+
+
+def _along_the_gait(ch, mf: SimpleNamespace, sig, sig2, sd, ms) -> SimpleNamespace:
+    """The motion's second derivatives and the forces along the gait: ``sdd`` from the unactuated row
+    (``m sdd + (sum_ab M_ab ths2_b + SP_ab ths_b^2) sd^2 + G1 = 0``), the absolute rates ``thd``, the joint
+    torques ``tau`` and the stance foot's ground force ``F``."""
+    Mth, SP, ths, sn, cs, sv = mf.Mth, mf.SP, mf.ths, mf.sn, mf.cs, ch._d.s
+    ths2 = np.cumsum(sig2, axis=1)
+    B0 = ((Mth @ ths2[:, :, None]).sum(axis=(1, 2)) + (SP @ (ths ** 2)[:, :, None]).sum(axis=(1, 2))) * sd ** 2 \
+        + mf.G1
     sdd = -B0 / ms
     thd = ths * sd[:, None]
     thdd = ths * sdd[:, None] + ths2 * (sd ** 2)[:, None]
-    c = (Mth @ thdd[:, :, None])[:, :, 0] + (SP @ (thd ** 2)[:, :, None])[:, :, 0] + grav_a
+    c = (Mth @ thdd[:, :, None])[:, :, 0] + (SP @ (thd ** 2)[:, :, None])[:, :, 0] + mf.grav_a
     gen = np.cumsum(c[:, ::-1], axis=1)[:, ::-1]   # generalized forces (column 0 ~ 0)
-    tau = gen[:, 1:]
     Fx = (sv * (-cs * thdd + sn * thd ** 2)).sum(axis=1)
-    Fy = (sv * (-sn * thdd - cs * thd ** 2)).sum(axis=1) + M * grav
-    F = np.stack([Fx, Fy], axis=1)
+    Fy = (sv * (-sn * thdd - cs * thd ** 2)).sum(axis=1) + ch.total_mass * ch.g
+    return SimpleNamespace(sdd=sdd, thd=thd, tau=gen[:, 1:], F=np.stack([Fx, Fy], axis=1))
+
+
+def _gait_geometry(biped: Biped, mf: SimpleNamespace, thd) -> SimpleNamespace:
+    """The joints' positions ``pts`` (joints 1..n+1, the stance foot at the origin), the swing foot and its
+    velocity, and each knee's offset from its leg's hip-foot line (``offs``, > 0 in front)."""
+    l, sn, cs = biped.chain.l, mf.sn, mf.cs
+    K, n = sn.shape
     X = np.cumsum(-l * sn, axis=1)
     Y = np.cumsum(l * cs, axis=1)
     pts = np.concatenate([np.zeros((K, 1, 2)), np.stack([X, Y], axis=2)], axis=1)   # joints 1..n+1
-    nrm, tan = biped.normal, biped.tangent
     foot = pts[:, n]
     fvel = np.stack([(-l * cs * thd).sum(axis=1), (-l * sn * thd).sum(axis=1)], axis=1)
     k = biped.k
@@ -481,25 +533,7 @@ def gait_profile(gait: Gait, biped: Biped, zeta_plus: Optional[float] = None, sa
             r = pts[:, i] - pts[:, foot_i]
             offs.append((r[:, 0] * d[:, 1] - r[:, 1] * d[:, 0]) / dn)
     offs = np.array(offs).T if offs else np.zeros((K, 0))
-    qd = sig * sd[:, None]
-    qdd = sig * sdd[:, None] + sig2 * (sd ** 2)[:, None]
-    power = np.abs(tau * qd[:, 1:]).sum(axis=1)
-    work = float(Q[-1] @ (power / sd))
-    step = foot[-1]
-    step_length = float(np.hypot(step[0], step[1]))
-    lam = Lam @ sig[-1] * (H[-1] / m[-1] if status == 0 else 1.0)
-    ln, lt = float(lam @ nrm), float(lam @ tan)
-    periodicity = (delta ** 2 * (zeta_plus + gain) - zeta_plus) / zeta_plus
-    return GaitProfile(
-        status=status, message=message, s=s, t=t, q=q, qd=qd, qdd=qdd, tau=tau, grf=F, grf_normal=F @ nrm,
-        grf_tangential=F @ tan, foot_height=foot @ nrm, foot_velocity=fvel @ nrm, knee_offset=offs,
-        joint_heights=pts[:, 1:n] @ nrm, zeta=zeta_raw, momentum=H, m=m, sdot=sd, delta=float(delta),
-        gain=gain, zeta_plus=zeta_plus, zeta_minus=zeta_plus + gain, eigenvalue=float(delta ** 2),
-        margin=float(np.min(zeta_raw) / zeta_plus), periodicity=float(periodicity), period=T,
-        step_length=step_length, step_dx=float(step[0]), speed=float(step[0]) / T, work=work,
-        cost_of_transport=work / (M * grav * step_length), impulse=lam, impulse_normal=ln,
-        impulse_tangential=lt, post_impact_direction=v,
-        extras={"u": u, "sigma": sig, "sigma2": sig2, "G1": G1, "points": pts, "detJ": detJ, "detB": detB})
+    return SimpleNamespace(pts=pts, foot=foot, fvel=fvel, offs=offs)
 
 
 def hybrid_invariance_error(gait: Gait, biped: Biped) -> dict:
