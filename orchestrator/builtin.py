@@ -140,7 +140,8 @@ def check_entry(entry: Path) -> str | None:
 
 def builtin_fmu(kind: str, links: int, warn=None) -> Path:
     """Path of the cached builtin FMU, checked; built first when missing or damaged, which is said on stderr
-    (``ga-walker: building the plant FMU for N = 4 (first use; ...) ...``, then the time the build took).
+    (``ga-walker: building the plant FMU for N = 4 (first use: none in the cache for this source; ...) ...``, then
+    ``ga-walker: built the plant FMU for N = 4 in 1.4 s``).
 
     Parameters
     ----------
