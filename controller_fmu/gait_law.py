@@ -17,8 +17,9 @@ heel strike lands on the path (``blend_rate`` is available for a walker off its 
 each step's start (the first output after a heel strike, and at the start time) the law measures the
 angular momentum ``H = D[0, :] qd`` about the stance foot (which internal torques cannot change) and puts a
 bump ``eps b(sigma)``, ``b = 64 sigma^3 (1 - sigma)^3`` (zero value, slope and curvature at both ends, so the
-path's ends, the hybrid invariance and the torques at the heel strike are kept), ``sigma = (xi1 - xi1_0) / (xi1_T - xi1_0)``, on the path.  To first
-order the bump changes the ``zeta`` the step ends with by ``eps Gamma``,
+path's ends, the hybrid invariance and the torques at the heel strike are kept),
+``sigma = (xi1 - xi1_0) / (xi1_T - xi1_0)``, on the path.  To first order the bump changes the ``zeta`` the step
+ends with by ``eps Gamma``,
 
     Gamma(xi1) = int_xi1^xi1_T b (dbar11 + xi3 dbar11' / det J) dxi1,   det J = d(xi1, xi3)/d(q1, q_ga),
 
@@ -572,7 +573,8 @@ class GaitLaw:
         pr = self.profile
         return {"law": self.law_name, "pole": self.pole, "blend_rate": self.blend_rate,
                 "stride_gain": self.stride_gain, "stride_sensitivity": self.stride_sensitivity,
-                "fixed_point": self.fixed_point, "output": self.output, "detJ_range": self.detJ_range, "period": pr.period if pr.exists else None,
+                "fixed_point": self.fixed_point, "output": self.output, "detJ_range": self.detJ_range,
+                "period": pr.period if pr.exists else None,
                 "speed": pr.speed if pr.exists else None, "delta": pr.delta,
                 "zeta_plus": self.zeta_plus, "xi1_start": self.x1_0, "xi1_end": self.x1_T,
                 "fit_error": self.fit_error,

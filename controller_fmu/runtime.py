@@ -47,7 +47,8 @@ from .sampled import ContactBound, LQRWeights, SampledLQR
 from .scenarios import SCENARIO_LINKS, generic_scenario, scenario
 
 __all__ = ["ControllerCore", "ControllerStepError", "DesignCache", "DesignError",
-           "InputError", "LAWS", "LAW_GAIT", "LAW_LQR", "LAW_PHASE", "LAW_THEOREM3", "GAIT_COEFFS", "ParameterError", "T_SNAP",
+           "InputError", "LAWS", "LAW_GAIT", "LAW_LQR", "LAW_PHASE", "LAW_THEOREM3", "GAIT_COEFFS", "ParameterError",
+           "T_SNAP",
            "contact_bound", "default_parameters", "design_controller", "lqr_weights", "parameter_kinds",
            "validate_parameters"]
 
@@ -75,7 +76,8 @@ def parameter_kinds(n: int) -> "OrderedDict[str, str]":
     (j = 2..n), ``pole[1..4]``,
     ``theta``, ``theta_from_proof``, ``kp``, ``kd``, ``hold_kp``, ``hold_kd``, ``law``,
     ``sample_period``, ``input_delay``, ``lqr_angle[i]``, ``lqr_rate[i]`` (i = 1..n), ``lqr_w``,
-    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``xi3_shape[k]`` (k = 1..10), ``phase_pole``, ``blend_rate``, ``stride_gain``.
+    ``lqr_terminal``, ``tau_max[j]`` (j = 2..n), ``lqr_mu``, ``lqr_normal_min``, ``xi3_shape[k]`` (k = 1..10),
+    ``phase_pole``, ``blend_rate``, ``stride_gain``.
     """
     kinds = OrderedDict()
     for name in _LINK_VECTORS:
@@ -329,7 +331,7 @@ def validate_parameters(params: Mapping, n: int) -> dict:
         if n % 2:
             raise ParameterError(f"parameter law = 3 (designed gait) needs a walker: an even number of links, "
                                  f"got n = {n}")
-        if p[f"gait_qga[1]"] == p[f"gait_qga[{GAIT_COEFFS}]"]:
+        if p["gait_qga[1]"] == p[f"gait_qga[{GAIT_COEFFS}]"]:
             raise ParameterError(f"parameter law = 3 needs a gait: gait_qga[1] = gait_qga[{GAIT_COEFFS}] = "
                                  f"{p['gait_qga[1]']} rad (the GA joint does not move); design one with "
                                  f"`ga-walker design-gait --links {n}` and use its gait.toml")

@@ -658,7 +658,8 @@ class Master:
 
     # -- the steps ------------------------------------------------------------------------
 
-    def _steps(self, exchange: _Exchange, guards: _Guards, progress, watch, signals: _Signals | None = None) -> _Outcome:
+    def _steps(self, exchange: _Exchange, guards: _Guards, progress, watch,
+               signals: _Signals | None = None) -> _Outcome:
         """Communication points k = 0..K: the input signals' values at t_k set, exchange at t_k, check the
         guards, record, then every FMU steps to t_k+1 (unless a stop was requested)."""
         sim = self.config.simulation

@@ -72,8 +72,8 @@ from typing import Optional
 import numpy as np
 
 from .contact import contact_violation
-from .integrate import (DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, MAX_SUBSTEPS, IntegrationError, dp5_substep,
-                        grow_substep, push_inputs, shrink_substep)
+from .integrate import (DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, MAX_SUBSTEPS, IntegrationError, grow_substep,
+                        push_inputs, shrink_substep)
 from .mechanics import LinkChain, ParameterError
 from .terrain import Terrain
 
@@ -605,10 +605,9 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
             if not last:
                 dt = grow_substep(dt, enorm, max_substep)
             continue
-        xs, k1s = x, k1
         from scipy.optimize import brentq       # only when an event happens (keeps the FMU's start light)
 
-        def state_at(tau_):
+        def state_at(tau_, xs=x, k1s=k1, u=u):      # the substep from the state before the event
             return sub(xs, k1s, u, tau_, tol)[0]
 
         if event == "impact":
@@ -638,7 +637,9 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
             continue
         # a fall: the first joint whose height crosses zero inside the substep
         j = int(np.argmin(heights_of(xi[:n])))
-        hfun = lambda tau_: float(heights_of(state_at(tau_)[:n])[j])
+
+        def hfun(tau_, j=j):
+            return float(heights_of(state_at(tau_)[:n])[j])
         h0 = hfun(0.0)
         tf = brentq(hfun, 0.0, dt, xtol=EVENT_XTOL) if h0 > 0 else 0.0
         joint = j + 2
