@@ -219,6 +219,44 @@ def test_state_save_restore_and_serialization_replay_a_walk(fmus, tmp_path):
     assert res["same"] and res["same_serialized"]
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("n, law", [(2, 3), (6, 1), (3, 1)])
+def test_other_chains_give_the_pythonfmu_controllers_outputs(n, law, tmp_path):
+    """N = 2 (no constraint joint; the compass walker's designed gait, law 3), 3 and 6 (law 1): the native controller
+    and the pythonfmu controller built with the same parameters, fed the same inputs (the start reference, wobbled)
+    for longer than a step (the posture hold of law 1), give the same outputs at every point to 1e-9."""
+    from controller_fmu.build import build_controller_fmu
+    args, params = [], {}
+    if law == 3:
+        from orchestrator.cli import designed_gait_config
+        src = Path(designed_gait_config(n, quiet=True).source)
+        args = ["--config", src]
+        import tomllib
+        params = tomllib.loads(src.read_text())["components"]["controller"]["parameters"]
+    nat = tmp_path / "native.fmu"
+    p = _cli("-m", "controller_fmu", "build", "--native", "--links", n, "--output", nat, *args)
+    assert p.returncode == 0, p.stderr
+    py = build_controller_fmu(n, tmp_path / "python.fmu", **params)
+    res = run_script(COMMON_PRELUDE, f"""
+        n, out = {n}, []
+        for path in ({str(nat)!r}, {str(py)!r}):
+            c = Inst(path, "c", params={params!r})
+            outs = [k for k, v in c.vr.items() if c.types[k] == "Real" and k.split("[")[0] in
+                    ("tau", "e", "xi", "V", "q_ref", "qd_ref")]
+            rows = []
+            for k in range(800):
+                ref = c.get(c.names("q_ref", "qd_ref")) if {law} == 1 or k == 0 else ref
+                c.set(dict(zip(c.names("q", "qd"), [v + 0.003 * math.sin(0.02 * k + i) for i, v in enumerate(ref)])))
+                rows.append(c.get(outs))
+                c.do_step(1e-3)
+            out.append(rows)
+        done(out)
+    """, tmp_path, 600)
+    a, b = np.array(res[0]), np.array(res[1])
+    print(f"N = {n}, law {law}: max |native - pythonfmu| over 800 points = {np.max(np.abs(a - b)):.3e}")
+    assert a.shape == b.shape and np.max(np.abs(a - b)) <= 1e-9 * max(1.0, np.max(np.abs(b)))
+
+
 # ------------------------------------------------------------------------------------------ fixed parameters
 
 def test_a_changed_design_parameter_is_refused_with_the_build_command(fmus, tmp_path):

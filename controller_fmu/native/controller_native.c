@@ -155,6 +155,7 @@ typedef struct {
     fmi2CallbackFunctions cb;
     char *name;
     int logging;
+    int quiet;                 /* errors not sent (an attempt whose failure is reported by the next step) */
     State st;
 } Ctrl;
 
@@ -236,7 +237,7 @@ static void send(Ctrl *p, fmi2Status status, const char *category, const char *t
     }
 }
 
-static void error(Ctrl *p, const char *text) { send(p, fmi2Error, "logStatusError", text); }
+static void error(Ctrl *p, const char *text) { if (!p->quiet) send(p, fmi2Error, "logStatusError", text); }
 
 /* ------------------------------------------------------------------------------------- the embedding */
 
@@ -1331,6 +1332,13 @@ static fmi2Status access_vars(fmi2Component comp, const fmi2ValueReference vr[],
     if (!p) return fmi2Error;
     State *s = &p->st;
     Core *c = &s->core;
+    if (!set && type == 0 && s->initialized) {
+        /* as the pythonfmu controller's getReal: every get after initialization evaluates the outputs and the
+           reference first (the law's step state is taken then); a failure is reported by the variables' own gets */
+        p->quiet = 1;
+        if (core_outputs(p, c)) core_reference(p, c);
+        p->quiet = 0;
+    }
     int fast = set && type == 0;
     for (size_t k = 0; k < nvr && fast; k++) {
         const VarDef *v = vr[k] < NVARS ? &VARS[vr[k]] : NULL;
