@@ -116,22 +116,22 @@ def _parser() -> argparse.ArgumentParser:
                        description="Walk K heel strikes: run with the plant in walking mode and a stop after K impacts "
                                    "(a guard on the plant's steps output with outcome \"done\"). Without CONFIG: a "
                                    "designed gait (docs/gait_design.md) of the N-link walker (--links, even; default "
-                                   "4) at --speed (default 0.8 m/s; 0.6 for N = 2), designed by `ga-walker design-gait` "
-                                   "(for 4 links with --robust: a gait set over slopes, the slope measured at each heel "
-                                   "strike) or taken from the shipped gaits and the cache. Takes every option of run; --stop is "
-                                   "the longest the walk may take (default 3 K T: K the --steps, T the controller's "
-                                   "step duration, its parameter T). Writes what run writes; "
-                                   "summary.json has steps, speed, steady_speed, peak_torque, per_step, "
+                                   "4) at --speed (default 0.8 m/s; 0.6 for N = 2), designed by `ga-walker "
+                                   "design-gait` (for 4 links with --robust: a gait set over slopes, the slope "
+                                   "measured at each heel strike) or taken from the shipped gaits and the cache. Takes "
+                                   "every option of run; --stop is the longest the walk may take (default 3 K T: K the "
+                                   "--steps, T the controller's step duration, its parameter T). Writes what run "
+                                   "writes; summary.json has steps, speed, steady_speed, peak_torque, per_step, "
                                    "step_length, cost_of_transport, max_abs_eigenvalue (with the reason when it cannot "
-                                   "be estimated). --push START,DURATION,FX[,FY] pushes the walker at the hip (pulses on the plant's inputs "
-                                   "F_ext_x, F_ext_y). Exit 0 when the K steps were walked, 1 when the walker fell or the "
-                                   "time ran out first, 2 for bad input (odd N).")
+                                   "be estimated). --push START,DURATION,FX[,FY] pushes the walker at the hip (pulses "
+                                   "on the plant's inputs F_ext_x, F_ext_y). Exit 0 when the K steps were walked, 1 "
+                                   "when the walker fell or the time ran out first, 2 for bad input (odd N).")
     _add_run_options(w)
     w.add_argument("--steps", type=int, default=10, help="heel strikes to walk (default 10)")
     w.add_argument("--speed", type=float, metavar="V",
                    help="without CONFIG: walk the gait designed for V m/s (designed now, or from the cache)")
 
-    dg = sub.add_parser("design-gait", add_help=False,
+    sub.add_parser("design-gait", add_help=False,
                         help="design a periodic, hybrid-invariant gait at a speed and slope (passes its arguments "
                              "to `python -m controller_fmu design-gait`; `ga-walker design-gait --help`)",
                         description=DESIGN_DESCRIPTION)
@@ -183,10 +183,9 @@ def _parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("cache", help="show or clear the cache (built FMUs, unpacked SSP archives)",
                        description="Show what the cache folder holds ($GA_WALKER_CACHE, default ~/.cache/ga-walker: "
-                                   "fmus/ the project's FMUs built for N links, ssp/ unpacked SSP archives, designs/ the "
-                                   "controller's designs), each "
-                                   "cached FMU checked against its recorded size and SHA-256; `clear` removes it "
-                                   "all (FMUs are rebuilt when next needed).")
+                                   "fmus/ the project's FMUs built for N links, ssp/ unpacked SSP archives, designs/ "
+                                   "the controller's designs), each cached FMU checked against its recorded size and "
+                                   "SHA-256; `clear` removes it all (FMUs are rebuilt when next needed).")
     c.add_argument("action", nargs="?", choices=["show", "clear"], default="show",
                    help="show (default) or clear")
 
@@ -235,9 +234,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 DESIGN_DESCRIPTION = ("Design a walking gait of the GA embedding: runs `python -m controller_fmu design-gait ARGS...` "
-                      "in a subprocess and returns its exit code: 0 a gait inside every limit, 1 the best gait breaks a "
-                      "limit (named), 2 bad arguments. Writes DIR/gait.toml (`ga-walker walk DIR/gait.toml` walks it) "
-                      "and DIR/design.json.")
+                      "in a subprocess and returns its exit code: 0 a gait inside every limit, 1 the best gait breaks "
+                      "a limit (named), 2 bad arguments. Writes DIR/gait.toml (`ga-walker walk DIR/gait.toml` walks "
+                      "it) and DIR/design.json.")
 
 GAIT_DESCRIPTION = ("Find a periodic gait of a passive biped and its stability: runs `python -m plant_fmu gait "
                     "ARGS...` in a subprocess (the orchestrator never imports the FMUs' packages) and returns "
