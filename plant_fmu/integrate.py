@@ -22,7 +22,7 @@ import numpy as np
 
 from .mechanics import LinkChain
 
-__all__ = ["DEFAULT_MAX_SUBSTEP", "DEFAULT_TOL", "IntegrationError", "dp5_substep", "push_inputs", "step"]
+__all__ = ["DEFAULT_MAX_SUBSTEP", "DEFAULT_TOL", "IntegrationError", "dp5_drive", "dp5_substep", "push_inputs", "step"]
 
 #: default largest internal step [s]
 DEFAULT_MAX_SUBSTEP = 1e-3
@@ -105,6 +105,65 @@ def shrink_substep(dt: float, enorm: float) -> float:
     return dt
 
 
+def dp5_drive(sub, x: list, k1: list, u: list, h: float, max_substep: float, tol: float, event=None) -> list:
+    """The adaptive Dormand--Prince 5(4) substeps over ``[0, h]`` from the state ``x`` (plain floats).
+
+    Parameters
+    ----------
+    sub : callable
+        The generated substep ``sub(x, k1, u, dt, tol) -> (x_new, k7, error sum)`` (:func:`dp5_substep`):
+        the six stages, the FSAL derivative and the error norm in one call, on plain floats (no numpy per
+        stage: the vectors have 2n <= ~20 entries, where numpy's per-call overhead dominates).
+    x, k1, u : list of float
+        The state ``(q, qd)``, its derivative ``f(x, u)`` and the held inputs.
+    h, max_substep, tol : float
+        The step, the largest substep [s] and the local error tolerance (relative and absolute).
+    event : callable, optional
+        The guard and reset of a hybrid system: called after every accepted substep as
+        ``event(tt, dt, x, k1, u, x_new)`` (the substep ``[tt, tt + dt]`` from ``x``); None accepts the substep,
+        ``(tt, x, k1, u, dt)`` restarts from that state (an event located inside the substep and its reset
+        map applied), an exception ends the step.
+
+    Returns
+    -------
+    list of float
+        The state at ``h``.
+
+    Raises
+    ------
+    IntegrationError
+        More than ``MAX_SUBSTEPS`` substeps.
+    """
+    inv_m = 1.0 / len(x)
+    tt = 0.0
+    dt = min(h, max_substep)
+    count = 0
+    while tt < h:
+        count += 1
+        if count > MAX_SUBSTEPS:
+            raise IntegrationError(f"more than {MAX_SUBSTEPS} substeps in one step")
+        last = tt + dt >= h * (1 - 1e-12)
+        if last:
+            dt = h - tt
+        xi, k7, acc = sub(x, k1, u, dt, tol)
+        enorm = math.sqrt(acc * inv_m)
+        if not math.isfinite(enorm):
+            enorm = math.inf
+        if enorm > 1.0:
+            dt = shrink_substep(dt, enorm)
+            continue
+        if event is not None:
+            reset = event(tt, dt, x, k1, u, xi)
+            if reset is not None:
+                tt, x, k1, u, dt = reset
+                continue
+        x, k1 = xi, k7
+        tt = h if last else tt + dt
+        if not last:
+            dt = grow_substep(dt, enorm, max_substep)
+    return x
+
+
 def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MAX_SUBSTEP,
          tol: float = DEFAULT_TOL, f_ext=None):
     """Advance ``(q, qd)`` by ``h`` seconds with the torques ``tau`` (joints 2..n) held.
@@ -156,32 +215,8 @@ def step(chain: LinkChain, q, qd, tau, h: float, max_substep: float = DEFAULT_MA
     # numpy's per-call overhead dominates), generated per chain with the state derivative
     # inlined (plant_fmu._codegen.dp5_substep_source).  Zero tableau entries are skipped
     # (adding 0*k is exact for finite k).
-    inv_m = 1.0 / (2 * n)
-    t = 0.0
-    dt = min(h, max_substep)
     try:
-        k1 = f(x, u)
-        count = 0
-        while t < h:
-            count += 1
-            if count > MAX_SUBSTEPS:
-                raise IntegrationError(f"more than {MAX_SUBSTEPS} substeps in one step")
-            last = t + dt >= h * (1 - 1e-12)
-            if last:
-                dt = h - t
-            # the six stages, the FSAL derivative and the error norm in one generated call
-            xi, k7, acc = sub(x, k1, u, dt, tol)
-            enorm = math.sqrt(acc * inv_m)
-            if not math.isfinite(enorm):
-                enorm = math.inf
-            if enorm <= 1.0:
-                t = h if last else t + dt
-                x = xi
-                k1 = k7
-                if not last:
-                    dt = grow_substep(dt, enorm, max_substep)
-            else:
-                dt = shrink_substep(dt, enorm)
+        x = dp5_drive(sub, x, f(x, u), u, h, max_substep, tol)
     except (OverflowError, ValueError, ArithmeticError) as exc:
         if isinstance(exc, IntegrationError):
             raise

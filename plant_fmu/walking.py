@@ -72,8 +72,7 @@ from typing import Optional
 import numpy as np
 
 from .contact import contact_violation
-from .integrate import (DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, MAX_SUBSTEPS, IntegrationError, grow_substep,
-                        push_inputs, shrink_substep)
+from .integrate import DEFAULT_MAX_SUBSTEP, DEFAULT_TOL, IntegrationError, dp5_drive, push_inputs
 from .mechanics import LinkChain, ParameterError
 from .terrain import Terrain
 
@@ -531,120 +530,115 @@ def walk_step(biped: Biped, state: WalkState, tau, t: float, h: float,
     # the new state shares the arrays of the old one until it replaces them (nothing here changes an array in place)
     st = WalkState(state.q, state.qd, state.stance, state.steps, state.t_impact, state.impact_loss, state.scuffs,
                    state.friction_ratio, state.q_plus, state.qd_plus)
-    impacts, scuffs = [], []
-    min_step = MIN_STEP_FRACTION * biped.leg_length
-    inv_m = 1.0 / (2 * n)
-    tt = 0.0
-    dt = min(h, max_substep)
-    k1 = f(x, u)
-    count = 0
-    flat = biped.terrain.flat
-    ahead, behind = biped.ground_levels(st.steps)
+    ev = _WalkEvents(biped, st, f, sub, t, tol, max_substep)
+    x = dp5_drive(sub, x, f(x, u), u, h, max_substep, tol, ev)
+    st.q = np.array(x[:n])
+    st.qd = np.array(x[n:])
+    return WalkStepResult(st, ev.impacts, ev.scuffs)
 
-    def guard(xx):
+
+class _WalkEvents:
+    """The walking step's guard and reset for :func:`plant_fmu.integrate.dp5_drive`: after every accepted
+    substep the heel-strike guard and the joints' heights are checked; a heel strike inside the substep is
+    located (Brent's method, to ``EVENT_XTOL``) and its impact applied there (the substeps go on from the
+    post-impact state), a joint below the ground is a :class:`FallError`, a swing foot below the ground and
+    back without a heel strike a scuff."""
+
+    def __init__(self, biped: Biped, st: WalkState, f, sub, t: float, tol: float, max_substep: float):
+        self.biped, self.st, self.f, self.sub, self.t, self.tol = biped, st, f, sub, t, tol
+        self.max_substep = max_substep
+        self.n = biped.chain.n
+        self.impacts, self.scuffs = [], []
+        self.min_step = MIN_STEP_FRACTION * biped.leg_length
+        self.flat = biped.terrain.flat
+        self.ahead, self.behind = biped.ground_levels(st.steps)
+        self.kin = biped.chain._outputs
+        self.sn, self.cn = float(biped.normal[0]), float(biped.normal[1])
+        self.d_prev = self.guard(st.q.tolist() + st.qd.tolist())[0]
+        self.below = self.d_prev < 0.0
+
+    def guard(self, xx):
         """The heel-strike guard measured to the ground under the swing foot (flat: the slope line)."""
-        d, dd, s = biped.heel_strike_guard(xx[:n], xx[n:])
-        if not flat:
-            d = d - (ahead if s > 0.0 else behind)
+        n = self.n
+        d, dd, s = self.biped.heel_strike_guard(xx[:n], xx[n:])
+        if not self.flat:
+            d = d - (self.ahead if s > 0.0 else self.behind)
         return d, dd, s
 
-    def heights_of(qq):
+    def heights_of(self, qq):
         """The joints' heights above the ground under each (flat: the slope line)."""
-        if flat:
+        biped = self.biped
+        if self.flat:
             return biped.joint_heights(qq)
         pts = biped.points(qq)[:-1]
-        return pts @ biped.normal - np.where(pts @ biped.tangent > 0.0, ahead, behind)
+        return pts @ biped.normal - np.where(pts @ biped.tangent > 0.0, self.ahead, self.behind)
 
-    kin = chain._outputs
-    sn, cn = float(biped.normal[0]), float(biped.normal[1])
-
-    def falling(qq):
+    def falling(self, qq) -> bool:
         """Whether a joint is below the ground (flat: the slope line): plain floats decide when every joint is
-        more than 1e-9 m above it (numpy's heights differ by rounding only), else :func:`heights_of`."""
-        if flat:
-            xs, ys, _ = kin(qq, qq)
+        more than 1e-9 m above it (numpy's heights differ by rounding only), else :meth:`heights_of`."""
+        if self.flat:
+            xs, ys, _ = self.kin(qq, qq)
+            sn, cn = self.sn, self.cn
             if min(a * sn + b * cn for a, b in zip(xs[:-1], ys[:-1])) > 1e-9:
                 return False
-        return bool(np.any(heights_of(qq) < 0.0))
+        return bool(np.any(self.heights_of(qq) < 0.0))
 
-    d_prev = guard(x)[0]
-    below = d_prev < 0.0
-    while tt < h:
-        count += 1
-        if count > MAX_SUBSTEPS:
-            raise IntegrationError(f"more than {MAX_SUBSTEPS} substeps in one step")
-        last = tt + dt >= h * (1 - 1e-12)
-        if last:
-            dt = h - tt
-        xi, k7, acc = sub(x, k1, u, dt, tol)
-        enorm = math.sqrt(acc * inv_m)
-        if not math.isfinite(enorm):
-            enorm = math.inf
-        if enorm > 1.0:
-            dt = shrink_substep(dt, enorm)
-            continue
+    def __call__(self, tt: float, dt: float, x, k1, u, xi):
         if not all(math.isfinite(v) for v in xi):
             raise IntegrationError("the state became non-finite during the step")
-        # ---- events inside the accepted substep [tt, tt + dt]
-        d1, dd1, s1 = guard(xi)
-        event = None
-        if d_prev > 0.0 >= d1 and s1 > min_step and dd1 < 0.0:
-            event = "impact"
-        elif falling(xi[:n]):
-            event = "fall"
-        if event is None:
-            if d1 < 0.0 and not below:
-                below = True
-                scuffs.append({"t": t + tt + dt, "s": s1, "d": d1})
-                st.scuffs += 1
-            elif d1 >= 0.0:
-                below = False
-            x, k1 = xi, k7
-            d_prev = d1
-            tt = h if last else tt + dt
-            if not last:
-                dt = grow_substep(dt, enorm, max_substep)
-            continue
+        d1, dd1, s1 = self.guard(xi)
+        if self.d_prev > 0.0 >= d1 and s1 > self.min_step and dd1 < 0.0:
+            return self._impact(tt, dt, x, k1, u)
+        if self.falling(xi[:self.n]):
+            self._fall(tt, dt, x, k1, u, xi)
+        if d1 < 0.0 and not self.below:
+            self.below = True
+            self.scuffs.append({"t": self.t + tt + dt, "s": s1, "d": d1})
+            self.st.scuffs += 1
+        elif d1 >= 0.0:
+            self.below = False
+        self.d_prev = d1
+        return None
+
+    def _state_at(self, tau_, x, k1, u):
+        """The substep of length ``tau_`` from the state before the event."""
+        return self.sub(x, k1, u, tau_, self.tol)[0]
+
+    def _impact(self, tt, dt, x, k1, u):
         from scipy.optimize import brentq       # only when an event happens (keeps the FMU's start light)
+        n, st = self.n, self.st
 
-        def state_at(tau_, xs=x, k1s=k1, u=u):      # the substep from the state before the event
-            return sub(xs, k1s, u, tau_, tol)[0]
+        def gfun(tau_):
+            return self.guard(self._state_at(tau_, x, k1, u))[0]
 
-        if event == "impact":
-            def gfun(tau_):
-                return guard(state_at(tau_))[0]
+        te = brentq(gfun, 0.0, dt, xtol=EVENT_XTOL, rtol=4 * np.finfo(float).eps, maxiter=200)
+        xe = self._state_at(te, x, k1, u)
+        res = self.biped.impact(xe[:n], xe[n:])
+        self.impacts.append((self.t + tt + te, res))
+        st.stance = st.stance + res.new_stance_foot
+        st.steps += 1
+        st.t_impact = self.t + tt + te
+        st.impact_loss = res.energy_loss
+        st.friction_ratio = res.friction_ratio
+        st.q_plus, st.qd_plus = res.q_plus.copy(), res.qd_plus.copy()
+        x = res.q_plus.tolist() + res.qd_plus.tolist()
+        # the held torques stay with the physical actuators: relabeled with the state (tau'_j = -tau_{n+2-j});
+        # a push stays at the hip (the same point, chain joint k + 1), in the world frame
+        u = relabel_torques(u[:n]) + u[n:]
+        self.ahead, self.behind = self.biped.ground_levels(st.steps)
+        self.d_prev = self.guard(x)[0]
+        self.below = False
+        return tt + te, x, self.f(x, u), u, min(self.max_substep, max(dt - te, 1e-9))
 
-            te = brentq(gfun, 0.0, dt, xtol=EVENT_XTOL, rtol=4 * np.finfo(float).eps, maxiter=200)
-            xe = state_at(te)
-            res = biped.impact(xe[:n], xe[n:])
-            impacts.append((t + tt + te, res))
-            st.stance = st.stance + res.new_stance_foot
-            st.steps += 1
-            st.t_impact = t + tt + te
-            st.impact_loss = res.energy_loss
-            st.friction_ratio = res.friction_ratio
-            st.q_plus, st.qd_plus = res.q_plus.copy(), res.qd_plus.copy()
-            x = res.q_plus.tolist() + res.qd_plus.tolist()
-            # the held torques stay with the physical actuators: relabeled with the state (tau'_j = -tau_{n+2-j});
-            # a push stays at the hip (the same point, chain joint k + 1), in the world frame
-            u = relabel_torques(u[:n]) + u[n:]
-            k1 = f(x, u)
-            tt = tt + te
-            ahead, behind = biped.ground_levels(st.steps)
-            d_prev = guard(x)[0]
-            below = False
-            dt = min(max_substep, max(dt - te, 1e-9))
-            continue
-        # a fall: the first joint whose height crosses zero inside the substep
-        j = int(np.argmin(heights_of(xi[:n])))
+    def _fall(self, tt, dt, x, k1, u, xi):
+        """A fall: the first joint whose height crosses zero inside the substep, located and named."""
+        from scipy.optimize import brentq
+        j = int(np.argmin(self.heights_of(xi[:self.n])))
 
-        def hfun(tau_, j=j):
-            return float(heights_of(state_at(tau_)[:n])[j])
+        def hfun(tau_):
+            return float(self.heights_of(self._state_at(tau_, x, k1, u)[:self.n])[j])
         h0 = hfun(0.0)
         tf = brentq(hfun, 0.0, dt, xtol=EVENT_XTOL) if h0 > 0 else 0.0
         joint = j + 2
-        what = f"the hip (chain joint {joint})" if joint == biped.k + 1 else f"chain joint {joint}"
-        raise FallError(f"the walker fell: {what} reached the ground at t = {t + tt + tf:.10g} s")
-    st.q = np.array(x[:n])
-    st.qd = np.array(x[n:])
-    return WalkStepResult(st, impacts, scuffs)
+        what = f"the hip (chain joint {joint})" if joint == self.biped.k + 1 else f"chain joint {joint}"
+        raise FallError(f"the walker fell: {what} reached the ground at t = {self.t + tt + tf:.10g} s")
