@@ -33,6 +33,7 @@ polynomial; the constraints are polynomials of ``q_ga`` and extend by themselves
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 from numpy.polynomial import chebyshev as C
@@ -179,6 +180,36 @@ class GaitLaw:
                     self.__dict__.update(trial.__dict__)
                     return
             samples = SAMPLES[-1]
+        self._set_options(chain, gait, kp, kd, pole, blend_rate, contact, stride_gain, output, hold, correction)
+        self._embed(chain, gait)
+        # the hybrid zero dynamics on the model (its slope does not matter: gravity is vertical)
+        self.model = Biped.from_chain(chain)
+        prof = gait_profile(gait, self.model, samples=samples)
+        self.profile = prof
+        self.fixed_point = prof.exists
+        along = self._along_the_gait(prof, output)
+        self._path_tables(prof, along)
+        self._fit_check(prof.s, along.xi3)
+        # the h table of dbar11 and its derivative (measured q_ga)
+        lo, hi = self.lin.domain
+        hh = 0.5 * (lo + hi) - 0.5 * (hi - lo) * np.cos(np.pi * (np.arange(97) + 0.5) / 97)
+        rows = np.array([self.fast.inertia_row(v) for v in hh])
+        self._d11 = _Fit(lo, hi, hh, rows[:, [0, 2]], 80)
+        self.T = float(prof.period) if prof.exists else 1.0
+        self.zeta_minus = float(prof.zeta_minus) if prof.exists else math.nan
+        self.zeta_plus = float(prof.zeta_plus) if prof.exists else math.nan
+        self.xi3_scale = float(np.abs(along.xi3).max())
+        # the bump's largest amplitude: a tenth of the output's range along the gait (the speed control corrects
+        # a large error over a few steps rather than deforming the path)
+        out_range = float(np.ptp(along.xi3)) if output == "xi3" else float(np.ptp(prof.q[:, self._g]))
+        self.eps_max = 0.1 * out_range
+        self.stride_sensitivity = float(along.gamma_rem[0])
+        self.design_time = 0.0
+
+    # ------------------------------------------------------------------ design steps
+    def _set_options(self, chain, gait, kp, kd, pole, blend_rate, contact, stride_gain, output, hold,
+                     correction) -> None:
+        """The arguments checked (each named) and stored."""
         if not isinstance(chain, LinkChain):
             raise TypeError(f"chain must be a LinkChain, got {type(chain).__name__}")
         if not isinstance(gait, Gait):
@@ -203,7 +234,7 @@ class GaitLaw:
             raise ValueError(f"output = {output!r} must be one of {OUTPUTS}")
         self.output = output
         self.chain, self.gait = chain, gait
-        self.n = n = chain.n
+        self.n = chain.n
         self.ga_joint = gait.ga_joint
         self.kp, self.kd = float(kp), float(kd)
         self.pole = float(pole)
@@ -212,7 +243,10 @@ class GaitLaw:
         self.stride_gain = float(stride_gain)
         self.contact = contact
         self._cone = None if contact is None else (float(contact.mu), float(contact.normal_min))
-        # the embedding on the range of q_ga the gait visits (with room for a walker off the gait)
+
+    def _embed(self, chain, gait) -> None:
+        """The embedding on the range of q_ga the gait visits (with room for a walker off the gait) and the
+        torque map."""
         h0, hT = gait.h0, gait.hT
         sg = np.linspace(0.0, 1.0, 201)
         u = gait.curve(sg)[3]
@@ -222,16 +256,15 @@ class GaitLaw:
                                                     ext * abs(hT - h0))
         self.fast = self.lin.fast
         self.tmap = TorqueMap(chain, self.coords, self.kp, self.kd)
-        g = self.coords.g
-        self._g = g
+        self._g = self.coords.g
         self._blend_mask = [True] + [int(j) + 1 > gait.ga_joint for j in self.coords.r]
-        # the hybrid zero dynamics on the model (its slope does not matter: gravity is vertical)
-        self.model = Biped.from_chain(chain)
-        prof = gait_profile(gait, self.model, samples=samples)
-        self.profile = prof
-        self.fixed_point = prof.exists
-        s = prof.s
-        q = prof.q
+
+    def _along_the_gait(self, prof, output: str) -> SimpleNamespace:
+        """The phase ``xi1`` (strictly monotone), ``xi3``, ``dbar11`` along the profile's grid, the range of
+        det J and the stride sensitivity: a bump ``eps b`` on the path at fixed ``xi1`` moves q_ga by ``eps b``
+        (output "qga"), so xi3 by ``det J eps b`` and dbar11 by ``dbar11' eps b``; or xi3 by ``eps b`` (output
+        "xi3"), so q_ga by ``eps b / det J``; ``gamma_rem`` its integral from xi1 to the end."""
+        s, q, g, fast = prof.s, prof.q, self._g, self.fast
         xi1 = np.array([q[i, 0] + self.lin.F(q[i, g]) for i in range(s.size)])
         rate = np.diff(xi1)
         if not (np.all(rate > 0) or np.all(rate < 0)):
@@ -241,12 +274,9 @@ class GaitLaw:
         self.x1_0, self.x1_T = float(xi1[0]), float(xi1[-1])
         self._sign = 1.0 if self.x1_T > self.x1_0 else -1.0
         self._dx = self.x1_T - self.x1_0
-        xi3 = -np.array([self.fast.first_row(q[i, 0], q[i, g])[2] for i in range(s.size)])
-        d11 = np.array([self.fast.d11_d12(q[i, g])[0] for i in range(s.size)])
-        # the stride sensitivity, integrated from xi1 to the end: a bump eps b on the path at fixed xi1 moves
-        # q_ga by eps b (output "qga"), so xi3 by det J eps b and dbar11 by dbar11' eps b; or xi3 by eps b
-        # (output "xi3"), so q_ga by eps b / det J
-        d11p = np.array([self.fast.inertia_row(q[i, g])[2] for i in range(s.size)])
+        xi3 = -np.array([fast.first_row(q[i, 0], q[i, g])[2] for i in range(s.size)])
+        d11 = np.array([fast.d11_d12(q[i, g])[0] for i in range(s.size)])
+        d11p = np.array([fast.inertia_row(q[i, g])[2] for i in range(s.size)])
         detJ = np.array([np.linalg.det(self.lin.jacobian(q[i, 0], q[i, g])) for i in range(s.size)])
         self.detJ_range = (float(detJ.min()), float(detJ.max()))
         if output == "xi3" and not (np.all(detJ > 0) or np.all(detJ < 0)):
@@ -264,15 +294,12 @@ class GaitLaw:
         dens = bb * wdens
         self._stride_grid = (sig, wdens, Q[-1].copy())
         cum = Q @ dens
-        gamma_rem = cum[-1] - cum
-        if prof.exists:
-            zeta = prof.zeta
-            sdot = prof.sdot
-        else:
-            zeta = np.full(s.size, np.nan)
-            sdot = np.full(s.size, np.nan)
-        # tables in xi1 at its Chebyshev points: the gait's phase there by Newton's method on xi1(s), the rest
-        # interpolated from the profile's grid (polynomial interpolation on the Chebyshev-Lobatto points)
+        return SimpleNamespace(xi1=xi1, xi3=xi3, gamma_rem=cum[-1] - cum, Dm=Dm)
+
+    def _phases_at_nodes(self, xi1, s):
+        """The Chebyshev points of ``xi1`` (``zc`` on [-1, 1], their mid and half range) and the gait's phase
+        there, by Newton's method on ``xi1(s)``."""
+        gait, g = self.gait, self._g
         Kx = s.size
         zc = -np.cos(np.pi * (np.arange(Kx) + 0.5) / Kx)
         mid, half = 0.5 * (self.x1_0 + self.x1_T), 0.5 * (max(self.x1_0, self.x1_T) - min(self.x1_0, self.x1_T))
@@ -286,7 +313,17 @@ class GaitLaw:
             sk = np.clip(sk - step_, 0.0, 1.0)
             if np.max(np.abs(step_)) < 1e-14:
                 break
-        qq = gait.curve(sk)[0]
+        return zc, mid, half, sk
+
+    def _path_tables(self, prof, along: SimpleNamespace) -> None:
+        """The tables in xi1 at its Chebyshev points (``self._tab``: P, H, s, zeta, Gamma, sdot and the torques'
+        rates; ``self._Pd``: P', P'', H', H''): the gait's phase there, the rest interpolated from the
+        profile's grid (polynomial interpolation on the Chebyshev-Lobatto points)."""
+        from .linearization import cheb_coefficients
+        s, n, g, xi1 = prof.s, self.n, self._g, along.xi1
+        zc, mid, half, sk = self._phases_at_nodes(xi1, s)
+        Kx = s.size
+        qq = self.gait.curve(sk)[0]
         x3k = -np.array([self.fast.first_row(qq[i, 0], qq[i, g])[2] for i in range(Kx)])
         Cs = chebyshev_coefficients(s.size)
         Vk = C.chebvander(2.0 * sk - 1.0, s.size - 1)
@@ -294,15 +331,14 @@ class GaitLaw:
         def interp(v):                  # the profile's interpolating polynomial at the xi1 nodes' phases
             return Vk @ (Cs @ v)
 
-        # the gait's torques' rate per unit phase (the sample-and-hold compensation)
-        if prof.exists:
-            dtau = (Dm @ prof.tau) / (Dm @ xi1)[:, None]
+        zero = np.zeros(Kx)
+        if prof.exists:                 # the gait's torques' rate per unit phase (the sample-and-hold compensation)
+            dtau = (along.Dm @ prof.tau) / (along.Dm @ xi1)[:, None]
             dtau_k = np.column_stack([interp(dtau[:, i]) for i in range(n - 1)])
         else:
             dtau_k = np.zeros((Kx, n - 1))
-        cols = np.column_stack([x3k, qq[:, g], sk, interp(zeta) if prof.exists else np.zeros(Kx),
-                                interp(gamma_rem), interp(sdot) if prof.exists else np.zeros(Kx), dtau_k])
-        from .linearization import cheb_coefficients
+        cols = np.column_stack([x3k, qq[:, g], sk, interp(prof.zeta) if prof.exists else zero,
+                                interp(along.gamma_rem), interp(prof.sdot) if prof.exists else zero, dtau_k])
         deg = Kx - 1
         self._tab = _Fit.__new__(_Fit)
         self._tab.a, self._tab.b = mid - half, mid + half
@@ -318,9 +354,12 @@ class GaitLaw:
             dcols.append(np.append(self._tab.derivative_coef(col, 1), [0.0]))
             dcols.append(np.append(self._tab.derivative_coef(col, 2), [0.0, 0.0]))
         self._Pd = np.column_stack(dcols)            # P', P'', H', H
-        # fit check between the samples
+
+    def _fit_check(self, s, xi3) -> None:
+        """The path table against the gait between the samples (``self.fit_error``); DesignError above 1e-6."""
+        g = self._g
         sm = 0.5 * (s[1:] + s[:-1])
-        qm = gait.curve(sm)[0]
+        qm = self.gait.curve(sm)[0]
         xm = np.array([qm[i, 0] + self.lin.F(qm[i, g]) for i in range(sm.size)])
         x3m = -np.array([self.fast.first_row(qm[i, 0], qm[i, g])[2] for i in range(sm.size)])
         err = np.abs(self._tab.many(xm)[:, 0] - x3m).max() / max(1.0, np.abs(xi3).max())
@@ -329,21 +368,6 @@ class GaitLaw:
         if not self.fit_error <= 1e-6:
             raise DesignError(f"gait law: the path P(xi1) is fitted to {self.fit_error:.3g} only (limit 1e-6): "
                               f"the gait is not smooth enough on this model")
-        # the h table of dbar11 and its derivative (measured q_ga)
-        lo, hi = self.lin.domain
-        hh = 0.5 * (lo + hi) - 0.5 * (hi - lo) * np.cos(np.pi * (np.arange(97) + 0.5) / 97)
-        rows = np.array([self.fast.inertia_row(v) for v in hh])
-        self._d11 = _Fit(lo, hi, hh, rows[:, [0, 2]], 80)
-        self.T = float(prof.period) if prof.exists else 1.0
-        self.zeta_minus = float(prof.zeta_minus) if prof.exists else math.nan
-        self.zeta_plus = float(prof.zeta_plus) if prof.exists else math.nan
-        self.xi3_scale = float(np.abs(xi3).max())
-        # the bump's largest amplitude: a tenth of the output's range along the gait (the speed control corrects
-        # a large error over a few steps rather than deforming the path)
-        out_range = float(np.ptp(xi3)) if output == "xi3" else float(np.ptp(q[:, g]))
-        self.eps_max = 0.1 * out_range
-        self.stride_sensitivity = float(gamma_rem[0])
-        self.design_time = 0.0
 
     # ------------------------------------------------------------------ path
     def path(self, xi1: float):
