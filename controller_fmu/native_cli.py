@@ -71,7 +71,8 @@ def parse_param(text: str, kinds: dict):
             return name, int(value)
         return name, float(value)
     except ValueError:
-        raise ValueError(f"--param {text!r}: {name} is {'an' if kind == 'Integer' else 'a'} {kind}, got {value!r}") from None
+        article = "an" if kind == "Integer" else "a"
+        raise ValueError(f"--param {text!r}: {name} is {article} {kind}, got {value!r}") from None
 
 
 def main(argv) -> int:
