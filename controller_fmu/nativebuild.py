@@ -80,6 +80,8 @@ def check_native_support(params: dict, n: int) -> None:
 # ------------------------------------------------------------------------------------- C text
 
 def _arr(name: str, values, ctype: str = "double") -> str:
+    """A C definition ``static const double NAME[k] = {...};`` of the values flattened in row-major order (exact
+    doubles; an empty array as one 0)."""
     vals = [float(v) for v in np.asarray(values, dtype=float).reshape(-1)]
     if not vals:
         vals = [0.0]
@@ -88,6 +90,7 @@ def _arr(name: str, values, ctype: str = "double") -> str:
 
 
 def _ints(values) -> str:
+    """A C initializer ``{a, b, ...}`` of integers."""
     return "{" + ", ".join(str(int(v)) for v in values) + "}"
 
 
@@ -134,7 +137,8 @@ def _lqr_design(sl, n: int) -> str:
     em = _embed("E0", ctrl.coords, ctrl.lin, ctrl.kp, ctrl.kd, out)
     tab = np.asarray(ctrl._table.coef, dtype=float)
     if tab.shape[0] > MAX_CHEB:
-        raise NativeBuildError(f"the reference table has {tab.shape[0]} Chebyshev terms (the native runtime: <= {MAX_CHEB})")
+        raise NativeBuildError(f"the reference table has {tab.shape[0]} Chebyshev terms (the native runtime: "
+                               f"<= {MAX_CHEB})")
     out.append(_arr("L_TAB", tab))
     prof = ctrl.ref.profile
     for tag, arr in (("C2", prof.c2), ("C3", prof.c3), ("C4", prof.c4)):
@@ -171,9 +175,11 @@ def _gait_law(prefix: str, law, n: int, out: list) -> str:
     tab = np.asarray(law._tab.coef, dtype=float)
     Pd = np.asarray(law._Pd, dtype=float)
     if max(tab.shape[0], law._d11.coef.shape[0]) > MAX_CHEB:
-        raise NativeBuildError(f"the gait's tables have {tab.shape[0]} Chebyshev terms (the native runtime: <= {MAX_CHEB})")
+        raise NativeBuildError(f"the gait's tables have {tab.shape[0]} Chebyshev terms (the native runtime: "
+                               f"<= {MAX_CHEB})")
     if tab.shape[1] != 6 + n - 1 or Pd.shape != (tab.shape[0], 4):
-        raise NativeBuildError(f"the gait's path table has {tab.shape[1]} columns, the native runtime reads {6 + n - 1} "
+        raise NativeBuildError(f"the gait's path table has {tab.shape[1]} columns, the native runtime reads "
+                               f"{6 + n - 1} "
                                f"(P, H, s, zeta, Gamma, sdot and the torques' rates)")
     out.append(_arr(f"{prefix}_TAB", tab))
     out.append(_arr(f"{prefix}_PD", Pd))

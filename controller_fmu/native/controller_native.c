@@ -719,37 +719,36 @@ static double gait_stride(const Gait *G, double sig, double xi1, const double *q
     return eps > G->eps_max ? G->eps_max : (eps < -G->eps_max ? -G->eps_max : eps);
 }
 
-/* Bezier polynomial of degree M: value, first and second derivative at u */
-static void bezier3(const double *a, int M, double u, double *b0, double *b1, double *b2) {
-    double c[32], d[32];
-    double r[3];
+/* Bezier polynomial of degree M: its value and first derivative at u (de Casteljau on the coefficients and on
+   their differences) */
+static void bezier2(const double *a, int M, double u, double *b0, double *b1) {
+    double c[32], d[32], r[2];
     for (int k = 0; k <= M; k++) c[k] = a[k];
-    for (int der = 0; der < 3; der++) {
+    for (int der = 0; der < 2; der++) {
         int m = M - der;
         if (m < 0) { r[der] = 0.0; continue; }
         for (int k = 0; k <= m; k++) d[k] = c[k];
         for (int s = 1; s <= m; s++)
             for (int k = 0; k <= m - s; k++) d[k] = (1.0 - u) * d[k] + u * d[k + 1];
-        double fac = 1.0;
-        for (int i = 0; i < der; i++) fac *= (double)(M - i);
-        r[der] = fac * d[0];
+        r[der] = (der ? (double)M : 1.0) * d[0];
         for (int k = 0; k < m; k++) c[k] = c[k + 1] - c[k];
     }
-    *b0 = r[0]; *b1 = r[1]; *b2 = r[2];
+    *b0 = r[0];
+    *b1 = r[1];
 }
 
 /* GaitLaw._reference_at: the gait's posture at the phase s and its rate at the phase rate sdot */
 static void gait_reference_at(const Gait *G, double s, double sdot, double *qr, double *qdr) {
     int g = G->em.g;
-    double sc = s < 0.0 ? 0.0 : (s > 1.0 ? 1.0 : s), a, b, c;
-    bezier3(G->q1c, G->nq1 - 1, sc, &a, &b, &c);
+    double sc = s < 0.0 ? 0.0 : (s > 1.0 ? 1.0 : s), a, b;
+    bezier2(G->q1c, G->nq1 - 1, sc, &a, &b);
     qr[0] = a; qdr[0] = b * sdot;
-    bezier3(G->qgac, G->nqga - 1, sc, &a, &b, &c);
+    bezier2(G->qgac, G->nqga - 1, sc, &a, &b);
     qr[g] = a; qdr[g] = b * sdot;
     double dh = G->ghT - G->gh0, u = (a - G->gh0) / dh, u1 = b / dh;
     for (int k = 0; k < NCON; k++) {
-        double p, dp, ddp;
-        bezier3(G->phic + (size_t)k * G->nphi, G->nphi - 1, u, &p, &dp, &ddp);
+        double p, dp;
+        bezier2(G->phic + (size_t)k * G->nphi, G->nphi - 1, u, &p, &dp);
         qr[G->em.r[k]] = p;
         qdr[G->em.r[k]] = dp * u1 * sdot;
     }
