@@ -220,13 +220,20 @@ def test_state_save_restore_and_serialization_replay_a_walk(fmus, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n, law", [(2, 3), (6, 1), (3, 1)])
+@pytest.mark.parametrize("n, law", [(2, 3), (6, 1), (3, 1), (4, "sloped")])
 def test_other_chains_give_the_pythonfmu_controllers_outputs(n, law, tmp_path):
-    """N = 2 (no constraint joint; the compass walker's designed gait, law 3), 3 and 6 (law 1): the native controller
-    and the pythonfmu controller built with the same parameters, fed the same inputs (the start reference, wobbled)
-    for longer than a step (the posture hold of law 1), give the same outputs at every point to 1e-9."""
+    """N = 2 (no constraint joint; the compass walker's designed gait, law 3), 3 and 6 (law 1), and law 1 on the
+    4-link walking design's constraints with end slopes (given by --param): the native controller and the pythonfmu
+    controller built with the same parameters, fed the same inputs (the start reference, wobbled) for longer than a
+    step (the posture hold of law 1), give the same outputs at every point to 1e-9."""
     from controller_fmu.build import build_controller_fmu
     args, params = [], {}
+    if law == "sloped":
+        from controller_fmu.scenarios import walking_parameters
+        params = dict(walking_parameters(), law=1)
+        assert params["slope_start[4]"] != 0
+        args = [a for k, v in params.items() for a in ("--param", f"{k}={v!r}")]
+        law = 1
     if law == 3:
         from orchestrator.cli import designed_gait_config
         src = Path(designed_gait_config(n, quiet=True).source)
