@@ -25,7 +25,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.util import read_csv
 
-from fmu_driver import COMMON_PRELUDE, run_script
+from fmu_driver import COMMON_PRELUDE, fmusim_runs, run_fmpy, run_fmusim, run_script
 from orchestrator.builtin import builtin_fmu
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None,
@@ -357,6 +357,7 @@ def _tool(rel: str, exe: str):
 
 OMSIMULATOR = _tool("oms/bin/OMSimulator", "OMSimulator")
 FMUCHECK = _tool("fmuchk/fmuCheck.linux64", "fmuCheck.linux64")
+FMUSIM = _tool("fmusim/fmusim", "fmusim")
 _NOT_FOUND = "not found: set FMI_TOOLS to the folder it was built into or put it on PATH (docs/fmi_other_tools.md)"
 #: the environment a native host gets: none of the Python ones (no LD_PRELOAD, PYTHONHOME, PYTHONPATH)
 BARE_ENV = {"PATH": "/usr/bin:/bin", "HOME": os.environ.get("HOME", "/tmp")}
@@ -371,6 +372,32 @@ def test_fmucheck_passes_the_native_controller_with_no_environment(fmus, tmp_pat
         assert p.returncode == 0, log[-3000:]
         assert re.search(r"Checker reported:\s*0 Warning\(s\)\s*0 Error\(s\)", log), log[-3000:]
         assert "Simulation finished successfully at time 0.5" in log, log[-3000:]
+
+
+@pytest.mark.skipif(FMUSIM is None, reason="fmusim " + _NOT_FOUND)
+def test_fmusim_runs_the_native_controller_with_no_environment(fmus, tmp_path):
+    """fmusim (Reference FMUs) started with PATH alone on the default and the walk's build, 20 runs of 0.1 s at
+    1 ms each: every run exits 0 with only [OK] messages and the same results, the outputs at fmusim's points are
+    fmpy's run of the same FMU to 1e-12 (relative to max(1, |x|)), and at t = 0 the inputs' start values are the
+    reference (q_ref = q's start; law 1: e = 0). A refused parameter exits nonzero with the FMU's error in the log."""
+    for kind in ("default", "walk"):
+        work = tmp_path / kind
+        work.mkdir()
+        res, log = fmusim_runs(FMUSIM, fmus[kind], work, runs=20)
+        assert "controller FMU n = 4, native build" in log[0], log
+        start = {v.name: float(v.start) for v in read_model_description(str(fmus[kind])).modelVariables
+                 if v.causality == "input" and v.name.startswith("q[")}
+        assert max(abs(res[f"q_ref[{i}]"][0] - start[f"q[{i}]"]) for i in range(1, 5)) <= 1e-9
+        if kind == "default":      # law 1: e = xi - xi_r(t); law 3's e[4] is the path error's rate at the phase
+            assert max(abs(res[f"e[{i}]"][0]) for i in range(1, 5)) <= 1e-9
+        ref = read_csv(str(run_fmpy(fmus[kind], work)))
+        d = max(float(np.max(np.abs(res[n] - ref[n]) / np.maximum(1.0, np.abs(ref[n])))) for n in ref.dtype.names)
+        print(f"fmusim, native controller ({kind}): 20 of 20 runs exit 0, only [OK] in the log; "
+              f"vs fmpy: max |d|/max(1, |x|) = {d:.1e}")
+        assert d <= 1e-12
+    code, out, log, _ = run_fmusim(FMUSIM, fmus["default"], tmp_path, "--start-value", "m[1]", "-1", tag="refused")
+    assert code != 0 and any(line.startswith("[Error] parameter m[1] = -1.0 is refused") for line in log), \
+        (code, out, log)
 
 
 def _read_oms_mat(path):

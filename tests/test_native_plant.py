@@ -29,7 +29,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.util import read_csv
 
-from fmu_driver import COMMON_PRELUDE, run_script
+from fmu_driver import COMMON_PRELUDE, fmusim_runs, run_fmpy, run_fmusim, run_script
 from orchestrator.builtin import builtin_fmu
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None and shutil.which("cc") is None,
@@ -439,3 +439,49 @@ def test_ga_walker_build_native(tmp_path):
     assert p.stdout.strip() == f"built {fmu}"
     md = read_model_description(str(fmu))
     assert md.coSimulation.modelIdentifier == "PlantNative" and md.modelName == "ga_walker_plant_3link"
+
+
+# ------------------------------------------------------------------------------------------ fmusim
+
+def _tool(rel: str, exe: str):
+    """A native FMI tool: ``$FMI_TOOLS/install/<rel>`` if FMI_TOOLS is set and it exists, else ``exe`` on PATH."""
+    root = os.environ.get("FMI_TOOLS")
+    if root and os.access(Path(root) / "install" / rel, os.X_OK):
+        return str(Path(root) / "install" / rel)
+    return shutil.which(exe)
+
+
+FMUSIM = _tool("fmusim/fmusim", "fmusim")
+
+
+_NOT_FOUND = ("not found: set FMI_TOOLS to the folder it was built into ($FMI_TOOLS/install/fmusim/fmusim) or put it "
+              "on PATH (docs/fmi_other_tools.md)")
+
+
+@pytest.mark.skipif(FMUSIM is None, reason="fmusim " + _NOT_FOUND)
+def test_fmusim_runs_the_native_plant_with_no_environment(fmus, tmp_path):
+    """fmusim (Reference FMUs) started with PATH alone, 20 runs of 0.1 s at 1 ms: every run exits 0 with only [OK]
+    messages and the same results, which are fmpy's run of the same FMU to 1e-12 (relative to max(1, |x|)). The
+    inputs at their start values (zero torque, no push) on the pinned chain: it starts at q_start, qd_start, its
+    energy stays constant (a passive chain) and no impact happens. A refused parameter exits nonzero with the
+    FMU's error in the log."""
+    fmu = fmus["c4"]
+    md = read_model_description(str(fmu))
+    start = {v.name: float(v.start) for v in md.modelVariables if v.start is not None and v.type == "Real"}
+    walking = next(v for v in md.modelVariables if v.name == "walking")
+    assert str(walking.start).lower() in ("false", "0")    # pinned by default: no ground, no impact
+    res, log = fmusim_runs(FMUSIM, fmu, tmp_path, runs=20)
+    assert "plant FMU n = 4, native build" in log[0], log
+    for i in range(1, 5):
+        assert res[f"q[{i}]"][0] == start[f"q_start[{i}]"] and res[f"qd[{i}]"][0] == start[f"qd_start[{i}]"]
+    assert float(np.ptp(res["q[1]"])) > 1e-2          # it moves: the falling chain, not a frozen state
+    drift = float(np.max(np.abs(res["energy"] - res["energy"][0])))
+    assert drift <= 1e-9 * res["energy"][0] and not res["steps"].any()
+    ref = read_csv(str(run_fmpy(fmu, tmp_path)))
+    d = max(float(np.max(np.abs(res[n] - ref[n]) / np.maximum(1.0, np.abs(ref[n])))) for n in ref.dtype.names)
+    print(f"fmusim, native plant: 20 of 20 runs exit 0, only [OK] in the log; energy drift {drift:.1e} J; "
+          f"vs fmpy: max |d|/max(1, |x|) = {d:.1e}")
+    assert d <= 1e-12
+    code, out, log, _ = run_fmusim(FMUSIM, fmu, tmp_path, "--start-value", "m[1]", "-1", tag="refused")
+    assert code != 0 and "[Error] invalid parameter at initialization: m[1] = -1.0 kg" in "\n".join(log), \
+        (code, out, log)
