@@ -100,7 +100,19 @@ def _parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 success, 1 run stopped early or build failed, 2 bad input; a run stopped by a signal "
                "128 + its number (SIGHUP 129, SIGINT 130, SIGTERM 143), by --timeout 124, its results written.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    _add_run_parser(sub)
+    _add_walk_parser(sub)
+    _add_design_parser(sub)
+    _add_build_parser(sub)
+    _add_file_parsers(sub)
+    _add_sweep_parser(sub)
+    _add_env_parser(sub)
+    _add_gait_parser(sub)
+    return p
 
+
+def _add_run_parser(sub) -> None:
+    """The ``run`` command."""
     r = sub.add_parser("run", help="co-simulate a system (default: the 4-link default scenario)",
                        description="Co-simulate a system configuration (.toml, or an .ssp archive). Without "
                                    "CONFIG, runs the embedded default: the 4-link step of the default scenario "
@@ -112,6 +124,9 @@ def _parser() -> argparse.ArgumentParser:
                                    "so) -- 1 when it stopped early, 2 for bad input (nothing written).")
     _add_run_options(r)
 
+
+def _add_walk_parser(sub) -> None:
+    """The ``walk`` command."""
     w = sub.add_parser("walk", help="walk K steps (a designed gait, or CONFIG's walker)",
                        description="Walk K heel strikes: run with the plant in walking mode and a stop after K impacts "
                                    "(a guard on the plant's steps output with outcome \"done\"). Without CONFIG: a "
@@ -131,11 +146,17 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--speed", type=float, metavar="V",
                    help="without CONFIG: walk the gait designed for V m/s (designed now, or from the cache)")
 
-    sub.add_parser("design-gait", add_help=False,
-                        help="design a periodic, hybrid-invariant gait at a speed and slope (passes its arguments "
-                             "to `python -m controller_fmu design-gait`; `ga-walker design-gait --help`)",
-                        description=DESIGN_DESCRIPTION)
 
+def _add_design_parser(sub) -> None:
+    """The ``design-gait`` command."""
+    sub.add_parser("design-gait", add_help=False,
+                   help="design a periodic, hybrid-invariant gait at a speed and slope (passes its arguments "
+                        "to `python -m controller_fmu design-gait`; `ga-walker design-gait --help`)",
+                   description=DESIGN_DESCRIPTION)
+
+
+def _add_build_parser(sub) -> None:
+    """The ``build`` command."""
     b = sub.add_parser("build", help="build the project's plant and controller FMUs for N links",
                        description="Build the project's FMUs (in a subprocess) into a folder, then validate them "
                                    "with fmpy.")
@@ -149,6 +170,9 @@ def _parser() -> argparse.ArgumentParser:
                         "parameters fixed at build (other parameters: python -m controller_fmu build --native "
                         "--config/--param)")
 
+
+def _add_file_parsers(sub) -> None:
+    """The ``validate, export-ssp, plot and cache`` commands."""
     v = sub.add_parser("validate", help="validate FMUs (fmpy) and check a configuration against them",
                        description="Check a system configuration against its FMUs' model descriptions and run "
                                    "fmpy.validation.validate_fmu on each FMU. Exit 2 on any problem.")
@@ -189,6 +213,9 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("action", nargs="?", choices=["show", "clear"], default="show",
                    help="show (default) or clear")
 
+
+def _add_sweep_parser(sub) -> None:
+    """The ``sweep`` command."""
     sw = sub.add_parser("sweep", help="run many co-simulations over parameter grids and random samples (Dask)",
                         description="Run a sweep file (TOML: a base system, grid and random axes over FMU "
                                     "parameters such as controller.theta or plant.m[2], simulation settings and the "
@@ -216,6 +243,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="wall-clock limit of one point: past it the point is a row with status -2 (timeout), its "
                          "worker is restarted and the sweep goes on (points then run one per worker at a time)")
 
+
+def _add_env_parser(sub) -> None:
+    """The ``env`` command."""
     en = sub.add_parser("env", help="print the LD_PRELOAD, PYTHONHOME, PYTHONPATH a native FMI host needs",
                         description="Print the environment a native (C/C++) FMI host (fmusim, fmuCheck, OMSimulator, "
                                     "libcosim's cosim) needs to run the pythonfmu FMUs with this Python: its shared "
@@ -224,13 +254,15 @@ def _parser() -> argparse.ArgumentParser:
                                     "this Python cannot serve a native host (no shared libpython).")
     en.add_argument("--export", action="store_true", help="prefix each line with `export ` (for a shell script)")
 
+
+def _add_gait_parser(sub) -> None:
+    """The ``gait`` command."""
     # `gait` is dispatched by main() before argparse (every argument, --help included, goes to the plant
     # tool); this entry only lists it in `ga-walker --help`.
     sub.add_parser("gait", add_help=False,
                    help="find a periodic gait of a passive biped (passes its arguments to "
                         "`python -m plant_fmu gait`; `ga-walker gait --help` for its options)",
                    description=GAIT_DESCRIPTION)
-    return p
 
 
 DESIGN_DESCRIPTION = ("Design a walking gait of the GA embedding: runs `python -m controller_fmu design-gait ARGS...` "
