@@ -361,35 +361,11 @@ class SampledLQR:
         if N > 10 ** 6:
             raise ValueError(f"sample period h = {h} s gives {N} periods over T = {T} s (limit 1e6)")
         self.t_grid = tg = np.minimum(np.arange(N + 1) * h, T)
-        m = n - 1
-        X = np.empty((N + 1, 2 * n))
-        Tn = np.empty((N + 1, m))
-        A = np.empty((N + 1, 2 * n, 2 * n))
-        B = np.empty((N + 1, 2 * n, m))
-        Kx = np.empty((N + 1, m, 2 * n))
-        Kw = np.empty((N + 1, m))
         # the reference's virtual input w_r(t_k) (0 for the pseudo-passive step): the design's
         # torque tau_k^r realizes it, and the LQR's w is the deviation from it
         wr = np.array([ctrl.ref.w(float(t)) for t in tg])
-        for k, t in enumerate(tg):
-            qr, qdr = ctrl.reference(t)
-            tau, _, dx, dw, pl = inner_linearization(ctrl, t, qr, qdr, wr[k])
-            X[k, :n], X[k, n:] = qr, qdr
-            Tn[k] = tau
-            A[k], B[k] = plant_linearization(*pl)
-            Kx[k], Kw[k] = dx, dw
-        c = np.empty((N, 2 * n))
-        hk = np.diff(tg)
-        big = np.zeros((N, 3 * n - 1, 3 * n - 1))
-        big[:, :2 * n, :2 * n] = 0.5 * hk[:, None, None] * (A[:N] + A[1:])
-        big[:, :2 * n, 2 * n:] = 0.5 * hk[:, None, None] * (B[:N] + B[1:])
-        # one stacked expm for all periods (the same values as one call per period; a loop of small
-        # calls is slow when the BLAS thread pool competes with other work on the machine)
-        E = expm(big)
-        Phi, Gam = E[:, :2 * n, :2 * n].copy(), E[:, :2 * n, 2 * n:].copy()
-        for k in range(N):
-            q1, qd1 = plant_step(ctrl.chain, X[k, :n], X[k, n:], Tn[k], float(hk[k]))
-            c[k, :n], c[k, n:] = q1 - X[k + 1, :n], qd1 - X[k + 1, n:]
+        X, Tn, A, B, Kx, Kw = self._linearize(tg, wr)
+        Phi, Gam, c = self._discretize(tg, X, Tn, A, B)
         Ad = Phi + Gam @ Kx[:N]
         Bd = np.einsum("kij,kj->ki", Gam, Kw[:N])
         Q, r, QN = weights.matrices(n)
@@ -420,6 +396,47 @@ class SampledLQR:
         self._gains = (Kz.tolist(), kff.tolist(), 1.0 / h, N - 1) + (
             () if contact is None else ((float(contact.mu), float(contact.normal_min)),))
         self.design_time = time.perf_counter() - t_start
+
+    # ------------------------------------------------------------------ design steps
+    def _linearize(self, tg, wr):
+        """At each grid time: the reference state ``X``, the inner map's torque ``Tn`` and its derivatives
+        ``Kx = dtau/dx``, ``Kw = dtau/dw``, and the plant's linearization ``A``, ``B``."""
+        ctrl, n = self.ctrl, self.n
+        m = n - 1
+        M = tg.size
+        X = np.empty((M, 2 * n))
+        Tn = np.empty((M, m))
+        A = np.empty((M, 2 * n, 2 * n))
+        B = np.empty((M, 2 * n, m))
+        Kx = np.empty((M, m, 2 * n))
+        Kw = np.empty((M, m))
+        for k, t in enumerate(tg):
+            qr, qdr = ctrl.reference(t)
+            tau, _, dx, dw, pl = inner_linearization(ctrl, t, qr, qdr, wr[k])
+            X[k, :n], X[k, n:] = qr, qdr
+            Tn[k] = tau
+            A[k], B[k] = plant_linearization(*pl)
+            Kx[k], Kw[k] = dx, dw
+        return X, Tn, A, B, Kx, Kw
+
+    def _discretize(self, tg, X, Tn, A, B):
+        """The zero-order hold over each period: ``[Phi_k, Gamma_k] = expm([[Abar, Bbar], [0, 0]] h_k)`` (the
+        means of the two ends) and the affine term ``c_k`` (the model integrated one period with the held
+        torque, less the next reference state)."""
+        n, N = self.n, self.N
+        c = np.empty((N, 2 * n))
+        hk = np.diff(tg)
+        big = np.zeros((N, 3 * n - 1, 3 * n - 1))
+        big[:, :2 * n, :2 * n] = 0.5 * hk[:, None, None] * (A[:N] + A[1:])
+        big[:, :2 * n, 2 * n:] = 0.5 * hk[:, None, None] * (B[:N] + B[1:])
+        # one stacked expm for all periods (the same values as one call per period; a loop of small
+        # calls is slow when the BLAS thread pool competes with other work on the machine)
+        E = expm(big)
+        Phi, Gam = E[:, :2 * n, :2 * n].copy(), E[:, :2 * n, 2 * n:].copy()
+        for k in range(N):
+            q1, qd1 = plant_step(self.ctrl.chain, X[k, :n], X[k, n:], Tn[k], float(hk[k]))
+            c[k, :n], c[k, n:] = q1 - X[k + 1, :n], qd1 - X[k + 1, n:]
+        return Phi, Gam, c
 
     # ------------------------------------------------------------------ law
     def index(self, t: float) -> int:
