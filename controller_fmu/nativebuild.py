@@ -48,7 +48,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 
 from plant_fmu.nativebuild import CFLAGS, FMI_HEADERS, NATIVE_DIR as PLANT_NATIVE_DIR, NativeBuildError, \
-    _c_double, _c_string, c_compiler, python_to_c
+    _c_double, _c_string, c_compiler, python_to_c, write_native_fmu
 
 __all__ = ["MODEL_IDENTIFIER", "NativeBuildError", "build_native_controller_fmu", "check_native_support"]
 
@@ -418,19 +418,5 @@ def build_native_controller_fmu(n: int, output, command: str = None, **overrides
         lib.parent.mkdir(parents=True)
         _compile(cc, src, lib)
         md = _native_model_description(xml, guid)
-        try:
-            output.parent.mkdir(parents=True, exist_ok=True)
-            part = output.with_name(output.name + ".part")
-            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
-                zf.writestr("modelDescription.xml", md)
-                zf.write(lib, f"binaries/linux64/{MODEL_IDENTIFIER}.so")
-                for f in sorted(src.iterdir()):
-                    zf.write(f, f"sources/{f.name}")
-            part.replace(output)
-        except OSError as exc:
-            raise NativeBuildError(f"cannot write the FMU to {output}: {exc.strerror or exc}") from exc
-    from fmpy.validation import validate_fmu
-    problems = validate_fmu(str(output))
-    if problems:
-        raise NativeBuildError(f"{output} fails fmpy validation: {problems}")
+        write_native_fmu(output, md, lib, src, MODEL_IDENTIFIER)
     return output

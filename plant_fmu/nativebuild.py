@@ -314,6 +314,27 @@ def _native_model_description(xml: bytes, guid: str) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
+def write_native_fmu(output: Path, model_description: bytes, lib: Path, src: Path, model_identifier: str) -> None:
+    """Write a native FMU: the model description, the compiled ``lib`` as
+    ``binaries/linux64/<model_identifier>.so`` and the files of ``src`` under ``sources/``; under a temporary name,
+    renamed whole, then validated with fmpy (:class:`NativeBuildError` names what failed)."""
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        part = output.with_name(output.name + ".part")
+        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("modelDescription.xml", model_description)
+            zf.write(lib, f"binaries/linux64/{model_identifier}.so")
+            for f in sorted(src.iterdir()):
+                zf.write(f, f"sources/{f.name}")
+        part.replace(output)
+    except OSError as exc:
+        raise NativeBuildError(f"cannot write the FMU to {output}: {exc.strerror or exc}") from exc
+    from fmpy.validation import validate_fmu
+    problems = validate_fmu(str(output))
+    if problems:
+        raise NativeBuildError(f"{output} fails fmpy validation: {problems}")
+
+
 def build_native_plant_fmu(n: int, output, **param_overrides) -> Path:
     """Build the native (C) plant FMU for n links; the same arguments as
     :func:`plant_fmu.build.build_plant_fmu` (the start values' overrides).
@@ -364,19 +385,5 @@ def build_native_plant_fmu(n: int, output, **param_overrides) -> Path:
             raise NativeBuildError(f"compiling the native plant failed (exit {proc.returncode}): {' '.join(cmd)}\n"
                                    + "\n".join((proc.stderr or proc.stdout).splitlines()[-30:]))
         md = _native_model_description(xml, guid)
-        try:
-            output.parent.mkdir(parents=True, exist_ok=True)
-            part = output.with_name(output.name + ".part")
-            with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
-                zf.writestr("modelDescription.xml", md)
-                zf.write(lib, f"binaries/linux64/{MODEL_IDENTIFIER}.so")
-                for f in sorted(src.iterdir()):
-                    zf.write(f, f"sources/{f.name}")
-            part.replace(output)
-        except OSError as exc:
-            raise NativeBuildError(f"cannot write the FMU to {output}: {exc.strerror or exc}") from exc
-    from fmpy.validation import validate_fmu
-    problems = validate_fmu(str(output))
-    if problems:
-        raise NativeBuildError(f"{output} fails fmpy validation: {problems}")
+        write_native_fmu(output, md, lib, src, MODEL_IDENTIFIER)
     return output
